@@ -1,0 +1,1 @@
+"""Episode recorders (MCAP) and the dataset builder; see the project's issue on recording."""

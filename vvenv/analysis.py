@@ -1,0 +1,43 @@
+"""Closed-form vehicle-dynamics references built from a vehicle's own parameters.
+
+The linear single-track (bicycle) model: axle cornering stiffnesses C_f, C_r from the tire model at the
+static loads, understeer gradient K = (m / L) (l_r / C_f - l_f / C_r) [rad/(m/s^2)], steady-state yaw rate
+r = V delta / (L + K V^2) (Gillespie, *Fundamentals of Vehicle Dynamics*, eq. 6-15 / 6-16).
+"""
+
+from __future__ import annotations
+
+from vvenv.surfaces import Surface, get_surface
+from vvenv.tire import cornering_stiffness
+from vvenv.vehicles import VehicleParams, get_vehicle
+
+
+def axle_cornering_stiffness(vehicle: str | VehicleParams, surface: str | Surface = "dry") -> tuple[float, float]:
+    """Front and rear axle cornering stiffness (two tires each) at the static loads [N/rad]."""
+    v, s = get_vehicle(vehicle), get_surface(surface)
+    fz_front, fz_rear = v.static_axle_load()
+    by = s.B * v.tire.lat_stiffness
+    args = (s.mu, by, s.C, v.tire.nominal_load, v.tire.load_sensitivity)
+    return 2 * cornering_stiffness(fz_front, *args), 2 * cornering_stiffness(fz_rear, *args)
+
+
+def understeer_gradient(vehicle: str | VehicleParams, surface: str | Surface = "dry") -> float:
+    """K = (m / L) (l_r / C_f - l_f / C_r) [rad/(m/s^2)]; positive means understeer."""
+    v = get_vehicle(vehicle)
+    c_front, c_rear = axle_cornering_stiffness(v, surface)
+    return v.mass / v.wheelbase * (v.lr / c_front - v.lf / c_rear)
+
+
+def steady_yaw_rate(vehicle: str | VehicleParams, speed: float, road_wheel_angle: float, surface="dry") -> float:
+    """Steady-state yaw rate [rad/s] at ``speed`` [m/s] and mean road-wheel angle [rad]."""
+    v = get_vehicle(vehicle)
+    return speed * road_wheel_angle / (v.wheelbase + understeer_gradient(v, surface) * speed * speed)
+
+
+def steer_for_lateral_acceleration(
+    vehicle: str | VehicleParams, speed: float, lateral_acceleration: float, surface="dry"
+) -> float:
+    """Mean road-wheel angle [rad] for a steady ``lateral_acceleration`` [m/s^2] at ``speed`` [m/s]:
+    delta = (L + K V^2) a_y / V^2 (the single-track model inverted)."""
+    v = get_vehicle(vehicle)
+    return (v.wheelbase + understeer_gradient(v, surface) * speed * speed) * lateral_acceleration / (speed * speed)

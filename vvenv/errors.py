@@ -1,0 +1,30 @@
+"""Typed exceptions of vvenv: every user-facing failure is one of these, with a message to act on."""
+
+
+class VvenvError(Exception):
+    """Base class of every error raised by vvenv."""
+
+
+class UnknownNameError(VvenvError, ValueError):
+    """A catalog lookup (vehicle, surface, ...) got a name that is not in the catalog."""
+
+    def __init__(self, kind: str, name: object, valid: list[str]):
+        self.kind, self.name, self.valid = kind, name, sorted(valid)
+        super().__init__(f"unknown {kind} {name!r}; valid {kind}s: {', '.join(self.valid)}")
+
+
+class InvalidParameterError(VvenvError, ValueError):
+    """A parameter is non-physical or inconsistent (negative mass, rates that do not divide, ...)."""
+
+
+class InvalidCommandError(VvenvError, ValueError):
+    """An actuator command is malformed: wrong length, NaN or infinite values."""
+
+
+class SimulationDivergedError(VvenvError, RuntimeError):
+    """The physics produced a non-finite state; the episode cannot continue."""
+
+
+def unknown(kind: str, name: object, catalog) -> UnknownNameError:
+    """Build the error for a name missing from ``catalog`` (a mapping of valid names)."""
+    return UnknownNameError(kind, name, list(catalog))

@@ -1,0 +1,601 @@
+"""The vehicle simulator: one pybullet chassis, four raycast wheels, Magic Formula tires, 100 Hz sensors.
+
+Model (per physics sub-step of ``physics_dt`` seconds):
+
+1. Read the chassis state (position, orientation, linear and angular velocity) once.
+2. Cast one ray per wheel along the body's -z axis from the suspension mount; the hit gives the
+   suspension length, the ground normal and the body (hence the surface and its friction).
+3. Normal load per wheel: spring + damper + anti-roll bar (roll stiffness split front/rear) + the
+   pitch-geometry (anti-dive / anti-squat) share of the wheel's longitudinal force.
+4. Slips in the wheel frame projected on the ground plane: kappa = (omega R - Vx)/max(|Vx|, v_low),
+   tan(alpha) = Vy/max(|Vx|, v_low); Magic Formula forces with combined slip (``vvenv.tire``).
+5. Wheel spin: I_w d(omega)/dt = T_drive - R Fx - T_brake, integrated linearly implicitly in Fx, with the
+   brake (and rolling resistance) as Coulomb friction that can hold the wheel at exactly zero speed.
+6. A braked wheel at standstill holds the car with a tread spring ("hold anchor") bounded by the tire's
+   friction, so a braked car on a grade does not creep (the slip model alone is viscous at rest).
+7. Sum of all wheel forces, aerodynamic drag, and their moments about the CG applied as one external force
+   and one torque; pybullet integrates the rigid body (gravity included) in 3D.
+
+Sensors are sampled every ``substeps`` sub-steps: specific force R^T (dv/dt - g) from the change of the
+world velocity over the sample period, body angular rates, wheel speeds, steering-wheel angle and torques.
+Frames: world z up; body x forward, y left, z up (ISO 8855); wheels ordered FL, FR, RL, RR.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as p
+
+from vvenv.errors import InvalidCommandError, InvalidParameterError, SimulationDivergedError
+from vvenv.sensors import CHANNEL_NAMES, SensorConfig, SensorModel
+from vvenv.surfaces import Surface
+from vvenv.tire import peak_load_factor, tire_forces
+from vvenv.track import GROUND_GROUP, VEHICLE_GROUP, Track, flat_track
+from vvenv.vehicles import G, VehicleParams, get_vehicle
+
+AIR_DENSITY = 1.2  # [kg/m^3]
+STATIC_SUSPENSION_LENGTH = 0.15  # mount to wheel centre at rest [m]
+BUMP_TRAVEL = 0.09  # compression beyond static before the bump stop [m]
+HOLD_STIFFNESS = 2.0e5  # tread stiffness of the standstill hold anchor, per wheel [N/m]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Integration settings.
+
+    Attributes:
+        physics_dt: physics sub-step [s], at most 2 ms (parking manoeuvres are noisy above that).
+        sensor_rate_hz: sensor sample rate [Hz]; 1/(rate*dt) must be an integer.
+        v_low: floor of the slip denominators [m/s]; keeps slips finite at standstill.
+        hold_speed: contact speed below which a braked, locked wheel anchors [m/s].
+    """
+
+    physics_dt: float = 0.002
+    sensor_rate_hz: float = 100.0
+    v_low: float = 1.0
+    hold_speed: float = 0.15
+
+    def __post_init__(self):
+        if not (0 < self.physics_dt <= 0.002 + 1e-12):
+            raise InvalidParameterError(f"physics_dt must be in (0, 0.002] s, got {self.physics_dt}")
+        if not (0 < self.sensor_rate_hz <= 1.0 / self.physics_dt):
+            raise InvalidParameterError(f"sensor_rate_hz must be in (0, {1 / self.physics_dt:g}] Hz")
+        ratio = 1.0 / (self.sensor_rate_hz * self.physics_dt)
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise InvalidParameterError(
+                f"sensor rate {self.sensor_rate_hz} Hz does not divide the physics rate {1 / self.physics_dt:g} Hz; "
+                f"choose a rate such as {', '.join(f'{1 / (k * self.physics_dt):g}' for k in (1, 2, 5, 10))} Hz"
+            )
+        if self.v_low <= 0 or self.hold_speed <= 0:
+            raise InvalidParameterError("v_low and hold_speed must be > 0 m/s")
+
+    @property
+    def substeps(self) -> int:
+        """Physics sub-steps per sensor sample."""
+        return round(1.0 / (self.sensor_rate_hz * self.physics_dt))
+
+    @property
+    def sample_dt(self) -> float:
+        """Sensor period [s]."""
+        return self.substeps * self.physics_dt
+
+
+@dataclass(frozen=True)
+class Command:
+    """Actuator command held over one sensor period.
+
+    Attributes:
+        steer: target mean road-wheel angle of the front axle [rad], positive left; rate-limited and clipped.
+        drive_torque: drive torque per wheel FL, FR, RL, RR [N m], signed; clipped to the vehicle's maximum.
+        brake_torque: brake torque per wheel [N m], >= 0; clipped to the vehicle's maximum.
+    """
+
+    steer: float = 0.0
+    drive_torque: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    brake_torque: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth at a sample. Velocities at the CG in the body frame.
+
+    Attributes:
+        vx, vy, vz: body-frame velocity [m/s]; yaw_rate [rad/s].
+        position: world x, y, z of the CG [m]; roll, pitch, yaw: Euler angles (world z-y-x) [rad].
+        sideslip: atan2(vy, vx) [rad] (0 below 0.1 m/s).
+        road_wheel_angle: front road-wheel angles FL, FR [rad].
+        slip_ratio, slip_angle [-, rad], normal_load, fx, fy [N]: per wheel FL, FR, RL, RR.
+        wheel_speed: omega per wheel [rad/s]; surface: surface name under each wheel ("" when airborne);
+        grade: grade under each wheel along the vehicle heading [%] (positive uphill).
+    """
+
+    vx: float
+    vy: float
+    vz: float
+    yaw_rate: float
+    position: tuple[float, float, float]
+    roll: float
+    pitch: float
+    yaw: float
+    sideslip: float
+    road_wheel_angle: tuple[float, float]
+    slip_ratio: tuple[float, ...]
+    slip_angle: tuple[float, ...]
+    normal_load: tuple[float, ...]
+    fx: tuple[float, ...]
+    fy: tuple[float, ...]
+    wheel_speed: tuple[float, ...]
+    surface: tuple[str, ...]
+    grade: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One sensor sample: time [s], the sensor vector (see ``vvenv.sensors.SENSOR_CHANNELS``) and the truth."""
+
+    time: float
+    sensors: np.ndarray
+    truth: Truth
+    ideal_sensors: np.ndarray = field(repr=False, default=None)
+
+    def sensor(self, name: str) -> float:
+        """One sensor channel by name."""
+        return float(self.sensors[CHANNEL_NAMES.index(name)])
+
+
+def _quaternion_from_matrix(m: list[list[float]]) -> tuple[float, float, float, float]:
+    """Quaternion (x, y, z, w) of a rotation matrix given as rows."""
+    tr = m[0][0] + m[1][1] + m[2][2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        return ((m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s)
+    i = max(range(3), key=lambda k: m[k][k])
+    j, k = (i + 1) % 3, (i + 2) % 3
+    s = 2.0 * math.sqrt(1.0 + m[i][i] - m[j][j] - m[k][k])
+    q = [0.0, 0.0, 0.0, 0.0]
+    q[i] = 0.25 * s
+    q[j] = (m[j][i] + m[i][j]) / s
+    q[k] = (m[k][i] + m[i][k]) / s
+    q[3] = (m[k][j] - m[j][k]) / s
+    return tuple(q)
+
+
+class VehicleSim:
+    """One car on one track in its own pybullet DIRECT client.
+
+    Args:
+        vehicle: a catalog name or a VehicleParams.
+        track: the road (default: a large flat dry rectangle).
+        config: integration settings.
+        sensors: sensor settings; ``SensorConfig.ideal()`` for noise-free signals. Its rate must equal
+            ``config.sensor_rate_hz``.
+    """
+
+    def __init__(
+        self,
+        vehicle: str | VehicleParams = "e_class_sedan",
+        track: Track | None = None,
+        config: SimConfig | None = None,
+        sensors: SensorConfig | None = None,
+    ):
+        self.vehicle = get_vehicle(vehicle)
+        self.track = track if track is not None else flat_track()
+        sensors = sensors if sensors is not None else SensorConfig()
+        config = config if config is not None else SimConfig(sensor_rate_hz=sensors.rate_hz)
+        if abs(config.sensor_rate_hz - sensors.rate_hz) > 1e-9:
+            raise InvalidParameterError(
+                f"sensor rate {sensors.rate_hz} Hz differs from the simulator's {config.sensor_rate_hz} Hz"
+            )
+        self.config = config
+        self.sensor_config = sensors
+        self.sensor_model = SensorModel(sensors)
+        self.client = p.connect(p.DIRECT)
+        self._connected = True
+        p.setGravity(0.0, 0.0, -G, physicsClientId=self.client)
+        p.setTimeStep(config.physics_dt, physicsClientId=self.client)
+        self.surface_of_body: dict[int, Surface] = self.track.build(self.client)
+        self._make_chassis()
+        self._derive_constants()
+        self.time = 0.0
+        self._state_ready = False
+
+    # ------------------------------------------------------------------ construction
+    def _make_chassis(self) -> None:
+        v = self.vehicle
+        # The collision box sits above the suspension mounts, so the wheel rays never start inside it;
+        # rays are also masked to the ground group.
+        bottom = -(v.cg_height - v.tire_radius) + STATIC_SUSPENSION_LENGTH + 0.02
+        top = max(bottom + 0.3, v.body_height - v.cg_height)
+        half = [0.5 * v.body_length, 0.5 * v.body_width, 0.5 * (top - bottom)]
+        offset = [0.0, 0.0, 0.5 * (top + bottom)]
+        shape = p.createCollisionShape(
+            p.GEOM_BOX, halfExtents=half, collisionFramePosition=offset, physicsClientId=self.client
+        )
+        visual = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=half, visualFramePosition=offset, rgbaColor=[0.8, 0.1, 0.1, 1],
+            physicsClientId=self.client,
+        )
+        self.body = p.createMultiBody(v.mass, shape, visual, basePosition=[0, 0, 5], physicsClientId=self.client)
+        # mass= must be passed with localInertiaDiagonal, or pybullet sets the mass to 0 (DESIGN.md 2).
+        p.changeDynamics(
+            self.body, -1, mass=v.mass, localInertiaDiagonal=[v.roll_inertia, v.pitch_inertia, v.yaw_inertia],
+            linearDamping=0.0, angularDamping=0.0, lateralFriction=0.8, physicsClientId=self.client,
+        )
+        p.setCollisionFilterGroupMask(self.body, -1, VEHICLE_GROUP, GROUND_GROUP, physicsClientId=self.client)
+
+    def _derive_constants(self) -> None:
+        v = self.vehicle
+        fz_front, fz_rear = v.static_axle_load()
+        z_mount = -(v.cg_height - v.tire_radius) + STATIC_SUSPENSION_LENGTH
+        self.mounts = (
+            (v.lf, 0.5 * v.track_front, z_mount),
+            (v.lf, -0.5 * v.track_front, z_mount),
+            (-v.lr, 0.5 * v.track_rear, z_mount),
+            (-v.lr, -0.5 * v.track_rear, z_mount),
+        )
+        self.spring = (v.spring_front, v.spring_front, v.spring_rear, v.spring_rear)
+        self.damper = (v.damper_front, v.damper_front, v.damper_rear, v.damper_rear)
+        static = (fz_front, fz_front, fz_rear, fz_rear)
+        # Free length: the spring carries the static corner load at the static length.
+        self.free_length = tuple(STATIC_SUSPENSION_LENGTH + static[i] / self.spring[i] for i in range(4))
+        self.static_compression = tuple(static[i] / self.spring[i] for i in range(4))
+        self.ray_length = tuple(self.free_length[i] + v.tire_radius + 0.05 for i in range(4))
+        # Anti-roll bars: the part of each axle's roll stiffness the springs do not provide [N m/rad],
+        # as an equivalent linear rate on the left-right compression difference [N/m].
+        k_front = v.roll_stiffness * v.roll_stiffness_front_share
+        k_rear = v.roll_stiffness - k_front
+        bar_f = max(0.0, k_front - 0.5 * v.spring_front * v.track_front**2)
+        bar_r = max(0.0, k_rear - 0.5 * v.spring_rear * v.track_rear**2)
+        self.bar_rate = (bar_f / v.track_front**2, bar_r / v.track_rear**2)
+        # Pitch geometry: vertical force per unit longitudinal tire force (side-view swing-arm slope).
+        jack_f = v.anti_dive * v.cg_height / v.wheelbase
+        jack_r = v.anti_squat * v.cg_height / v.wheelbase
+        self.jacking = (-jack_f, -jack_f, jack_r, jack_r)
+        self.drive_limit = tuple(v.max_drive_torque if share > 0 else 0.0 for share in v.drive_shares())
+
+    # ------------------------------------------------------------------ episode control
+    def reset(
+        self,
+        x: float = 0.0,
+        y: float = 0.0,
+        yaw: float = 0.0,
+        speed: float = 0.0,
+        seed: int | np.random.Generator | None = None,
+    ) -> Sample:
+        """Place the car at rest on its springs at world (x, y) heading ``yaw`` [rad], moving at ``speed``
+        [m/s] along its heading with free-rolling wheels; returns the first sample (zero accelerations
+        of the chassis relative to free rolling)."""
+        for name, value in (("x", x), ("y", y), ("yaw", yaw), ("speed", speed)):
+            if not math.isfinite(value):
+                raise InvalidParameterError(f"reset {name} must be finite, got {value}")
+        if abs(speed) > 90.0:
+            raise InvalidParameterError(f"reset speed {speed} m/s is beyond what the model covers (|v| <= 90)")
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self.sensor_model.reset(rng)
+        v = self.vehicle
+        hit = p.rayTest([x, y, 1e3], [x, y, -1e3], collisionFilterMask=GROUND_GROUP, physicsClientId=self.client)[0]
+        if hit[0] < 0:
+            raise InvalidParameterError(f"no road under ({x}, {y}) on track {self.track.name!r}")
+        ground, normal = hit[3], hit[4]
+        heading = (math.cos(yaw), math.sin(yaw), 0.0)
+        dot = sum(heading[i] * normal[i] for i in range(3))
+        ex = [heading[i] - dot * normal[i] for i in range(3)]
+        norm = math.sqrt(sum(c * c for c in ex))
+        ex = [c / norm for c in ex]
+        ez = list(normal)
+        ey = [ez[1] * ex[2] - ez[2] * ex[1], ez[2] * ex[0] - ez[0] * ex[2], ez[0] * ex[1] - ez[1] * ex[0]]
+        rows = [[ex[0], ey[0], ez[0]], [ex[1], ey[1], ez[1]], [ex[2], ey[2], ez[2]]]
+        pos = [ground[i] + normal[i] * v.cg_height for i in range(3)]
+        orn = _quaternion_from_matrix(rows)
+        vel = [speed * c for c in ex]
+        p.resetBasePositionAndOrientation(self.body, pos, orn, physicsClientId=self.client)
+        p.resetBaseVelocity(self.body, vel, [0.0, 0.0, 0.0], physicsClientId=self.client)
+        self.time = 0.0
+        self.omega = [speed / v.tire_radius] * 4
+        self.steer = 0.0
+        self.road_wheel = (0.0, 0.0)
+        self.hold = [[0.0, 0.0] for _ in range(4)]
+        self.locked = [False] * 4
+        self.fx_prev = [0.0] * 4
+        self.lag = [[0.0, 0.0] for _ in range(4)]  # relaxed slips (kappa, tan alpha) when relaxation is on
+        self._command = (0.0, (0.0,) * 4, (0.0,) * 4)
+        self._read_state()
+        # Start the dampers from the current lengths: no first-step damper spike (DESIGN.md 2).
+        self.s_prev = [None] * 4
+        self._wheel_outputs = None
+        self._substep(initialise=True)
+        self._read_state()
+        self._velocity_at_sample = self._v
+        return self._sample(acceleration=(0.0, 0.0, 0.0))
+
+    def close(self) -> None:
+        """Disconnect the pybullet client (idempotent)."""
+        if self._connected:
+            p.disconnect(physicsClientId=self.client)
+            self._connected = False
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: pybullet may be gone already
+            pass
+
+    # ------------------------------------------------------------------ stepping
+    def check_command(self, command: Command) -> tuple[float, tuple, tuple]:
+        """Validate a command and clip it to the vehicle's limits; returns (steer, drive, brake)."""
+        try:
+            steer = float(command.steer)
+            drive = tuple(float(t) for t in command.drive_torque)
+            brake = tuple(float(t) for t in command.brake_torque)
+        except (TypeError, ValueError, AttributeError) as err:
+            raise InvalidCommandError(f"command must be a vvenv.sim.Command of numbers: {err}") from err
+        if len(drive) != 4 or len(brake) != 4:
+            raise InvalidCommandError("drive_torque and brake_torque need 4 values each (FL, FR, RL, RR)")
+        values = (steer, *drive, *brake)
+        if not all(math.isfinite(c) for c in values):
+            raise InvalidCommandError(f"command has NaN or infinite values: {command}")
+        if min(brake) < 0:
+            raise InvalidCommandError(f"brake torques must be >= 0 N m, got {brake}")
+        for i, limit in enumerate(self.drive_limit):
+            if limit == 0.0 and drive[i] != 0.0:
+                raise InvalidCommandError(
+                    f"wheel {('FL', 'FR', 'RL', 'RR')[i]} is not driven on this {self.vehicle.drivetrain.value} car"
+                )
+        v = self.vehicle
+        drive = tuple(max(-lim, min(lim, t)) for t, lim in zip(drive, self.drive_limit))
+        brake = tuple(min(v.max_brake_torque, t) for t in brake)
+        return max(-v.max_road_wheel_angle, min(v.max_road_wheel_angle, steer)), drive, brake
+
+    def step(self, command: Command) -> Sample:
+        """Hold ``command`` for one sensor period and return the sample at its end."""
+        self._command = self.check_command(command)
+        v_start = self._velocity_at_sample
+        for _ in range(self.config.substeps):
+            self._substep()
+            self._read_state()
+        self.time += self.config.sample_dt
+        v_end = self._v
+        if not all(math.isfinite(c) for c in (*self._pos, *v_end, *self._w)):
+            raise SimulationDivergedError(f"non-finite chassis state at t = {self.time:.3f} s")
+        dt = self.config.sample_dt
+        acc = tuple((v_end[i] - v_start[i]) / dt for i in range(3))
+        self._velocity_at_sample = v_end
+        return self._sample(acc)
+
+    def _read_state(self) -> None:
+        c, b = self.client, self.body
+        self._pos, self._orn = p.getBasePositionAndOrientation(b, physicsClientId=c)
+        self._v, self._w = p.getBaseVelocity(b, physicsClientId=c)
+        self._R = p.getMatrixFromQuaternion(self._orn)
+
+    def _substep(self, initialise: bool = False) -> None:
+        """One physics sub-step: rays, suspension, tires, wheel spin, forces, pybullet step."""
+        veh, cfg = self.vehicle, self.config
+        dt = cfg.physics_dt
+        R = self._R
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+        px, py, pz = self._pos
+        vx, vy, vz = self._v
+        wx, wy, wz = self._w
+        steer_target, drive, brake = self._command
+
+        # Steering actuator: rate limit, then Ackermann split of the mean road-wheel angle.
+        step_max = veh.max_steer_rate * dt
+        self.steer += max(-step_max, min(step_max, steer_target - self.steer))
+        t = math.tan(self.steer)
+        half_track = 0.5 * veh.track_front
+        L = veh.wheelbase
+        if abs(t) < 1e-9:
+            delta = (0.0, 0.0, 0.0, 0.0)
+        else:
+            delta = (math.atan(L * t / (L - half_track * t)), math.atan(L * t / (L + half_track * t)), 0.0, 0.0)
+        self.road_wheel = delta[:2]
+
+        # Rays from each suspension mount along body -z.
+        froms, tos = [], []
+        for i in range(4):
+            mx, my, mz = self.mounts[i]
+            ax = px + r00 * mx + r01 * my + r02 * mz
+            ay = py + r10 * mx + r11 * my + r12 * mz
+            az = pz + r20 * mx + r21 * my + r22 * mz
+            length = self.ray_length[i]
+            froms.append((ax, ay, az))
+            tos.append((ax - r02 * length, ay - r12 * length, az - r22 * length))
+        hits = p.rayTestBatch(froms, tos, collisionFilterMask=GROUND_GROUP, physicsClientId=self.client)
+
+        # Suspension: spring + damper per corner, then anti-roll bars and pitch geometry.
+        radius = veh.tire_radius
+        compression = [0.0, 0.0, 0.0, 0.0]
+        load = [0.0, 0.0, 0.0, 0.0]
+        contact = [False, False, False, False]
+        for i in range(4):
+            hit = hits[i]
+            if hit[0] < 0:
+                self.s_prev[i] = None
+                continue
+            s = hit[2] * self.ray_length[i] - radius
+            s_prev = s if (initialise or self.s_prev[i] is None) else self.s_prev[i]
+            self.s_prev[i] = s
+            x = self.free_length[i] - s
+            if x <= 0.0:
+                continue
+            contact[i] = True
+            compression[i] = x
+            force = self.spring[i] * x - self.damper[i] * (s - s_prev) / dt
+            bump = x - self.static_compression[i] - BUMP_TRAVEL
+            if bump > 0.0:
+                force += 10.0 * self.spring[i] * bump
+            load[i] = force
+        for axle, (left, right) in enumerate(((0, 1), (2, 3))):
+            transfer = self.bar_rate[axle] * (compression[left] - compression[right])
+            load[left] += transfer
+            load[right] -= transfer
+        for i in range(4):
+            load[i] = max(0.0, load[i] + self.jacking[i] * self.fx_prev[i]) if contact[i] else 0.0
+
+        # Tires and wheel spin.
+        tire = veh.tire
+        v_low = cfg.v_low
+        fsum_x = fsum_y = fsum_z = 0.0
+        tsum_x = tsum_y = tsum_z = 0.0
+        outputs = []
+        for i in range(4):
+            fz = load[i]
+            if fz <= 0.0:
+                # Airborne: the wheel spins under drive and brake torque alone.
+                self._spin_free(i, drive[i], brake[i], dt)
+                self.fx_prev[i] = 0.0
+                self.hold[i][0] = self.hold[i][1] = 0.0
+                outputs.append((0.0, 0.0, 0.0, 0.0, 0.0, None, 0.0))
+                continue
+            hit = hits[i]
+            surface = self.surface_of_body[hit[0]]
+            hx, hy, hz = hit[3]
+            nx, ny, nz = hit[4]
+            # Wheel heading in the world, projected on the ground plane.
+            c, s_ = math.cos(delta[i]), math.sin(delta[i])
+            bx = r00 * c + r01 * s_
+            by = r10 * c + r11 * s_
+            bz = r20 * c + r21 * s_
+            d = bx * nx + by * ny + bz * nz
+            ex, ey_, ez_ = bx - d * nx, by - d * ny, bz - d * nz
+            inv = 1.0 / math.sqrt(ex * ex + ey_ * ey_ + ez_ * ez_)
+            ex *= inv
+            ey_ *= inv
+            ez_ *= inv
+            # Lateral axis n x e.
+            lx = ny * ez_ - nz * ey_
+            ly = nz * ex - nx * ez_
+            lz = nx * ey_ - ny * ex
+            # Contact point velocity v + w x r.
+            rx, ry, rz = hx - px, hy - py, hz - pz
+            cvx = vx + wy * rz - wz * ry
+            cvy = vy + wz * rx - wx * rz
+            cvz = vz + wx * ry - wy * rx
+            v_long = cvx * ex + cvy * ey_ + cvz * ez_
+            v_lat = cvx * lx + cvy * ly + cvz * lz
+            denom = max(abs(v_long), v_low)
+            omega = self.omega[i]
+            kappa = (omega * radius - v_long) / denom
+            tan_alpha = v_lat / denom
+            if tire.relaxation_length > 0.0:
+                # First-order slip lag over the relaxation length (exact for a held input).
+                a = 1.0 - math.exp(-denom * dt / tire.relaxation_length)
+                lag = self.lag[i]
+                lag[0] += a * (kappa - lag[0])
+                lag[1] += a * (tan_alpha - lag[1])
+                kappa, tan_alpha = lag
+            mu = surface.mu
+            bxx = surface.B * tire.long_stiffness
+            fx, fy, k_secant = tire_forces(
+                kappa, tan_alpha, fz, mu, bxx, surface.B * tire.lat_stiffness, surface.C, surface.E,
+                tire.nominal_load, tire.load_sensitivity,
+            )
+            # Standstill hold: a locked wheel barely moving anchors its tread (bounded by friction).
+            hold = self.hold[i]
+            if self.locked[i] and abs(v_long) < cfg.hold_speed and abs(v_lat) < cfg.hold_speed:
+                hold[0] += v_long * dt
+                hold[1] += v_lat * dt
+                hx_f = fx - HOLD_STIFFNESS * hold[0]
+                hy_f = fy - HOLD_STIFFNESS * hold[1]
+                limit = mu * peak_load_factor(fz, tire.nominal_load, tire.load_sensitivity) * fz
+                if hx_f * hx_f + hy_f * hy_f <= limit * limit:
+                    fx, fy = hx_f, hy_f
+                else:
+                    hold[0] = hold[1] = 0.0  # the tread slides: back to the slip model
+            else:
+                hold[0] = hold[1] = 0.0
+            # Wheel spin, linearly implicit in Fx(omega) through the secant stiffness.
+            inertia = veh.wheel_inertia + dt * radius * radius * k_secant / denom
+            omega_free = omega + dt * (drive[i] - radius * fx) / inertia
+            resist = dt * (brake[i] + veh.rolling_resistance * fz * radius) / inertia
+            if abs(omega_free) <= resist:
+                self.omega[i] = 0.0
+                self.locked[i] = brake[i] > 0.0
+            else:
+                self.omega[i] = omega_free - math.copysign(resist, omega_free)
+                self.locked[i] = False
+            self.fx_prev[i] = fx
+            # Force on the chassis at the contact point: suspension along body z, tire forces in the plane.
+            f_x = fz * r02 + fx * ex + fy * lx
+            f_y = fz * r12 + fx * ey_ + fy * ly
+            f_z = fz * r22 + fx * ez_ + fy * lz
+            fsum_x += f_x
+            fsum_y += f_y
+            fsum_z += f_z
+            tsum_x += ry * f_z - rz * f_y
+            tsum_y += rz * f_x - rx * f_z
+            tsum_z += rx * f_y - ry * f_x
+            grade = -100.0 * (nx * ex + ny * ey_) / nz if nz > 1e-6 else 0.0
+            outputs.append((kappa, math.atan(tan_alpha), fz, fx, fy, surface.name, grade))
+        self._wheel_outputs = outputs
+        if initialise:
+            return
+        # Aerodynamic drag at the CG.
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        drag = 0.5 * AIR_DENSITY * veh.drag_area * speed
+        fsum_x -= drag * vx
+        fsum_y -= drag * vy
+        fsum_z -= drag * vz
+        c, b = self.client, self.body
+        p.applyExternalForce(b, -1, (fsum_x, fsum_y, fsum_z), self._pos, p.WORLD_FRAME, physicsClientId=c)
+        p.applyExternalTorque(b, -1, (tsum_x, tsum_y, tsum_z), p.WORLD_FRAME, physicsClientId=c)
+        p.stepSimulation(physicsClientId=c)
+
+    def _spin_free(self, i: int, drive: float, brake: float, dt: float) -> None:
+        """Wheel spin with no ground contact."""
+        inertia = self.vehicle.wheel_inertia
+        omega_free = self.omega[i] + dt * drive / inertia
+        resist = dt * brake / inertia
+        self.omega[i] = 0.0 if abs(omega_free) <= resist else omega_free - math.copysign(resist, omega_free)
+        self.locked[i] = False
+
+    # ------------------------------------------------------------------ output
+    def _sample(self, acceleration: tuple[float, float, float]) -> Sample:
+        """The sample at the current state; ``acceleration`` is the mean world acceleration of the period."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R
+        vx, vy, vz = self._v
+        wx, wy, wz = self._w
+        ax, ay, az = acceleration[0], acceleration[1], acceleration[2] + G  # specific force a - g
+        body_v = (r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, r02 * vx + r12 * vy + r22 * vz)
+        body_w = (r00 * wx + r10 * wy + r20 * wz, r01 * wx + r11 * wy + r21 * wz, r02 * wx + r12 * wy + r22 * wz)
+        steer, drive, brake = self._command
+        ideal = np.array(
+            (
+                r00 * ax + r10 * ay + r20 * az,
+                r01 * ax + r11 * ay + r21 * az,
+                r02 * ax + r12 * ay + r22 * az,
+                *body_w,
+                *self.omega,
+                self.steer * self.vehicle.steering_ratio,
+                *drive,
+                *brake,
+            )
+        )
+        measured = self.sensor_model.apply(ideal.copy()) if self.sensor_model.effects else ideal
+        roll, pitch, yaw = p.getEulerFromQuaternion(self._orn)
+        out = self._wheel_outputs
+        truth = Truth(
+            vx=body_v[0],
+            vy=body_v[1],
+            vz=body_v[2],
+            yaw_rate=body_w[2],
+            position=tuple(self._pos),
+            roll=roll,
+            pitch=pitch,
+            yaw=yaw,
+            sideslip=math.atan2(body_v[1], body_v[0]) if abs(body_v[0]) > 0.1 else 0.0,
+            road_wheel_angle=tuple(self.road_wheel),
+            slip_ratio=tuple(o[0] for o in out),
+            slip_angle=tuple(o[1] for o in out),
+            normal_load=tuple(o[2] for o in out),
+            fx=tuple(o[3] for o in out),
+            fy=tuple(o[4] for o in out),
+            wheel_speed=tuple(self.omega),
+            surface=tuple(o[5] or "" for o in out),
+            grade=tuple(o[6] for o in out),
+        )
+        return Sample(time=self.time, sensors=measured, truth=truth, ideal_sensors=ideal)

@@ -1,0 +1,331 @@
+"""Vehicle parameters, the catalog of the paper's cars, and random physically consistent vehicles.
+
+Units are SI and given in brackets on every field. The body frame is ISO 8855: x forward, y left, z up,
+origin at the centre of gravity (CG).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+
+import numpy as np
+
+from vvenv.errors import InvalidParameterError, unknown
+
+G = 9.81  # gravitational acceleration [m/s^2]
+
+
+class Drivetrain(str, enum.Enum):
+    """Which wheels the powertrain drives. PER_WHEEL: one motor per wheel, commanded independently."""
+
+    FWD = "fwd"
+    RWD = "rwd"
+    AWD = "awd"
+    PER_WHEEL = "per_wheel"
+
+
+@dataclass(frozen=True)
+class TireParams:
+    """Scaling of the surface's Magic Formula for this vehicle's tires (see ``vvenv.tire``).
+
+    Attributes:
+        long_stiffness: multiplier on the surface B for slip ratio [-].
+        lat_stiffness: multiplier on the surface B for tan(slip angle) [-].
+        load_sensitivity: d(mu)/d(dfz) with dfz = (Fz - Fz0)/Fz0 [-]; negative for real tires.
+        nominal_load: Fz0, the load at which mu equals the surface's mu [N].
+        relaxation_length: first-order lag length of the slips [m]; 0 turns relaxation off.
+    """
+
+    long_stiffness: float = 1.2
+    lat_stiffness: float = 1.0
+    load_sensitivity: float = -0.12
+    nominal_load: float = 4500.0
+    relaxation_length: float = 0.0
+
+    def __post_init__(self):
+        _require(self.long_stiffness > 0 and self.lat_stiffness > 0, "tire stiffness multipliers must be > 0")
+        _require(-0.5 <= self.load_sensitivity <= 0.0, "tire load_sensitivity must be in [-0.5, 0]")
+        _require(self.nominal_load > 0, "tire nominal_load must be > 0 N")
+        _require(self.relaxation_length >= 0, "tire relaxation_length must be >= 0 m")
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """A full-size car as the simulator and the estimators see it. Construction refuses non-physical values."""
+
+    name: str
+    mass: float  # total mass [kg]
+    yaw_inertia: float  # I_z about the CG [kg m^2]
+    lf: float  # CG to front axle [m]
+    lr: float  # CG to rear axle [m]
+    track_front: float  # front track width [m]
+    track_rear: float  # rear track width [m]
+    cg_height: float  # CG height above ground at rest [m]
+    tire_radius: float  # effective rolling radius R_eff [m]
+    drivetrain: Drivetrain
+    max_drive_torque: float  # per driven wheel [N m]
+    max_brake_torque: float  # per wheel [N m]
+    spring_front: float  # wheel rate per front corner [N/m]
+    spring_rear: float  # wheel rate per rear corner [N/m]
+    damper_front: float  # per front corner [N s/m]
+    damper_rear: float  # per rear corner [N s/m]
+    roll_stiffness: float  # total roll stiffness, springs and anti-roll bars [N m/rad]
+    roll_stiffness_front_share: float  # front share of roll stiffness [-]
+    roll_inertia: float  # I_x about the CG [kg m^2]
+    pitch_inertia: float  # I_y about the CG [kg m^2]
+    wheel_inertia: float = 1.5  # spin inertia per wheel, drivetrain share included [kg m^2]
+    steering_ratio: float = 16.0  # steering-wheel angle / road-wheel angle [-]
+    max_road_wheel_angle: float = math.radians(35.0)  # [rad]
+    max_steer_rate: float = math.radians(60.0)  # road-wheel angle rate limit [rad/s]
+    awd_front_share: float = 0.4  # AWD: front share of drive torque [-]
+    brake_front_share: float = 0.65  # front share of brake torque [-]
+    anti_dive: float = 0.3  # front pitch geometry, share of braking pitch moment not taken by springs [-]
+    anti_squat: float = 0.3  # rear pitch geometry, likewise for drive and braking at the rear [-]
+    drag_area: float = 0.7  # C_d * A [m^2]
+    rolling_resistance: float = 0.012  # rolling resistance coefficient [-]
+    body_width: float = 1.85  # [m]; ISO cone lanes are sized from it
+    body_length: float = 4.9  # [m]
+    body_height: float = 1.45  # [m]
+    tire: TireParams = field(default_factory=TireParams)
+    source: str = ""  # where the values come from
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float | int) and not isinstance(value, bool) and not math.isfinite(value):
+                raise InvalidParameterError(f"vehicle {self.name!r}: {f.name} must be finite, got {value}")
+        positive = (
+            "mass yaw_inertia roll_inertia pitch_inertia lf lr track_front track_rear cg_height tire_radius "
+            "max_drive_torque max_brake_torque spring_front spring_rear damper_front damper_rear roll_stiffness "
+            "wheel_inertia steering_ratio max_road_wheel_angle max_steer_rate body_width body_length body_height"
+        ).split()
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise InvalidParameterError(f"vehicle {self.name!r}: {name} must be > 0, got {getattr(self, name)}")
+        for name in "roll_stiffness_front_share awd_front_share brake_front_share anti_dive anti_squat".split():
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise InvalidParameterError(f"vehicle {self.name!r}: {name} must be in [0, 1]")
+        if self.drag_area < 0 or self.rolling_resistance < 0:
+            raise InvalidParameterError(f"vehicle {self.name!r}: drag_area and rolling_resistance must be >= 0")
+        if self.max_road_wheel_angle >= math.radians(60):
+            raise InvalidParameterError(f"vehicle {self.name!r}: max_road_wheel_angle must be < 60 deg")
+        if self.cg_height <= self.tire_radius * 0.5 or self.cg_height > 2 * max(self.track_front, self.track_rear):
+            raise InvalidParameterError(f"vehicle {self.name!r}: cg_height {self.cg_height} m is not plausible")
+        if not isinstance(self.drivetrain, Drivetrain):
+            object.__setattr__(self, "drivetrain", Drivetrain(self.drivetrain))
+        if isinstance(self.tire, dict):
+            object.__setattr__(self, "tire", TireParams(**self.tire))
+        # Perpendicular-axis bound of a rigid body: each principal inertia <= sum of the other two.
+        ix, iy, iz = self.roll_inertia, self.pitch_inertia, self.yaw_inertia
+        if ix > iy + iz or iy > ix + iz or iz > ix + iy:
+            raise InvalidParameterError(f"vehicle {self.name!r}: inertias violate the triangle inequality")
+
+    @property
+    def wheelbase(self) -> float:
+        """L = lf + lr [m]."""
+        return self.lf + self.lr
+
+    @property
+    def track_mean(self) -> float:
+        """Mean track width T_w [m] (paper Eq. 3)."""
+        return 0.5 * (self.track_front + self.track_rear)
+
+    def static_axle_load(self) -> tuple[float, float]:
+        """Static normal load per front and per rear wheel on flat ground [N]."""
+        w = self.mass * G
+        return 0.5 * w * self.lr / self.wheelbase, 0.5 * w * self.lf / self.wheelbase
+
+    def drive_shares(self) -> tuple[float, float, float, float]:
+        """Share of a total drive torque per wheel (FL, FR, RL, RR) [-]; open differentials split equally."""
+        if self.drivetrain is Drivetrain.FWD:
+            return 0.5, 0.5, 0.0, 0.0
+        if self.drivetrain is Drivetrain.RWD:
+            return 0.0, 0.0, 0.5, 0.5
+        f = self.awd_front_share if self.drivetrain is Drivetrain.AWD else 0.5
+        return 0.5 * f, 0.5 * f, 0.5 * (1 - f), 0.5 * (1 - f)
+
+    def to_dict(self) -> dict:
+        """Plain-JSON form (enums as strings), the inverse of :func:`vehicle_from_dict`."""
+        d = asdict(self)
+        d["drivetrain"] = self.drivetrain.value
+        return d
+
+
+def vehicle_from_dict(d: dict) -> VehicleParams:
+    """Build a VehicleParams from :meth:`VehicleParams.to_dict` output; unknown keys are an error."""
+    names = {f.name for f in fields(VehicleParams)}
+    extra = set(d) - names
+    if extra:
+        raise InvalidParameterError(f"unknown vehicle parameters {sorted(extra)}; valid: {sorted(names)}")
+    d = dict(d)
+    if isinstance(d.get("tire"), dict):
+        d["tire"] = TireParams(**d["tire"])
+    return VehicleParams(**d)
+
+
+def _require(ok: bool, message: str) -> None:
+    if not ok:
+        raise InvalidParameterError(message)
+
+
+def _car(
+    name: str,
+    mass: float,
+    lf: float,
+    lr: float,
+    track_front: float,
+    track_rear: float,
+    cg_height: float,
+    tire_radius: float,
+    drivetrain: Drivetrain,
+    source: str,
+    max_drive_torque: float | None = None,
+    yaw_inertia: float | None = None,
+    ride_hz: tuple[float, float] = (1.25, 1.4),
+    roll_gradient_deg_per_g: float = 4.5,
+    **extra,
+) -> VehicleParams:
+    """Build a catalog car from published specifications, deriving what spec sheets do not give.
+
+    Derived (stated so a reader can check): yaw inertia from a dynamic index k^2/(lf*lr) = 1 when not given;
+    roll and pitch inertia from the yaw inertia by typical ratios 0.25 and 0.9; wheel rates from ride
+    frequencies (front, rear) [Hz] on the sprung corner mass (90 % of the static corner load); dampers at
+    30 % of critical; roll stiffness from a roll gradient [deg/g] with a roll axis 0.1 m above ground;
+    peak drive torque per driven wheel, when not given, at 80 % of what its static load transmits on dry
+    asphalt (a first-gear figure that traction control would allow).
+    """
+    L = lf + lr
+    iz = yaw_inertia if yaw_inertia is not None else mass * lf * lr
+    m_front_corner = 0.9 * 0.5 * mass * lr / L
+    m_rear_corner = 0.9 * 0.5 * mass * lf / L
+    k_f = m_front_corner * (2 * math.pi * ride_hz[0]) ** 2
+    k_r = m_rear_corner * (2 * math.pi * ride_hz[1]) ** 2
+    arm = cg_height - 0.1  # CG above the roll axis [m]
+    gradient = math.radians(roll_gradient_deg_per_g) / G  # [rad per m/s^2]
+    roll = mass * arm * (1.0 / gradient + G)
+    if max_drive_torque is None:
+        corner_load = 0.5 * mass * G * min(lr, lf) / L
+        max_drive_torque = 0.8 * corner_load * tire_radius
+    params = dict(
+        name=name,
+        mass=mass,
+        yaw_inertia=iz,
+        lf=lf,
+        lr=lr,
+        track_front=track_front,
+        track_rear=track_rear,
+        cg_height=cg_height,
+        tire_radius=tire_radius,
+        drivetrain=drivetrain,
+        max_drive_torque=max_drive_torque,
+        max_brake_torque=3500.0,
+        spring_front=k_f,
+        spring_rear=k_r,
+        damper_front=0.3 * 2 * math.sqrt(k_f * m_front_corner),
+        damper_rear=0.3 * 2 * math.sqrt(k_r * m_rear_corner),
+        roll_stiffness=roll,
+        roll_stiffness_front_share=0.6,
+        roll_inertia=0.25 * iz,
+        pitch_inertia=0.9 * iz,
+        tire=TireParams(nominal_load=0.25 * mass * G),
+        source=source,
+    )
+    params.update(extra)
+    return VehicleParams(**params)
+
+
+_TABLE3 = "paper Table 3 (mass, I_z, lf, lr, front track, R_eff)"
+CATALOG: dict[str, VehicleParams] = {
+    v.name: v
+    for v in (
+        # --- Table 3 of the paper, exactly; the rest from public specifications of the named car.
+        _car("e_class_sedan", 1800, 1.18, 1.35, 1.56, 1.60, 0.55, 0.34, Drivetrain.RWD,
+             yaw_inertia=2587, body_width=1.85, body_length=4.92, body_height=1.47,
+             source=_TABLE3 + "; rear track, CG height, body from Mercedes E-Class W212 data"),
+        _car("e_class_suv", 2249, 1.40, 1.70, 1.70, 1.70, 0.72, 0.38, Drivetrain.AWD,
+             yaw_inertia=5657, body_width=1.93, body_length=4.82, body_height=1.80, ride_hz=(1.15, 1.3),
+             roll_gradient_deg_per_g=5.5, drag_area=1.0,
+             source=_TABLE3 + "; CarSim E-Class SUV class data for the rest"),
+        _car("equinox", 2270, 1.42, 1.44, 1.62, 1.62, 0.62, 0.34, Drivetrain.AWD,
+             yaw_inertia=4605, body_width=1.84, body_length=4.65, body_height=1.66, awd_front_share=0.5,
+             roll_gradient_deg_per_g=5.0, drag_area=0.9,
+             source=_TABLE3 + "; electric Chevrolet Equinox AWD (front and rear motors)"),
+        # --- Simulation fleet of Section 3.1.
+        _car("c_class_sedan", 1550, 1.36, 1.48, 1.59, 1.55, 0.53, 0.315, Drivetrain.RWD,
+             body_width=1.81, body_length=4.69, body_height=1.44,
+             source="Mercedes C-Class W205 (C300): 1550 kg, wheelbase 2.84 m, 52/48, tracks 1.59/1.55, 225/50R17"),
+        _car("escalade", 2650, 1.41, 1.54, 1.74, 1.74, 0.75, 0.40, Drivetrain.AWD,
+             body_width=2.06, body_length=5.18, body_height=1.89, ride_hz=(1.1, 1.25),
+             roll_gradient_deg_per_g=6.0, drag_area=1.3,
+             source="Chevrolet/Cadillac Escalade 2015: 2650 kg, wheelbase 2.95 m, 52/48, track 1.74, 285/45R22"),
+        # --- Experimental test cars.
+        _car("cadillac_cts", 1720, 1.45, 1.46, 1.60, 1.60, 0.54, 0.33, Drivetrain.RWD,
+             body_width=1.83, body_length=4.97, body_height=1.45,
+             source="Cadillac CTS 2014: 1720 kg, wheelbase 2.91 m, 50/50, track 1.60, 245/40R18"),
+        _car("cadillac_ats", 1540, 1.36, 1.41, 1.51, 1.55, 0.52, 0.32, Drivetrain.RWD,
+             body_width=1.81, body_length=4.64, body_height=1.42,
+             source="Cadillac ATS 2013: 1540 kg, wheelbase 2.78 m, 51/49, tracks 1.51/1.55, 225/45R17"),
+        _car("buick_enclave", 2300, 1.40, 1.62, 1.72, 1.72, 0.68, 0.37, Drivetrain.PER_WHEEL,
+             max_drive_torque=2100.0,
+             body_width=2.0, body_length=5.19, body_height=1.78, max_brake_torque=2100.0 + 2000.0,
+             roll_gradient_deg_per_g=5.5, drag_area=1.0,
+             source="paper Sec. 4.2: electrified Buick Enclave, four motors of +-2100 N m; "
+                    "Buick Enclave 2018 (2050 kg + electrification), wheelbase 3.02 m, track 1.72, 255/55R20"),
+        # --- Unseen vehicles of Section 4.1.3 (never in training).
+        _car("midsize_sedan", 1550, 1.10, 1.725, 1.58, 1.58, 0.54, 0.33, Drivetrain.FWD,
+             body_width=1.84, body_length=4.88, body_height=1.45,
+             source="mid-size FWD sedan (Toyota Camry 2018 class): 1550 kg, wheelbase 2.825 m, 61/39, 235/45R18"),
+        _car("compact_suv", 1600, 1.12, 1.54, 1.60, 1.61, 0.64, 0.35, Drivetrain.AWD,
+             body_width=1.86, body_length=4.60, body_height=1.68, awd_front_share=0.6,
+             roll_gradient_deg_per_g=5.5, drag_area=0.85,
+             source="compact AWD SUV (Honda CR-V 2017 class): 1600 kg, wheelbase 2.66 m, 58/42, 235/60R18"),
+        _car("pickup_truck", 2250, 1.58, 2.10, 1.71, 1.71, 0.75, 0.41, Drivetrain.RWD,
+             body_width=2.03, body_length=5.89, body_height=1.96, ride_hz=(1.2, 1.5),
+             roll_gradient_deg_per_g=6.5, drag_area=1.35,
+             source="full-size RWD pickup (Ford F-150 2018 class): 2250 kg, wheelbase 3.68 m, 57/43, 275/65R18"),
+    )
+}
+SIMULATION_FLEET = ("e_class_suv", "c_class_sedan", "escalade")  # paper Section 3.1
+UNSEEN_VEHICLES = ("midsize_sedan", "compact_suv", "pickup_truck")  # paper Section 4.1.3
+
+
+def get_vehicle(name: str | VehicleParams) -> VehicleParams:
+    """Return the catalog vehicle ``name``, or a VehicleParams unchanged."""
+    if isinstance(name, VehicleParams):
+        return name
+    if name not in CATALOG:
+        raise unknown("vehicle", name, CATALOG)
+    return CATALOG[name]
+
+
+def sample_vehicle(rng: np.random.Generator, name: str = "random") -> VehicleParams:
+    """Draw a random, physically consistent passenger car or light truck.
+
+    Independent draws: mass 1200-2800 kg, wheelbase 2.5-3.7 m, front weight share 0.48-0.62, track 1.5-1.75 m,
+    CG height 0.5-0.8 m, R_eff 0.30-0.42 m, drivetrain. The rest is derived as for the catalog cars (yaw
+    inertia from a dynamic index 0.85-1.1), so every draw satisfies the same construction checks.
+    """
+    mass = rng.uniform(1200, 2800)
+    wheelbase = rng.uniform(2.5, 3.7)
+    front_share = rng.uniform(0.48, 0.62)
+    lf = wheelbase * (1 - front_share)
+    lr = wheelbase - lf
+    track = rng.uniform(1.5, 1.75)
+    cg_height = rng.uniform(0.5, 0.8)
+    radius = rng.uniform(0.30, 0.42)
+    drivetrain = (Drivetrain.FWD, Drivetrain.RWD, Drivetrain.AWD)[rng.integers(3)]
+    return _car(
+        name, mass, lf, lr, track, track, cg_height, radius, drivetrain,
+        yaw_inertia=mass * lf * lr * rng.uniform(0.85, 1.1),
+        roll_gradient_deg_per_g=rng.uniform(4.0, 7.0),
+        body_width=track + rng.uniform(0.2, 0.35),
+        body_length=wheelbase + rng.uniform(1.7, 2.3),
+        source="sample_vehicle (random draw)",
+    )
+
+
+def with_overrides(vehicle: VehicleParams, **changes) -> VehicleParams:
+    """A copy of ``vehicle`` with some fields changed (checked again)."""
+    return replace(vehicle, **changes)
