@@ -215,14 +215,23 @@ class VehicleSim:
             p.GEOM_BOX, halfExtents=half, collisionFramePosition=offset, physicsClientId=self.client
         )
         visual = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=half, visualFramePosition=offset, rgbaColor=[0.8, 0.1, 0.1, 1],
+            p.GEOM_BOX,
+            halfExtents=half,
+            visualFramePosition=offset,
+            rgbaColor=[0.8, 0.1, 0.1, 1],
             physicsClientId=self.client,
         )
         self.body = p.createMultiBody(v.mass, shape, visual, basePosition=[0, 0, 5], physicsClientId=self.client)
         # mass= must be passed with localInertiaDiagonal, or pybullet sets the mass to 0 (DESIGN.md 2).
         p.changeDynamics(
-            self.body, -1, mass=v.mass, localInertiaDiagonal=[v.roll_inertia, v.pitch_inertia, v.yaw_inertia],
-            linearDamping=0.0, angularDamping=0.0, lateralFriction=0.8, physicsClientId=self.client,
+            self.body,
+            -1,
+            mass=v.mass,
+            localInertiaDiagonal=[v.roll_inertia, v.pitch_inertia, v.yaw_inertia],
+            linearDamping=0.0,
+            angularDamping=0.0,
+            lateralFriction=0.8,
+            physicsClientId=self.client,
         )
         p.setCollisionFilterGroupMask(self.body, -1, VEHICLE_GROUP, GROUND_GROUP, physicsClientId=self.client)
 
@@ -345,7 +354,7 @@ class VehicleSim:
                     f"wheel {('FL', 'FR', 'RL', 'RR')[i]} is not driven on this {self.vehicle.drivetrain.value} car"
                 )
         v = self.vehicle
-        drive = tuple(max(-lim, min(lim, t)) for t, lim in zip(drive, self.drive_limit))
+        drive = tuple(max(-lim, min(lim, t)) for t, lim in zip(drive, self.drive_limit, strict=True))
         brake = tuple(min(v.max_brake_torque, t) for t in brake)
         return max(-v.max_road_wheel_angle, min(v.max_road_wheel_angle, steer)), drive, brake
 
@@ -491,8 +500,16 @@ class VehicleSim:
             mu = surface.mu
             bxx = surface.B * tire.long_stiffness
             fx, fy, k_secant = tire_forces(
-                kappa, tan_alpha, fz, mu, bxx, surface.B * tire.lat_stiffness, surface.C, surface.E,
-                tire.nominal_load, tire.load_sensitivity,
+                kappa,
+                tan_alpha,
+                fz,
+                mu,
+                bxx,
+                surface.B * tire.lat_stiffness,
+                surface.C,
+                surface.E,
+                tire.nominal_load,
+                tire.load_sensitivity,
             )
             # Standstill hold: a locked wheel barely moving anchors its tread (bounded by friction).
             hold = self.hold[i]

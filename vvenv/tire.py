@@ -57,6 +57,8 @@ def tire_forces(
     return gain * zx, -gain * zy, gain * bx
 
 
-def cornering_stiffness(fz: float, mu: float, by: float, c: float, nominal_load: float, load_sensitivity: float) -> float:
+def cornering_stiffness(
+    fz: float, mu: float, by: float, c: float, nominal_load: float, load_sensitivity: float
+) -> float:
     """Linear cornering stiffness dFy/d(alpha) at alpha = 0 [N/rad]: B C D of the lateral curve."""
     return by * c * mu * peak_load_factor(fz, nominal_load, load_sensitivity) * fz
