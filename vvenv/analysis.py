@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from vvenv.surfaces import Surface, get_surface
 from vvenv.tire import cornering_stiffness
-from vvenv.vehicles import VehicleParams, get_vehicle
+from vvenv.vehicles import G, VehicleParams, get_vehicle
 
 
 def axle_cornering_stiffness(vehicle: str | VehicleParams, surface: str | Surface = "dry") -> tuple[float, float]:
@@ -17,15 +17,26 @@ def axle_cornering_stiffness(vehicle: str | VehicleParams, surface: str | Surfac
     v, s = get_vehicle(vehicle), get_surface(surface)
     fz_front, fz_rear = v.static_axle_load()
     by = s.B * v.tire.lat_stiffness
-    args = (s.mu, by, s.C, v.tire.nominal_load, v.tire.load_sensitivity)
+    args = (s.mu, by, s.C, v.tire.nominal_load, v.tire.load_sensitivity, v.tire.cornering_saturation)
     return 2 * cornering_stiffness(fz_front, *args), 2 * cornering_stiffness(fz_rear, *args)
 
 
+def roll_gradient(vehicle: str | VehicleParams) -> float:
+    """Steady body roll per lateral acceleration [rad/(m/s^2)]: m h / (K_phi - m g h).
+
+    The simulator applies tire forces at the ground, so the roll moment arm is the full CG height h.
+    """
+    v = get_vehicle(vehicle)
+    return v.mass * v.cg_height / (v.roll_stiffness - v.mass * G * v.cg_height)
+
+
 def understeer_gradient(vehicle: str | VehicleParams, surface: str | Surface = "dry") -> float:
-    """K = (m / L) (l_r / C_f - l_f / C_r) [rad/(m/s^2)]; positive means understeer."""
+    """K = (m / L) (l_r / C_f - l_f / C_r) + (eps_f + eps_r) d(phi)/d(a_y) [rad/(m/s^2)]: tire and roll-steer
+    terms (Gillespie ch. 6); positive means understeer."""
     v = get_vehicle(vehicle)
     c_front, c_rear = axle_cornering_stiffness(v, surface)
-    return v.mass / v.wheelbase * (v.lr / c_front - v.lf / c_rear)
+    tires = v.mass / v.wheelbase * (v.lr / c_front - v.lf / c_rear)
+    return tires + (v.roll_steer_front + v.roll_steer_rear) * roll_gradient(v)
 
 
 def steady_yaw_rate(vehicle: str | VehicleParams, speed: float, road_wheel_angle: float, surface="dry") -> float:

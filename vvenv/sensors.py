@@ -84,36 +84,43 @@ class SensorConfig:
         return all(value == 0.0 for name, value in vars(self).items() if name != "rate_hz")
 
 
-class Bias:
-    """A constant offset per channel, drawn once per episode with std ``std``."""
+def _per_channel(groups: list[tuple[slice, float]]) -> np.ndarray:
+    """A vector over all channels holding each group's value (0 elsewhere)."""
+    out = np.zeros(len(CHANNEL_NAMES))
+    for channels, value in groups:
+        out[channels] = value
+    return out
 
-    def __init__(self, channels: slice, std: float):
-        self.channels, self.std, self.value = channels, std, 0.0
+
+class Bias:
+    """A constant offset per channel, drawn once per episode: N(0, std[i]) on channel i."""
+
+    def __init__(self, std: np.ndarray):
+        self.std, self.value = std, np.zeros_like(std)
 
     def reset(self, rng: np.random.Generator) -> None:
-        n = self.channels.stop - self.channels.start
-        self.value = rng.normal(0.0, self.std, n)
+        self.value = rng.standard_normal(self.std.size) * self.std
 
     def apply(self, x: np.ndarray, rng: np.random.Generator) -> None:
-        x[self.channels] += self.value
+        x += self.value
 
 
 class WhiteNoise:
-    """Independent Gaussian noise with std ``std`` on every sample."""
+    """Independent Gaussian noise N(0, std[i]) on channel i at every sample."""
 
-    def __init__(self, channels: slice, std: float):
-        self.channels, self.std = channels, std
-        self.n = channels.stop - channels.start
+    def __init__(self, std: np.ndarray):
+        self.std = std
 
     def reset(self, rng: np.random.Generator) -> None:
         pass
 
     def apply(self, x: np.ndarray, rng: np.random.Generator) -> None:
-        x[self.channels] += rng.normal(0.0, self.std, self.n)
+        x += rng.standard_normal(self.std.size) * self.std
 
 
 class Spikes:
-    """Isolated one-sample spikes (a wheel-speed sensor's tooth error): Poisson with ``rate`` per channel."""
+    """Isolated one-sample spikes (a wheel-speed sensor's tooth error), Poisson with ``rate_hz`` per channel;
+    a spike adds +-(size |x| + 1) in the channel's unit."""
 
     def __init__(self, channels: slice, rate_hz: float, size: float, sample_rate_hz: float):
         self.channels, self.size = channels, size
@@ -124,47 +131,56 @@ class Spikes:
         pass
 
     def apply(self, x: np.ndarray, rng: np.random.Generator) -> None:
-        hit = rng.random(self.n) < self.probability
+        draw = rng.random(2 * self.n)
+        hit = draw[: self.n] < self.probability
         if hit.any():
             values = x[self.channels]
-            sign = np.where(rng.random(self.n) < 0.5, -1.0, 1.0)
-            values += hit * sign * (self.size * np.abs(values) + 1.0)
-            x[self.channels] = values
+            sign = np.where(draw[self.n :] < 0.5, -1.0, 1.0)
+            x[self.channels] = values + hit * sign * (self.size * np.abs(values) + 1.0)
 
 
 class Quantize:
-    """Rounding to the sensor's least significant bit ``lsb``."""
+    """Rounding to each channel's least significant bit; channels with lsb 0 are left exact."""
 
-    def __init__(self, channels: slice, lsb: float):
-        self.channels, self.lsb = channels, lsb
+    def __init__(self, lsb: np.ndarray):
+        self.mask = lsb > 0
+        self.lsb = lsb[self.mask]
 
     def reset(self, rng: np.random.Generator) -> None:
         pass
 
     def apply(self, x: np.ndarray, rng: np.random.Generator) -> None:
-        x[self.channels] = np.round(x[self.channels] / self.lsb) * self.lsb
+        x[self.mask] = np.round(x[self.mask] / self.lsb) * self.lsb
 
 
 class SensorModel:
-    """The chain of effects of a :class:`SensorConfig`, applied in place to one sample vector."""
+    """The chain of effects of a :class:`SensorConfig`, applied in place to one sample vector:
+    bias, white noise, wheel-speed spikes, quantisation (effects that are off are left out)."""
 
     def __init__(self, config: SensorConfig):
         c = config
-        candidates = [
-            (c.accel_bias, lambda: Bias(ACCEL, c.accel_bias)),
-            (c.gyro_bias, lambda: Bias(GYRO, c.gyro_bias)),
-            (c.accel_noise, lambda: WhiteNoise(ACCEL, c.accel_noise)),
-            (c.gyro_noise, lambda: WhiteNoise(GYRO, c.gyro_noise)),
-            (c.wheel_speed_noise, lambda: WhiteNoise(WHEEL_SPEED, c.wheel_speed_noise)),
-            (c.steering_noise, lambda: WhiteNoise(STEERING, c.steering_noise)),
-            (c.torque_noise, lambda: WhiteNoise(TORQUE, c.torque_noise)),
-            (c.wheel_spike_rate, lambda: Spikes(WHEEL_SPEED, c.wheel_spike_rate, c.wheel_spike_size, c.rate_hz)),
-            (c.accel_lsb, lambda: Quantize(ACCEL, c.accel_lsb)),
-            (c.gyro_lsb, lambda: Quantize(GYRO, c.gyro_lsb)),
-            (c.wheel_speed_lsb, lambda: Quantize(WHEEL_SPEED, c.wheel_speed_lsb)),
-            (c.steering_lsb, lambda: Quantize(STEERING, c.steering_lsb)),
-        ]
-        self.effects = [make() for enabled, make in candidates if enabled > 0]
+        bias = _per_channel([(ACCEL, c.accel_bias), (GYRO, c.gyro_bias)])
+        noise = _per_channel(
+            [
+                (ACCEL, c.accel_noise),
+                (GYRO, c.gyro_noise),
+                (WHEEL_SPEED, c.wheel_speed_noise),
+                (STEERING, c.steering_noise),
+                (TORQUE, c.torque_noise),
+            ]
+        )
+        lsb = _per_channel(
+            [(ACCEL, c.accel_lsb), (GYRO, c.gyro_lsb), (WHEEL_SPEED, c.wheel_speed_lsb), (STEERING, c.steering_lsb)]
+        )
+        self.effects = []
+        if bias.any():
+            self.effects.append(Bias(bias))
+        if noise.any():
+            self.effects.append(WhiteNoise(noise))
+        if c.wheel_spike_rate > 0:
+            self.effects.append(Spikes(WHEEL_SPEED, c.wheel_spike_rate, c.wheel_spike_size, c.rate_hz))
+        if lsb.any():
+            self.effects.append(Quantize(lsb))
         self.rng = np.random.default_rng(0)
 
     def reset(self, rng: np.random.Generator) -> None:

@@ -32,7 +32,7 @@ import pybullet as p
 from vvenv.errors import InvalidCommandError, InvalidParameterError, SimulationDivergedError
 from vvenv.sensors import CHANNEL_NAMES, SensorConfig, SensorModel
 from vvenv.surfaces import Surface
-from vvenv.tire import peak_load_factor, tire_forces
+from vvenv.tire import tire_forces
 from vvenv.track import GROUND_GROUP, VEHICLE_GROUP, Track, flat_track
 from vvenv.vehicles import G, VehicleParams, get_vehicle
 
@@ -263,6 +263,7 @@ class VehicleSim:
         jack_f = v.anti_dive * v.cg_height / v.wheelbase
         jack_r = v.anti_squat * v.cg_height / v.wheelbase
         self.jacking = (-jack_f, -jack_f, jack_r, jack_r)
+        self.governor_speed = v.max_speed / v.tire_radius  # wheel speed above which drive is cut [rad/s]
         self.drive_limit = tuple(v.max_drive_torque if share > 0 else 0.0 for share in v.drive_shares())
 
     # ------------------------------------------------------------------ episode control
@@ -391,18 +392,6 @@ class VehicleSim:
         wx, wy, wz = self._w
         steer_target, drive, brake = self._command
 
-        # Steering actuator: rate limit, then Ackermann split of the mean road-wheel angle.
-        step_max = veh.max_steer_rate * dt
-        self.steer += max(-step_max, min(step_max, steer_target - self.steer))
-        t = math.tan(self.steer)
-        half_track = 0.5 * veh.track_front
-        L = veh.wheelbase
-        if abs(t) < 1e-9:
-            delta = (0.0, 0.0, 0.0, 0.0)
-        else:
-            delta = (math.atan(L * t / (L - half_track * t)), math.atan(L * t / (L + half_track * t)), 0.0, 0.0)
-        self.road_wheel = delta[:2]
-
         # Rays from each suspension mount along body -z.
         froms, tos = [], []
         for i in range(4):
@@ -445,12 +434,31 @@ class VehicleSim:
         for i in range(4):
             load[i] = max(0.0, load[i] + self.jacking[i] * self.fx_prev[i]) if contact[i] else 0.0
 
+        # Steering: rate-limited actuator, Ackermann split of the mean road-wheel angle, and roll steer
+        # (suspension kinematics: the axle's roll (x_R - x_L)/track steers both axles toward understeer).
+        step_max = veh.max_steer_rate * dt
+        self.steer += max(-step_max, min(step_max, steer_target - self.steer))
+        t = math.tan(self.steer)
+        half_track = 0.5 * veh.track_front
+        L = veh.wheelbase
+        roll_front = (compression[1] - compression[0]) / veh.track_front
+        roll_rear = (compression[3] - compression[2]) / veh.track_rear
+        front_roll_steer = -veh.roll_steer_front * roll_front
+        rear = veh.roll_steer_rear * roll_rear
+        if abs(t) < 1e-9:
+            left = right = 0.0
+        else:
+            left, right = math.atan(L * t / (L - half_track * t)), math.atan(L * t / (L + half_track * t))
+        delta = (left + front_roll_steer, right + front_roll_steer, rear, rear)
+        self.road_wheel = delta[:2]
+
         # Tires and wheel spin.
         tire = veh.tire
         v_low = cfg.v_low
         fsum_x = fsum_y = fsum_z = 0.0
         tsum_x = tsum_y = tsum_z = 0.0
         outputs = []
+        spin = []  # (wheel, Fx, dFx/d(slip velocity), heading x, y, z, Fz) of the wheels in contact
         for i in range(4):
             fz = load[i]
             if fz <= 0.0:
@@ -497,20 +505,7 @@ class VehicleSim:
                 lag[0] += a * (kappa - lag[0])
                 lag[1] += a * (tan_alpha - lag[1])
                 kappa, tan_alpha = lag
-            mu = surface.mu
-            bxx = surface.B * tire.long_stiffness
-            fx, fy, k_secant = tire_forces(
-                kappa,
-                tan_alpha,
-                fz,
-                mu,
-                bxx,
-                surface.B * tire.lat_stiffness,
-                surface.C,
-                surface.E,
-                tire.nominal_load,
-                tire.load_sensitivity,
-            )
+            fx, fy, k_secant, peak = tire_forces(kappa, tan_alpha, fz, surface, tire)
             # Standstill hold: a locked wheel barely moving anchors its tread (bounded by friction).
             hold = self.hold[i]
             if self.locked[i] and abs(v_long) < cfg.hold_speed and abs(v_lat) < cfg.hold_speed:
@@ -518,23 +513,13 @@ class VehicleSim:
                 hold[1] += v_lat * dt
                 hx_f = fx - HOLD_STIFFNESS * hold[0]
                 hy_f = fy - HOLD_STIFFNESS * hold[1]
-                limit = mu * peak_load_factor(fz, tire.nominal_load, tire.load_sensitivity) * fz
-                if hx_f * hx_f + hy_f * hy_f <= limit * limit:
+                if hx_f * hx_f + hy_f * hy_f <= peak * peak:
                     fx, fy = hx_f, hy_f
                 else:
                     hold[0] = hold[1] = 0.0  # the tread slides: back to the slip model
             else:
                 hold[0] = hold[1] = 0.0
-            # Wheel spin, linearly implicit in Fx(omega) through the secant stiffness.
-            inertia = veh.wheel_inertia + dt * radius * radius * k_secant / denom
-            omega_free = omega + dt * (drive[i] - radius * fx) / inertia
-            resist = dt * (brake[i] + veh.rolling_resistance * fz * radius) / inertia
-            if abs(omega_free) <= resist:
-                self.omega[i] = 0.0
-                self.locked[i] = brake[i] > 0.0
-            else:
-                self.omega[i] = omega_free - math.copysign(resist, omega_free)
-                self.locked[i] = False
+            spin.append((i, fx, k_secant / denom, ex, ey_, ez_, fz))
             self.fx_prev[i] = fx
             # Force on the chassis at the contact point: suspension along body z, tire forces in the plane.
             f_x = fz * r02 + fx * ex + fy * lx
@@ -549,14 +534,33 @@ class VehicleSim:
             grade = -100.0 * (nx * ex + ny * ey_) / nz if nz > 1e-6 else 0.0
             outputs.append((kappa, math.atan(tan_alpha), fz, fx, fy, surface.name, grade))
         self._wheel_outputs = outputs
-        if initialise:
-            return
         # Aerodynamic drag at the CG.
         speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         drag = 0.5 * AIR_DENSITY * veh.drag_area * speed
         fsum_x -= drag * vx
         fsum_y -= drag * vy
         fsum_z -= drag * vz
+        # Wheel spin, linearly implicit in Fx(omega) through the secant stiffness k = Fx/slip velocity.
+        # The ground under the wheel moves on during the step with the chassis acceleration that this
+        # step's forces give; without that term the stiff wheel lags an accelerating car by a*dt in slip
+        # velocity, i.e. k*a*dt of spurious force (a car rolling down a grade then looked 40 % heavier).
+        inv_mass = 1.0 / veh.mass
+        acc_x, acc_y, acc_z = fsum_x * inv_mass, fsum_y * inv_mass, fsum_z * inv_mass - G
+        for i, fx, k_wheel, ex, ey_, ez_, fz in spin:
+            ground_change = dt * (acc_x * ex + acc_y * ey_ + acc_z * ez_)
+            inertia = veh.wheel_inertia + dt * radius * radius * k_wheel
+            omega = self.omega[i]
+            torque = drive[i] if drive[i] * omega < self.governor_speed * abs(drive[i]) else 0.0
+            omega_free = omega + dt * (torque - radius * (fx - k_wheel * ground_change)) / inertia
+            resist = dt * (brake[i] + veh.rolling_resistance * fz * radius) / inertia
+            if abs(omega_free) <= resist:
+                self.omega[i] = 0.0
+                self.locked[i] = brake[i] > 0.0
+            else:
+                self.omega[i] = omega_free - math.copysign(resist, omega_free)
+                self.locked[i] = False
+        if initialise:
+            return
         c, b = self.client, self.body
         p.applyExternalForce(b, -1, (fsum_x, fsum_y, fsum_z), self._pos, p.WORLD_FRAME, physicsClientId=c)
         p.applyExternalTorque(b, -1, (tsum_x, tsum_y, tsum_z), p.WORLD_FRAME, physicsClientId=c)
@@ -565,6 +569,8 @@ class VehicleSim:
     def _spin_free(self, i: int, drive: float, brake: float, dt: float) -> None:
         """Wheel spin with no ground contact."""
         inertia = self.vehicle.wheel_inertia
+        if drive * self.omega[i] >= self.governor_speed * abs(drive):
+            drive = 0.0
         omega_free = self.omega[i] + dt * drive / inertia
         resist = dt * brake / inertia
         self.omega[i] = 0.0 if abs(omega_free) <= resist else omega_free - math.copysign(resist, omega_free)

@@ -36,6 +36,8 @@ class TireParams:
         load_sensitivity: d(mu)/d(dfz) with dfz = (Fz - Fz0)/Fz0 [-]; negative for real tires.
         nominal_load: Fz0, the load at which mu equals the surface's mu [N].
         relaxation_length: first-order lag length of the slips [m]; 0 turns relaxation off.
+        cornering_saturation: p_Ky2 of the load saturation of the cornering stiffness [-]; 0 turns it off
+            (see ``vvenv.tire.lateral_stiffness_factor``).
     """
 
     long_stiffness: float = 1.2
@@ -43,12 +45,14 @@ class TireParams:
     load_sensitivity: float = -0.12
     nominal_load: float = 4500.0
     relaxation_length: float = 0.0
+    cornering_saturation: float = 1.6
 
     def __post_init__(self):
         _require(self.long_stiffness > 0 and self.lat_stiffness > 0, "tire stiffness multipliers must be > 0")
         _require(-0.5 <= self.load_sensitivity <= 0.0, "tire load_sensitivity must be in [-0.5, 0]")
         _require(self.nominal_load > 0, "tire nominal_load must be > 0 N")
         _require(self.relaxation_length >= 0, "tire relaxation_length must be >= 0 m")
+        _require(self.cornering_saturation >= 0, "tire cornering_saturation must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -76,6 +80,7 @@ class VehicleParams:
     roll_inertia: float  # I_x about the CG [kg m^2]
     pitch_inertia: float  # I_y about the CG [kg m^2]
     wheel_inertia: float = 1.5  # spin inertia per wheel, drivetrain share included [kg m^2]
+    max_speed: float = 69.0  # top speed [m/s]; the powertrain cuts drive torque above max_speed / R_eff
     steering_ratio: float = 16.0  # steering-wheel angle / road-wheel angle [-]
     max_road_wheel_angle: float = math.radians(35.0)  # [rad]
     max_steer_rate: float = math.radians(60.0)  # road-wheel angle rate limit [rad/s]
@@ -83,6 +88,8 @@ class VehicleParams:
     brake_front_share: float = 0.65  # front share of brake torque [-]
     anti_dive: float = 0.3  # front pitch geometry, share of braking pitch moment not taken by springs [-]
     anti_squat: float = 0.3  # rear pitch geometry, likewise for drive and braking at the rear [-]
+    roll_steer_front: float = 0.12  # front road-wheel angle per rad of axle roll, toward understeer [rad/rad]
+    roll_steer_rear: float = 0.04  # rear road-wheel angle per rad of axle roll, toward understeer [rad/rad]
     drag_area: float = 0.7  # C_d * A [m^2]
     rolling_resistance: float = 0.012  # rolling resistance coefficient [-]
     body_width: float = 1.85  # [m]; ISO cone lanes are sized from it
@@ -99,7 +106,7 @@ class VehicleParams:
         positive = (
             "mass yaw_inertia roll_inertia pitch_inertia lf lr track_front track_rear cg_height tire_radius "
             "max_drive_torque max_brake_torque spring_front spring_rear damper_front damper_rear roll_stiffness "
-            "wheel_inertia steering_ratio max_road_wheel_angle max_steer_rate body_width body_length body_height"
+            "wheel_inertia max_speed steering_ratio max_road_wheel_angle max_steer_rate body_width body_length body_height"
         ).split()
         for name in positive:
             if getattr(self, name) <= 0:
@@ -107,6 +114,8 @@ class VehicleParams:
         for name in "roll_stiffness_front_share awd_front_share brake_front_share anti_dive anti_squat".split():
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise InvalidParameterError(f"vehicle {self.name!r}: {name} must be in [0, 1]")
+        if not (-0.5 <= self.roll_steer_front <= 0.5 and -0.5 <= self.roll_steer_rear <= 0.5):
+            raise InvalidParameterError(f"vehicle {self.name!r}: roll steer coefficients must be in [-0.5, 0.5]")
         if self.drag_area < 0 or self.rolling_resistance < 0:
             raise InvalidParameterError(f"vehicle {self.name!r}: drag_area and rolling_resistance must be >= 0")
         if self.max_road_wheel_angle >= math.radians(60):
@@ -192,7 +201,7 @@ def _car(
     Derived (stated so a reader can check): yaw inertia from a dynamic index k^2/(lf*lr) = 1 when not given;
     roll and pitch inertia from the yaw inertia by typical ratios 0.25 and 0.9; wheel rates from ride
     frequencies (front, rear) [Hz] on the sprung corner mass (90 % of the static corner load); dampers at
-    30 % of critical; roll stiffness from a roll gradient [deg/g] with a roll axis 0.1 m above ground;
+    30 % of critical; roll stiffness from a roll gradient [deg/g] about the ground (the simulator's roll axis);
     peak drive torque per driven wheel, when not given, at 80 % of what its static load transmits on dry
     asphalt (a first-gear figure that traction control would allow).
     """
@@ -202,7 +211,7 @@ def _car(
     m_rear_corner = 0.9 * 0.5 * mass * lf / L
     k_f = m_front_corner * (2 * math.pi * ride_hz[0]) ** 2
     k_r = m_rear_corner * (2 * math.pi * ride_hz[1]) ** 2
-    arm = cg_height - 0.1  # CG above the roll axis [m]
+    arm = cg_height  # roll moment arm: the simulator applies tire forces at the ground [m]
     gradient = math.radians(roll_gradient_deg_per_g) / G  # [rad per m/s^2]
     roll = mass * arm * (1.0 / gradient + G)
     if max_drive_torque is None:
