@@ -21,6 +21,10 @@ class InvalidCommandError(VvenvError, ValueError):
     """An actuator command is malformed: wrong length, NaN or infinite values."""
 
 
+class ResetNeededError(VvenvError, RuntimeError):
+    """The simulator was stepped before ``reset()`` or after ``close()``."""
+
+
 class SimulationDivergedError(VvenvError, RuntimeError):
     """The physics produced a non-finite state; the episode cannot continue."""
 

@@ -5,16 +5,20 @@ Model (per physics sub-step of ``physics_dt`` seconds):
 1. Read the chassis state (position, orientation, linear and angular velocity) once.
 2. Cast one ray per wheel along the body's -z axis from the suspension mount; the hit gives the
    suspension length, the ground normal and the body (hence the surface and its friction).
-3. Normal load per wheel: spring + damper + anti-roll bar (roll stiffness split front/rear) + the
-   pitch-geometry (anti-dive / anti-squat) share of the wheel's longitudinal force.
+3. Normal load per wheel: spring + damper + bump stop + anti-roll bar (roll stiffness split front/rear)
+   + the pitch-geometry (anti-dive / anti-squat) share of the wheel's longitudinal force. Road-wheel
+   angles: rate-limited steering, Ackermann split, roll steer of both axles.
 4. Slips in the wheel frame projected on the ground plane: kappa = (omega R - Vx)/max(|Vx|, v_low),
    tan(alpha) = Vy/max(|Vx|, v_low); Magic Formula forces with combined slip (``vvenv.tire``).
 5. Wheel spin: I_w d(omega)/dt = T_drive - R Fx - T_brake, integrated linearly implicitly in Fx, with the
    brake (and rolling resistance) as Coulomb friction that can hold the wheel at exactly zero speed.
 6. A braked wheel at standstill holds the car with a tread spring ("hold anchor") bounded by the tire's
    friction, so a braked car on a grade does not creep (the slip model alone is viscous at rest).
-7. Sum of all wheel forces, aerodynamic drag, and their moments about the CG applied as one external force
-   and one torque; pybullet integrates the rigid body (gravity included) in 3D.
+5b. The wheel's implicit update includes the ground's motion over the step (the chassis acceleration of
+   this step's forces), or the stiff wheel would lag an accelerating car.
+7. The ground reactions (normal load along the ground normal, tire forces in the ground plane),
+   aerodynamic drag, and their moments about the CG are applied as one external force and one torque;
+   pybullet integrates the rigid body (gravity included) in 3D.
 
 Sensors are sampled every ``substeps`` sub-steps: specific force R^T (dv/dt - g) from the change of the
 world velocity over the sample period, body angular rates, wheel speeds, steering-wheel angle and torques.
@@ -29,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as p
 
-from vvenv.errors import InvalidCommandError, InvalidParameterError, SimulationDivergedError
+from vvenv.errors import InvalidCommandError, InvalidParameterError, ResetNeededError, SimulationDivergedError
 from vvenv.sensors import CHANNEL_NAMES, SensorConfig, SensorModel
 from vvenv.surfaces import Surface
 from vvenv.tire import tire_forces
@@ -69,8 +73,8 @@ class SimConfig:
                 f"sensor rate {self.sensor_rate_hz} Hz does not divide the physics rate {1 / self.physics_dt:g} Hz; "
                 f"choose a rate such as {', '.join(f'{1 / (k * self.physics_dt):g}' for k in (1, 2, 5, 10))} Hz"
             )
-        if self.v_low <= 0 or self.hold_speed <= 0:
-            raise InvalidParameterError("v_low and hold_speed must be > 0 m/s")
+        if not (0 < self.v_low < math.inf and 0 < self.hold_speed < math.inf):
+            raise InvalidParameterError(f"v_low and hold_speed must be finite and > 0 m/s, got {self}")
 
     @property
     def substeps(self) -> int:
@@ -103,7 +107,7 @@ class Truth:
     """Ground truth at a sample. Velocities at the CG in the body frame.
 
     Attributes:
-        vx, vy, vz: body-frame velocity [m/s]; yaw_rate [rad/s].
+        vx, vy, vz: body-frame velocity [m/s]; yaw_rate [rad/s]; angular_velocity: body-frame (p, q, r) [rad/s].
         position: world x, y, z of the CG [m]; roll, pitch, yaw: Euler angles (world z-y-x) [rad].
         sideslip: atan2(vy, vx) [rad] (0 below 0.1 m/s).
         road_wheel_angle: front road-wheel angles FL, FR [rad].
@@ -116,6 +120,7 @@ class Truth:
     vy: float
     vz: float
     yaw_rate: float
+    angular_velocity: tuple[float, float, float]
     position: tuple[float, float, float]
     roll: float
     pitch: float
@@ -283,6 +288,8 @@ class VehicleSim:
                 raise InvalidParameterError(f"reset {name} must be finite, got {value}")
         if abs(speed) > 90.0:
             raise InvalidParameterError(f"reset speed {speed} m/s is beyond what the model covers (|v| <= 90)")
+        if not self._connected:
+            raise ResetNeededError("this VehicleSim is closed; make a new one")
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         self.sensor_model.reset(rng)
         v = self.vehicle
@@ -319,6 +326,7 @@ class VehicleSim:
         self._substep(initialise=True)
         self._read_state()
         self._velocity_at_sample = self._v
+        self._state_ready = True
         return self._sample(acceleration=(0.0, 0.0, 0.0))
 
     def close(self) -> None:
@@ -361,6 +369,10 @@ class VehicleSim:
 
     def step(self, command: Command) -> Sample:
         """Hold ``command`` for one sensor period and return the sample at its end."""
+        if not self._connected:
+            raise ResetNeededError("this VehicleSim is closed; make a new one")
+        if not self._state_ready:
+            raise ResetNeededError("call reset() before step()")
         self._command = self.check_command(command)
         v_start = self._velocity_at_sample
         for _ in range(self.config.substeps):
@@ -521,10 +533,11 @@ class VehicleSim:
                 hold[0] = hold[1] = 0.0
             spin.append((i, fx, k_secant / denom, ex, ey_, ez_, fz))
             self.fx_prev[i] = fx
-            # Force on the chassis at the contact point: suspension along body z, tire forces in the plane.
-            f_x = fz * r02 + fx * ex + fy * lx
-            f_y = fz * r12 + fx * ey_ + fy * ly
-            f_z = fz * r22 + fx * ez_ + fy * lz
+            # The ground's reaction at the contact point: normal load along the ground normal, tire forces
+            # in the ground plane (so every tangential force is inside the friction budget).
+            f_x = fz * nx + fx * ex + fy * lx
+            f_y = fz * ny + fx * ey_ + fy * ly
+            f_z = fz * nz + fx * ez_ + fy * lz
             fsum_x += f_x
             fsum_y += f_y
             fsum_z += f_z
@@ -598,7 +611,7 @@ class VehicleSim:
                 *brake,
             )
         )
-        measured = self.sensor_model.apply(ideal.copy()) if self.sensor_model.effects else ideal
+        measured = self.sensor_model.apply(ideal.copy())
         roll, pitch, yaw = p.getEulerFromQuaternion(self._orn)
         out = self._wheel_outputs
         truth = Truth(
@@ -606,6 +619,7 @@ class VehicleSim:
             vy=body_v[1],
             vz=body_v[2],
             yaw_rate=body_w[2],
+            angular_velocity=body_w,
             position=tuple(self._pos),
             roll=roll,
             pitch=pitch,

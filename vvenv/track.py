@@ -35,6 +35,9 @@ class Patch:
 
     def __post_init__(self):
         get_surface(self.surface)  # unknown names fail here, listing the valid ones
+        for name in ("x0", "x1", "y0", "y1", "z0", "grade"):
+            if not math.isfinite(getattr(self, name)):
+                raise InvalidParameterError(f"patch {name} must be finite, got {getattr(self, name)}")
         if not (self.x1 > self.x0 and self.y1 > self.y0):
             raise InvalidParameterError(f"patch needs x1 > x0 and y1 > y0, got {self}")
         if abs(self.grade) > 1.0:

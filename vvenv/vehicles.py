@@ -48,6 +48,8 @@ class TireParams:
     cornering_saturation: float = 1.6
 
     def __post_init__(self):
+        for name, value in vars(self).items():
+            _require(math.isfinite(value), f"tire {name} must be finite, got {value}")
         _require(self.long_stiffness > 0 and self.lat_stiffness > 0, "tire stiffness multipliers must be > 0")
         _require(-0.5 <= self.load_sensitivity <= 0.0, "tire load_sensitivity must be in [-0.5, 0]")
         _require(self.nominal_load > 0, "tire nominal_load must be > 0 N")
@@ -123,7 +125,10 @@ class VehicleParams:
         if self.cg_height <= self.tire_radius * 0.5 or self.cg_height > 2 * max(self.track_front, self.track_rear):
             raise InvalidParameterError(f"vehicle {self.name!r}: cg_height {self.cg_height} m is not plausible")
         if not isinstance(self.drivetrain, Drivetrain):
-            object.__setattr__(self, "drivetrain", Drivetrain(self.drivetrain))
+            valid = {d.value: d for d in Drivetrain}
+            if self.drivetrain not in valid:
+                raise unknown("drivetrain", self.drivetrain, valid)
+            object.__setattr__(self, "drivetrain", valid[self.drivetrain])
         if isinstance(self.tire, dict):
             object.__setattr__(self, "tire", TireParams(**self.tire))
         # Perpendicular-axis bound of a rigid body: each principal inertia <= sum of the other two.

@@ -1,0 +1,341 @@
+"""Benchmarks of the vvenv simulator; writes bench/out/results.json and prints a summary table.
+
+Usage: ``python bench/run.py [--quick] [--only sim] [--out PATH] [--profile]`` (``make bench``).
+
+Each benchmark is one function in ``BENCHMARKS`` (name -> function). A function takes the parsed
+arguments and returns a dict of top-level result keys; ``main`` merges them into the existing results file
+(dict values one level deep, so ``targets`` and ``pass`` from several benchmarks coexist), so later
+benchmarks (env_steps_per_s, dataset_load_s, ...) add their keys without erasing these.
+
+Figures of the ``sim`` benchmark (RTF = simulated seconds per wall second, one process on one core):
+
+- ``sim_rtf_single_core``: one e_class_sedan, dt = 2 ms, 100 Hz default (noisy) sensors, sinusoidal steer
+  at 25 m/s with cruise torque; best of the repeats (``sim_rtf_single_core_median`` the median).
+- ``sim_rtf_ideal_sensors``: the same with ``SensorConfig.ideal()``, to show what the sensor model costs.
+- ``pybullet_floor_rtf``: only the pybullet calls one ``VehicleSim.step`` makes, on the same client and body:
+  per sub-step getBasePositionAndOrientation, getBaseVelocity, getMatrixFromQuaternion, rayTestBatch of the
+  4 wheel rays, applyExternalForce, applyExternalTorque, stepSimulation; per sample getEulerFromQuaternion.
+  The chassis is held up by a constant m g force, so (as in the real sim) it never touches the ground.
+- ``sim_overhead_ratio`` = pybullet_floor_rtf / sim_rtf_single_core: how many times slower the full step
+  is than its pybullet calls alone; ``us_per_substep`` gives the wall time per physics sub-step of each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import datetime
+import importlib.metadata
+import json
+import math
+import os
+import platform
+import pstats
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pybullet as p
+
+from vvenv.drive import cruise_torque
+from vvenv.sensors import SensorConfig
+from vvenv.sim import Command, VehicleSim
+from vvenv.track import GROUND_GROUP
+from vvenv.vehicles import G
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_OUT = ROOT / "bench" / "out" / "results.json"
+
+VEHICLE = "e_class_sedan"
+SPEED = 25.0  # [m/s]
+STEER_AMPLITUDE = 0.02  # mean road-wheel angle [rad]
+STEER_FREQUENCY = 0.5  # [Hz]
+TARGETS = {"sim_rtf_single_core": 50.0}
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def pin_to_one_core() -> int | None:
+    """Pin this process to one CPU (the first it may use); returns the CPU, or None where not possible."""
+    try:
+        cpu = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpu})
+        return cpu
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def _version(package: str) -> str | None:
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def _cpu_model() -> str | None:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, timeout=10
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() or None
+
+
+def machine_info(pinned_cpu: int | None) -> dict:
+    """What the figures were measured on."""
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "machine": platform.machine(),
+        "cpu_model": _cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "pinned_cpu": pinned_cpu,
+        "python": platform.python_version(),
+        "pybullet": _version("pybullet"),
+        "numpy": _version("numpy"),
+        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "git_commit": _git_commit(),
+    }
+
+
+def manoeuvre(sim: VehicleSim, duration: float) -> list[Command]:
+    """Sinusoidal steer at SPEED with cruise torque: one command per sensor sample (built before timing)."""
+    torque = cruise_torque(sim, SPEED)
+    rate = sim.config.sensor_rate_hz
+    return [
+        Command(steer=STEER_AMPLITUDE * math.sin(2 * math.pi * STEER_FREQUENCY * k / rate), drive_torque=torque)
+        for k in range(round(duration * rate))
+    ]
+
+
+def drive(sim: VehicleSim, commands: list[Command], seed: int) -> float:
+    """Reset at SPEED and run ``commands``; returns the wall time of the stepping alone [s]."""
+    sim.reset(speed=SPEED, seed=seed)
+    step = sim.step
+    start = time.perf_counter()
+    for command in commands:
+        sample = step(command)
+    wall = time.perf_counter() - start
+    if not 0.8 * SPEED < sample.truth.vx < 1.2 * SPEED:  # the manoeuvre must stay what it claims to be
+        raise RuntimeError(f"benchmark drive ended at vx = {sample.truth.vx:.2f} m/s, expected about {SPEED}")
+    return wall
+
+
+def summarize(walls: list[float], sim_seconds: float, substeps: int) -> dict:
+    """RTF best/median and us per sub-step (best run) from the wall times of the repeats."""
+    rtfs = [sim_seconds / w for w in walls]
+    return {
+        "rtf_best": max(rtfs),
+        "rtf_median": statistics.median(rtfs),
+        "rtf_runs": rtfs,
+        "us_per_substep": 1e6 * min(walls) / substeps,
+    }
+
+
+def measure_sim(sensors: SensorConfig | None, duration: float, repeats: int) -> dict:
+    """RTF of the full VehicleSim.step loop."""
+    sim = VehicleSim(VEHICLE, sensors=sensors)
+    try:
+        drive(sim, manoeuvre(sim, 0.5), seed=0)  # warm-up
+        commands = manoeuvre(sim, duration)
+        walls = [drive(sim, commands, seed=r) for r in range(repeats)]
+        substeps = len(commands) * sim.config.substeps
+        return summarize(walls, len(commands) * sim.config.sample_dt, substeps)
+    finally:
+        sim.close()
+
+
+def floor_run(sim: VehicleSim, n_samples: int) -> float:
+    """The bare pybullet calls of ``n_samples`` sensor periods on the sim's own client and body [s wall]."""
+    sim.reset(speed=SPEED, seed=0)
+    c, b = sim.client, sim.body
+    substeps = sim.config.substeps
+    # The wheel rays the car casts at its reset pose (same formula as VehicleSim._substep).
+    px, py, pz = sim._pos
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = sim._R
+    froms, tos = [], []
+    for (mx, my, mz), length in zip(sim.mounts, sim.ray_length, strict=True):
+        ax, ay, az = (
+            px + r00 * mx + r01 * my + r02 * mz,
+            py + r10 * mx + r11 * my + r12 * mz,
+            pz + r20 * mx + r21 * my + r22 * mz,
+        )
+        froms.append((ax, ay, az))
+        tos.append((ax - r02 * length, ay - r12 * length, az - r22 * length))
+    hits = p.rayTestBatch(froms, tos, collisionFilterMask=GROUND_GROUP, physicsClientId=c)
+    if any(h[0] < 0 for h in hits):
+        raise RuntimeError("floor benchmark: a wheel ray misses the ground")
+    lift = (0.0, 0.0, sim.vehicle.mass * G)  # hold the chassis up: no contacts, like the real car
+    torque = (0.0, 0.0, 0.0)
+    world = p.WORLD_FRAME
+    start = time.perf_counter()
+    for _ in range(n_samples):
+        for _ in range(substeps):
+            pos, orn = p.getBasePositionAndOrientation(b, physicsClientId=c)
+            p.getBaseVelocity(b, physicsClientId=c)
+            p.getMatrixFromQuaternion(orn)
+            p.rayTestBatch(froms, tos, collisionFilterMask=GROUND_GROUP, physicsClientId=c)
+            p.applyExternalForce(b, -1, lift, pos, world, physicsClientId=c)
+            p.applyExternalTorque(b, -1, torque, world, physicsClientId=c)
+            p.stepSimulation(physicsClientId=c)
+        p.getEulerFromQuaternion(orn)
+    return time.perf_counter() - start
+
+
+def measure_floor(duration: float, repeats: int) -> dict:
+    """RTF of the pybullet calls alone, same bodies in the same client as measure_sim."""
+    sim = VehicleSim(VEHICLE)
+    try:
+        floor_run(sim, 50)  # warm-up
+        n_samples = round(duration * sim.config.sensor_rate_hz)
+        walls = [floor_run(sim, n_samples) for _ in range(repeats)]
+        return summarize(walls, n_samples * sim.config.sample_dt, n_samples * sim.config.substeps)
+    finally:
+        sim.close()
+
+
+# ---------------------------------------------------------------------------------------------- benchmarks
+def bench_sim(args: argparse.Namespace) -> dict:
+    """Single-car RTF with noisy and ideal sensors, beside the pybullet floor."""
+    duration, repeats = args.duration, args.repeats
+    noisy = measure_sim(SensorConfig(), duration, repeats)
+    ideal = measure_sim(SensorConfig.ideal(), duration, repeats)
+    floor = measure_floor(duration, repeats)
+    value = noisy["rtf_best"]
+    return {
+        "sim_rtf_single_core": value,
+        "sim_rtf_single_core_median": noisy["rtf_median"],
+        "sim_rtf_ideal_sensors": ideal["rtf_best"],
+        "sim_rtf_ideal_sensors_median": ideal["rtf_median"],
+        "pybullet_floor_rtf": floor["rtf_best"],
+        "pybullet_floor_rtf_median": floor["rtf_median"],
+        "sim_overhead_ratio": floor["rtf_best"] / value,
+        "us_per_substep": {
+            "sim": noisy["us_per_substep"],
+            "sim_ideal_sensors": ideal["us_per_substep"],
+            "pybullet_floor": floor["us_per_substep"],
+        },
+        "targets": {"sim_rtf_single_core": TARGETS["sim_rtf_single_core"]},
+        "pass": {"sim_rtf_single_core": value >= TARGETS["sim_rtf_single_core"]},
+        "details": {
+            "sim": {
+                "vehicle": VEHICLE,
+                "manoeuvre": f"sinusoidal steer {STEER_AMPLITUDE} rad at {STEER_FREQUENCY} Hz, {SPEED} m/s, "
+                "cruise torque",
+                "physics_dt_s": 0.002,
+                "sensor_rate_hz": 100.0,
+                "simulated_s_per_run": duration,
+                "repeats": repeats,
+                "quick": args.quick,
+                "rtf_runs": {
+                    "sim": noisy["rtf_runs"],
+                    "sim_ideal_sensors": ideal["rtf_runs"],
+                    "pybullet_floor": floor["rtf_runs"],
+                },
+                "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            }
+        },
+    }
+
+
+BENCHMARKS = {"sim": bench_sim}
+
+
+def profile_sim(duration: float, top: int) -> None:
+    """cProfile of one noisy-sensor run of the sim loop; prints the top entries by own time."""
+    sim = VehicleSim(VEHICLE)
+    commands = manoeuvre(sim, duration)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    drive(sim, commands, seed=0)
+    profiler.disable()
+    sim.close()
+    print(f"\ncProfile of one sim run ({duration:g} s simulated), top {top} by own time:")
+    pstats.Stats(profiler).sort_stats("tottime").print_stats(top)
+
+
+# ---------------------------------------------------------------------------------------------- output
+def merge(results: dict, new: dict) -> dict:
+    """Update ``results`` with ``new``; dict values are merged one level deep, others replaced."""
+    for key, value in new.items():
+        if isinstance(value, dict) and isinstance(results.get(key), dict):
+            results[key].update(value)
+        else:
+            results[key] = value
+    return results
+
+
+def print_summary(new: dict) -> None:
+    if "sim_rtf_single_core" in new:
+        us = new["us_per_substep"]
+        rows = [
+            ("sim, default sensors", new["sim_rtf_single_core"], new["sim_rtf_single_core_median"], us["sim"]),
+            (
+                "sim, ideal sensors",
+                new["sim_rtf_ideal_sensors"],
+                new["sim_rtf_ideal_sensors_median"],
+                us["sim_ideal_sensors"],
+            ),
+            ("pybullet floor", new["pybullet_floor_rtf"], new["pybullet_floor_rtf_median"], us["pybullet_floor"]),
+        ]
+        print(f"\n{'real-time factor (sim s / wall s)':<34}{'best':>10}{'median':>10}{'us/substep':>12}")
+        for name, best, median, per in rows:
+            print(f"{name:<34}{best:>10.1f}{median:>10.1f}{per:>12.1f}")
+        print(f"{'sim_overhead_ratio (floor / sim)':<34}{new['sim_overhead_ratio']:>10.2f}")
+    for name, target in new.get("targets", {}).items():
+        verdict = "PASS" if new["pass"][name] else "FAIL"
+        print(f"target {name} >= {target:g}: {new[name]:.1f} -> {verdict}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="short runs (4 s simulated, 2 repeats) for a smoke test")
+    parser.add_argument("--duration", type=float, help="simulated seconds per run (default 20, --quick 4)")
+    parser.add_argument("--repeats", type=int, help="runs per figure (default 3, --quick 2)")
+    parser.add_argument("--only", choices=sorted(BENCHMARKS), action="append", help="run only these (repeatable)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"results file (default {DEFAULT_OUT})")
+    parser.add_argument("--no-pin", action="store_true", help="do not pin the process to one CPU")
+    parser.add_argument("--profile", action="store_true", help="also print a cProfile of one sim run")
+    parser.add_argument("--strict", action="store_true", help="exit with status 1 when a target is missed")
+    args = parser.parse_args(argv)
+    args.duration = args.duration or (4.0 if args.quick else 20.0)
+    args.repeats = args.repeats or (2 if args.quick else 3)
+
+    pinned = None if args.no_pin else pin_to_one_core()
+    new = {"machine": machine_info(pinned)}
+    for name in args.only or BENCHMARKS:
+        print(f"running {name} ({args.duration:g} s simulated x {args.repeats}) ...", flush=True)
+        merge(new, BENCHMARKS[name](args))
+
+    results = json.loads(args.out.read_text()) if args.out.exists() else {}
+    merge(results, new)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, sort_keys=True, indent=2) + "\n")
+
+    m = new["machine"]
+    print(f"\nmachine: {m['cpu_model']} ({m['machine']}, {m['cpu_count']} CPUs), pinned to CPU {m['pinned_cpu']}")
+    print(f"python {m['python']}, pybullet {m['pybullet']}, numpy {m['numpy']}, commit {m['git_commit']}")
+    print_summary(new)
+    print(f"\nwrote {args.out}")
+    if args.profile:
+        profile_sim(args.duration, top=25)
+    missed = [name for name, ok in new.get("pass", {}).items() if not ok]
+    return 1 if args.strict and missed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
