@@ -375,8 +375,9 @@ class VehicleSim:
             raise ResetNeededError("call reset() before step()")
         self._command = self.check_command(command)
         v_start = self._velocity_at_sample
-        for _ in range(self.config.substeps):
-            self._substep()
+        last = self.config.substeps - 1
+        for k in range(self.config.substeps):
+            self._substep(record=k == last)
             self._read_state()
         self.time += self.config.sample_dt
         v_end = self._v
@@ -393,8 +394,11 @@ class VehicleSim:
         self._v, self._w = p.getBaseVelocity(b, physicsClientId=c)
         self._R = p.getMatrixFromQuaternion(self._orn)
 
-    def _substep(self, initialise: bool = False) -> None:
-        """One physics sub-step: rays, suspension, tires, wheel spin, forces, pybullet step."""
+    def _substep(self, initialise: bool = False, record: bool = True) -> None:
+        """One physics sub-step: rays, suspension, tires, wheel spin, forces, pybullet step.
+
+        ``record``: keep the per-wheel truth (slips, loads, forces, surface, grade) for the next sample.
+        """
         veh, cfg = self.vehicle, self.config
         dt = cfg.physics_dt
         R = self._R
@@ -478,7 +482,8 @@ class VehicleSim:
                 self._spin_free(i, drive[i], brake[i], dt)
                 self.fx_prev[i] = 0.0
                 self.hold[i][0] = self.hold[i][1] = 0.0
-                outputs.append((0.0, 0.0, 0.0, 0.0, 0.0, None, 0.0))
+                if record:
+                    outputs.append((0.0, 0.0, 0.0, 0.0, 0.0, None, 0.0))
                 continue
             hit = hits[i]
             surface = self.surface_of_body[hit[0]]
@@ -544,9 +549,11 @@ class VehicleSim:
             tsum_x += ry * f_z - rz * f_y
             tsum_y += rz * f_x - rx * f_z
             tsum_z += rx * f_y - ry * f_x
-            grade = -100.0 * (nx * ex + ny * ey_) / nz if nz > 1e-6 else 0.0
-            outputs.append((kappa, math.atan(tan_alpha), fz, fx, fy, surface.name, grade))
-        self._wheel_outputs = outputs
+            if record:
+                grade = -100.0 * (nx * ex + ny * ey_) / nz if nz > 1e-6 else 0.0
+                outputs.append((kappa, math.atan(tan_alpha), fz, fx, fy, surface.name, grade))
+        if record:
+            self._wheel_outputs = outputs
         # Aerodynamic drag at the CG.
         speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         drag = 0.5 * AIR_DENSITY * veh.drag_area * speed
