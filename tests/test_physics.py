@@ -92,18 +92,21 @@ def test_straight_braking_peak_deceleration(surface):
 
 
 # --------------------------------------------------------------------------- c) 17 % grade
-def _settled_on_grade(surface, brake, vehicle="e_class_sedan"):
+def _settled_on_grade(surface, brake, vehicle="e_class_sedan", downhill=False):
     sim = make_sim(vehicle, grade_track(100 * GRADE, surface))
-    sim.reset(x=60.0)
+    # Facing down the slope (yaw = pi), the same ramp is a downhill grade.
+    sim.reset(x=60.0, yaw=math.pi if downhill else 0.0)
     torque = (sim.vehicle.max_brake_torque,) * 4 if brake else (0.0,) * 4
     return sim, Command(brake_torque=torque)
 
 
-def test_braked_car_holds_on_17_percent_grade():
-    """Braked at standstill on a 17 % dry grade: drift under 1 cm in 5 s; the accelerometer reads
-    g sin(grade angle + suspension pitch) (specific force of a body at rest); the suspension pitch is the
-    closed-form static one (load transfer m g sin(theta) h / L through springs and pitch geometry)."""
-    sim, command = _settled_on_grade("dry", brake=True)
+@pytest.mark.parametrize("downhill", (False, True), ids=("uphill", "downhill"))
+def test_braked_car_holds_on_17_percent_grade(downhill):
+    """Braked at standstill on a 17 % dry grade, facing up or down: drift under 1 cm in 5 s; the
+    accelerometer reads g sin(grade angle + suspension pitch) (specific force of a body at rest); the
+    suspension pitch is the closed-form static one (load transfer through springs and pitch geometry)."""
+    sim, command = _settled_on_grade("dry", brake=True, downhill=downhill)
+    theta = -THETA if downhill else THETA
     v = sim.vehicle
     try:
         run(sim, command, 2.0)  # settle the suspension after placement
@@ -122,21 +125,21 @@ def test_braked_car_holds_on_17_percent_grade():
     # The pitched body moves the contact points (on its -z rays) downhill by h * pitch, which adds
     # W cos(theta) h pitch / L of transfer: a fixed point, solved by iteration.
     weight = v.mass * G
-    fx = weight * math.sin(THETA) / 4
+    fx = weight * math.sin(theta) / 4
     jack_f, jack_r = v.anti_dive * v.cg_height / v.wheelbase, v.anti_squat * v.cg_height / v.wheelbase
     static_front, static_rear = v.static_axle_load()
     suspension_pitch = 0.0
     for _ in range(20):
-        transfer = weight * (math.sin(THETA) + math.cos(THETA) * suspension_pitch) * v.cg_height / v.wheelbase
-        fz_front = 0.5 * (weight * math.cos(THETA) * v.lr / v.wheelbase - transfer)
-        fz_rear = 0.5 * (weight * math.cos(THETA) * v.lf / v.wheelbase + transfer)
+        transfer = weight * (math.sin(theta) + math.cos(theta) * suspension_pitch) * v.cg_height / v.wheelbase
+        fz_front = 0.5 * (weight * math.cos(theta) * v.lr / v.wheelbase - transfer)
+        fz_rear = 0.5 * (weight * math.cos(theta) * v.lf / v.wheelbase + transfer)
         dz_front = (fz_front + jack_f * fx - static_front) / v.spring_front  # extra compression [m]
         dz_rear = (fz_rear - jack_r * fx - static_rear) / v.spring_rear
         suspension_pitch = (dz_rear - dz_front) / v.wheelbase
-    assert nose_up - THETA == pytest.approx(suspension_pitch, rel=0.02)
+    assert nose_up - theta == pytest.approx(suspension_pitch, rel=0.02)
     # The issue's rigid-body figure g sin(atan 0.17) = 1.65 m/s^2 holds for the grade part of the reading;
     # the raw reading is higher by the suspension pitch (0.48 deg for this car, about +5 %).
-    assert G * math.sin(nose_up - suspension_pitch) == pytest.approx(G * math.sin(THETA), rel=0.02)
+    assert G * math.sin(nose_up - suspension_pitch) == pytest.approx(G * math.sin(theta), rel=0.02)
 
 
 def test_unbraked_car_rolls_back_with_newtons_acceleration():
@@ -291,3 +294,53 @@ def test_aggressive_random_driving_stays_finite(surface):
     heights = np.array([s.truth.position[2] for s in samples])
     assert np.abs(heights - v.cg_height).max() < 0.3  # on the road: neither airborne nor fallen through
     assert np.abs(sensors[:, 6:10]).max() <= 1.01 * v.max_speed / v.tire_radius + 5.0  # governor (+ noise)
+
+
+# --------------------------------------------------------------------------- surfaces and options
+def test_split_mu_braking_yaws_toward_the_high_friction_side():
+    """Left wheels on dry, right wheels on ice: each wheel reports the surface its ray hits, and braking
+    pulls the car toward the high-mu (left) side: the brake forces' yaw moment is positive."""
+    from vvenv.track import split_mu_track
+
+    sim = make_sim(track=split_mu_track("dry", "ice"))
+    try:
+        first = sim.reset(y=0.0, speed=20.0)
+        assert first.truth.surface == ("dry", "ice", "dry", "ice")
+        samples = run(sim, Command(brake_torque=(1500.0, 1500.0, 800.0, 800.0)), 0.5)
+    finally:
+        sim.close()
+    fx = np.array(samples[-1].truth.fx)
+    assert abs(fx[[0, 2]].sum()) > 3 * abs(fx[[1, 3]].sum())  # dry side brakes harder
+    assert samples[-1].truth.yaw_rate > 0.01
+
+
+def test_steps_at_200_hz_sample_at_200_hz():
+    """200 Hz sensors pick a 1 ms physics step; samples come every 5 ms of simulated time."""
+    sim = VehicleSim("e_class_sedan", sensors=SensorConfig.ideal(rate_hz=200.0))
+    try:
+        assert sim.config.physics_dt == 0.001 and sim.config.substeps == 5
+        sim.reset(speed=10.0)
+        samples = run(sim, Command(), 1.0)
+    finally:
+        sim.close()
+    assert len(samples) == 200 and samples[-1].time == pytest.approx(1.0)
+
+
+def test_relaxation_length_delays_but_keeps_the_steady_state():
+    """With a relaxation length sigma the slips lag by about sigma / V (first order): the yaw rate rises
+    later after a steer step, and settles to the same steady state (within 1 %)."""
+    from dataclasses import replace
+
+    base = get_vehicle("e_class_sedan")
+    relaxed = replace(base, tire=replace(base.tire, relaxation_length=0.6))
+    traces = {}
+    for name, vehicle in (("base", base), ("relaxed", relaxed)):
+        sim = make_sim(vehicle)
+        try:
+            traces[name] = np.array([s.truth.yaw_rate for s in step_steer(sim, 20.0, 0.02, duration=5.0)])
+        finally:
+            sim.close()
+    final = traces["base"][-1]
+    assert traces["relaxed"][-1] == pytest.approx(final, rel=0.01)
+    rise = {k: np.argmax(v > 0.5 * final) for k, v in traces.items()}
+    assert rise["relaxed"] > rise["base"]

@@ -76,6 +76,16 @@ class SimConfig:
         if not (0 < self.v_low < math.inf and 0 < self.hold_speed < math.inf):
             raise InvalidParameterError(f"v_low and hold_speed must be finite and > 0 m/s, got {self}")
 
+    @classmethod
+    def for_sensor_rate(cls, sensor_rate_hz: float, **kwargs) -> SimConfig:
+        """The default config at ``sensor_rate_hz``: the largest physics_dt <= 2 ms that the rate divides
+        (2 ms for 100 Hz, 1 ms for 200 Hz)."""
+        for dt in (0.002, 0.001, 0.0005, 0.00025):
+            ratio = 1.0 / (sensor_rate_hz * dt)
+            if ratio >= 1 and abs(ratio - round(ratio)) < 1e-6:
+                return cls(physics_dt=dt, sensor_rate_hz=sensor_rate_hz, **kwargs)
+        return cls(sensor_rate_hz=sensor_rate_hz, **kwargs)  # raises with the valid rates
+
     @property
     def substeps(self) -> int:
         """Physics sub-steps per sensor sample."""
@@ -176,7 +186,7 @@ class VehicleSim:
         track: the road (default: a large flat dry rectangle).
         config: integration settings.
         sensors: sensor settings; ``SensorConfig.ideal()`` for noise-free signals. Its rate must equal
-            ``config.sensor_rate_hz``.
+            ``config.sensor_rate_hz``; without a config, ``SimConfig.for_sensor_rate`` picks the physics step.
     """
 
     def __init__(
@@ -189,7 +199,7 @@ class VehicleSim:
         self.vehicle = get_vehicle(vehicle)
         self.track = track if track is not None else flat_track()
         sensors = sensors if sensors is not None else SensorConfig()
-        config = config if config is not None else SimConfig(sensor_rate_hz=sensors.rate_hz)
+        config = config if config is not None else SimConfig.for_sensor_rate(sensors.rate_hz)
         if abs(config.sensor_rate_hz - sensors.rate_hz) > 1e-9:
             raise InvalidParameterError(
                 f"sensor rate {sensors.rate_hz} Hz differs from the simulator's {config.sensor_rate_hz} Hz"
@@ -293,10 +303,7 @@ class VehicleSim:
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         self.sensor_model.reset(rng)
         v = self.vehicle
-        hit = p.rayTest([x, y, 1e3], [x, y, -1e3], collisionFilterMask=GROUND_GROUP, physicsClientId=self.client)[0]
-        if hit[0] < 0:
-            raise InvalidParameterError(f"no road under ({x}, {y}) on track {self.track.name!r}")
-        ground, normal = hit[3], hit[4]
+        ground, normal = self._ground_plane(x, y, yaw)
         heading = (math.cos(yaw), math.sin(yaw), 0.0)
         dot = sum(heading[i] * normal[i] for i in range(3))
         ex = [heading[i] - dot * normal[i] for i in range(3)]
@@ -328,6 +335,33 @@ class VehicleSim:
         self._velocity_at_sample = self._v
         self._state_ready = True
         return self._sample(acceleration=(0.0, 0.0, 0.0))
+
+    def _ground_plane(self, x: float, y: float, yaw: float) -> tuple[list[float], list[float]]:
+        """The road plane under the car at (x, y) heading ``yaw``: the point below the CG and the unit normal,
+        from vertical rays at the four wheels (robust on patch edges, where one ray may hit a box's side)."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        corners = [(mx * c - my * s + x, mx * s + my * c + y) for mx, my, _ in self.mounts]
+        hits = p.rayTestBatch(
+            [(cx, cy, 1e3) for cx, cy in corners],
+            [(cx, cy, -1e3) for cx, cy in corners],
+            collisionFilterMask=GROUND_GROUP,
+            physicsClientId=self.client,
+        )
+        if any(hit[0] < 0 for hit in hits):
+            raise InvalidParameterError(
+                f"no road under all four wheels of a car at ({x}, {y}) on track {self.track.name!r}"
+            )
+        pts = [hit[3] for hit in hits]
+        # Normal from the diagonals FL-RR and FR-RL; the plane through their mean point.
+        d1 = [pts[0][i] - pts[3][i] for i in range(3)]
+        d2 = [pts[1][i] - pts[2][i] for i in range(3)]
+        n = [d1[1] * d2[2] - d1[2] * d2[1], d1[2] * d2[0] - d1[0] * d2[2], d1[0] * d2[1] - d1[1] * d2[0]]
+        norm = math.sqrt(sum(k * k for k in n))
+        n = [k / norm for k in n] if n[2] > 0 else [-k / norm for k in n]
+        mean = [sum(pt[i] for pt in pts) / 4 for i in range(3)]
+        # The point of the plane below (x, y): the wheel layout's centroid is not the CG in x.
+        z = mean[2] - (n[0] * (x - mean[0]) + n[1] * (y - mean[1])) / n[2]
+        return [x, y, z], n
 
     def close(self) -> None:
         """Disconnect the pybullet client (idempotent)."""
