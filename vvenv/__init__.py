@@ -21,6 +21,10 @@ from vvenv.vehicles import CATALOG, Drivetrain, TireParams, VehicleParams, get_v
 
 __version__ = "0.1.0"
 
+from vvenv.envs import register_envs  # noqa: E402
+
+register_envs()
+
 __all__ = [
     "CATALOG",
     "SURFACES",

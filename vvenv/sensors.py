@@ -48,6 +48,7 @@ class SensorConfig:
         accel_lsb, gyro_lsb, wheel_speed_lsb, steering_lsb: quantisation steps [same units]; 0 disables.
         wheel_spike_rate: expected spikes per second per wheel [1/s] (paper Fig. 8: isolated spikes).
         wheel_spike_size: spike amplitude as a fraction of the wheel speed, plus 1 rad/s [-].
+        gnss_position_noise: std of the RTK GNSS position the envs give drivers [m]; gnss_heading_noise [rad].
     """
 
     rate_hz: float = 100.0
@@ -64,6 +65,8 @@ class SensorConfig:
     steering_lsb: float = math.radians(0.1)
     wheel_spike_rate: float = 0.02
     wheel_spike_size: float = 0.3
+    gnss_position_noise: float = 0.02
+    gnss_heading_noise: float = 0.002
 
     def __post_init__(self):
         for name, value in vars(self).items():

@@ -1,0 +1,38 @@
+"""Gymnasium envs of vvenv, registered as ``vvenv/<Name>-v0`` on ``import vvenv``.
+
+``gym.make("vvenv:vvenv/DoubleLaneChange-v0")`` also works in a fresh interpreter: gymnasium imports the
+module before the ``:``. The ``gymnasium.envs`` entry point in pyproject.toml registers them for gymnasium
+versions that load plugins (before 1.0).
+"""
+
+from __future__ import annotations
+
+NAMESPACE = "vvenv"
+IDS = (
+    "DoubleLaneChange-v0",
+    "TightDoubleLaneChange-v0",
+    "StepSteer-v0",
+    "SineSteer-v0",
+    "Slalom-v0",
+    "ParkingSteer-v0",
+    "Roundabout-v0",
+    "HighwayMerge-v0",
+    "LoopRoad-v0",
+)
+MAX_EPISODE_STEPS = 60000  # 600 s at 100 Hz: a TimeLimit backstop; courses end by distance or duration
+
+
+def register_envs() -> None:
+    """Register every env id (idempotent). Entry points are strings, so nothing heavy is imported here."""
+    from gymnasium.envs.registration import register, registry
+
+    for env_id in IDS:
+        full = f"{NAMESPACE}/{env_id}"
+        if full in registry:
+            continue
+        name = env_id.split("-")[0]
+        register(
+            id=full,
+            entry_point=f"vvenv.envs.maneuvers:{name}Env",
+            max_episode_steps=MAX_EPISODE_STEPS,
+        )

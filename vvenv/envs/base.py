@@ -1,0 +1,341 @@
+"""The base Gymnasium env: one car (``VehicleSim``) on one manoeuvre's course.
+
+Subclasses (``vvenv.envs.maneuvers``) fill three hooks: ``_make_course`` (where), ``make_driver`` (the
+scripted driver) and, for open-loop manoeuvres, ``duration`` (how long). Everything else is here: spaces,
+action mapping, observation, reward, termination, info, rendering.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from vvenv.courses import Course, cone_distance
+from vvenv.drivers import VelocitySource, truth_velocity
+from vvenv.errors import InvalidCommandError, InvalidParameterError, UnknownNameError
+from vvenv.sensors import CHANNEL_INDEX, SensorConfig
+from vvenv.sim import Command, Sample, VehicleSim
+from vvenv.surfaces import get_surface
+from vvenv.vehicles import VehicleParams, get_vehicle
+
+ACTION_MODES = ("normalized", "wheel_torques")
+STEER_INPUTS = ("road_wheel", "steering_wheel")
+SPIN_OUT_SIDESLIP = math.radians(45.0)  # |sideslip| beyond which the car has spun out [rad]
+ROLLOVER_ANGLE = math.radians(45.0)  # |roll| or |pitch| beyond which the car has rolled over [rad]
+TERMINAL_PENALTY = -10.0  # reward of a step that ends the episode by a failure
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Per-episode settings; every field can be overridden through ``reset(options={...})``.
+
+    Attributes:
+        vehicle: catalog name or VehicleParams.
+        surface: surface name (dry, wet, snow, ice/icy).
+        grade: road grade [%] (positive uphill along the course), where the manoeuvre supports it.
+        speed_kph: test speed [km/h].
+    """
+
+    vehicle: str | VehicleParams
+    surface: str
+    grade: float
+    speed_kph: float
+
+
+class VehicleEnv(gym.Env):
+    """Base class; see the subclasses' docstrings (the env cards) for each manoeuvre.
+
+    Observation (``Dict``, float32, sensors only; ground truth is in ``info``):
+        acceleration (3,): specific force ax, ay, az in the body frame [m/s^2] (gravity included).
+        angular_rate (3,): roll, pitch, yaw rate [rad/s].
+        wheel_speed (4,): wheel angular speeds FL, FR, RL, RR [rad/s].
+        steering_wheel_angle (1,): [rad].
+        drive_torque (4,), brake_torque (4,): applied per wheel [N m].
+        position (2,): RTK GNSS position x, y [m]; heading (1,): GNSS heading [rad] (for path following).
+
+    Actions (``action_mode``):
+        "normalized": Box(-1, 1, (2,)): [steer, longitudinal]. steer * max road-wheel angle is the target
+            mean road-wheel angle; longitudinal > 0 drives (full throttle at 1, split by the drivetrain),
+            < 0 brakes (full brake at -1, split by the brake balance).
+        "wheel_torques": Box (9,): [angle, drive torque FL..RR [N m], brake torque FL..RR [N m]]; the angle
+            is the road-wheel angle [rad] or, with ``steer_input="steering_wheel"``, the steering-wheel
+            angle [rad]. Bounds come from the vehicle's limits; non-driven wheels have drive bounds 0.
+        Out-of-bounds values are clipped; wrong shapes and NaN raise ``InvalidCommandError``.
+
+    Reward per step: 1 - 0.5 (e / 1 m)^2 - 0.5 ((v - v_ref) / max(v_ref, 5 m/s))^2 - 0.1 |a - a_prev|^2,
+        with e the lateral error from the path (left out for open-loop manoeuvres), v the speed, a the
+        normalised action; a step that ends the episode by a failure gets -10.
+
+    Episode end: ``terminated`` when the car leaves the road (|e| > the course's half width), leaves a
+        lane of cones or touches a cone (a cone inside the body footprint), spins out (|sideslip|
+        > 45 deg above 3 m/s) or rolls over (|roll| or |pitch| > 45 deg); ``truncated`` when the course is
+        done (distance along the path, or the open-loop profile's duration), and by ``TimeLimit``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+    maneuver = "base"
+    default_speed_kph = 60.0
+    speed_range_kph = (1.0, 200.0)
+    grades_supported = True
+    tracks_path = True
+
+    def __init__(
+        self,
+        vehicle: str | VehicleParams = "e_class_sedan",
+        surface: str = "dry",
+        grade: float = 0.0,
+        speed_kph: float | None = None,
+        sensors: SensorConfig | None = None,
+        action_mode: str = "normalized",
+        steer_input: str = "road_wheel",
+        render_mode: str | None = None,
+    ):
+        if action_mode not in ACTION_MODES:
+            raise UnknownNameError("action_mode", action_mode, list(ACTION_MODES))
+        if steer_input not in STEER_INPUTS:
+            raise UnknownNameError("steer_input", steer_input, list(STEER_INPUTS))
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise UnknownNameError("render_mode", render_mode, self.metadata["render_modes"])
+        self.action_mode, self.steer_input, self.render_mode = action_mode, steer_input, render_mode
+        self.sensor_config = sensors if sensors is not None else SensorConfig()
+        speed = self.default_speed_kph if speed_kph is None else speed_kph
+        self.config = self._checked(EnvConfig(vehicle, surface, grade, speed))
+        self.vehicle = get_vehicle(self.config.vehicle)
+        self.observation_space = spaces.Dict(
+            {
+                "acceleration": spaces.Box(-200.0, 200.0, (3,), np.float32),
+                "angular_rate": spaces.Box(-50.0, 50.0, (3,), np.float32),
+                "wheel_speed": spaces.Box(-500.0, 500.0, (4,), np.float32),
+                "steering_wheel_angle": spaces.Box(-20.0, 20.0, (1,), np.float32),
+                "drive_torque": spaces.Box(-1e4, 1e4, (4,), np.float32),
+                "brake_torque": spaces.Box(0.0, 1e4, (4,), np.float32),
+                "position": spaces.Box(-1e5, 1e5, (2,), np.float32),
+                "heading": spaces.Box(-1e4, 1e4, (1,), np.float32),
+            }
+        )
+        self.action_space = self._action_space(self.vehicle)
+        self._sim: VehicleSim | None = None
+        self._sim_key = None
+        self.course: Course | None = None
+        self.sample: Sample | None = None
+
+    # ------------------------------------------------------------------ hooks for subclasses
+    def _make_course(self, vehicle: VehicleParams, config: EnvConfig) -> Course:
+        raise NotImplementedError
+
+    def make_driver(self, velocity_source: VelocitySource = truth_velocity):
+        """The scripted driver of this manoeuvre for the current episode (call after ``reset``)."""
+        raise NotImplementedError
+
+    def duration(self) -> float:
+        """Length of an open-loop manoeuvre [s]; path manoeuvres end by distance instead."""
+        return math.inf
+
+    def target_speed(self, s: float) -> float:
+        """Reference speed at arc length ``s`` [m/s]."""
+        return self.config.speed_kph / 3.6
+
+    # ------------------------------------------------------------------ configuration
+    def _checked(self, config: EnvConfig) -> EnvConfig:
+        get_vehicle(config.vehicle)
+        get_surface(config.surface)
+        lo, hi = self.speed_range_kph
+        if not (math.isfinite(config.speed_kph) and lo <= config.speed_kph <= hi):
+            raise InvalidParameterError(
+                f"{self.maneuver}: speed_kph must be in [{lo:g}, {hi:g}] km/h, got {config.speed_kph}"
+            )
+        if not math.isfinite(config.grade) or abs(config.grade) > 30:
+            raise InvalidParameterError(f"grade must be a finite percentage in [-30, 30], got {config.grade}")
+        if config.grade != 0 and not self.grades_supported:
+            raise InvalidParameterError(f"{self.maneuver} has no grade option; valid grade: 0")
+        return config
+
+    def _action_space(self, v: VehicleParams) -> spaces.Box:
+        if self.action_mode == "normalized":
+            return spaces.Box(-1.0, 1.0, (2,), np.float32)
+        angle = v.max_road_wheel_angle * (v.steering_ratio if self.steer_input == "steering_wheel" else 1.0)
+        drive = [v.max_drive_torque if s > 0 else 0.0 for s in v.drive_shares()]
+        low = np.array([-angle, *(-d for d in drive), 0, 0, 0, 0], np.float32)
+        high = np.array([angle, *drive, *(v.max_brake_torque,) * 4], np.float32)
+        return spaces.Box(low, high, (9,), np.float32)
+
+    def command(self, action) -> Command:
+        """Map an action of the action space to a simulator command (clipped to the space)."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise InvalidCommandError(
+                f"action must have shape {self.action_space.shape} for action_mode={self.action_mode!r}, got {a.shape}"
+            )
+        if not np.isfinite(a).all():
+            raise InvalidCommandError(f"action has NaN or infinite values: {a}")
+        a = np.clip(a, self.action_space.low, self.action_space.high)
+        v = self.vehicle
+        if self.action_mode == "normalized":
+            steer = float(a[0]) * v.max_road_wheel_angle
+            if a[1] >= 0:
+                shares = v.drive_shares()
+                top = max(shares)
+                drive = tuple(float(a[1]) * v.max_drive_torque * s / top for s in shares)
+                return Command(steer=steer, drive_torque=drive)
+            front, rear = v.brake_front_share, 1.0 - v.brake_front_share
+            scale = -float(a[1]) * v.max_brake_torque / max(front, rear)
+            return Command(steer=steer, brake_torque=(scale * front, scale * front, scale * rear, scale * rear))
+        steer = float(a[0]) / (v.steering_ratio if self.steer_input == "steering_wheel" else 1.0)
+        return Command(steer=steer, drive_torque=tuple(a[1:5].tolist()), brake_torque=tuple(a[5:9].tolist()))
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"vehicle", "surface", "grade", "speed_kph"}
+        if unknown:
+            raise InvalidParameterError(
+                f"unknown reset options {sorted(unknown)}; valid: grade, speed_kph, surface, vehicle"
+            )
+        if options:
+            self.config = self._checked(replace(self.config, **options))
+            vehicle = get_vehicle(self.config.vehicle)
+            if vehicle != self.vehicle:
+                self.vehicle = vehicle
+                self.action_space = self._action_space(vehicle)
+        self.course = self._make_course(self.vehicle, self.config)
+        key = (self.vehicle, self.course.track)
+        if key != self._sim_key:
+            if self._sim is not None:
+                self._sim.close()
+            self._sim = VehicleSim(self.vehicle, self.course.track, sensors=self.sensor_config)
+            self._sim_key = key
+        x, y, yaw = self.course.start
+        speed = self.target_speed(0.0)
+        sim_seed = np.random.default_rng(self.np_random.integers(2**63))
+        self.sample = self._sim.reset(x=x, y=y, yaw=yaw, speed=speed, seed=sim_seed)
+        self._s = self.course.path.project(x, y)[0]
+        self._prev_action = np.zeros(self.action_space.shape, np.float32)
+        self._trace = [(x, y)]
+        self.cone_hits = 0
+        obs, info = self._observe(termination="")
+        return obs, info
+
+    def step(self, action):
+        if self._sim is None or self.sample is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        command = self.command(action)
+        self.sample = self._sim.step(command)
+        truth = self.sample.truth
+        self._s, lateral = self.course.path.project(truth.position[0], truth.position[1], self._s)
+        self._trace.append(truth.position[:2])
+        failure = self._failure(truth, lateral)
+        obs, info = self._observe(termination=failure, lateral=lateral)
+        action_n = np.asarray(action, np.float32) / np.maximum(np.abs(self.action_space.high), 1e-6)
+        reward = TERMINAL_PENALTY if failure else self._reward(truth, lateral, action_n)
+        self._prev_action = action_n
+        truncated = not failure and info["progress"] >= 1.0
+        return obs, reward, bool(failure), truncated, info
+
+    def close(self):
+        if self._sim is not None:
+            self._sim.close()
+            self._sim = None
+            self._sim_key = None
+
+    # ------------------------------------------------------------------ pieces of a step
+    def _progress(self) -> float:
+        if self.tracks_path:
+            return min(1.0, max(0.0, self._s / self.course.finish))
+        return min(1.0, self.sample.time / self.duration())
+
+    def _reward(self, truth, lateral: float, action: np.ndarray) -> float:
+        v_ref = self.target_speed(self._s)
+        speed = math.hypot(truth.vx, truth.vy)
+        path = 0.5 * lateral * lateral if self.tracks_path else 0.0
+        speed_term = 0.5 * ((speed - v_ref) / max(v_ref, 5.0)) ** 2
+        smooth = 0.1 * float(np.sum((action - self._prev_action) ** 2))
+        return 1.0 - path - speed_term - smooth
+
+    def _failure(self, truth, lateral: float) -> str:
+        """Why the episode ends by failure ("" if it does not)."""
+        if abs(truth.roll) > ROLLOVER_ANGLE or abs(truth.pitch - self._road_pitch()) > ROLLOVER_ANGLE:
+            return "rollover"
+        if math.hypot(truth.vx, truth.vy) > 3.0 and abs(truth.sideslip) > SPIN_OUT_SIDESLIP:
+            return "spin_out"
+        if abs(lateral) > self.course.half_width:
+            return "off_road"
+        if self._outside_cones(truth):
+            return "cones"
+        return ""
+
+    def _road_pitch(self) -> float:
+        grades = [g for g, s in zip(self.sample.truth.grade, self.sample.truth.surface, strict=True) if s]
+        return -math.atan(sum(grades) / len(grades) / 100.0) if grades else 0.0
+
+    def _outside_cones(self, truth) -> bool:
+        """A cone inside the body footprint (the ISO criterion: the car must not touch the cones); the
+        footprint is the body rectangle with rounded corners (``vvenv.courses.cone_distance``)."""
+        course = self.course
+        if not course.cones_touch or not len(course.cones):
+            return False
+        v = self.vehicle
+        x, y = truth.position[0], truth.position[1]
+        hit = cone_distance(course.cones, x, y, truth.yaw, 0.5 * v.body_length, 0.5 * v.body_width)[0] < 0.0
+        if hit.any():
+            self.cone_hits += int(hit.sum())
+            return True
+        return False
+
+    def _observe(self, termination: str, lateral: float | None = None):
+        sample = self.sample
+        x = sample.sensors
+        truth = sample.truth
+        rng = self._sim.sensor_model.rng
+        cfg = self.sensor_config
+        position = np.array(truth.position[:2])
+        heading = truth.yaw
+        if cfg.gnss_position_noise > 0:
+            position = position + rng.normal(0.0, cfg.gnss_position_noise, 2)
+        if cfg.gnss_heading_noise > 0:
+            heading += rng.normal(0.0, cfg.gnss_heading_noise)
+        i = CHANNEL_INDEX
+        obs = {
+            "acceleration": x[i["ax"] : i["az"] + 1].astype(np.float32),
+            "angular_rate": x[i["roll_rate"] : i["yaw_rate"] + 1].astype(np.float32),
+            "wheel_speed": x[i["omega_fl"] : i["omega_rr"] + 1].astype(np.float32),
+            "steering_wheel_angle": x[i["steering_wheel_angle"] : i["steering_wheel_angle"] + 1].astype(np.float32),
+            "drive_torque": x[i["drive_torque_fl"] : i["drive_torque_rr"] + 1].astype(np.float32),
+            "brake_torque": x[i["brake_torque_fl"] : i["brake_torque_rr"] + 1].astype(np.float32),
+            "position": position.astype(np.float32),
+            "heading": np.array([heading], np.float32),
+        }
+        if lateral is None:
+            lateral = self.course.path.project(truth.position[0], truth.position[1], self._s)[1]
+        info = {
+            "time": sample.time,
+            "vx": truth.vx,
+            "vy": truth.vy,
+            "yaw_rate": truth.yaw_rate,
+            "truth": truth,
+            "maneuver": self.maneuver,
+            "progress": self._progress(),
+            "distance": self._s,
+            "lateral_error": lateral,
+            "target_speed": self.target_speed(self._s),
+            "cone_hits": self.cone_hits,
+            "termination": termination,
+        }
+        return obs, info
+
+    # ------------------------------------------------------------------ rendering
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from vvenv.render import top_down
+
+        return top_down(self.course, self.vehicle, self.sample.truth, self._trace)
+
+    @property
+    def trace(self) -> np.ndarray:
+        """The CG's x, y of every step of the episode so far [m]."""
+        return np.array(self._trace)

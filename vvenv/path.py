@@ -1,0 +1,151 @@
+"""Reference paths: planar curves sampled uniformly in arc length, with heading and curvature.
+
+A path is what a scripted driver follows and what the env measures the lateral error against. It is built
+from any polyline (``ReferencePath.from_points``): resampled every ``ds`` metres, optionally smoothed (a
+moving average over a window in metres, used to close the gaps between highway-env lanes), with heading
+and curvature from the resampled points.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from vvenv.errors import InvalidParameterError
+
+
+def _resample(x: np.ndarray, y: np.ndarray, ds: float, closed: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``ds`` metres of arc length along the polyline (x, y)."""
+    if closed:
+        x, y = np.append(x, x[0]), np.append(y, y[0])
+    seg = np.hypot(np.diff(x), np.diff(y))
+    keep = np.concatenate(([True], seg > 1e-9))  # drop repeated points
+    x, y = x[keep], y[keep]
+    s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
+    n = max(2, int(round(s[-1] / ds)) + 1)
+    grid = np.linspace(0.0, s[-1], n)
+    xs, ys = np.interp(grid, s, x), np.interp(grid, s, y)
+    if closed:
+        xs, ys = xs[:-1], ys[:-1]  # the last point equals the first
+    return xs, ys
+
+
+def _smooth(values: np.ndarray, window: int, closed: bool) -> np.ndarray:
+    """Moving average over ``window`` samples; open paths keep their end points (the average shrinks)."""
+    if window <= 1:
+        return values
+    half = window // 2
+    if closed:
+        padded = np.concatenate((values[-half:], values, values[:half]))
+        kernel = np.ones(2 * half + 1) / (2 * half + 1)
+        return np.convolve(padded, kernel, mode="valid")
+    out = np.empty_like(values)
+    csum = np.concatenate(([0.0], np.cumsum(values)))
+    n = len(values)
+    for i in range(n):
+        h = min(half, i, n - 1 - i)
+        out[i] = (csum[i + h + 1] - csum[i - h]) / (2 * h + 1)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class ReferencePath:
+    """A planar path in the world frame.
+
+    Attributes:
+        x, y: points [m], uniformly spaced in arc length.
+        s: arc length of each point [m].
+        heading: tangent direction [rad], continuous (unwrapped).
+        curvature: d(heading)/ds [1/m], positive turning left.
+        closed: whether the path is a loop (the last point connects to the first).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    s: np.ndarray
+    heading: np.ndarray
+    curvature: np.ndarray
+    closed: bool = False
+
+    @classmethod
+    def from_points(cls, x, y, ds: float = 0.5, closed: bool = False, smooth_window: float = 0.0) -> ReferencePath:
+        """Resample a polyline every ``ds`` [m]; ``smooth_window`` [m] > 0 smooths with a moving average."""
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        if x.shape != y.shape or x.ndim != 1 or len(x) < 2 or not (np.isfinite(x).all() and np.isfinite(y).all()):
+            raise InvalidParameterError("a path needs two equal-length 1-D arrays of at least 2 finite points")
+        if ds <= 0:
+            raise InvalidParameterError(f"path spacing ds must be > 0 m, got {ds}")
+        xs, ys = _resample(x, y, ds, closed)
+        if smooth_window > 0:
+            window = max(1, int(round(smooth_window / ds)))
+            xs, ys = _smooth(xs, window, closed), _smooth(ys, window, closed)
+            xs, ys = _resample(xs, ys, ds, closed)  # smoothing shortens corners: restore uniform spacing
+        if closed:
+            dx = np.roll(xs, -1) - np.roll(xs, 1)
+            dy = np.roll(ys, -1) - np.roll(ys, 1)
+        else:
+            dx, dy = np.gradient(xs), np.gradient(ys)
+        heading = np.unwrap(np.arctan2(dy, dx))
+        step = np.hypot(np.diff(xs), np.diff(ys))
+        s = np.concatenate(([0.0], np.cumsum(step)))
+        if closed:
+            dh = np.diff(
+                np.concatenate(
+                    (heading, [heading[0] + 2 * math.pi * round((heading[-1] - heading[0]) / (2 * math.pi))])
+                )
+            )
+            curvature = 0.5 * (dh + np.roll(dh, 1)) / (float(s[-1] + step.mean()) / len(xs))
+        else:
+            curvature = np.gradient(heading, s)
+        return cls(xs, ys, s, heading, curvature, closed)
+
+    @property
+    def length(self) -> float:
+        """Arc length [m] (a loop's includes the closing segment)."""
+        if self.closed:
+            return float(self.s[-1] + math.hypot(self.x[0] - self.x[-1], self.y[0] - self.y[-1]))
+        return float(self.s[-1])
+
+    @property
+    def ds(self) -> float:
+        """Spacing of the points [m]."""
+        return float(self.s[1] - self.s[0])
+
+    def index_at(self, s: float) -> int:
+        """Index of the point nearest to arc length ``s`` [m] (wrapped on loops, clipped on open paths)."""
+        i = int(round(s / self.ds))
+        return i % len(self.x) if self.closed else min(max(i, 0), len(self.x) - 1)
+
+    def point_at(self, s: float) -> tuple[float, float, float, float]:
+        """(x, y, heading, curvature) at arc length ``s`` [m], nearest sample."""
+        i = self.index_at(s)
+        return float(self.x[i]), float(self.y[i]), float(self.heading[i]), float(self.curvature[i])
+
+    def project(self, x: float, y: float, s_hint: float | None = None, window: float = 30.0) -> tuple[float, float]:
+        """Arc length of the nearest point and the signed lateral offset (positive left of the path) [m].
+
+        With ``s_hint`` only points within ``window`` metres of it are searched (a driver's progress is
+        local; a loop or a roundabout passes near itself).
+        """
+        n = len(self.x)
+        if s_hint is None:
+            idx = np.arange(n)
+        else:
+            centre, half = int(round(s_hint / self.ds)), int(window / self.ds) + 1
+            idx = np.arange(centre - half, centre + half + 1)
+            idx = idx % n if self.closed else idx[(idx >= 0) & (idx < n)]
+        dx, dy = self.x[idx] - x, self.y[idx] - y
+        k = int(idx[np.argmin(dx * dx + dy * dy)])
+        h = self.heading[k]
+        ch, sh = math.cos(h), math.sin(h)
+        ex, ey = x - self.x[k], y - self.y[k]
+        along = ex * ch + ey * sh
+        lateral = -ex * sh + ey * ch
+        s = self.s[k] + along
+        if s_hint is not None and self.closed:
+            # Keep a loop's progress continuous over laps.
+            lap = self.length
+            s += lap * round((s_hint - s) / lap)
+        return float(s), float(lateral)
