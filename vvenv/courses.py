@@ -70,13 +70,11 @@ def _cosine_step(u: np.ndarray) -> np.ndarray:
 
 
 def _pad(surface: str, x0: float, x1: float, grade_percent: float = 0.0) -> Track:
-    """A pad for an ISO course from x0 to x1: flat, or a flat run-in then a constant grade from x = 0."""
-    if grade_percent == 0.0:
-        return Track((Patch(surface, x0, x1, -PAD_HALF_WIDTH, PAD_HALF_WIDTH),), name=f"pad_{surface}")
+    """A pad for a course from x0 to x1 [m] at a constant grade [%] along +x (0: flat). The whole course,
+    run-up included, lies on the grade: the car starts on it, so it meets no kink at speed."""
     g = grade_percent / 100.0
-    ramp = Patch(surface, 0.0, x1, -PAD_HALF_WIDTH, PAD_HALF_WIDTH, 0.0, g)
-    run_in = Patch(surface, x0, 0.0, -PAD_HALF_WIDTH, PAD_HALF_WIDTH)
-    return Track((run_in, ramp), name=f"pad_{surface}_{grade_percent:+g}pct")
+    ramp = Patch(surface, x0, x1, -PAD_HALF_WIDTH, PAD_HALF_WIDTH, 0.0, g)
+    return Track((ramp,), name=f"pad_{surface}_{grade_percent:+g}pct")
 
 
 CORNER_RADIUS = 0.4  # plan-view radius of the body's corners (bumpers are rounded) [m]

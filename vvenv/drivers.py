@@ -98,7 +98,7 @@ class PathFollower:
         path: ReferencePath,
         target_speed: np.ndarray | float,
         velocity_source: VelocitySource = truth_velocity,
-        lookahead_time: float = 0.3,
+        lookahead_time: float = 0.5,
         min_lookahead: float = 3.0,
         preview: float = 0.05,
         surface: str = "dry",

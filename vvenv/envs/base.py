@@ -38,12 +38,15 @@ class EnvConfig:
         surface: surface name (dry, wet, snow, ice/icy).
         grade: road grade [%] (positive uphill along the course), where the manoeuvre supports it.
         speed_kph: test speed [km/h].
+        initial_speed_kph: speed at the start [km/h]; None starts at the test speed. The driver then
+            accelerates or brakes to the test speed during the run-up.
     """
 
     vehicle: str | VehicleParams
     surface: str
     grade: float
     speed_kph: float
+    initial_speed_kph: float | None = None
 
 
 class VehicleEnv(gym.Env):
@@ -89,6 +92,7 @@ class VehicleEnv(gym.Env):
         surface: str = "dry",
         grade: float = 0.0,
         speed_kph: float | None = None,
+        initial_speed_kph: float | None = None,
         sensors: SensorConfig | None = None,
         action_mode: str = "normalized",
         steer_input: str = "road_wheel",
@@ -103,7 +107,7 @@ class VehicleEnv(gym.Env):
         self.action_mode, self.steer_input, self.render_mode = action_mode, steer_input, render_mode
         self.sensor_config = sensors if sensors is not None else SensorConfig()
         speed = self.default_speed_kph if speed_kph is None else speed_kph
-        self.config = self._checked(EnvConfig(vehicle, surface, grade, speed))
+        self.config = self._checked(EnvConfig(vehicle, surface, grade, speed, initial_speed_kph))
         self.vehicle = get_vehicle(self.config.vehicle)
         self.observation_space = spaces.Dict(
             {
@@ -148,6 +152,9 @@ class VehicleEnv(gym.Env):
             raise InvalidParameterError(
                 f"{self.maneuver}: speed_kph must be in [{lo:g}, {hi:g}] km/h, got {config.speed_kph}"
             )
+        initial = config.initial_speed_kph
+        if initial is not None and not (math.isfinite(initial) and 0 <= initial <= hi):
+            raise InvalidParameterError(f"initial_speed_kph must be in [0, {hi:g}] km/h, got {initial}")
         if not math.isfinite(config.grade) or abs(config.grade) > 30:
             raise InvalidParameterError(f"grade must be a finite percentage in [-30, 30], got {config.grade}")
         if config.grade != 0 and not self.grades_supported:
@@ -191,11 +198,10 @@ class VehicleEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"vehicle", "surface", "grade", "speed_kph"}
+        valid = {"vehicle", "surface", "grade", "speed_kph", "initial_speed_kph"}
+        unknown = set(options) - valid
         if unknown:
-            raise InvalidParameterError(
-                f"unknown reset options {sorted(unknown)}; valid: grade, speed_kph, surface, vehicle"
-            )
+            raise InvalidParameterError(f"unknown reset options {sorted(unknown)}; valid: {', '.join(sorted(valid))}")
         if options:
             self.config = self._checked(replace(self.config, **options))
             vehicle = get_vehicle(self.config.vehicle)
@@ -210,7 +216,8 @@ class VehicleEnv(gym.Env):
             self._sim = VehicleSim(self.vehicle, self.course.track, sensors=self.sensor_config)
             self._sim_key = key
         x, y, yaw = self.course.start
-        speed = self.target_speed(0.0)
+        initial = self.config.initial_speed_kph
+        speed = self.target_speed(0.0) if initial is None else initial / 3.6
         sim_seed = np.random.default_rng(self.np_random.integers(2**63))
         self.sample = self._sim.reset(x=x, y=y, yaw=yaw, speed=speed, seed=sim_seed)
         self._s = self.course.path.project(x, y)[0]

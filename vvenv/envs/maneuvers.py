@@ -86,10 +86,10 @@ class TightDoubleLaneChangeEnv(_ConstantSpeedPathEnv):
 
 class SlalomEnv(_ConstantSpeedPathEnv):
     """Slalom through 7 cones ``spacing`` m apart (18 m magazine test; 30.5 m also used)
-    (``vvenv/Slalom-v0``). Touching a cone ends the episode. Default 40 km/h; flat only."""
+    (``vvenv/Slalom-v0``). Touching a cone ends the episode. Default 30 km/h; flat only."""
 
     maneuver = "slalom"
-    default_speed_kph = 40.0
+    default_speed_kph = 30.0
     speed_range_kph = (5.0, 120.0)
     grades_supported = False
 
