@@ -52,3 +52,11 @@ def steer_for_lateral_acceleration(
     delta = (L + K V^2) a_y / V^2 (the single-track model inverted)."""
     v = get_vehicle(vehicle)
     return (v.wheelbase + understeer_gradient(v, surface) * speed * speed) * lateral_acceleration / (speed * speed)
+
+
+def steady_sideslip(vehicle: str | VehicleParams, speed: float, curvature, surface="dry"):
+    """Steady-state sideslip at the CG [rad] on a path of ``curvature`` [1/m] at ``speed`` [m/s]:
+    beta = l_r kappa - m l_f V^2 kappa / (L C_r) (single-track model, Gillespie eq. 6-21). Works on arrays."""
+    v = get_vehicle(vehicle)
+    _c_front, c_rear = axle_cornering_stiffness(v, surface)
+    return (v.lr - v.mass * v.lf * speed * speed / (v.wheelbase * c_rear)) * curvature

@@ -101,18 +101,17 @@ def _cones_clear(path: ReferencePath, cones: np.ndarray, half_length: float, hal
     return float(cone_distance(cones, path.x, path.y, path.heading, half_length, half_width).min())
 
 
-def _lane_change_course(
-    name: str,
+@lru_cache(maxsize=256)
+def _lane_change_geometry(
     sections: tuple[float, float, float, float, float],
     widths: tuple[float, float, float],
     offsets: tuple[float, float, float],
-    vehicle: VehicleParams,
-    surface: str,
+    body_length: float,
+    body_width: float,
     run_up: float,
-    grade_percent: float,
     exit_length: float = 15.0,
     clearance: float = 0.1,
-) -> Course:
+) -> tuple[ReferencePath, tuple[Gate, ...], np.ndarray]:
     """A lane change course: cones on the edges of the lanes of sections 1, 3 and 5 (``widths`` [m], centred
     at ``offsets`` [m]). The reference path holds the lanes' centres and changes lane with cosine steps
     that may start before and end after the open sections (the body passes the last and first cones at an
@@ -131,7 +130,7 @@ def _lane_change_course(
             cones += [(cx, gate.y_right), (cx, gate.y_left)]
     cones = np.array(cones)
     x = np.arange(-run_up, edges[-1] + exit_length + 0.25, 0.25)
-    half_length, half_width = 0.5 * vehicle.body_length, 0.5 * vehicle.body_width
+    half_length, half_width = 0.5 * body_length, 0.5 * body_width
 
     def make_path(first: tuple[float, float], second: tuple[float, float], shift: float) -> ReferencePath:
         """Cosine steps over sections 2 and 4, each stretched (before, after) into the lanes around it."""
@@ -147,7 +146,7 @@ def _lane_change_course(
     # Per lane change, the least peak curvature over a grid of stretches, among the paths whose body
     # clears every cone; the middle lane's line may shift toward the outer lanes by half its slack.
     stretches = [(a, b) for a in np.arange(0.0, 8.01, 0.5) for b in np.arange(0.0, 8.01, 0.5)]
-    slack = 0.5 * (widths[1] - vehicle.body_width)
+    slack = 0.5 * (widths[1] - body_width)
     best_cost, path = math.inf, make_path((0.0, 0.0), (0.0, 0.0), 0.0)
     for shift in (0.0, 0.5 * slack * math.copysign(1.0, offsets[1] - offsets[0])):
         first, first_cost = (0.0, 0.0), math.inf
@@ -164,7 +163,15 @@ def _lane_change_course(
                 second, second_cost = candidate, cost
         if max(first_cost, second_cost) < best_cost:
             best_cost, path = max(first_cost, second_cost), make_path(first, second, shift)
-    track = _pad(surface, -run_up - 40.0, edges[-1] + exit_length + 200.0, grade_percent)
+    return path, gates, cones
+
+
+def _lane_change_course(name, sections, widths, offsets, vehicle, surface, run_up, grade_percent) -> Course:
+    """The course of :func:`_lane_change_geometry` for ``vehicle`` on a pad of ``surface`` and grade [%]."""
+    path, gates, cones = _lane_change_geometry(
+        sections, widths, offsets, vehicle.body_length, vehicle.body_width, run_up
+    )
+    track = _pad(surface, -run_up - 40.0, float(path.x[-1]) + 200.0, grade_percent)
     return Course(
         name=name,
         path=path,
@@ -178,7 +185,6 @@ def _lane_change_course(
     )
 
 
-@lru_cache(maxsize=64)
 def iso_double_lane_change(vehicle: VehicleParams, surface: str = "dry", run_up: float = 40.0, grade_percent=0.0):
     """ISO 3888-1 double lane change: sections 15 / 30 / 25 / 25 / 15 m, lane widths 1.1b + 0.25,
     1.2b + 0.25, 1.3b + 0.25 (b: vehicle width [m]), offset lane 3.5 m to the left (centre to centre)."""
@@ -189,7 +195,6 @@ def iso_double_lane_change(vehicle: VehicleParams, surface: str = "dry", run_up:
     )
 
 
-@lru_cache(maxsize=64)
 def iso_obstacle_avoidance(vehicle: VehicleParams, surface: str = "dry", run_up: float = 40.0, grade_percent=0.0):
     """ISO 3888-2 obstacle avoidance ("tight" double lane change): sections 12 / 13.5 / 11 / 12.5 / 12 m,
     widths 1.1b + 0.25, b + 1, 1.3b + 0.25 (at least 3 m); lane 3 starts 1 m left of lane 1's left edge;

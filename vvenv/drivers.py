@@ -64,8 +64,24 @@ class SpeedController:
         (e.g. the accelerometer's ax at constant speed on a grade, which reads g sin(theta))."""
         self.integral = grade_accel
 
-    def __call__(self, speed: float, target: float, dt: float) -> float:
-        """Normalised longitudinal command in [-1, 1] for the measured ``speed`` and ``target`` [m/s]."""
+    def __call__(self, speed: float, target: float, dt: float, wheel_speed=None) -> float:
+        """Normalised longitudinal command in [-1, 1] for the measured ``speed`` and ``target`` [m/s].
+
+        With ``wheel_speed`` (the four measured wheel speeds [rad/s]) it also acts as traction control and
+        ABS: the command is scaled down as the wheels' slip ratio against ``speed`` passes 0.05 in drive
+        or -0.08 in braking.
+        """
+        u = self._command(speed, target, dt)
+        if wheel_speed is None or speed < 1.0:
+            return u
+        slips = [(w * self.vehicle.tire_radius - speed) / speed for w in wheel_speed]
+        if u > 0:
+            excess = max(slips[i] for i, share in enumerate(self.vehicle.drive_shares()) if share > 0) - 0.05
+        else:
+            excess = -min(slips) - 0.08
+        return u * min(1.0, max(0.0, 1.0 - excess / 0.1)) if excess > 0 else u
+
+    def _command(self, speed: float, target: float, dt: float) -> float:
         v = self.vehicle
         error = target - speed
         demand = self.kp * error + self.integral
@@ -129,7 +145,7 @@ class PathFollower:
         kappa = float(self.path.curvature[self.path.index_at(self.s + speed * self.preview)])
         kappa += 2.0 * (-lateral - lookahead * math.sin(heading_error)) / (lookahead * lookahead)
         steer = (v.wheelbase + self.understeer * speed * speed) * kappa
-        longitudinal = self.speed(vx, float(self.target_speed[i]), dt)
+        longitudinal = self.speed(vx, float(self.target_speed[i]), dt, obs["wheel_speed"])
         return np.array([steer / v.max_road_wheel_angle, longitudinal], dtype=np.float32).clip(-1, 1)
 
 
@@ -155,7 +171,7 @@ class SteerProfileDriver:
         vx, _vy = self.velocity_source(obs, info)
         steer = self.profile(self.time)
         self.time += dt
-        longitudinal = self.speed(vx, self.target, dt)
+        longitudinal = self.speed(vx, self.target, dt, obs["wheel_speed"])
         return np.array([steer / self.vehicle.max_road_wheel_angle, longitudinal], dtype=np.float32).clip(-1, 1)
 
 

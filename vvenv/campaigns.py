@@ -1,0 +1,297 @@
+"""Test campaigns: the paper's Table 2 (203 tests) and the further campaigns, as declarative catalogs.
+
+A campaign is a list of :class:`TestSpec`; :func:`run_test` drives one with its env's scripted driver.
+
+Table 2 decisions (the table is terse; these are ours, stated so they can be changed):
+- Tests of a row are spread round-robin over the three simulation vehicles of Section 3.1
+  (e_class_suv, c_class_sedan, escalade), in that order.
+- Where a row lists fewer speeds than tests, the speeds are cycled; a repeat of a speed differs by its
+  seed (sensor noise) and by its initial speed (5 % below the test speed on the second pass, 5 % above
+  on the third, then 10 %, at most 15 %), which the driver corrects during the run-up. Where it lists
+  more speeds than tests (loop on 17 % grade: 5 speeds, 4 tests) the first ones are used.
+- The loop row's "05" is read literally as 5 km/h (a walking-pace lap, where wheel-speed based vx is hardest).
+- Rows without speeds: parking steer at standstill (2 tests) and at 5 km/h (2); the roundabout at 30 km/h.
+- "Grade" rows alternate uphill (+17 %) and downhill (-17 %), starting uphill.
+- Step steers are sized for 4 m/s^2 in steady state; sine steering is 0.5 Hz, 3 cycles, 4 m/s^2.
+- Feasibility: a test is marked ``feasible=False`` when physics says the car cannot stay on the course:
+  the lateral acceleration its course asks for (peak v^2 |kappa| of the path at the test speed; for
+  open-loop tests the target) exceeds 0.8 mu g of its surface (e.g. a DLC at 57 km/h on ice), or the
+  steady-state sideslip that cornering needs swings the body into the cones (``feasibility``). Such tests
+  still run, and end when the car leaves the cones or the road.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vvenv.errors import UnknownNameError
+from vvenv.surfaces import get_surface
+from vvenv.vehicles import SIMULATION_FLEET, UNSEEN_VEHICLES, G, VehicleParams, sample_vehicle
+
+FEASIBLE_SHARE_OF_MU = 0.8  # share of mu g a course may ask for and still count as drivable
+TRACKING_FACTOR = 1.5  # lateral error of a lagging car, in units of a tau^2 (first-order lag, with margin)
+
+
+@dataclass(frozen=True)
+class TestSpec:
+    """One test of a campaign.
+
+    Attributes:
+        test_id: unique, file-name safe id, e.g. ``table2/r03_high_speed_dlc_dry/t05``.
+        row: the campaign row it belongs to.
+        env_id: the registered env id (``vvenv/...``).
+        vehicle: catalog name, or a VehicleParams (randomised fleets).
+        surface: surface name; grade: road grade [%].
+        speed_kph: test speed [km/h]; initial_speed_kph: start speed [km/h] (None: the test speed).
+        seed: the episode's seed.
+        env_kwargs: extra env keyword arguments, as sorted (name, value) pairs.
+        feasible: False when physics says the course cannot be driven at this speed on this surface.
+    """
+
+    test_id: str
+    row: str
+    env_id: str
+    vehicle: str | VehicleParams
+    surface: str
+    grade: float
+    speed_kph: float
+    seed: int
+    initial_speed_kph: float | None = None
+    env_kwargs: tuple = ()
+    feasible: bool = True
+
+    @property
+    def vehicle_name(self) -> str:
+        return self.vehicle if isinstance(self.vehicle, str) else self.vehicle.name
+
+    def make_env(self, **overrides):
+        """The env of this test (``gymnasium.make``), with ``overrides`` of its keyword arguments."""
+        import gymnasium as gym
+
+        import vvenv  # noqa: F401  (registers the ids)
+
+        kwargs = dict(
+            vehicle=self.vehicle,
+            surface=self.surface,
+            grade=self.grade,
+            speed_kph=self.speed_kph,
+            initial_speed_kph=self.initial_speed_kph,
+            **dict(self.env_kwargs),
+        )
+        kwargs.update(overrides)
+        return gym.make(self.env_id, **kwargs)
+
+
+@dataclass(frozen=True)
+class Row:
+    """A row of Table 2: manoeuvre, count, speeds [km/h], surface, grade [%] and env options."""
+
+    name: str
+    env_id: str
+    count: int
+    speeds: tuple[float, ...]
+    surface: str = "dry"
+    grade: float = 0.0
+    env_kwargs: tuple = field(default=())
+
+
+TABLE2_ROWS = (
+    Row("low_speed_dlc_dry", "vvenv/DoubleLaneChange-v0", 15, (10, 20, 30, 40, 45)),
+    Row("low_speed_dlc_icy", "vvenv/DoubleLaneChange-v0", 17, (10, 20, 30, 40, 45, 48, 52, 57), "ice"),
+    Row("high_speed_dlc_dry", "vvenv/DoubleLaneChange-v0", 15, (50, 55, 59, 60, 70)),
+    Row("high_speed_dlc_wet", "vvenv/DoubleLaneChange-v0", 11, (120, 130), "wet"),
+    Row("tight_dlc_dry", "vvenv/TightDoubleLaneChange-v0", 18, (20, 25, 30, 35, 37, 40, 42, 45, 47)),
+    Row("tight_dlc_wet", "vvenv/TightDoubleLaneChange-v0", 10, (85,), "wet"),
+    Row("tight_dlc_icy", "vvenv/TightDoubleLaneChange-v0", 13, (15, 20, 25, 30, 33), "ice"),
+    Row("low_speed_step_steer", "vvenv/StepSteer-v0", 25, (10, 20, 30, 40, 45)),
+    Row("high_speed_step_steer", "vvenv/StepSteer-v0", 16, (60, 80, 90, 100, 100, 110, 120)),
+    Row("low_speed_sine_wave", "vvenv/SineSteer-v0", 14, (20, 30, 40, 50)),
+    Row("high_speed_sine_wave", "vvenv/SineSteer-v0", 16, (60, 70, 80, 90, 100, 110, 120)),
+    Row("parking_steer", "vvenv/ParkingSteer-v0", 4, (0, 5)),
+    Row("roundabout", "vvenv/Roundabout-v0", 1, (30,)),
+    Row("highway_merge", "vvenv/HighwayMerge-v0", 5, (90, 100, 110, 115, 120)),
+    Row("loop_road_flat", "vvenv/LoopRoad-v0", 6, (10, 5, 30, 40, 50)),
+    Row("low_speed_dlc_grade", "vvenv/DoubleLaneChange-v0", 6, (10, 20, 30, 40, 50, 60), grade=17.0),
+    Row("high_speed_dlc_grade", "vvenv/DoubleLaneChange-v0", 7, (70, 80, 90, 100, 110, 120, 130), grade=17.0),
+    Row("loop_road_grade", "vvenv/LoopRoad-v0", 4, (15, 25, 35, 45, 55), grade=17.0),
+)
+GRADE_ROWS_ALTERNATE = {"low_speed_dlc_grade", "high_speed_dlc_grade"}  # loops carry both slopes per lap
+
+
+def feasibility(spec: TestSpec) -> tuple[float, float]:
+    """What the test's course asks of the car at its speed: (peak lateral acceleration [m/s^2], smallest
+    cone clearance [m] left after the lateral response lag).
+
+    The acceleration is max v^2 |kappa| over the reference path at the env's speed profile, or the
+    open-loop target. The clearance is that of the body following the path with the steady-state sideslip
+    of the single-track model (``analysis.steady_sideslip``: a car that must slide sideways to turn swings
+    its body into the cones), less the lateral error of a first-order lag with the car's lateral response
+    time tau = m v / (C_f + C_r) tracking that acceleration, TRACKING_FACTOR * a tau^2 (on ice tau is 24
+    times that on dry); inf when the course has no cones."""
+    from vvenv.analysis import axle_cornering_stiffness, steady_sideslip
+    from vvenv.courses import cone_distance
+
+    env = spec.make_env()
+    try:
+        inner = env.unwrapped
+        if not inner.tracks_path:
+            return float(getattr(inner, "lateral_acceleration", 0.0)), math.inf
+        course = inner._make_course(inner.vehicle, inner.config)
+        path, speeds = course.path, inner._profile
+        accel = float(np.max(speeds**2 * np.abs(path.curvature)))
+        if not len(course.cones):
+            return accel, math.inf
+        v = inner.vehicle
+        beta = steady_sideslip(v, speeds, path.curvature, spec.surface)
+        clearance = cone_distance(
+            course.cones, path.x, path.y, path.heading - beta, v.body_length / 2, v.body_width / 2
+        )
+        tau = v.mass * float(speeds.max()) / sum(axle_cornering_stiffness(v, spec.surface))
+        return accel, float(clearance.min()) - TRACKING_FACTOR * accel * tau * tau
+    finally:
+        env.close()
+
+
+def _with_feasibility(spec: TestSpec) -> TestSpec:
+    accel, clearance = feasibility(spec)
+    feasible = accel <= FEASIBLE_SHARE_OF_MU * get_surface(spec.surface).mu * G and clearance > 0.0
+    return spec if feasible else _replace(spec, feasible=False)
+
+
+def _replace(spec: TestSpec, **changes) -> TestSpec:
+    from dataclasses import replace
+
+    return replace(spec, **changes)
+
+
+def _expand(
+    campaign: str, rows: tuple[Row, ...], vehicles, seed: int, alternate_grades=GRADE_ROWS_ALTERNATE
+) -> list[TestSpec]:
+    specs = []
+    for r, row in enumerate(rows, start=1):
+        for k in range(row.count):
+            speed = float(row.speeds[k % len(row.speeds)])
+            repeat = k // len(row.speeds)
+            # Repeats start 5 % slower, 5 % faster, 10 % slower, ... (at most 15 % off) than the test speed.
+            offset = min(0.15, 0.05 * ((repeat + 1) // 2)) * (-1.0 if repeat % 2 else 1.0)
+            initial = None if repeat == 0 or speed == 0 else round(speed * (1.0 + offset), 2)
+            grade = row.grade
+            if row.name in alternate_grades and k % 2 == 1:
+                grade = -grade
+            vehicle = vehicles[k % len(vehicles)]
+            specs.append(
+                TestSpec(
+                    test_id=f"{campaign}/r{r:02d}_{row.name}/t{k + 1:02d}",
+                    row=row.name,
+                    env_id=row.env_id,
+                    vehicle=vehicle,
+                    surface=row.surface,
+                    grade=grade,
+                    speed_kph=speed,
+                    seed=seed + 1000 * r + k,
+                    initial_speed_kph=initial,
+                    env_kwargs=row.env_kwargs,
+                )
+            )
+    return [_with_feasibility(s) for s in specs]
+
+
+def table2(seed: int = 0) -> list[TestSpec]:
+    """The 203 tests of the paper's Table 2 on the simulation fleet (see the module docstring)."""
+    return _expand("table2", TABLE2_ROWS, SIMULATION_FLEET, seed)
+
+
+def unseen_vehicles(seed: int = 0, repeats: int = 3) -> list[TestSpec]:
+    """Section 4.1.3: the three unseen vehicles, DLC at about 60 km/h on dry (58, 60, 62 km/h each)."""
+    rows = (Row("unseen_dlc_60kph", "vvenv/DoubleLaneChange-v0", 3 * repeats, (58, 60, 62)),)
+    specs = []
+    for vehicle in UNSEEN_VEHICLES:
+        for spec in _expand("unseen", rows, (vehicle,), seed):
+            specs.append(_replace(spec, test_id=spec.test_id.replace("/t", f"/{vehicle}_t")))
+    return specs
+
+
+def enclave(seed: int = 0) -> list[TestSpec]:
+    """The Buick Enclave test vehicle (paper Section 4.2): four tests in the training set (1.97 % of 203:
+    a DLC, a step steer, a sine steer and a loop lap) and its two experimental manoeuvres (a long loop
+    at varying speed is approximated by loop laps at 30 and 50 km/h; the rectangle of four step steers by
+    step steers at 40 and 60 km/h)."""
+    rows = (
+        Row("enclave_dlc", "vvenv/DoubleLaneChange-v0", 1, (60,)),
+        Row("enclave_step_steer", "vvenv/StepSteer-v0", 3, (40, 60, 80)),
+        Row("enclave_sine", "vvenv/SineSteer-v0", 1, (60,)),
+        Row("enclave_loop", "vvenv/LoopRoad-v0", 2, (30, 50)),
+    )
+    return _expand("enclave", rows, ("buick_enclave",), seed)
+
+
+def randomized_fleet(n_vehicles: int = 10, seed: int = 0, rows: tuple[Row, ...] = TABLE2_ROWS) -> list[TestSpec]:
+    """``n_vehicles`` random vehicles (``sample_vehicle``) driving every row of Table 2 once per speed."""
+    rng = np.random.default_rng(seed)
+    fleet = [sample_vehicle(rng, name=f"random_{i:03d}") for i in range(n_vehicles)]
+    once = tuple(Row(r.name, r.env_id, len(r.speeds), r.speeds, r.surface, r.grade, r.env_kwargs) for r in rows)
+    specs = []
+    for vehicle in fleet:
+        for spec in _expand(f"fleet{seed}", once, (vehicle,), seed):
+            specs.append(_replace(spec, test_id=spec.test_id.replace("/t", f"/{vehicle.name}_t")))
+    return specs
+
+
+CAMPAIGNS = {"table2": table2, "unseen": unseen_vehicles, "enclave": enclave, "fleet": randomized_fleet}
+
+
+def get_campaign(name: str, **kwargs) -> list[TestSpec]:
+    """The campaign ``name`` (table2, unseen, enclave, fleet)."""
+    if name not in CAMPAIGNS:
+        raise UnknownNameError("campaign", name, list(CAMPAIGNS))
+    return CAMPAIGNS[name](**kwargs)
+
+
+@dataclass(frozen=True)
+class TestResult:
+    """How a test ended: ``completed`` (course done), else the termination reason; steps and sim time [s]."""
+
+    spec: TestSpec
+    completed: bool
+    termination: str
+    steps: int
+    duration: float
+    max_lateral_error: float
+
+
+def run_test(spec: TestSpec, on_step=None, velocity_source=None, **env_overrides) -> TestResult:
+    """Drive ``spec`` with its env's scripted driver until the course is done or the episode ends.
+
+    ``on_step(obs, action, reward, terminated, truncated, info)`` is called after every step (recorders hook
+    in here); ``velocity_source`` replaces the driver's ground-truth velocities (e.g. an online estimator).
+    """
+    from vvenv.drivers import truth_velocity
+
+    env = spec.make_env(**env_overrides)
+    try:
+        obs, info = env.reset(seed=spec.seed)
+        driver = env.unwrapped.make_driver(velocity_source or truth_velocity)
+        driver.reset(obs, info)
+        dt = env.unwrapped._sim.config.sample_dt
+        steps, worst = 0, 0.0
+        while True:
+            action = driver(obs, info, dt)
+            obs, reward, terminated, truncated, info = env.step(action)
+            steps += 1
+            worst = max(worst, abs(info["lateral_error"]))
+            if on_step is not None:
+                on_step(obs, action, reward, terminated, truncated, info)
+            if terminated or truncated:
+                break
+        completed = truncated and info["progress"] >= 1.0
+        return TestResult(
+            spec, completed, info["termination"] or ("" if completed else "time_limit"), steps, info["time"], worst
+        )
+    finally:
+        env.close()
+
+
+__all__ = ["CAMPAIGNS", "TABLE2_ROWS", "TestResult", "TestSpec", "get_campaign", "math", "run_test", "table2"]
