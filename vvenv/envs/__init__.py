@@ -36,3 +36,31 @@ def register_envs() -> None:
             entry_point=f"vvenv.envs.maneuvers:{name}Env",
             max_episode_steps=MAX_EPISODE_STEPS,
         )
+
+
+MANEUVERS = {
+    "double_lane_change": "DoubleLaneChange-v0",
+    "tight_double_lane_change": "TightDoubleLaneChange-v0",
+    "step_steer": "StepSteer-v0",
+    "sine_steer": "SineSteer-v0",
+    "slalom": "Slalom-v0",
+    "parking_steer": "ParkingSteer-v0",
+    "roundabout": "Roundabout-v0",
+    "highway_merge": "HighwayMerge-v0",
+    "loop_road": "LoopRoad-v0",
+}
+
+
+def make(maneuver: str, **kwargs):
+    """``gymnasium.make`` by manoeuvre name (``double_lane_change``, ...) or env id (``DoubleLaneChange-v0``,
+    ``vvenv/DoubleLaneChange-v0``); an unknown name raises ``UnknownNameError`` listing the valid ones."""
+    import gymnasium as gym
+
+    from vvenv.errors import UnknownNameError
+
+    register_envs()
+    name = maneuver.removeprefix(f"{NAMESPACE}/")
+    env_id = MANEUVERS.get(name, name)
+    if env_id not in IDS:
+        raise UnknownNameError("maneuver", maneuver, [*MANEUVERS, *IDS])
+    return gym.make(f"{NAMESPACE}/{env_id}", **kwargs)

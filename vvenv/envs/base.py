@@ -116,7 +116,7 @@ class VehicleEnv(gym.Env):
                 "wheel_speed": spaces.Box(-500.0, 500.0, (4,), np.float32),
                 "steering_wheel_angle": spaces.Box(-20.0, 20.0, (1,), np.float32),
                 "drive_torque": spaces.Box(-1e4, 1e4, (4,), np.float32),
-                "brake_torque": spaces.Box(0.0, 1e4, (4,), np.float32),
+                "brake_torque": spaces.Box(-1e4, 1e4, (4,), np.float32),  # noise can read below 0
                 "position": spaces.Box(-1e5, 1e5, (2,), np.float32),
                 "heading": spaces.Box(-1e4, 1e4, (1,), np.float32),
             }

@@ -1,0 +1,122 @@
+"""The Table 2 campaign: its catalog against the paper's table, and every test run to its end."""
+
+from __future__ import annotations
+
+import collections
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+import pytest
+
+from vvenv.campaigns import TABLE2_ROWS, enclave, get_campaign, randomized_fleet, run_test, table2, unseen_vehicles
+from vvenv.errors import UnknownNameError
+from vvenv.vehicles import SIMULATION_FLEET, UNSEEN_VEHICLES
+
+# Paper Table 2: (row, number of tests, driven speeds [km/h]); "-" rows have no speeds.
+PAPER_TABLE2 = [
+    ("low_speed_dlc_dry", 15, (10, 20, 30, 40, 45)),
+    ("low_speed_dlc_icy", 17, (10, 20, 30, 40, 45, 48, 52, 57)),
+    ("high_speed_dlc_dry", 15, (50, 55, 59, 60, 70)),
+    ("high_speed_dlc_wet", 11, (120, 130)),
+    ("tight_dlc_dry", 18, (20, 25, 30, 35, 37, 40, 42, 45, 47)),
+    ("tight_dlc_wet", 10, (85,)),
+    ("tight_dlc_icy", 13, (15, 20, 25, 30, 33)),
+    ("low_speed_step_steer", 25, (10, 20, 30, 40, 45)),
+    ("high_speed_step_steer", 16, (60, 80, 90, 100, 110, 120)),
+    ("low_speed_sine_wave", 14, (20, 30, 40, 50)),
+    ("high_speed_sine_wave", 16, (60, 70, 80, 90, 100, 110, 120)),
+    ("parking_steer", 4, None),
+    ("roundabout", 1, None),
+    ("highway_merge", 5, (90, 100, 110, 115, 120)),
+    ("loop_road_flat", 6, (10, 5, 30, 40, 50)),  # the table's "05" read as 5 km/h
+    ("low_speed_dlc_grade", 6, (10, 20, 30, 40, 50, 60)),
+    ("high_speed_dlc_grade", 7, (70, 80, 90, 100, 110, 120, 130)),
+    ("loop_road_grade", 4, (15, 25, 35, 45)),  # 5 speeds listed for 4 tests: the first four
+]
+SURFACE = {"icy": "ice", "wet": "wet"}
+
+
+@pytest.fixture(scope="module")
+def specs():
+    return table2()
+
+
+def test_table2_has_the_papers_203_tests_row_by_row(specs):
+    assert len(specs) == 203 == sum(n for _, n, _ in PAPER_TABLE2)
+    by_row = collections.defaultdict(list)
+    for spec in specs:
+        by_row[spec.row].append(spec)
+    assert [r.name for r in TABLE2_ROWS] == [name for name, _, _ in PAPER_TABLE2]
+    for name, count, speeds in PAPER_TABLE2:
+        row = by_row[name]
+        assert len(row) == count
+        if speeds is not None:
+            assert {s.speed_kph for s in row} == set(speeds)
+        surface = next((SURFACE[k] for k in SURFACE if f"_{k}" in name), "dry")
+        assert {s.surface for s in row} == {surface}
+        assert {abs(s.grade) for s in row} == ({17.0} if "grade" in name else {0.0})
+
+
+def test_table2_spreads_tests_over_the_simulation_fleet_with_unique_ids_and_seeds(specs):
+    assert {s.vehicle for s in specs} == set(SIMULATION_FLEET)
+    counts = collections.Counter(s.vehicle for s in specs)
+    assert max(counts.values()) - min(counts.values()) <= 18  # round-robin within each of the 18 rows
+    assert len({s.test_id for s in specs}) == 203 and len({s.seed for s in specs}) == 203
+    # Repeated speeds differ in their initial speed (by 5 to 15 %) and their seed.
+    for a in specs:
+        if a.initial_speed_kph is not None:
+            offset = abs(a.initial_speed_kph / a.speed_kph - 1)
+            assert 0.05 - 1e-3 <= offset <= 0.15 + 1e-3  # 1e-3: initial speeds are rounded to 0.01 km/h
+
+
+def test_grade_rows_alternate_uphill_and_downhill(specs):
+    dlc = [s.grade for s in specs if s.row == "low_speed_dlc_grade"]
+    assert dlc == [17.0, -17.0, 17.0, -17.0, 17.0, -17.0]
+
+
+def test_same_seed_same_catalog():
+    assert table2(seed=3) == table2(seed=3)
+    assert [s.seed for s in table2(seed=3)] != [s.seed for s in table2(seed=4)]
+
+
+def test_infeasible_marks_follow_the_friction_limit(specs):
+    """Marked infeasible: the low-friction and over-speed rows only, never a dry test below 50 km/h,
+    and on ice every DLC above what 0.8 mu g allows on its path."""
+    marked = collections.Counter(s.row for s in specs if not s.feasible)
+    assert set(marked) <= {
+        "low_speed_dlc_icy",
+        "tight_dlc_icy",
+        "tight_dlc_wet",
+        "high_speed_dlc_wet",
+        "high_speed_dlc_grade",
+    }
+    assert all(s.feasible for s in specs if s.surface == "dry" and s.speed_kph < 50)
+    assert all(not s.feasible for s in specs if s.row == "low_speed_dlc_icy" and s.speed_kph >= 30)
+
+
+def test_further_campaigns():
+    unseen = unseen_vehicles()
+    assert {s.vehicle for s in unseen} == set(UNSEEN_VEHICLES)
+    assert all(55 <= s.speed_kph <= 65 and s.env_id == "vvenv/DoubleLaneChange-v0" for s in unseen)
+    assert {s.vehicle for s in enclave()} == {"buick_enclave"} and len(enclave()) == 7
+    fleet = randomized_fleet(n_vehicles=2, seed=1)
+    assert len({s.vehicle_name for s in fleet}) == 2
+    assert len(fleet) == 2 * sum(len(r.speeds) for r in TABLE2_ROWS)
+    with pytest.raises(UnknownNameError, match="table2"):
+        get_campaign("table3")
+
+
+def _outcome(spec):
+    result = run_test(spec)
+    return spec.test_id, spec.feasible, result.completed, result.termination
+
+
+def test_every_table2_test_runs_to_its_end_unless_physics_says_it_cannot(specs):
+    """All 203 tests, in parallel: every feasible one completes its course; every one marked infeasible
+    ends early by leaving the cones or the road (so the marks are the physics, not a guess)."""
+    workers = min(2, os.cpu_count() or 1)
+    with ProcessPoolExecutor(workers) as pool:
+        outcomes = list(pool.map(_outcome, specs, chunksize=4))
+    wrong = [o for o in outcomes if o[1] != o[2]]
+    assert not wrong, wrong
+    assert {o[3] for o in outcomes if not o[1]} <= {"cones", "off_road", "spin_out"}
