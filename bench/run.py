@@ -18,6 +18,19 @@ Figures of the ``sim`` benchmark (RTF = simulated seconds per wall second, one p
   The chassis is held up by a constant m g force, so (as in the real sim) it never touches the ground.
 - ``sim_overhead_ratio`` = pybullet_floor_rtf / sim_rtf_single_core: how many times slower the full step
   is than its pybullet calls alone; ``us_per_substep`` gives the wall time per physics sub-step of each.
+
+Figures of the ``env`` benchmark (Gymnasium envs made with ``gymnasium.make``, wrappers included; episodes
+that end are reset inside the timed loop, so the figures are throughput of a stepping loop, resets included):
+
+- ``env_steps_per_s``: one DoubleLaneChange-v0 at 60 km/h stepped with its scripted driver (the driver's
+  time included), best of the repeats; ``env_sim_s_per_wall_s`` = env_steps_per_s * 0.01 (100 Hz steps).
+- ``env_steps_per_s_async2``: total env steps per second of an ``AsyncVectorEnv`` of 2 StepSteer-v0 workers
+  with a constant action; the process's CPU pinning is lifted for it (the workers inherit the affinity of
+  the parent), so both cores are used. ``details.env.async2`` has the one-env StepSteer-v0 figure of the
+  same loop and the speed-up.
+- ``highway_env_steps_per_s``: highway-env's highway-fast-v0 and roundabout-v0 with random actions, per env
+  a dict of steps/s, its ``simulation_frequency`` and ``policy_frequency`` and the simulated seconds per
+  wall second (steps/s / policy_frequency).
 """
 
 from __future__ import annotations
@@ -37,6 +50,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pybullet as p
 
 from vvenv.drive import cruise_torque
@@ -53,6 +67,16 @@ SPEED = 25.0  # [m/s]
 STEER_AMPLITUDE = 0.02  # mean road-wheel angle [rad]
 STEER_FREQUENCY = 0.5  # [Hz]
 TARGETS = {"sim_rtf_single_core": 50.0}
+ENV_ID = "vvenv/DoubleLaneChange-v0"
+ENV_SPEED_KPH = 60.0
+ASYNC_ENV_ID = "vvenv/StepSteer-v0"
+ASYNC_ACTION = (0.05, 0.0)  # constant normalised [steer, longitudinal]
+HIGHWAY_ENV_IDS = ("highway-fast-v0", "roundabout-v0")
+HIGHWAY_STEPS_PER_SIM_S = 10  # highway-env steps per run = this * --duration (200 by default, 40 with --quick)
+try:
+    START_AFFINITY = os.sched_getaffinity(0)  # before main() pins the process
+except AttributeError:
+    START_AFFINITY = None
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -252,7 +276,181 @@ def bench_sim(args: argparse.Namespace) -> dict:
     }
 
 
-BENCHMARKS = {"sim": bench_sim}
+def _driven_steps(env, n_steps: int, seed: int) -> tuple[float, int]:
+    """Step ``env`` ``n_steps`` times with its scripted driver, resetting when an episode ends;
+    returns (wall time [s], episodes started)."""
+    start = time.perf_counter()
+    obs, info = env.reset(seed=seed)
+    driver = env.unwrapped.make_driver()
+    driver.reset(obs, info)
+    dt = 1.0 / env.unwrapped.sensor_config.rate_hz
+    episodes = 1
+    for _ in range(n_steps):
+        obs, _reward, terminated, truncated, info = env.step(driver(obs, info, dt))
+        if terminated or truncated:
+            obs, info = env.reset()
+            driver = env.unwrapped.make_driver()
+            driver.reset(obs, info)
+            episodes += 1
+    return time.perf_counter() - start, episodes
+
+
+def _constant_steps(env, n_steps: int, action, seed: int) -> float:
+    """Wall time [s] of ``n_steps`` steps of a single env with a constant action (resets included)."""
+    start = time.perf_counter()
+    env.reset(seed=seed)
+    for _ in range(n_steps):
+        _obs, _reward, terminated, truncated, _info = env.step(action)
+        if terminated or truncated:
+            env.reset()
+    return time.perf_counter() - start
+
+
+def _vector_steps(envs, n_steps: int, actions, seed: int) -> float:
+    """Wall time [s] of ``n_steps`` batched steps of a vector env (its autoreset handles episode ends)."""
+    start = time.perf_counter()
+    envs.reset(seed=seed)
+    for _ in range(n_steps):
+        envs.step(actions)
+    return time.perf_counter() - start
+
+
+class _Unpinned:
+    """Lift this process's CPU pinning (back to the affinity it started with) for the ``with`` block."""
+
+    def __enter__(self):
+        self.saved = None
+        if START_AFFINITY is not None:
+            self.saved = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, START_AFFINITY)
+        return self
+
+    def __exit__(self, *exc):
+        if self.saved is not None:
+            os.sched_setaffinity(0, self.saved)
+
+
+def measure_highway_env(env_id: str, n_steps: int, repeats: int) -> dict:
+    """Random-action stepping of one highway-env env; resets on episode end are inside the timed loop."""
+    import gymnasium as gym
+    import highway_env  # noqa: F401  (registers the ids)
+
+    env = gym.make(env_id)
+    try:
+        config = env.unwrapped.config
+        policy_hz, sim_hz = float(config["policy_frequency"]), float(config["simulation_frequency"])
+        env.action_space.seed(0)
+        env.reset(seed=0)
+        for _ in range(5):  # warm-up
+            env.step(env.action_space.sample())
+        rates, resets = [], []
+        for r in range(repeats):
+            actions = [env.action_space.sample() for _ in range(n_steps)]
+            env.reset(seed=r)
+            n_resets = 0
+            start = time.perf_counter()
+            for action in actions:
+                _obs, _reward, terminated, truncated, _info = env.step(action)
+                if terminated or truncated:
+                    env.reset()
+                    n_resets += 1
+            rates.append(n_steps / (time.perf_counter() - start))
+            resets.append(n_resets)
+        best = max(rates)
+        return {
+            "steps_per_s": best,
+            "steps_per_s_median": statistics.median(rates),
+            "steps_per_s_runs": rates,
+            "simulation_frequency": sim_hz,
+            "policy_frequency": policy_hz,
+            "sim_s_per_wall_s": best / policy_hz,
+            "steps_per_run": n_steps,
+            "episode_resets_per_run": resets,
+            "highway_env": _version("highway-env"),
+        }
+    finally:
+        env.close()
+
+
+def bench_env(args: argparse.Namespace) -> dict:
+    """Gymnasium env throughput: one vvenv env with its scripted driver, 2 async workers, and highway-env."""
+    import gymnasium as gym
+
+    import vvenv  # noqa: F401  (registers the ids)
+
+    repeats = args.repeats
+    n_steps = round(args.duration * 100)  # 100 Hz env steps
+
+    env = gym.make(ENV_ID, speed_kph=ENV_SPEED_KPH)
+    try:
+        dt = 1.0 / env.unwrapped.sensor_config.rate_hz
+        _driven_steps(env, 50, seed=0)  # warm-up
+        runs = [_driven_steps(env, n_steps, seed=r) for r in range(repeats)]
+    finally:
+        env.close()
+    rates = [n_steps / wall for wall, _ in runs]
+    single = max(rates)
+
+    action = np.array(ASYNC_ACTION, np.float32)
+    env = gym.make(ASYNC_ENV_ID)
+    try:
+        _constant_steps(env, 50, action, seed=0)
+        one_rates = [n_steps / _constant_steps(env, n_steps, action, seed=r) for r in range(repeats)]
+    finally:
+        env.close()
+    with _Unpinned():
+        affinity = sorted(os.sched_getaffinity(0)) if START_AFFINITY is not None else None
+        envs = gym.make_vec(ASYNC_ENV_ID, num_envs=2, vectorization_mode="async")
+        try:
+            actions = np.tile(action, (2, 1))
+            _vector_steps(envs, 50, actions, seed=0)
+            vec_rates = [2 * n_steps / _vector_steps(envs, n_steps, actions, seed=r) for r in range(repeats)]
+        finally:
+            envs.close()
+    async2 = max(vec_rates)
+
+    n_highway = round(HIGHWAY_STEPS_PER_SIM_S * args.duration)
+    highway = {env_id: measure_highway_env(env_id, n_highway, repeats) for env_id in HIGHWAY_ENV_IDS}
+    now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    return {
+        "env_steps_per_s": single,
+        "env_steps_per_s_median": statistics.median(rates),
+        "env_sim_s_per_wall_s": single * dt,
+        "env_steps_per_s_async2": async2,
+        "env_steps_per_s_async2_median": statistics.median(vec_rates),
+        "highway_env_steps_per_s": {env_id: h["steps_per_s"] for env_id, h in highway.items()},
+        "details": {
+            "env": {
+                "single": {
+                    "env_id": ENV_ID,
+                    "speed_kph": ENV_SPEED_KPH,
+                    "driver": "scripted (env.unwrapped.make_driver())",
+                    "steps_per_run": n_steps,
+                    "step_dt_s": dt,
+                    "episodes_per_run": [episodes for _, episodes in runs],
+                    "steps_per_s_runs": rates,
+                },
+                "async2": {
+                    "env_id": ASYNC_ENV_ID,
+                    "action": list(ASYNC_ACTION),
+                    "num_envs": 2,
+                    "vector_steps_per_run": n_steps,
+                    "cpu_affinity": affinity,
+                    "total_steps_per_s_runs": vec_rates,
+                    "one_env_steps_per_s": max(one_rates),
+                    "one_env_steps_per_s_runs": one_rates,
+                    "speedup_vs_one_env": async2 / max(one_rates),
+                },
+                "highway_env": highway,
+                "repeats": repeats,
+                "quick": args.quick,
+                "date_utc": now,
+            }
+        },
+    }
+
+
+BENCHMARKS = {"sim": bench_sim, "env": bench_env}
 
 
 def profile_sim(duration: float, top: int) -> None:
@@ -296,6 +494,17 @@ def print_summary(new: dict) -> None:
         for name, best, median, per in rows:
             print(f"{name:<34}{best:>10.1f}{median:>10.1f}{per:>12.1f}")
         print(f"{'sim_overhead_ratio (floor / sim)':<34}{new['sim_overhead_ratio']:>10.2f}")
+    if "env_steps_per_s" in new:
+        env = new["details"]["env"]
+        print(f"\n{'env throughput':<48}{'steps/s':>10}{'sim s/wall s':>14}")
+        print(f"{ENV_ID + ' (scripted driver)':<48}{new['env_steps_per_s']:>10.0f}{new['env_sim_s_per_wall_s']:>14.1f}")
+        one = env["async2"]["one_env_steps_per_s"]
+        print(f"{ASYNC_ENV_ID + ' x1 (constant action)':<48}{one:>10.0f}{one * 0.01:>14.1f}")
+        async2 = new["env_steps_per_s_async2"]
+        print(f"{ASYNC_ENV_ID + ' AsyncVectorEnv x2 (total)':<48}{async2:>10.0f}{async2 * 0.01:>14.1f}")
+        for env_id, h in env["highway_env"].items():
+            label = f"{env_id} (random, {h['simulation_frequency']:g}/{h['policy_frequency']:g} Hz)"
+            print(f"{label:<48}{h['steps_per_s']:>10.1f}{h['sim_s_per_wall_s']:>14.1f}")
     for name, target in new.get("targets", {}).items():
         verdict = "PASS" if new["pass"][name] else "FAIL"
         print(f"target {name} >= {target:g}: {new[name]:.1f} -> {verdict}")

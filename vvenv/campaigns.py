@@ -51,6 +51,8 @@ class TestSpec:
         feasible: False when physics says the course cannot be driven at this speed on this surface.
     """
 
+    __test__ = False  # not a pytest test class
+
     test_id: str
     row: str
     env_id: str
@@ -253,6 +255,8 @@ def get_campaign(name: str, **kwargs) -> list[TestSpec]:
 @dataclass(frozen=True)
 class TestResult:
     """How a test ended: ``completed`` (course done), else the termination reason; steps and sim time [s]."""
+
+    __test__ = False
 
     spec: TestSpec
     completed: bool

@@ -58,28 +58,34 @@ class SpeedController:
         self.drive_force = sum(vehicle.max_drive_torque * s / top for s in shares) / vehicle.tire_radius  # [N]
         self.brake_force = 2 * vehicle.max_brake_torque / vehicle.tire_radius  # front + rear shares sum to 1 [N]
         self.integral = 0.0
+        self.traction = self.antilock = 1.0  # allowed shares of the drive and brake commands [-]
 
     def reset(self, grade_accel: float = 0.0) -> None:
         """Start an episode; ``grade_accel`` [m/s^2] presets the integrator with a known slope load
         (e.g. the accelerometer's ax at constant speed on a grade, which reads g sin(theta))."""
         self.integral = grade_accel
+        self.traction = self.antilock = 1.0
 
     def __call__(self, speed: float, target: float, dt: float, wheel_speed=None) -> float:
         """Normalised longitudinal command in [-1, 1] for the measured ``speed`` and ``target`` [m/s].
 
         With ``wheel_speed`` (the four measured wheel speeds [rad/s]) it also acts as traction control and
-        ABS: the command is scaled down as the wheels' slip ratio against ``speed`` passes 0.05 in drive
-        or -0.08 in braking.
+        ABS: while a driven wheel's slip ratio against ``speed`` exceeds +0.05 (a wheel's exceeds -0.08
+        braking) the allowed share of the command drops by 30 % per step, and recovers by 4 % per step
+        otherwise (additive increase, multiplicative decrease, as simple TCS/ABS logic does).
         """
         u = self._command(speed, target, dt)
         if wheel_speed is None or speed < 1.0:
             return u
-        slips = [(w * self.vehicle.tire_radius - speed) / speed for w in wheel_speed]
+        radius = self.vehicle.tire_radius
+        slips = [(w * radius - speed) / speed for w in wheel_speed]
         if u > 0:
-            excess = max(slips[i] for i, share in enumerate(self.vehicle.drive_shares()) if share > 0) - 0.05
-        else:
-            excess = -min(slips) - 0.08
-        return u * min(1.0, max(0.0, 1.0 - excess / 0.1)) if excess > 0 else u
+            spinning = max(slips[i] for i, share in enumerate(self.vehicle.drive_shares()) if share > 0) > 0.05
+            self.traction = 0.7 * self.traction if spinning else min(1.0, self.traction + 0.04)
+            return u * self.traction
+        locking = min(slips) < -0.08
+        self.antilock = 0.7 * self.antilock if locking else min(1.0, self.antilock + 0.04)
+        return u * self.antilock
 
     def _command(self, speed: float, target: float, dt: float) -> float:
         v = self.vehicle
