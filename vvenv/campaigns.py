@@ -254,7 +254,8 @@ def get_campaign(name: str, **kwargs) -> list[TestSpec]:
 
 @dataclass(frozen=True)
 class TestResult:
-    """How a test ended: ``completed`` (course done), else the termination reason; steps and sim time [s]."""
+    """How a test ended: ``completed`` (course done), else the termination reason; steps, sim time [s] and
+    the largest lateral error from the path [m] (nan for open-loop manoeuvres)."""
 
     __test__ = False
 
@@ -290,6 +291,8 @@ def run_test(spec: TestSpec, on_step=None, velocity_source=None, **env_overrides
                 on_step(obs, action, reward, terminated, truncated, info)
             if terminated or truncated:
                 break
+        if not env.unwrapped.tracks_path:
+            worst = math.nan  # open-loop manoeuvres leave the straight on purpose
         completed = truncated and info["progress"] >= 1.0
         return TestResult(
             spec, completed, info["termination"] or ("" if completed else "time_limit"), steps, info["time"], worst
@@ -298,4 +301,3 @@ def run_test(spec: TestSpec, on_step=None, velocity_source=None, **env_overrides
         env.close()
 
 
-__all__ = ["CAMPAIGNS", "TABLE2_ROWS", "TestResult", "TestSpec", "get_campaign", "math", "run_test", "table2"]

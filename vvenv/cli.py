@@ -1,10 +1,11 @@
-"""The ``vvenv`` command line. Sub-commands: ``demo`` (more are added by later parts of the project)."""
+"""The ``vvenv`` command line: ``demo``, ``drive`` (one scripted episode), ``campaign`` (list or run one)."""
 
 from __future__ import annotations
 
 import argparse
 import math
 import sys
+from pathlib import Path
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -28,7 +29,112 @@ def _demo(args: argparse.Namespace) -> int:
             f"{surface:8} {t.vx:9.3f} {t.vy:9.3f} {math.degrees(t.yaw_rate):10.2f} "
             f"{math.degrees(t.sideslip):11.2f} {last.sensor('ay'):11.3f}"
         )
+    from vvenv.campaigns import table2
+
+    print("\nOne test of each Table 2 row, driven by the scripted drivers (2 processes):")
+    firsts = {}
+    for spec in table2():
+        firsts.setdefault(spec.row, spec)
+    results = _run_specs(list(firsts.values()), workers=2)
+    _print_results(results)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    dlc = next(s for s in firsts.values() if s.row == "high_speed_dlc_dry")
+    _drive_png(dlc, out / "dlc.png")
+    print(f"\nwrote {out / 'dlc.png'} (path, cones and the driven trace of {dlc.test_id})")
     return 0
+
+
+def _run_one(spec):
+    from vvenv.campaigns import run_test
+
+    return run_test(spec)
+
+
+def _run_specs(specs, workers: int = 1):
+    """Run test specs with a progress bar, in ``workers`` processes."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tqdm import tqdm
+
+    if workers <= 1:
+        return [_run_one(s) for s in tqdm(specs, unit="test")]
+    with ProcessPoolExecutor(workers) as pool:
+        return list(tqdm(pool.map(_run_one, specs), total=len(specs), unit="test"))
+
+
+def _print_results(results) -> None:
+    print(
+        f"{'test':44} {'vehicle':14} {'km/h':>6} {'surface':>7} {'grade':>6} {'outcome':>10} {'|e|max':>7} {'t [s]':>6}"
+    )
+    for r in results:
+        s = r.spec
+        outcome = "done" if r.completed else r.termination
+        mark = "" if s.feasible else " (marked infeasible)"
+        print(
+            f"{s.test_id:44} {s.vehicle_name:14} {s.speed_kph:6.0f} {s.surface:>7} {s.grade:6.0f} {outcome:>10} "
+            f"{r.max_lateral_error:7.3f} {r.duration:6.1f}{mark}"
+        )
+
+
+def _drive_png(spec, filename) -> None:
+    from vvenv.campaigns import run_test
+    from vvenv.render import save_episode_png
+
+    yaws, trace = [], []
+
+    def on_step(obs, action, reward, terminated, truncated, info):
+        yaws.append(info["truth"].yaw)
+        trace.append(info["truth"].position[:2])
+
+    result = run_test(spec, on_step=on_step)
+    env = spec.make_env()
+    env.reset(seed=spec.seed)
+    inner = env.unwrapped
+    outcome = "course done" if result.completed else result.termination
+    title = f"{spec.env_id} {spec.vehicle_name} {spec.speed_kph:g} km/h {spec.surface}: {outcome}"
+    save_episode_png(filename, inner.course, inner.vehicle, trace, title=title, yaws=yaws)
+    env.close()
+
+
+def _drive(args: argparse.Namespace) -> int:
+    from vvenv.campaigns import TestSpec
+
+    spec = TestSpec(
+        test_id="drive",
+        row="drive",
+        env_id=f"vvenv/{args.env.removeprefix('vvenv/')}",
+        vehicle=args.vehicle,
+        surface=args.surface,
+        grade=args.grade,
+        speed_kph=args.speed_kph,
+        seed=args.seed,
+    )
+    results = _run_specs([spec])
+    _print_results(results)
+    if args.png:
+        _drive_png(spec, args.png)
+        print(f"wrote {args.png}")
+    return 0 if results[0].completed else 1
+
+
+def _campaign(args: argparse.Namespace) -> int:
+    from vvenv.campaigns import get_campaign
+
+    specs = get_campaign(args.name)
+    if args.limit:
+        specs = specs[: args.limit]
+    if args.list:
+        for s in specs:
+            mark = "" if s.feasible else "  (marked infeasible)"
+            print(f"{s.test_id:48} {s.vehicle_name:14} {s.speed_kph:6.1f} km/h {s.surface:5} {s.grade:+5.0f} %{mark}")
+        print(f"{len(specs)} tests")
+        return 0
+    results = _run_specs(specs, workers=args.workers)
+    _print_results(results)
+    wrong = [r for r in results if r.completed != r.spec.feasible]
+    print(f"\n{sum(r.completed for r in results)} of {len(results)} completed; {len(wrong)} differ from their mark")
+    return 1 if wrong else 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,12 +145,36 @@ def build_parser() -> argparse.ArgumentParser:
         prog="vvenv", description="Vehicle velocity estimation environments (pybullet cars, slip tires, sensors)."
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="a short drive: step steer on dry and on ice, with a table of the result")
+    demo = sub.add_parser(
+        "demo", help="step steer on dry and ice, then one test of each Table 2 row, with tables and a PNG"
+    )
     demo.add_argument("--vehicle", default="e_class_sedan", choices=sorted(CATALOG), help="catalog vehicle")
     demo.add_argument("--speed-kph", type=float, default=60.0, help="test speed [km/h]")
     demo.add_argument("--ay", type=float, default=4.0, help="target lateral acceleration on dry [m/s^2]")
     demo.add_argument("--surfaces", nargs="+", default=["dry", "ice"], choices=sorted(SURFACES), help="surfaces")
+    demo.add_argument("--out", default="demo_out", help="folder for the demo's plots")
     demo.set_defaults(func=_demo)
+
+    from vvenv.envs import IDS
+
+    drive = sub.add_parser("drive", help="one episode of an env with its scripted driver (optionally a PNG)")
+    drive.add_argument("--env", default="DoubleLaneChange-v0", choices=IDS, help="env id (vvenv/ prefix optional)")
+    drive.add_argument("--vehicle", default="e_class_sedan", choices=sorted(CATALOG), help="catalog vehicle")
+    drive.add_argument("--surface", default="dry", choices=sorted(SURFACES), help="road surface")
+    drive.add_argument("--grade", type=float, default=0.0, help="road grade [%%] where the manoeuvre has one")
+    drive.add_argument("--speed-kph", type=float, default=60.0, help="test speed [km/h]")
+    drive.add_argument("--seed", type=int, default=0, help="episode seed")
+    drive.add_argument("--png", default=None, help="write a PNG of the run (path, cones, trace)")
+    drive.set_defaults(func=_drive)
+
+    from vvenv.campaigns import CAMPAIGNS
+
+    campaign = sub.add_parser("campaign", help="list or run a test campaign with the scripted drivers")
+    campaign.add_argument("name", choices=sorted(CAMPAIGNS), help="campaign")
+    campaign.add_argument("--list", action="store_true", help="only list the tests")
+    campaign.add_argument("--limit", type=int, default=0, help="only the first N tests")
+    campaign.add_argument("--workers", type=int, default=2, help="processes")
+    campaign.set_defaults(func=_campaign)
     return parser
 
 
