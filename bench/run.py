@@ -27,10 +27,10 @@ that end are reset inside the timed loop, so the figures are throughput of a ste
 - ``env_steps_per_s_async2``: total env steps per second of an ``AsyncVectorEnv`` of 2 StepSteer-v0 workers
   with a constant action; the process's CPU pinning is lifted for it (the workers inherit the affinity of
   the parent), so both cores are used. ``details.env.async2`` has the one-env StepSteer-v0 figure of the
-  same loop and the speed-up.
+  same loop, the speed-up, and the IPC ceiling of the loop (CartPole-v1 in 2 async workers).
 - ``highway_env_steps_per_s``: highway-env's highway-fast-v0 and roundabout-v0 with random actions, per env
-  a dict of steps/s, its ``simulation_frequency`` and ``policy_frequency`` and the simulated seconds per
-  wall second (steps/s / policy_frequency).
+  a dict of steps/s (best and median), its ``simulation_frequency`` and ``policy_frequency`` and the simulated
+  seconds per wall second (steps/s / policy_frequency); runs and resets per run in ``details.env.highway_env``.
 """
 
 from __future__ import annotations
@@ -72,6 +72,7 @@ ENV_SPEED_KPH = 60.0
 ASYNC_ENV_ID = "vvenv/StepSteer-v0"
 ASYNC_ACTION = (0.05, 0.0)  # constant normalised [steer, longitudinal]
 HIGHWAY_ENV_IDS = ("highway-fast-v0", "roundabout-v0")
+HIGHWAY_KEYS = ("steps_per_s", "steps_per_s_median", "simulation_frequency", "policy_frequency", "sim_s_per_wall_s")
 HIGHWAY_STEPS_PER_SIM_S = 10  # highway-env steps per run = this * --duration (200 by default, 40 with --quick)
 try:
     START_AFFINITY = os.sched_getaffinity(0)  # before main() pins the process
@@ -407,6 +408,14 @@ def bench_env(args: argparse.Namespace) -> dict:
             vec_rates = [2 * n_steps / _vector_steps(envs, n_steps, actions, seed=r) for r in range(repeats)]
         finally:
             envs.close()
+        # The IPC ceiling of the same loop: gymnasium's CartPole-v1 (microseconds per step) in 2 workers.
+        envs = gym.make_vec("CartPole-v1", num_envs=2, vectorization_mode="async")
+        try:
+            cart_actions = np.zeros(2, np.int64)
+            _vector_steps(envs, 50, cart_actions, seed=0)
+            cart_rates = [2 * n_steps / _vector_steps(envs, n_steps, cart_actions, seed=r) for r in range(repeats)]
+        finally:
+            envs.close()
     async2 = max(vec_rates)
 
     n_highway = round(HIGHWAY_STEPS_PER_SIM_S * args.duration)
@@ -418,7 +427,7 @@ def bench_env(args: argparse.Namespace) -> dict:
         "env_sim_s_per_wall_s": single * dt,
         "env_steps_per_s_async2": async2,
         "env_steps_per_s_async2_median": statistics.median(vec_rates),
-        "highway_env_steps_per_s": {env_id: h["steps_per_s"] for env_id, h in highway.items()},
+        "highway_env_steps_per_s": {env_id: {k: h[k] for k in HIGHWAY_KEYS} for env_id, h in highway.items()},
         "details": {
             "env": {
                 "single": {
@@ -440,6 +449,7 @@ def bench_env(args: argparse.Namespace) -> dict:
                     "one_env_steps_per_s": max(one_rates),
                     "one_env_steps_per_s_runs": one_rates,
                     "speedup_vs_one_env": async2 / max(one_rates),
+                    "cartpole_async2_total_steps_per_s": max(cart_rates),
                 },
                 "highway_env": highway,
                 "repeats": repeats,
@@ -502,6 +512,8 @@ def print_summary(new: dict) -> None:
         print(f"{ASYNC_ENV_ID + ' x1 (constant action)':<48}{one:>10.0f}{one * 0.01:>14.1f}")
         async2 = new["env_steps_per_s_async2"]
         print(f"{ASYNC_ENV_ID + ' AsyncVectorEnv x2 (total)':<48}{async2:>10.0f}{async2 * 0.01:>14.1f}")
+        cart = env["async2"]["cartpole_async2_total_steps_per_s"]
+        print(f"{'CartPole-v1 AsyncVectorEnv x2 (IPC ceiling)':<48}{cart:>10.0f}")
         for env_id, h in env["highway_env"].items():
             label = f"{env_id} (random, {h['simulation_frequency']:g}/{h['policy_frequency']:g} Hz)"
             print(f"{label:<48}{h['steps_per_s']:>10.1f}{h['sim_s_per_wall_s']:>14.1f}")

@@ -31,7 +31,7 @@ TERMINAL_PENALTY = -10.0  # reward of a step that ends the episode by a failure
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Per-episode settings; every field can be overridden through ``reset(options={...})``.
+    """Per-episode settings; every field can be overridden for one episode through ``reset(options={...})``.
 
     Attributes:
         vehicle: catalog name or VehicleParams.
@@ -107,7 +107,8 @@ class VehicleEnv(gym.Env):
         self.action_mode, self.steer_input, self.render_mode = action_mode, steer_input, render_mode
         self.sensor_config = sensors if sensors is not None else SensorConfig()
         speed = self.default_speed_kph if speed_kph is None else speed_kph
-        self.config = self._checked(EnvConfig(vehicle, surface, grade, speed, initial_speed_kph))
+        self.base_config = self._checked(EnvConfig(vehicle, surface, grade, speed, initial_speed_kph))
+        self.config = self.base_config
         self.vehicle = get_vehicle(self.config.vehicle)
         self.observation_space = spaces.Dict(
             {
@@ -202,12 +203,12 @@ class VehicleEnv(gym.Env):
         unknown = set(options) - valid
         if unknown:
             raise InvalidParameterError(f"unknown reset options {sorted(unknown)}; valid: {', '.join(sorted(valid))}")
-        if options:
-            self.config = self._checked(replace(self.config, **options))
-            vehicle = get_vehicle(self.config.vehicle)
-            if vehicle != self.vehicle:
-                self.vehicle = vehicle
-                self.action_space = self._action_space(vehicle)
+        # Options hold for this episode only: each reset starts from the constructor's settings.
+        self.config = self._checked(replace(self.base_config, **options)) if options else self.base_config
+        vehicle = get_vehicle(self.config.vehicle)
+        if vehicle != self.vehicle:
+            self.vehicle = vehicle
+            self.action_space = self._action_space(vehicle)
         self.course = self._make_course(self.vehicle, self.config)
         key = (self.vehicle, self.course.track)
         if key != self._sim_key:
@@ -237,7 +238,10 @@ class VehicleEnv(gym.Env):
         self._trace.append(truth.position[:2])
         failure = self._failure(truth, lateral)
         obs, info = self._observe(termination=failure, lateral=lateral)
-        action_n = np.asarray(action, np.float32) / np.maximum(np.abs(self.action_space.high), 1e-6)
+        # The smoothness term sees the action the car got: clipped to the space, scaled to [-1, 1].
+        scale = np.maximum(np.maximum(np.abs(self.action_space.low), np.abs(self.action_space.high)), 1e-6)
+        clipped = np.clip(np.asarray(action, np.float64), self.action_space.low, self.action_space.high)
+        action_n = (clipped / scale).astype(np.float32)
         reward = TERMINAL_PENALTY if failure else self._reward(truth, lateral, action_n)
         self._prev_action = action_n
         truncated = not failure and info["progress"] >= 1.0
@@ -280,13 +284,18 @@ class VehicleEnv(gym.Env):
         return -math.atan(sum(grades) / len(grades) / 100.0) if grades else 0.0
 
     def _outside_cones(self, truth) -> bool:
-        """A cone inside the body footprint (the ISO criterion: the car must not touch the cones); the
-        footprint is the body rectangle with rounded corners (``vvenv.courses.cone_distance``)."""
+        """The car touched a cone (a cone inside the body footprint: the body rectangle with rounded corners,
+        ``vvenv.courses.cone_distance``) or went round a lane of cones (its CG outside a gate's lane while
+        level with it)."""
         course = self.course
+        x, y = truth.position[0], truth.position[1]
+        for gate in course.gates:
+            if gate.x0 <= x <= gate.x1 and not gate.y_right <= y <= gate.y_left:
+                self.cone_hits += 1
+                return True
         if not course.cones_touch or not len(course.cones):
             return False
         v = self.vehicle
-        x, y = truth.position[0], truth.position[1]
         hit = cone_distance(course.cones, x, y, truth.yaw, 0.5 * v.body_length, 0.5 * v.body_width)[0] < 0.0
         if hit.any():
             self.cone_hits += int(hit.sum())
