@@ -299,5 +299,3 @@ def run_test(spec: TestSpec, on_step=None, velocity_source=None, **env_overrides
         )
     finally:
         env.close()
-
-

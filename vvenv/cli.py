@@ -137,6 +137,53 @@ def _campaign(args: argparse.Namespace) -> int:
     return 1 if wrong else 0
 
 
+def _record(args: argparse.Namespace) -> int:
+    from recorders import RecordingError, build_dataset, record_test
+    from vvenv.campaigns import TestSpec, get_campaign
+    from vvenv.errors import VvenvError
+
+    try:
+        if args.env:
+            if not args.out.endswith(".mcap"):
+                raise VvenvError(f"--out must name a .mcap file with --env, got {args.out!r}")
+            out = Path(args.out)
+            spec = TestSpec(
+                test_id=out.stem,
+                row="single",
+                env_id=f"vvenv/{args.env.removeprefix('vvenv/')}",
+                vehicle=args.vehicle or "e_class_sedan",
+                surface=args.surface,
+                grade=args.grade,
+                speed_kph=args.speed_kph,
+                seed=args.seed,
+            )
+            entry = record_test(spec, out.parent)
+            print(
+                f"wrote {entry['file']}: {entry['samples']} samples, {entry['duration_s']:.2f} s, "
+                f"{'course done' if entry['completed'] else entry['termination']}"
+            )
+            return 0
+        kwargs = {"seed": args.seed} if args.campaign != "unseen" or args.seed else {}
+        specs = get_campaign(args.campaign, **kwargs)
+        if args.vehicles:
+            specs = [s for s in specs if s.vehicle_name in args.vehicles]
+        if args.limit:
+            specs = specs[: args.limit]
+        manifest = build_dataset(specs, args.out, workers=args.workers, executor=args.executor, campaign=args.campaign)
+    except (VvenvError, RecordingError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    totals = manifest["totals"]
+    print(
+        f"{totals['episodes']} episodes in {args.out} ({totals['recorded_now']} recorded now, "
+        f"{totals['skipped_complete']} already complete, {totals['failed']} failed); {totals['samples']} samples, "
+        f"{totals['bytes'] / 1e6:.1f} MB, {totals['wall_s']:.1f} s; manifest: {Path(args.out) / 'manifest.json'}"
+    )
+    for failure in manifest["failures"]:
+        print(f"  failed {failure['test_id']}: {failure['reason']}")
+    return 1 if manifest["failures"] else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from vvenv.surfaces import SURFACES
     from vvenv.vehicles import CATALOG
@@ -175,6 +222,24 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.add_argument("--limit", type=int, default=0, help="only the first N tests")
     campaign.add_argument("--workers", type=int, default=2, help="processes")
     campaign.set_defaults(func=_campaign)
+
+    record = sub.add_parser(
+        "record", help="record a campaign (or one episode with --env) to MCAP files, resumably and in parallel"
+    )
+    source = record.add_mutually_exclusive_group(required=True)
+    source.add_argument("--campaign", choices=sorted(CAMPAIGNS), help="campaign to record")
+    source.add_argument("--env", choices=IDS, help="record one episode of this env with its scripted driver")
+    record.add_argument("--out", required=True, help="output folder (campaign) or .mcap file (--env)")
+    record.add_argument("--workers", type=int, default=2, help="processes for a campaign")
+    record.add_argument("--executor", choices=("local", "ray"), default="local", help="where tests run")
+    record.add_argument("--vehicles", nargs="+", default=None, help="only these vehicles (campaign)")
+    record.add_argument("--limit", type=int, default=0, help="only the first N tests (campaign)")
+    record.add_argument("--seed", type=int, default=0, help="campaign / episode seed")
+    record.add_argument("--vehicle", default=None, choices=sorted(CATALOG), help="vehicle (--env)")
+    record.add_argument("--surface", default="dry", choices=sorted(SURFACES), help="surface (--env)")
+    record.add_argument("--grade", type=float, default=0.0, help="grade [%%] (--env)")
+    record.add_argument("--speed-kph", type=float, default=60.0, help="speed [km/h] (--env)")
+    record.set_defaults(func=_record)
     return parser
 
 

@@ -1,0 +1,282 @@
+"""Recording episodes and whole campaigns: the Gymnasium wrapper, one test to one file, the dataset builder.
+
+Every file is written under a temporary name (``*.mcap.tmp``) and renamed when complete, so a file named
+``*.mcap`` is always a finished recording. A re-run of a campaign keeps the files that are complete and
+valid (CRCs checked) and redoes the rest; interrupted ``.tmp`` files are removed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import gymnasium as gym
+
+from recorders.mcap_io import CorruptRecordingError, EpisodeRecorder, RecordingError, validate_file
+
+TMP_SUFFIX = ".tmp"
+
+
+def _episode_metadata(env, extra: dict | None = None) -> dict:
+    inner = env.unwrapped
+    config = inner.config
+    return {
+        "env_id": env.spec.id if env.spec is not None else type(inner).__name__,
+        "maneuver": inner.maneuver,
+        "vehicle": inner.vehicle.name,
+        "surface": config.surface,
+        "grade": config.grade,
+        "speed_kph": config.speed_kph,
+        "initial_speed_kph": config.initial_speed_kph,
+        "action_mode": inner.action_mode,
+        **(extra or {}),
+    }
+
+
+def _open_recorder(env, path: Path, metadata: dict) -> EpisodeRecorder:
+    inner = env.unwrapped
+    return EpisodeRecorder(
+        path,
+        metadata,
+        inner.vehicle,
+        inner.sensor_config,
+        course=inner.course,
+        action_size=int(inner.action_space.shape[0]),
+    )
+
+
+def _finish(recorder: EpisodeRecorder, final: Path, status: str = "complete") -> None:
+    recorder.close(status)
+    if status == "complete":
+        os.replace(recorder.path, final)  # atomic: a *.mcap name only ever holds a finished file
+
+
+class RecordEpisodes(gym.Wrapper):
+    """Records every episode of ``env`` (any vvenv env, e.g. an RL rollout) to
+    ``folder/<prefix>_<episode:05d>.mcap``, with the same recorder as the dataset builder.
+
+    ``metadata`` is added to each episode's record; the reset seed is recorded too.
+    """
+
+    def __init__(self, env: gym.Env, folder, prefix: str = "episode", metadata: dict | None = None):
+        super().__init__(env)
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.prefix, self.extra = prefix, dict(metadata or {})
+        self.episode = -1
+        self._recorder: EpisodeRecorder | None = None
+        self._final: Path | None = None
+
+    def reset(self, *, seed=None, options=None):
+        self._end_episode("interrupted: reset before the episode ended")
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.episode += 1
+        self._final = self.folder / f"{self.prefix}_{self.episode:05d}.mcap"
+        metadata = _episode_metadata(self.env, {**self.extra, "seed": seed, "episode": self.episode})
+        self._recorder = _open_recorder(self.env, self._final.with_name(self._final.name + TMP_SUFFIX), metadata)
+        self._recorder.record(obs, None, 0.0, info)
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._recorder.record(obs, action, reward, info)
+        if terminated or truncated:
+            self._end_episode("complete")
+        return obs, reward, terminated, truncated, info
+
+    def _end_episode(self, status: str) -> None:
+        if self._recorder is not None:
+            _finish(self._recorder, self._final, status)
+            self._recorder = None
+
+    def close(self):
+        self._end_episode("interrupted: env closed before the episode ended")
+        super().close()
+
+
+def episode_path(out, spec) -> Path:
+    """Where a campaign test is recorded: ``out/<test_id>.mcap``."""
+    return Path(out) / f"{spec.test_id}.mcap"
+
+
+def record_test(spec, out) -> dict:
+    """Drive one campaign test with its scripted driver and record it; returns its manifest entry."""
+    from vvenv.drivers import truth_velocity
+
+    final = episode_path(out, spec)
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RecordingError(f"cannot create folder {final.parent}: {err.strerror or err}") from err
+    tmp = final.with_name(final.name + TMP_SUFFIX)
+    env = spec.make_env()
+    recorder = None
+    try:
+        obs, info = env.reset(seed=spec.seed)
+        metadata = _episode_metadata(
+            env, {"test_id": spec.test_id, "row": spec.row, "seed": spec.seed, "feasible": spec.feasible}
+        )
+        recorder = _open_recorder(env, tmp, metadata)
+        recorder.record(obs, None, 0.0, info)
+        driver = env.unwrapped.make_driver(truth_velocity)
+        driver.reset(obs, info)
+        dt = env.unwrapped._sim.config.sample_dt
+        steps = 0
+        while True:
+            action = driver(obs, info, dt)
+            obs, reward, terminated, truncated, info = env.step(action)
+            recorder.record(obs, action, reward, info)
+            steps += 1
+            if terminated or truncated:
+                break
+        recorder.metadata.update(
+            completed=bool(truncated and info["progress"] >= 1.0),
+            termination=info["termination"],
+            duration_s=info["time"],
+        )
+        _finish(recorder, final)
+        recorder = None
+    finally:
+        if recorder is not None:  # an exception: finish the file as interrupted, never under the final name
+            try:
+                recorder.close("interrupted")
+            except RecordingError:
+                pass
+        env.close()
+    return _entry(spec, final)
+
+
+def _entry(spec, path: Path) -> dict:
+    from recorders.mcap_io import read_episode
+
+    meta = read_episode(path, validate=False).metadata
+    return {
+        "test_id": spec.test_id,
+        "file": str(path),
+        "row": spec.row,
+        "vehicle": spec.vehicle_name,
+        "surface": spec.surface,
+        "grade": spec.grade,
+        "speed_kph": spec.speed_kph,
+        "feasible": spec.feasible,
+        "completed": meta.get("completed"),
+        "termination": meta.get("termination"),
+        "samples": meta.get("samples"),
+        "duration_s": meta.get("duration_s"),
+        "bytes": path.stat().st_size,
+    }
+
+
+def _is_complete(path: Path) -> bool:
+    if not path.exists():
+        return False
+    try:
+        validate_file(path)
+        return True
+    except CorruptRecordingError:
+        return False
+
+
+def _record_or_fail(spec, out) -> tuple[dict | None, dict | None]:
+    """(entry, None) when recorded, (None, failure) when the test raised (other than a write error)."""
+    try:
+        return record_test(spec, out), None
+    except RecordingError:
+        raise
+    except Exception as err:  # a test that breaks must not lose the others; the reason goes in the manifest
+        return None, {"test_id": spec.test_id, "reason": f"{type(err).__name__}: {err}"}
+
+
+def build_dataset(specs, out, workers: int = 1, executor: str = "local", progress: bool = True, campaign: str = ""):
+    """Record every test of ``specs`` under ``out`` and write ``out/manifest.json``; returns the manifest.
+
+    Tests whose file is already complete and valid are skipped (resume). ``executor`` is ``"local"``
+    (``workers`` processes) or ``"ray"`` (a Ray cluster; ``ray.init()`` connects to ``RAY_ADDRESS`` or
+    starts a local one). Write errors (no permission, disk full) stop the build with a ``RecordingError``;
+    completed files are kept.
+    """
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RecordingError(f"cannot create output folder {out}: {err.strerror or err}") from err
+    if not os.access(out, os.W_OK):
+        raise RecordingError(f"output folder {out} is not writable")
+    for stale in out.rglob(f"*.mcap{TMP_SUFFIX}"):
+        stale.unlink()  # an interrupted run's partial file
+    todo = [s for s in specs if not _is_complete(episode_path(out, s))]
+    done = [s for s in specs if s not in todo]
+    start = time.perf_counter()
+    results = list(_run(todo, out, workers, executor, progress))
+    entries = [_entry(s, episode_path(out, s)) for s in done] + [e for e, _ in results if e is not None]
+    failures = [f for _, f in results if f is not None]
+    order = {s.test_id: i for i, s in enumerate(specs)}
+    entries.sort(key=lambda e: order[e["test_id"]])
+    manifest = {
+        "campaign": campaign,
+        "episodes": entries,
+        "failures": failures,
+        "totals": {
+            "episodes": len(entries),
+            "recorded_now": len(todo) - len(failures),
+            "skipped_complete": len(done),
+            "failed": len(failures),
+            "samples": sum(e["samples"] or 0 for e in entries),
+            "bytes": sum(e["bytes"] for e in entries),
+            "vehicles": sorted({e["vehicle"] for e in entries}),
+            "wall_s": round(time.perf_counter() - start, 3),
+        },
+    }
+    tmp = out / f"manifest.json{TMP_SUFFIX}"
+    tmp.write_text(json.dumps(manifest, indent=2))
+    os.replace(tmp, out / "manifest.json")
+    return manifest
+
+
+def _run(specs, out, workers: int, executor: str, progress: bool):
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(specs), unit="episode", disable=not progress)
+    try:
+        if executor == "ray":
+            yield from _run_ray(specs, out, bar)
+        elif executor == "local" and workers <= 1:
+            for spec in specs:
+                yield _record_or_fail(spec, out)
+                bar.update()
+        elif executor == "local":
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            with ProcessPoolExecutor(workers) as pool:
+                futures = [pool.submit(_record_or_fail, s, out) for s in specs]
+                for future in as_completed(futures):
+                    yield future.result()
+                    bar.update()
+        else:
+            from vvenv.errors import UnknownNameError
+
+            raise UnknownNameError("executor", executor, ["local", "ray"])
+    finally:
+        bar.close()
+
+
+def _run_ray(specs, out, bar):
+    try:
+        import ray
+    except ImportError as err:
+        raise RecordingError("--executor ray needs Ray: pip install 'vvenv[ray]'") from err
+    started = not ray.is_initialized()
+    if started:
+        ray.init(log_to_driver=False, include_dashboard=False)
+    try:
+        task = ray.remote(_record_or_fail)
+        pending = [task.remote(s, str(out)) for s in specs]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+            bar.update()
+    finally:
+        if started:
+            ray.shutdown()
