@@ -460,7 +460,55 @@ def bench_env(args: argparse.Namespace) -> dict:
     }
 
 
-BENCHMARKS = {"sim": bench_sim, "env": bench_env}
+def bench_dataset(args: argparse.Namespace) -> dict:
+    """The whole Table 2 campaign recorded on 2 workers, and loading it all into numpy.
+
+    ``--quick`` records only the first 20 tests (the figures are then not the campaign's)."""
+    import shutil
+    import tempfile
+
+    from recorders import build_dataset, load_dataset
+    from vvenv.campaigns import table2
+
+    specs = table2()
+    if args.quick:
+        specs = specs[:20]
+    out = Path(tempfile.mkdtemp(prefix="vvenv_bench_dataset_"))
+    try:
+        with _Unpinned():
+            start = time.perf_counter()
+            manifest = build_dataset(specs, out, workers=2, progress=False, campaign="table2")
+            wall = time.perf_counter() - start
+        load_runs = []
+        for _ in range(max(1, args.repeats)):
+            start = time.perf_counter()
+            episodes = load_dataset(out)
+            load_runs.append(time.perf_counter() - start)
+        samples = sum(len(e.data) for e in episodes)
+        totals = manifest["totals"]
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    return {
+        "campaign_table2_wall_s": wall,
+        "dataset_mb": totals["bytes"] / 1e6,
+        "dataset_samples": samples,
+        "dataset_load_s": min(load_runs),
+        "targets": {"campaign_table2_wall_s_max": 120.0, "dataset_load_s_max": 2.0},
+        "pass": {"campaign_table2_wall_s_max": wall < 120.0, "dataset_load_s_max": min(load_runs) < 2.0},
+        "details": {
+            "dataset": {
+                "episodes": totals["episodes"],
+                "failed": totals["failed"],
+                "workers": 2,
+                "quick_subset": args.quick,
+                "load_s_runs": load_runs,
+                "load_validates_crcs": True,
+            }
+        },
+    }
+
+
+BENCHMARKS = {"sim": bench_sim, "env": bench_env, "dataset": bench_dataset}
 
 
 def profile_sim(duration: float, top: int) -> None:
@@ -517,9 +565,18 @@ def print_summary(new: dict) -> None:
         for env_id, h in env["highway_env"].items():
             label = f"{env_id} (random, {h['simulation_frequency']:g}/{h['policy_frequency']:g} Hz)"
             print(f"{label:<48}{h['steps_per_s']:>10.1f}{h['sim_s_per_wall_s']:>14.1f}")
+    if "campaign_table2_wall_s" in new:
+        print(f"\n{'dataset':<48}")
+        print(f"{'campaign_table2_wall_s (2 workers)':<48}{new['campaign_table2_wall_s']:>10.1f}")
+        print(f"{'dataset_mb':<48}{new['dataset_mb']:>10.1f}")
+        print(f"{'dataset_samples':<48}{new['dataset_samples']:>10d}")
+        print(f"{'dataset_load_s (all episodes, CRCs checked)':<48}{new['dataset_load_s']:>10.2f}")
     for name, target in new.get("targets", {}).items():
         verdict = "PASS" if new["pass"][name] else "FAIL"
-        print(f"target {name} >= {target:g}: {new[name]:.1f} -> {verdict}")
+        if name.endswith("_max"):
+            print(f"target {name[:-4]} < {target:g}: {new[name[:-4]]:.2f} -> {verdict}")
+        else:
+            print(f"target {name} >= {target:g}: {new[name]:.1f} -> {verdict}")
 
 
 def main(argv: list[str] | None = None) -> int:
