@@ -42,12 +42,6 @@ class CorruptRecordingError(VvenvError, ValueError):
         super().__init__(f"{path}: {problem}")
 
 
-def _json_schema(properties: dict) -> bytes:
-    return json.dumps(
-        {"type": "object", "properties": properties, "required": sorted(properties)}, sort_keys=True
-    ).encode()
-
-
 # The per-step JSON channels, as (field, columns of the signal row); one column is a number, several an array.
 JSON_TOPICS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
     "/imu": tuple((k, (k,)) for k in ("ax", "ay", "az", "roll_rate", "pitch_rate", "yaw_rate")),
@@ -313,8 +307,9 @@ class Episode:
 
 
 def read_episode(path, validate: bool = True) -> Episode:
-    """Load one recording: its batched signals and metadata. With ``validate`` the CRCs of the records read
-    are checked. Raises ``CorruptRecordingError`` naming the file and what is wrong."""
+    """Load one recording: its batched signals and metadata. With ``validate`` the data-section CRC (every
+    record, the signals attachment included) is checked. Raises ``CorruptRecordingError`` naming the file
+    and what is wrong."""
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
@@ -331,8 +326,10 @@ def read_episode(path, validate: bool = True) -> Episode:
         raise
     except FileNotFoundError:
         raise
-    except (McapError, ValueError, OSError, EOFError, KeyError, IndexError) as err:
+    except (McapError, ValueError, OSError, EOFError, KeyError, IndexError, zstandard.ZstdError) as err:
         raise CorruptRecordingError(path, f"truncated or corrupted MCAP ({type(err).__name__}: {err})") from err
+    if validate:
+        _check_data_section_crc(path)  # the mcap reader checks chunk CRCs only: this covers the attachment
     if not attachments or "episode" not in records or "columns" not in records:
         raise CorruptRecordingError(path, "not a vvenv recording (no signals attachment or metadata)")
     try:
@@ -356,9 +353,40 @@ def read_episode(path, validate: bool = True) -> Episode:
     )
 
 
+def _check_data_section_crc(path: Path) -> None:
+    """The data section's CRC-32 (everything before the DataEnd record) against the one DataEnd stores.
+
+    The mcap reader checks chunk CRCs only; this covers attachments, metadata and every other record.
+    """
+    import struct
+    import zlib
+
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        f.seek(size - 8 - 29)  # footer record: opcode, length, summary start, summary offset start, crc
+        footer = f.read(29)
+        if len(footer) != 29 or footer[0] != 0x02:
+            raise CorruptRecordingError(path, "no MCAP footer (truncated?)")
+        summary_start = struct.unpack_from("<Q", footer, 9)[0]
+        data_end = (summary_start or size - 8 - 29) - 13  # DataEnd: opcode 0x0F, length 8, crc
+        f.seek(data_end)
+        record = f.read(13)
+        if len(record) != 13 or record[0] != 0x0F:
+            raise CorruptRecordingError(path, "no DataEnd record where the footer says the data section ends")
+        stored = struct.unpack_from("<I", record, 9)[0]
+        f.seek(0)
+        crc, left = 0, data_end
+        while left:
+            block = f.read(min(left, 1 << 20))
+            crc, left = zlib.crc32(block, crc), left - len(block)
+    if stored and crc != stored:
+        raise CorruptRecordingError(path, f"data section CRC mismatch (stored {stored:#010x}, computed {crc:#010x})")
+
+
 def validate_file(path) -> int:
-    """Read every record of ``path`` with CRC checks (chunks, attachments, data section); returns the
-    number of messages. Raises ``CorruptRecordingError`` when the file is not complete and valid."""
+    """Check ``path`` completely: the data-section CRC (all records), every chunk's CRC while reading every
+    message, the summary, and that the recording finished with status "complete"; returns the number of
+    messages. Raises ``CorruptRecordingError`` when the file is not a complete and valid recording."""
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
@@ -366,10 +394,11 @@ def validate_file(path) -> int:
     episode = read_episode(path)
     if episode.metadata.get("status") != "complete":
         raise CorruptRecordingError(path, f"recording status is {episode.metadata.get('status')!r}")
+    _check_data_section_crc(path)
     try:
         with open(path, "rb") as f:
             count = sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages())
-    except (McapError, ValueError, OSError, EOFError) as err:
+    except (McapError, ValueError, OSError, EOFError, zstandard.ZstdError) as err:
         raise CorruptRecordingError(path, f"corrupted message data ({type(err).__name__}: {err})") from err
     return count
 

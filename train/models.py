@@ -1,0 +1,179 @@
+"""The estimators: the paper's FNN (Eqs. (5) and (6)), the RNN, GRU and 1-D CNN baselines, and the small
+numpy artifact an FNN is shipped in (loaded without torch)."""
+
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vvenv.errors import VvenvError
+
+ARTIFACT_FORMAT = "vvenv-estimator"
+ARTIFACT_VERSION = 1
+
+
+class ArtifactError(VvenvError, ValueError):
+    """An estimator file is corrupt, of another format or of an incompatible version."""
+
+
+def make_fnn(n_inputs: int, layers: int = 10, width: int = 10, slope: float = 0.01, dropout: float = 0.0):
+    """The paper's FNN: ``layers`` hidden layers of ``width`` neurons with Leaky ReLU of negative ``slope``
+    (Eq. 5), a linear output (Eq. 6 without the output activation, for regression)."""
+    import torch.nn as nn
+
+    modules, size = [], n_inputs
+    for _ in range(layers):
+        modules += [nn.Linear(size, width), nn.LeakyReLU(slope)]
+        if dropout > 0:
+            modules.append(nn.Dropout(dropout))
+        size = width
+    modules.append(nn.Linear(size, 1))
+    return nn.Sequential(*modules)
+
+
+def make_sequence_model(kind: str, n_inputs: int, window: int, width: int = 10, layers: int = 10):
+    """Baselines on windows (batch, window, features) of the same features: an Elman RNN or a GRU of
+    ``layers`` x ``width`` (the paper's RNN mirrors its FNN), or a 1-D CNN (two convolutions of 16
+    channels, kernel 5, then a linear layer)."""
+    import torch
+    import torch.nn as nn
+
+    class Recurrent(nn.Module):
+        def __init__(self, cell):
+            super().__init__()
+            self.rnn = cell(n_inputs, width, num_layers=layers, batch_first=True)
+            self.head = nn.Linear(width, 1)
+
+        def forward(self, x):
+            out, _ = self.rnn(x)
+            return self.head(out[:, -1])
+
+    class Convolutional(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.net = nn.Sequential(
+                nn.Conv1d(n_inputs, 16, 5, padding=2),
+                nn.LeakyReLU(0.01),
+                nn.Conv1d(16, 16, 5, padding=2),
+                nn.LeakyReLU(0.01),
+            )
+            self.head = nn.Linear(16 * window, 1)
+
+        def forward(self, x):
+            return self.head(torch.flatten(self.net(x.transpose(1, 2)), 1))
+
+    if kind == "rnn":
+        return Recurrent(nn.RNN)
+    if kind == "gru":
+        return Recurrent(nn.GRU)
+    if kind == "cnn":
+        return Convolutional()
+    raise ValueError(f"unknown sequence model {kind!r}; valid: rnn, gru, cnn")
+
+
+def parameter_count(model) -> int:
+    return int(sum(p.numel() for p in model.parameters()))
+
+
+@dataclass(frozen=True)
+class NumpyFNN:
+    """An FNN as weight matrices for numpy inference: y = W_n f(... f(W_1 x + b_1) ...) + b_n."""
+
+    weights: tuple[np.ndarray, ...]
+    biases: tuple[np.ndarray, ...]
+    slope: float
+
+    @classmethod
+    def from_torch(cls, model, slope: float) -> NumpyFNN:
+        import torch.nn as nn
+
+        linears = [m for m in model if isinstance(m, nn.Linear)]
+        return cls(
+            tuple(m.weight.detach().double().numpy().copy() for m in linears),
+            tuple(m.bias.detach().double().numpy().copy() for m in linears),
+            slope,
+        )
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Outputs for inputs ``x`` (samples, features) or (features,)."""
+        h = np.asarray(x, dtype=np.float64)
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            h = h @ w.T + b
+            if i < last:
+                h = np.where(h > 0, h, self.slope * h)
+        return h[..., 0]
+
+    @property
+    def parameters(self) -> int:
+        return int(sum(w.size + b.size for w, b in zip(self.weights, self.biases, strict=True)))
+
+
+@dataclass(frozen=True)
+class EstimatorArtifact:
+    """Both FNNs with everything needed to use them on a new vehicle: feature spec, Eq. (7) scaling maxima,
+    training vehicles, package version."""
+
+    vx: NumpyFNN
+    vy: NumpyFNN
+    vx_maxima: np.ndarray
+    vy_maxima: np.ndarray
+    spec: dict
+    info: dict
+
+    def save(self, path) -> None:
+        """Write the artifact (one ``.npz``: arrays plus a JSON header)."""
+        import vvenv
+
+        header = {
+            "format": ARTIFACT_FORMAT,
+            "version": ARTIFACT_VERSION,
+            "package_version": vvenv.__version__,
+            "spec": self.spec,
+            "info": self.info,
+            "slope": {"vx": self.vx.slope, "vy": self.vy.slope},
+            "layers": {"vx": len(self.vx.weights), "vy": len(self.vy.weights)},
+        }
+        arrays = {"header": np.frombuffer(json.dumps(header, sort_keys=True).encode(), dtype=np.uint8)}
+        for name, net in (("vx", self.vx), ("vy", self.vy)):
+            for i, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
+                arrays[f"{name}_w{i}"] = w
+                arrays[f"{name}_b{i}"] = b
+        arrays["vx_maxima"], arrays["vy_maxima"] = self.vx_maxima, self.vy_maxima
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        Path(path).write_bytes(buffer.getvalue())
+
+    @classmethod
+    def load(cls, path) -> EstimatorArtifact:
+        """Read an artifact (numpy only); ``ArtifactError`` if it is corrupt, foreign or incompatible."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                header = json.loads(bytes(z["header"]).decode())
+                arrays = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise
+        except Exception as err:  # zipfile / numpy / json errors of a damaged file
+            raise ArtifactError(f"{path}: not a readable estimator file ({type(err).__name__}: {err})") from err
+        if header.get("format") != ARTIFACT_FORMAT:
+            raise ArtifactError(f"{path}: format {header.get('format')!r} is not {ARTIFACT_FORMAT!r}")
+        if header.get("version") != ARTIFACT_VERSION:
+            raise ArtifactError(
+                f"{path}: artifact version {header.get('version')} is not supported (this vvenv reads {ARTIFACT_VERSION})"
+            )
+        nets = {}
+        try:
+            for name in ("vx", "vy"):
+                n = header["layers"][name]
+                nets[name] = NumpyFNN(
+                    tuple(arrays[f"{name}_w{i}"] for i in range(n)),
+                    tuple(arrays[f"{name}_b{i}"] for i in range(n)),
+                    float(header["slope"][name]),
+                )
+            return cls(nets["vx"], nets["vy"], arrays["vx_maxima"], arrays["vy_maxima"], header["spec"], header["info"])
+        except KeyError as err:
+            raise ArtifactError(f"{path}: incomplete estimator file (missing {err})") from err

@@ -1,0 +1,315 @@
+"""Training and evaluation of the paper's estimators and the baselines on recorded campaigns.
+
+``train(TrainArgs(...))`` loads the recordings, splits them 90/10 by episode (stratified by manoeuvre),
+builds the features (``train.features``), trains the vx FNN, then the vy FNN on the vx FNN's estimate
+(Section 2.3), the RNN / GRU / CNN baselines on the same features and the tuned observer (OBS), and writes
+the model folder: ``estimator.npz`` (both FNNs, numpy), ``baselines.pt``, ``split.json``, ``training.json``.
+``evaluate(model_dir, data)`` writes ``report.md``, ``report.json`` and PNG plots.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from train.features import (
+    DatasetError,
+    FeatureSpec,
+    Scaler,
+    episode_signals,
+    vx_feature_names,
+    vx_features,
+    vy_feature_names,
+    vy_features,
+)
+from train.models import EstimatorArtifact, NumpyFNN, make_fnn, make_sequence_model, parameter_count
+from train.observer import ObserverGains, run_observer, tune_observer
+
+ESTIMATORS = ("fnn", "obs", "rnn", "gru", "cnn")
+GROUPS = ("heldout", "dlc", "step_steer", "dry", "wet", "icy", "grade", "unseen")
+
+
+def nrms(y_true: np.ndarray, y_hat: np.ndarray) -> float:
+    """NRMS of an episode [%]: 100 RMSE / max|y_true| (DESIGN.md section 7)."""
+    peak = float(np.max(np.abs(y_true)))
+    return 100.0 * rmse(y_true, y_hat) / peak if peak > 0 else math.nan
+
+
+def rmse(y_true: np.ndarray, y_hat: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((np.asarray(y_hat) - np.asarray(y_true)) ** 2)))
+
+
+@dataclass
+class TrainArgs:
+    """Arguments of ``vvenv train``.
+
+    Attributes:
+        data: folders of recordings (``vvenv record``) to train on.
+        out: the model folder to write.
+        seed: seeds the split, the weight initialisation and the batches.
+        epochs: FNN training epochs; baseline_epochs: for RNN / GRU / CNN.
+        layers, width: FNN depth and width (the paper: 10 x 10); slope: Leaky ReLU slope.
+        l2: weight decay (L2 regularisation); dropout: FNN dropout probability.
+        lr: Adam learning rate; batch: batch size.
+        q: history offset [samples]; normalized: vehicle-parameter normalisation; filter_inputs: 10 Hz
+            Butterworth on the inputs (and zero-phase on the labels).
+        test_share: share of episodes held out (per manoeuvre).
+        window: input window [samples] of the sequence baselines.
+        baselines: which of rnn, gru, cnn, obs to train as well.
+        max_baseline_windows: windows sampled per epoch for the sequence baselines (CPU budget).
+    """
+
+    data: list[str]
+    out: str
+    seed: int = 0
+    epochs: int = 60
+    baseline_epochs: int = 8
+    layers: int = 10
+    width: int = 10
+    slope: float = 0.01
+    l2: float = 1e-5
+    dropout: float = 0.0
+    lr: float = 3e-3
+    batch: int = 1024
+    q: int = 8
+    normalized: bool = True
+    filter_inputs: bool = True
+    test_share: float = 0.1
+    window: int = 10
+    baselines: tuple[str, ...] = ("obs", "rnn", "gru", "cnn")
+    max_baseline_windows: int = 40000
+    progress: bool = True
+    exclude_vehicles: tuple[str, ...] = field(default_factory=tuple)
+
+
+def load_episodes(folders, exclude_vehicles=()) -> tuple[list, list[dict]]:
+    """All recordings of ``folders``; episodes that cannot be used are excluded and reported, never used."""
+    from recorders import load_dataset
+    from train.features import check_episode
+
+    episodes, excluded = [], []
+    for folder in folders:
+        if not Path(folder).exists():
+            raise DatasetError(f"data folder {folder} does not exist (record one with `vvenv record`)")
+        for episode in load_dataset(folder):
+            if episode.metadata.get("vehicle") in exclude_vehicles:
+                continue
+            try:
+                check_episode(episode)
+            except DatasetError as err:
+                excluded.append({"file": str(episode.path), "reason": str(err)})
+                continue
+            episodes.append(episode)
+    if not episodes:
+        raise DatasetError(f"no usable episodes in {list(folders)}")
+    return episodes, excluded
+
+
+def split_episodes(episodes, test_share: float, seed: int) -> tuple[list, list]:
+    """90 / 10 by episode, stratified by manoeuvre (at least one test episode where a manoeuvre has 3+)."""
+    rng = np.random.default_rng(seed)
+    by_maneuver: dict[str, list] = {}
+    for e in episodes:
+        by_maneuver.setdefault(e.metadata.get("maneuver", "?"), []).append(e)
+    train, test = [], []
+    for name in sorted(by_maneuver):
+        group = sorted(by_maneuver[name], key=lambda e: str(e.path))
+        order = rng.permutation(len(group))
+        n_test = int(round(test_share * len(group))) if len(group) >= 10 else (1 if len(group) >= 3 else 0)
+        test += [group[i] for i in order[:n_test]]
+        train += [group[i] for i in order[n_test:]]
+    return train, test
+
+
+def _fit_fnn(x: np.ndarray, y: np.ndarray, args: TrainArgs, seed: int, label: str):
+    import torch
+
+    torch.manual_seed(seed)
+    model = make_fnn(x.shape[1], args.layers, args.width, args.slope, args.dropout)
+    optimiser = torch.optim.Adam(model.parameters(), lr=args.lr, weight_decay=args.l2)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=args.epochs)
+    xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)[:, None]
+    generator = torch.Generator().manual_seed(seed)
+    losses = []
+    from tqdm import tqdm
+
+    for _epoch in tqdm(range(args.epochs), desc=f"FNN {label}", unit="epoch", disable=not args.progress):
+        order = torch.randperm(len(xt), generator=generator)
+        total = 0.0
+        model.train()
+        for start in range(0, len(xt), args.batch):
+            idx = order[start : start + args.batch]
+            optimiser.zero_grad()
+            loss = torch.nn.functional.mse_loss(model(xt[idx]), yt[idx])
+            loss.backward()
+            optimiser.step()
+            total += float(loss) * len(idx)
+        scheduler.step()
+        losses.append(total / len(xt))
+    model.eval()
+    return model, losses
+
+
+def _windows(features: list[np.ndarray], labels: list[np.ndarray], window: int):
+    """All (window, features) inputs ending at each sample (padded with the first sample) and the labels."""
+    xs, ys = [], []
+    for f, y in zip(features, labels, strict=True):
+        padded = np.concatenate((np.repeat(f[:1], window - 1, axis=0), f), axis=0)
+        idx = np.arange(len(f))[:, None] + np.arange(window)[None, :]
+        xs.append(padded[idx])
+        ys.append(y)
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def _fit_sequence(kind: str, x: np.ndarray, y: np.ndarray, args: TrainArgs, seed: int, label: str):
+    import torch
+
+    torch.manual_seed(seed)
+    model = make_sequence_model(kind, x.shape[2], args.window, width=args.width, layers=args.layers)
+    optimiser = torch.optim.Adam(model.parameters(), lr=args.lr, weight_decay=args.l2)
+    xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)[:, None]
+    generator = torch.Generator().manual_seed(seed)
+    from tqdm import tqdm
+
+    for _epoch in tqdm(
+        range(args.baseline_epochs), desc=f"{kind.upper()} {label}", unit="epoch", disable=not args.progress
+    ):
+        order = torch.randperm(len(xt), generator=generator)[: args.max_baseline_windows]
+        model.train()
+        for start in range(0, len(order), args.batch):
+            idx = order[start : start + args.batch]
+            optimiser.zero_grad()
+            torch.nn.functional.mse_loss(model(xt[idx]), yt[idx]).backward()
+            optimiser.step()
+    model.eval()
+    return model
+
+
+def _predict_sequence(model, features: np.ndarray, window: int) -> np.ndarray:
+    import torch
+
+    x, _ = _windows([features], [np.zeros(len(features))], window)
+    with torch.no_grad():
+        return model(torch.as_tensor(x, dtype=torch.float32))[:, 0].double().numpy()
+
+
+def spec_of(args: TrainArgs) -> FeatureSpec:
+    return FeatureSpec(q=args.q, normalized=args.normalized, filter_inputs=args.filter_inputs)
+
+
+def train(args: TrainArgs) -> dict:
+    """Train everything; returns the training summary (also written to ``out/training.json``)."""
+    import torch
+
+    torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
+    start = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    spec = spec_of(args)
+    episodes, excluded = load_episodes(args.data, args.exclude_vehicles)
+    train_eps, test_eps = split_episodes(episodes, args.test_share, args.seed)
+    signals = [episode_signals(e, spec) for e in train_eps]
+
+    # vx network, Eq. (3).
+    fx = [vx_features(s, spec) for s in signals]
+    vx_scaler = Scaler.fit(np.concatenate(fx))
+    x_vx = vx_scaler(np.concatenate(fx))
+    y_vx = np.concatenate([s.vx for s in signals])
+    t0 = time.perf_counter()
+    vx_model, vx_losses = _fit_fnn(x_vx, y_vx, args, args.seed, "vx")
+    vx_net = NumpyFNN.from_torch(vx_model, args.slope)
+    # vy network, Eq. (4), on the vx network's estimate (Section 2.3).
+    fy = [vy_features(s, vx_net(vx_scaler(f)), spec) for s, f in zip(signals, fx, strict=True)]
+    vy_scaler = Scaler.fit(np.concatenate(fy))
+    x_vy = vy_scaler(np.concatenate(fy))
+    y_vy = np.concatenate([s.vy for s in signals])
+    vy_model, vy_losses = _fit_fnn(x_vy, y_vy, args, args.seed + 1, "vy")
+    fnn_wall = time.perf_counter() - t0
+    vy_net = NumpyFNN.from_torch(vy_model, args.slope)
+    vehicles = sorted({e.metadata.get("vehicle") for e in train_eps})
+    artifact = EstimatorArtifact(
+        vx_net,
+        vy_net,
+        vx_scaler.maxima,
+        vy_scaler.maxima,
+        spec=asdict(spec) | {"vx_features": vx_feature_names(spec), "vy_features": vy_feature_names(spec)},
+        info={"training_vehicles": vehicles, "train_episodes": len(train_eps), "seed": args.seed},
+    )
+    artifact.save(out / "estimator.npz")
+
+    # Baselines on the same features.
+    baselines, baseline_state = {}, {}
+    for kind in (k for k in args.baselines if k in ("rnn", "gru", "cnn")):
+        xv, yv = _windows([vx_scaler(f) for f in fx], [s.vx for s in signals], args.window)
+        mx = _fit_sequence(kind, xv, yv, args, args.seed, "vx")
+        xw, yw = _windows([vy_scaler(f) for f in fy], [s.vy for s in signals], args.window)
+        my = _fit_sequence(kind, xw, yw, args, args.seed + 1, "vy")
+        baselines[kind] = (mx, my)
+        baseline_state[kind] = {"vx": mx.state_dict(), "vy": my.state_dict()}
+    torch.save(baseline_state, out / "baselines.pt")
+    observer = {}
+    if "obs" in args.baselines:
+        rng = np.random.default_rng(args.seed)
+        subset = [signals[i] for i in rng.permutation(len(signals))[: min(30, len(signals))]]
+        gains, tuning = tune_observer(subset, nrms)
+        observer = {"gains": asdict(gains), "tuning": tuning}
+    summary = {
+        "args": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(args).items()},
+        "train_episodes": [str(e.path) for e in train_eps],
+        "test_episodes": [str(e.path) for e in test_eps],
+        "excluded": excluded,
+        "samples": int(len(y_vx)),
+        "fnn_wall_s": fnn_wall,
+        "wall_s": time.perf_counter() - start,
+        "losses": {"vx": vx_losses, "vy": vy_losses},
+        "observer": observer,
+        "parameters": {
+            "fnn": {"vx": vx_net.parameters, "vy": vy_net.parameters},
+            **{k: {"vx": parameter_count(a), "vy": parameter_count(b)} for k, (a, b) in baselines.items()},
+        },
+        "training_vehicles": vehicles,
+    }
+    (out / "split.json").write_text(
+        json.dumps({"train": summary["train_episodes"], "test": summary["test_episodes"]}, indent=1)
+    )
+    (out / "training.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+# ---------------------------------------------------------------------------------------------- evaluation
+def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, gains: ObserverGains | None, window: int):
+    """Estimates of every estimator for one episode: {name: (vx_hat, vy_hat)}, and the labels."""
+    spec = FeatureSpec(**{k: artifact.spec[k] for k in ("q", "normalized", "filter_inputs", "cutoff_hz", "rate_hz")})
+    s = episode_signals(episode, spec)
+    fx = vx_features(s, spec) / artifact.vx_maxima
+    vx_hat = artifact.vx(fx)
+    fy = vy_features(s, vx_hat, spec) / artifact.vy_maxima
+    out = {"fnn": (vx_hat, artifact.vy(fy))}
+    for kind, (mx, my) in baselines.items():
+        out[kind] = (_predict_sequence(mx, fx, window), _predict_sequence(my, fy, window))
+    if gains is not None:
+        out["obs"] = run_observer(s, gains)
+    return out, s
+
+
+def _groups(episode, unseen: bool) -> list[str]:
+    m = episode.metadata
+    groups = ["unseen"] if unseen else ["heldout"]
+    if unseen:
+        return groups
+    maneuver = m.get("maneuver", "")
+    if "lane_change" in maneuver:
+        groups.append("dlc")
+    if maneuver == "step_steer":
+        groups.append("step_steer")
+    surface = {"dry": "dry", "wet": "wet", "ice": "icy"}.get(m.get("surface"))
+    if surface:
+        groups.append(surface)
+    if m.get("grade"):
+        groups.append("grade")
+    return groups
