@@ -63,7 +63,10 @@ class RecordEpisodes(gym.Wrapper):
     def __init__(self, env: gym.Env, folder, prefix: str = "episode", metadata: dict | None = None):
         super().__init__(env)
         self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise RecordingError(f"cannot create folder {self.folder}: {err.strerror or err}") from err
         self.prefix, self.extra = prefix, dict(metadata or {})
         self.episode = -1
         self._recorder: EpisodeRecorder | None = None

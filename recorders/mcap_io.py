@@ -14,6 +14,7 @@ import io
 import json
 import math
 import os
+import struct
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -326,7 +327,7 @@ def read_episode(path, validate: bool = True) -> Episode:
         raise
     except FileNotFoundError:
         raise
-    except (McapError, ValueError, OSError, EOFError, KeyError, IndexError, zstandard.ZstdError) as err:
+    except (McapError, ValueError, OSError, EOFError, KeyError, IndexError, struct.error, zstandard.ZstdError) as err:
         raise CorruptRecordingError(path, f"truncated or corrupted MCAP ({type(err).__name__}: {err})") from err
     if validate:
         _check_data_section_crc(path)  # the mcap reader checks chunk CRCs only: this covers the attachment
@@ -358,7 +359,6 @@ def _check_data_section_crc(path: Path) -> None:
 
     The mcap reader checks chunk CRCs only; this covers attachments, metadata and every other record.
     """
-    import struct
     import zlib
 
     size = path.stat().st_size

@@ -53,18 +53,23 @@ class FeatureSpec:
 
     Attributes:
         q: history offset [samples] of a_x(k-q) and r(k-q) (the paper tries 2, 4, 6, 8; 8 for vy).
+        history: further past samples of the vy inputs: I_z r and m a_y at k - j q for j = 2..history+1
+            (Section 2.3: "eight previous time steps of the yaw rate and lateral accelerations"; 0: Eq. (4) only).
         normalized: divide/multiply by the vehicle parameters (the paper's formulation) or not (ablation).
         filter_inputs: causal 2nd-order Butterworth low pass on the input signals.
         cutoff_hz: the filter's cutoff [Hz] (the paper: 10 Hz); rate_hz: the sample rate [Hz].
     """
 
     q: int = 8
+    history: int = 4
     normalized: bool = True
     filter_inputs: bool = True
     cutoff_hz: float = 10.0
     rate_hz: float = 100.0
 
     def __post_init__(self):
+        if not (0 <= self.history <= 20):
+            raise DatasetError(f"history must be in [0, 20], got {self.history}")
         if not (1 <= self.q <= 50):
             raise DatasetError(f"history offset q must be in [1, 50] samples, got {self.q}")
         if not (0 < self.cutoff_hz < self.rate_hz / 2):
@@ -81,7 +86,13 @@ def vx_feature_names(spec: FeatureSpec) -> list[str]:
 
 
 def vy_feature_names(spec: FeatureSpec) -> list[str]:
-    return ["m_ax", "m_ay", "Iz_r", f"Iz_r_k-{spec.q}", "delta"] + [f"R_w_{w}" for w in WHEELS] + ["ay_corner"]
+    past = [(f"Iz_r_k-{j * spec.q}", f"m_ay_k-{j * spec.q}") for j in range(2, spec.history + 2)]
+    return (
+        ["m_ax", "m_ay", "Iz_r", f"Iz_r_k-{spec.q}", "delta"]
+        + [f"R_w_{w}" for w in WHEELS]
+        + ["ay_corner"]
+        + [name for pair in past for name in pair]
+    )
 
 
 def _lowpass(x: np.ndarray, spec: FeatureSpec, zero_phase: bool) -> np.ndarray:
@@ -163,12 +174,15 @@ def vx_features(s: EpisodeSignals, spec: FeatureSpec) -> np.ndarray:
 
 
 def vy_features(s: EpisodeSignals, vx_hat: np.ndarray, spec: FeatureSpec) -> np.ndarray:
-    """Eq. (4) per sample: (samples, 10); ``vx_hat`` is the vx network's estimate [m/s]."""
+    """Eq. (4) per sample, plus the history: (samples, 10 + 2 history); ``vx_hat``: the vx network's estimate."""
     v = s.vehicle
     mass = v["mass"] if spec.normalized else 1.0
     inertia = v["yaw_inertia"] if spec.normalized else 1.0
     delta = s.swa / v["steering_ratio"] if spec.normalized else s.swa
     radius = v["tire_radius"] if spec.normalized else 1.0
+    past = []
+    for j in range(2, spec.history + 2):
+        past += [inertia * _delayed(s.r, j * spec.q), mass * _delayed(s.ay, j * spec.q)]
     return np.column_stack(
         (
             mass * s.ax,
@@ -178,6 +192,7 @@ def vy_features(s: EpisodeSignals, vx_hat: np.ndarray, spec: FeatureSpec) -> np.
             delta,
             radius * s.omega,
             s.ay - s.r * vx_hat,
+            *past,
         )
     )
 

@@ -162,8 +162,9 @@ class EstimatorArtifact:
         if header.get("format") != ARTIFACT_FORMAT:
             raise ArtifactError(f"{path}: format {header.get('format')!r} is not {ARTIFACT_FORMAT!r}")
         if header.get("version") != ARTIFACT_VERSION:
+            found = header.get("version")
             raise ArtifactError(
-                f"{path}: artifact version {header.get('version')} is not supported (this vvenv reads {ARTIFACT_VERSION})"
+                f"{path}: artifact version {found} is not supported (this vvenv reads {ARTIFACT_VERSION})"
             )
         nets = {}
         try:

@@ -56,7 +56,8 @@ class TrainArgs:
         layers, width: FNN depth and width (the paper: 10 x 10); slope: Leaky ReLU slope.
         l2: weight decay (L2 regularisation); dropout: FNN dropout probability.
         lr: Adam learning rate; batch: batch size.
-        q: history offset [samples]; normalized: vehicle-parameter normalisation; filter_inputs: 10 Hz
+        q: history offset [samples]; history: past vy-input samples (``FeatureSpec.history``);
+            normalized: vehicle-parameter normalisation; filter_inputs: 10 Hz
             Butterworth on the inputs (and zero-phase on the labels).
         test_share: share of episodes held out (per manoeuvre).
         window: input window [samples] of the sequence baselines.
@@ -77,6 +78,7 @@ class TrainArgs:
     lr: float = 3e-3
     batch: int = 1024
     q: int = 8
+    history: int = 4
     normalized: bool = True
     filter_inputs: bool = True
     test_share: float = 0.1
@@ -199,7 +201,7 @@ def _predict_sequence(model, features: np.ndarray, window: int) -> np.ndarray:
 
 
 def spec_of(args: TrainArgs) -> FeatureSpec:
-    return FeatureSpec(q=args.q, normalized=args.normalized, filter_inputs=args.filter_inputs)
+    return FeatureSpec(q=args.q, history=args.history, normalized=args.normalized, filter_inputs=args.filter_inputs)
 
 
 def train(args: TrainArgs) -> dict:
@@ -284,7 +286,9 @@ def train(args: TrainArgs) -> dict:
 # ---------------------------------------------------------------------------------------------- evaluation
 def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, gains: ObserverGains | None, window: int):
     """Estimates of every estimator for one episode: {name: (vx_hat, vy_hat)}, and the labels."""
-    spec = FeatureSpec(**{k: artifact.spec[k] for k in ("q", "normalized", "filter_inputs", "cutoff_hz", "rate_hz")})
+    spec = FeatureSpec(
+        **{k: artifact.spec[k] for k in ("q", "history", "normalized", "filter_inputs", "cutoff_hz", "rate_hz")}
+    )
     s = episode_signals(episode, spec)
     fx = vx_features(s, spec) / artifact.vx_maxima
     vx_hat = artifact.vx(fx)
@@ -313,3 +317,189 @@ def _groups(episode, unseen: bool) -> list[str]:
     if m.get("grade"):
         groups.append("grade")
     return groups
+
+
+def _load_baselines(model_dir: Path, artifact: EstimatorArtifact, args: dict) -> dict:
+    import torch
+
+    path = model_dir / "baselines.pt"
+    if not path.exists():
+        return {}
+    state = torch.load(path, weights_only=True)
+    n_vx, n_vy = len(artifact.vx_maxima), len(artifact.vy_maxima)
+    models = {}
+    for kind, parts in state.items():
+        mx = make_sequence_model(kind, n_vx, args["window"], width=args["width"], layers=args["layers"])
+        my = make_sequence_model(kind, n_vy, args["window"], width=args["width"], layers=args["layers"])
+        mx.load_state_dict(parts["vx"])
+        my.load_state_dict(parts["vy"])
+        models[kind] = (mx.eval(), my.eval())
+    return models
+
+
+def _summary(values: list[float]) -> dict:
+    finite = [v for v in values if math.isfinite(v)]
+    if not finite:
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(np.mean(finite)), "std": float(np.std(finite)), "n": len(finite)}
+
+
+def evaluate(
+    model_dir, data: list[str], unseen_data: list[str] = (), plots: bool = True, progress: bool = True
+) -> dict:
+    """Evaluate every estimator of ``model_dir`` on the held-out episodes of ``data`` (the split saved with
+    the model) and on all episodes of ``unseen_data``; writes report.json, report.md and PNG plots."""
+    from recorders import read_episode
+
+    model_dir = Path(model_dir)
+    training = json.loads((model_dir / "training.json").read_text())
+    artifact = EstimatorArtifact.load(model_dir / "estimator.npz")
+    args = training["args"]
+    baselines = _load_baselines(model_dir, artifact, args)
+    gains = ObserverGains(**training["observer"]["gains"]) if training.get("observer") else None
+    test_files = set(training["test_episodes"])
+    episodes = [(read_episode(p), False) for p in sorted(test_files)]
+    if unseen_data:
+        unseen, _ = load_episodes(unseen_data)
+        episodes += [(e, True) for e in unseen]
+    per_episode = []
+    scores = {est: {sig: {g: [] for g in GROUPS} for sig in ("vx", "vy")} for est in ESTIMATORS}
+    rmses = {est: {sig: {g: [] for g in GROUPS} for sig in ("vx", "vy")} for est in ESTIMATORS}
+    traces = {}
+    from tqdm import tqdm
+
+    for episode, is_unseen in tqdm(episodes, desc="evaluate", unit="episode", disable=not progress):
+        estimates, s = estimate_episode(episode, artifact, baselines, gains, args["window"])
+        groups = _groups(episode, is_unseen)
+        row = {"file": str(episode.path), "groups": groups, "maneuver": episode.metadata.get("maneuver")}
+        for est, (vx_hat, vy_hat) in estimates.items():
+            for sig, truth, hat in (("vx", s.vx, vx_hat), ("vy", s.vy, vy_hat)):
+                value, err = nrms(truth, hat), rmse(truth, hat)
+                row[f"{est}_{sig}_nrms"], row[f"{est}_{sig}_rmse"] = value, err
+                for g in groups:
+                    scores[est][sig][g].append(value)
+                    rmses[est][sig][g].append(err)
+        per_episode.append(row)
+        key = episode.metadata.get("maneuver", "?") + (" (unseen)" if is_unseen else "")
+        if key not in traces:
+            traces[key] = (episode, s, estimates)
+    report = {
+        "nrms": {
+            est: {sig: {g: _summary(v) for g, v in by.items()} for sig, by in d.items()} for est, d in scores.items()
+        },
+        "rmse": {
+            est: {sig: {g: _summary(v) for g, v in by.items()} for sig, by in d.items()} for est, d in rmses.items()
+        },
+        "episodes": per_episode,
+        "latency_us_per_sample": _latency(artifact, baselines, args["window"]),
+        "parameters": training["parameters"],
+        "training": {
+            "fnn_wall_s": training["fnn_wall_s"],
+            "samples": training["samples"],
+            "vehicles": training["training_vehicles"],
+        },
+    }
+    (model_dir / "report.json").write_text(json.dumps(report, indent=1))
+    if plots:
+        _plot_traces(model_dir, traces)
+    _write_markdown(model_dir, report)
+    return report
+
+
+def _latency(artifact: EstimatorArtifact, baselines: dict, window: int) -> dict:
+    """Inference time per sample [us], one sample at a time (as online), both networks of each estimator."""
+    import torch
+
+    fx = np.random.default_rng(0).normal(size=(200, len(artifact.vx_maxima)))
+    fy = np.random.default_rng(1).normal(size=(200, len(artifact.vy_maxima)))
+    out = {}
+    start = time.perf_counter()
+    for a, b in zip(fx, fy, strict=True):
+        artifact.vx(a)
+        artifact.vy(b)
+    out["fnn"] = (time.perf_counter() - start) / len(fx) * 1e6
+    for kind, (mx, my) in baselines.items():
+        xs = torch.as_tensor(np.repeat(fx[None, :window], 1, axis=0), dtype=torch.float32)
+        ys = torch.as_tensor(np.repeat(fy[None, :window], 1, axis=0), dtype=torch.float32)
+        with torch.no_grad():
+            start = time.perf_counter()
+            for _ in range(100):
+                mx(xs)
+                my(ys)
+        out[kind] = (time.perf_counter() - start) / 100 * 1e6
+    return out
+
+
+def _plot_traces(model_dir: Path, traces: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for key, (episode, s, estimates) in traces.items():
+        t = episode["time"]
+        fig, axes = plt.subplots(2, 2, figsize=(12, 6.5), sharex=True, dpi=100)
+        for col, (sig, truth) in enumerate((("vx", s.vx), ("vy", s.vy))):
+            axes[0, col].plot(t, truth, "k", lw=2, label="truth")
+            for est, (vx_hat, vy_hat) in estimates.items():
+                hat = vx_hat if sig == "vx" else vy_hat
+                axes[0, col].plot(t, hat, lw=1, label=est.upper())
+                axes[1, col].plot(t, hat - truth, lw=1, label=est.upper())
+            axes[0, col].set_ylabel(f"{sig} [m/s]")
+            axes[1, col].set_ylabel(f"{sig} error [m/s]")
+            axes[1, col].set_xlabel("time [s]")
+        axes[0, 0].legend(fontsize=8)
+        fig.suptitle(f"{key}: {episode.metadata.get('test_id', episode.path.name)} ({episode.metadata.get('vehicle')})")
+        fig.tight_layout()
+        fig.savefig(model_dir / f"trace_{key.replace(' ', '_').replace('(', '').replace(')', '')}.png")
+        plt.close(fig)
+
+
+def _fmt(entry: dict) -> str:
+    if not entry or entry.get("n", 0) == 0:
+        return "-"
+    return f"{entry['mean']:.2f} ± {entry['std']:.2f} ({entry['n']})"
+
+
+def _write_markdown(model_dir: Path, report: dict) -> None:
+    lines = [
+        "# Velocity estimators: evaluation",
+        "",
+        "NRMS per episode = 100 RMSE / max|y| [%], mean ± std (episodes).",
+        "",
+    ]
+    present = [
+        e
+        for e in ESTIMATORS
+        if any(report["nrms"][e][s]["heldout"]["n"] or report["nrms"][e][s]["unseen"]["n"] for s in ("vx", "vy"))
+    ]
+    for sig in ("vx", "vy"):
+        lines += [
+            f"## {sig}",
+            "",
+            "| group | " + " | ".join(e.upper() for e in present) + " |",
+            "|---" * (len(present) + 1) + "|",
+        ]
+        for g in GROUPS:
+            lines.append(f"| {g} | " + " | ".join(_fmt(report["nrms"][e][sig][g]) for e in present) + " |")
+        lines.append("")
+        lines += [
+            "RMSE [m/s]:",
+            "",
+            "| group | " + " | ".join(e.upper() for e in present) + " |",
+            "|---" * (len(present) + 1) + "|",
+        ]
+        for g in GROUPS:
+            lines.append(f"| {g} | " + " | ".join(_fmt(report["rmse"][e][sig][g]) for e in present) + " |")
+        lines.append("")
+    lines += [
+        "## Latency and size",
+        "",
+        "| estimator | us per sample (both networks) | parameters (vx + vy) |",
+        "|---|---|---|",
+    ]
+    for est, us in report["latency_us_per_sample"].items():
+        p = report["parameters"].get(est, {})
+        lines.append(f"| {est.upper()} | {us:.1f} | {p.get('vx', 0) + p.get('vy', 0)} |")
+    lines += ["", "Plots: `trace_*.png` (estimate vs truth and error, one episode per manoeuvre)."]
+    (model_dir / "report.md").write_text("\n".join(lines) + "\n")
