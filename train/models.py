@@ -32,6 +32,12 @@ def make_fnn(n_inputs: int, layers: int = 10, width: int = 10, slope: float = 0.
             modules.append(nn.Dropout(dropout))
         size = width
     modules.append(nn.Linear(size, 1))
+    # He initialisation for Leaky ReLU: PyTorch's default shrinks the signal layer by layer, and a
+    # 10-deep, 10-wide stack then barely trains.
+    for m in modules:
+        if isinstance(m, nn.Linear):
+            nn.init.kaiming_normal_(m.weight, a=slope, nonlinearity="leaky_relu")
+            nn.init.zeros_(m.bias)
     return nn.Sequential(*modules)
 
 

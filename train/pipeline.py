@@ -68,7 +68,7 @@ class TrainArgs:
     data: list[str]
     out: str
     seed: int = 0
-    epochs: int = 60
+    epochs: int = 40
     baseline_epochs: int = 8
     layers: int = 10
     width: int = 10
@@ -150,7 +150,7 @@ def _fit_fnn(x: np.ndarray, y: np.ndarray, args: TrainArgs, seed: int, label: st
             loss = torch.nn.functional.mse_loss(model(xt[idx]), yt[idx])
             loss.backward()
             optimiser.step()
-            total += float(loss) * len(idx)
+            total += float(loss.detach()) * len(idx)
         scheduler.step()
         losses.append(total / len(xt))
     model.eval()
@@ -503,3 +503,68 @@ def _write_markdown(model_dir: Path, report: dict) -> None:
         lines.append(f"| {est.upper()} | {us:.1f} | {p.get('vx', 0) + p.get('vy', 0)} |")
     lines += ["", "Plots: `trace_*.png` (estimate vs truth and error, one episode per manoeuvre)."]
     (model_dir / "report.md").write_text("\n".join(lines) + "\n")
+
+
+ABLATIONS = {
+    "normalization": ({"normalized": True}, {"normalized": False}),
+    "architecture": (
+        {"layers": 10, "width": 10},
+        {"layers": 4, "width": 10},
+        {"layers": 12, "width": 10},
+        {"layers": 10, "width": 5},
+        {"layers": 10, "width": 20},
+        {"layers": 4, "width": 32},
+    ),
+    "filtering": ({"filter_inputs": True}, {"filter_inputs": False}),
+    "q": ({"q": 2}, {"q": 4}, {"q": 6}, {"q": 8}),
+}
+
+
+def run_ablations(base: TrainArgs, out_dir, unseen_data=(), epochs: int = 15, only=None) -> dict:
+    """Train the FNNs of each variant (the base arguments with one change; ``epochs`` each, no baselines)
+    and evaluate them on the held-out split and the unseen vehicles; returns and writes ``ablations.json``.
+    Every variant of a study, the reference included, gets the same budget, so they compare fairly."""
+    from dataclasses import replace
+
+    out_dir = Path(out_dir)
+    results = {}
+    for study, variants in ABLATIONS.items():
+        if only and study not in only:
+            continue
+        rows = []
+        for change in variants:
+            name = "_".join(f"{k}={v}" for k, v in change.items())
+            args = replace(base, out=str(out_dir / "ablations" / study / name), epochs=epochs, baselines=(), **change)
+            summary = train(args)
+            report = evaluate(args.out, base.data, unseen_data=unseen_data, plots=False, progress=False)
+            rows.append(
+                {
+                    "change": change,
+                    "fnn_wall_s": summary["fnn_wall_s"],
+                    **{
+                        f"{sig}_{g}": report["nrms"]["fnn"][sig][g]
+                        for sig in ("vx", "vy")
+                        for g in ("heldout", "unseen")
+                    },
+                }
+            )
+        results[study] = rows
+    (out_dir / "ablations.json").write_text(json.dumps(results, indent=1))
+    return results
+
+
+def ablation_markdown(results: dict) -> str:
+    lines = ["## Ablations (FNN only, equal training budget within each study)", ""]
+    for study, rows in results.items():
+        lines += [
+            f"### {study}",
+            "",
+            "| variant | vx held-out | vx unseen | vy held-out | vy unseen | train [s] |",
+            "|---|---|---|---|---|---|",
+        ]
+        for row in rows:
+            variant = ", ".join(f"{k}={v}" for k, v in row["change"].items())
+            cells = [_fmt(row[f"{s}_{g}"]) for s in ("vx", "vy") for g in ("heldout", "unseen")]
+            lines.append(f"| {variant} | " + " | ".join(cells) + f" | {row['fnn_wall_s']:.0f} |")
+        lines.append("")
+    return "\n".join(lines)

@@ -184,6 +184,68 @@ def _record(args: argparse.Namespace) -> int:
     return 1 if manifest["failures"] else 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from train.features import DatasetError
+    from train.pipeline import TrainArgs, train
+
+    try:
+        summary = train(
+            TrainArgs(
+                data=args.data,
+                out=args.out,
+                seed=args.seed,
+                epochs=args.epochs,
+                baseline_epochs=args.baseline_epochs,
+                layers=args.layers,
+                width=args.width,
+                q=args.q,
+                history=args.history,
+                normalized=not args.no_normalization,
+                filter_inputs=not args.raw,
+                baselines=tuple(args.baselines),
+            )
+        )
+    except DatasetError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(
+        f"trained on {len(summary['train_episodes'])} episodes ({summary['samples']} samples, vehicles "
+        f"{', '.join(summary['training_vehicles'])}); FNNs in {summary['fnn_wall_s']:.0f} s, all in "
+        f"{summary['wall_s']:.0f} s; {len(summary['excluded'])} episodes excluded; model in {args.out}"
+    )
+    for item in summary["excluded"]:
+        print(f"  excluded {item['file']}: {item['reason']}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from train.features import DatasetError
+    from train.models import ArtifactError
+    from train.pipeline import TrainArgs, ablation_markdown, evaluate, run_ablations
+
+    model = Path(args.model)
+    try:
+        evaluate(model, args.data, unseen_data=args.unseen or [])
+        if args.ablations:
+            import json
+
+            base = TrainArgs(
+                **{
+                    k: (tuple(v) if isinstance(v, list) and k != "data" else v)
+                    for k, v in json.loads((model / "training.json").read_text())["args"].items()
+                }
+            )
+            results = run_ablations(base, model, unseen_data=args.unseen or [], epochs=args.ablation_epochs)
+            with open(model / "report.md", "a") as f:
+                f.write("\n" + ablation_markdown(results))
+    except (DatasetError, ArtifactError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print((model / "report.md").read_text())
+    print(f"wrote {model / 'report.md'}, {model / 'report.json'} and the trace PNGs")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from vvenv.surfaces import SURFACES
     from vvenv.vehicles import CATALOG
@@ -240,6 +302,29 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--grade", type=float, default=0.0, help="grade [%%] (--env)")
     record.add_argument("--speed-kph", type=float, default=60.0, help="speed [km/h] (--env)")
     record.set_defaults(func=_record)
+
+    tr = sub.add_parser("train", help="train the paper's FNN estimators and the baselines on recorded data")
+    tr.add_argument("--data", nargs="+", required=True, help="folders of recordings (vvenv record)")
+    tr.add_argument("--out", required=True, help="model folder to write")
+    tr.add_argument("--seed", type=int, default=0, help="split, initialisation and batch seed")
+    tr.add_argument("--epochs", type=int, default=40, help="FNN epochs")
+    tr.add_argument("--baseline-epochs", type=int, default=8, help="RNN / GRU / CNN epochs")
+    tr.add_argument("--layers", type=int, default=10, help="FNN hidden layers (paper: 10)")
+    tr.add_argument("--width", type=int, default=10, help="FNN neurons per layer (paper: 10)")
+    tr.add_argument("--q", type=int, default=8, help="history offset q [samples] (paper: 2, 4, 6, 8)")
+    tr.add_argument("--history", type=int, default=4, help="further past samples of the vy inputs")
+    tr.add_argument("--no-normalization", action="store_true", help="ablation: no vehicle-parameter normalisation")
+    tr.add_argument("--raw", action="store_true", help="ablation: no 10 Hz input filter")
+    tr.add_argument("--baselines", nargs="*", default=["obs", "rnn", "gru", "cnn"], help="baselines to train too")
+    tr.set_defaults(func=_train)
+
+    ev = sub.add_parser("evaluate", help="evaluate a trained model: report.md, report.json and PNG plots")
+    ev.add_argument("--model", required=True, help="model folder (vvenv train --out)")
+    ev.add_argument("--data", nargs="+", required=True, help="the training data folders (held-out split)")
+    ev.add_argument("--unseen", nargs="*", default=None, help="folders of unseen-vehicle recordings")
+    ev.add_argument("--ablations", action="store_true", help="also train and compare the ablation variants")
+    ev.add_argument("--ablation-epochs", type=int, default=15, help="epochs per ablation variant")
+    ev.set_defaults(func=_evaluate)
     return parser
 
 
