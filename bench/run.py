@@ -461,7 +461,7 @@ def bench_env(args: argparse.Namespace) -> dict:
 
 
 def bench_dataset(args: argparse.Namespace) -> dict:
-    """The whole Table 2 campaign recorded on 2 workers, and loading it all into numpy.
+    """The whole Table 2 campaign recorded on 2 workers, loading it all into numpy, and training both FNNs.
 
     ``--quick`` records only the first 20 tests (the figures are then not the campaign's)."""
     import shutil
@@ -486,6 +486,11 @@ def bench_dataset(args: argparse.Namespace) -> dict:
             load_runs.append(time.perf_counter() - start)
         samples = sum(len(e.data) for e in episodes)
         totals = manifest["totals"]
+        # Both FNNs of the paper on this campaign (the paper: 2 hours on a GPU).
+        from train.pipeline import TrainArgs, train
+
+        with _Unpinned():
+            summary = train(TrainArgs(data=[str(out)], out=str(out / "model"), baselines=(), progress=False))
     finally:
         shutil.rmtree(out, ignore_errors=True)
     return {
@@ -493,8 +498,13 @@ def bench_dataset(args: argparse.Namespace) -> dict:
         "dataset_mb": totals["bytes"] / 1e6,
         "dataset_samples": samples,
         "dataset_load_s": min(load_runs),
-        "targets": {"campaign_table2_wall_s_max": 120.0, "dataset_load_s_max": 2.0},
-        "pass": {"campaign_table2_wall_s_max": wall < 120.0, "dataset_load_s_max": min(load_runs) < 2.0},
+        "train_fnn_wall_s": summary["fnn_wall_s"],
+        "targets": {"campaign_table2_wall_s_max": 120.0, "dataset_load_s_max": 2.0, "train_fnn_wall_s_max": 300.0},
+        "pass": {
+            "campaign_table2_wall_s_max": wall < 120.0,
+            "dataset_load_s_max": min(load_runs) < 2.0,
+            "train_fnn_wall_s_max": summary["fnn_wall_s"] < 300.0,
+        },
         "details": {
             "dataset": {
                 "episodes": totals["episodes"],
@@ -503,6 +513,9 @@ def bench_dataset(args: argparse.Namespace) -> dict:
                 "quick_subset": args.quick,
                 "load_s_runs": load_runs,
                 "load_validates_crcs": True,
+                "train_samples": summary["samples"],
+                "train_epochs": summary["args"]["epochs"],
+                "train_fnn": "10 x 10 Leaky ReLU, vx then vy (on the vx estimate), 2 CPU threads",
             }
         },
     }
@@ -571,6 +584,7 @@ def print_summary(new: dict) -> None:
         print(f"{'dataset_mb':<48}{new['dataset_mb']:>10.1f}")
         print(f"{'dataset_samples':<48}{new['dataset_samples']:>10d}")
         print(f"{'dataset_load_s (all episodes, CRCs checked)':<48}{new['dataset_load_s']:>10.2f}")
+        print(f"{'train_fnn_wall_s (both FNNs, Table 2)':<48}{new['train_fnn_wall_s']:>10.1f}")
     for name, target in new.get("targets", {}).items():
         verdict = "PASS" if new["pass"][name] else "FAIL"
         if name.endswith("_max"):

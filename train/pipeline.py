@@ -69,7 +69,7 @@ class TrainArgs:
     out: str
     seed: int = 0
     epochs: int = 40
-    baseline_epochs: int = 8
+    baseline_epochs: int = 10
     layers: int = 10
     width: int = 10
     slope: float = 0.01
@@ -174,7 +174,10 @@ def _fit_sequence(kind: str, x: np.ndarray, y: np.ndarray, args: TrainArgs, seed
     torch.manual_seed(seed)
     model = make_sequence_model(kind, x.shape[2], args.window, width=args.width, layers=args.layers)
     optimiser = torch.optim.Adam(model.parameters(), lr=args.lr, weight_decay=args.l2)
-    xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)[:, None]
+    # Targets scaled to [-1, 1] by their training maximum: a tanh RNN cannot reach 30 m/s otherwise.
+    scale = float(np.max(np.abs(y))) or 1.0
+    model.output_scale = scale
+    xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y / scale, dtype=torch.float32)[:, None]
     generator = torch.Generator().manual_seed(seed)
     from tqdm import tqdm
 
@@ -197,7 +200,7 @@ def _predict_sequence(model, features: np.ndarray, window: int) -> np.ndarray:
 
     x, _ = _windows([features], [np.zeros(len(features))], window)
     with torch.no_grad():
-        return model(torch.as_tensor(x, dtype=torch.float32))[:, 0].double().numpy()
+        return model(torch.as_tensor(x, dtype=torch.float32))[:, 0].double().numpy() * model.output_scale
 
 
 def spec_of(args: TrainArgs) -> FeatureSpec:
@@ -252,7 +255,11 @@ def train(args: TrainArgs) -> dict:
         xw, yw = _windows([vy_scaler(f) for f in fy], [s.vy for s in signals], args.window)
         my = _fit_sequence(kind, xw, yw, args, args.seed + 1, "vy")
         baselines[kind] = (mx, my)
-        baseline_state[kind] = {"vx": mx.state_dict(), "vy": my.state_dict()}
+        baseline_state[kind] = {
+            "vx": mx.state_dict(),
+            "vy": my.state_dict(),
+            "scale": torch.tensor([mx.output_scale, my.output_scale]),
+        }
     torch.save(baseline_state, out / "baselines.pt")
     observer = {}
     if "obs" in args.baselines:
@@ -333,6 +340,7 @@ def _load_baselines(model_dir: Path, artifact: EstimatorArtifact, args: dict) ->
         my = make_sequence_model(kind, n_vy, args["window"], width=args["width"], layers=args["layers"])
         mx.load_state_dict(parts["vx"])
         my.load_state_dict(parts["vy"])
+        mx.output_scale, my.output_scale = (float(v) for v in parts["scale"])
         models[kind] = (mx.eval(), my.eval())
     return models
 

@@ -308,7 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", required=True, help="model folder to write")
     tr.add_argument("--seed", type=int, default=0, help="split, initialisation and batch seed")
     tr.add_argument("--epochs", type=int, default=40, help="FNN epochs")
-    tr.add_argument("--baseline-epochs", type=int, default=8, help="RNN / GRU / CNN epochs")
+    tr.add_argument("--baseline-epochs", type=int, default=10, help="RNN / GRU / CNN epochs")
     tr.add_argument("--layers", type=int, default=10, help="FNN hidden layers (paper: 10)")
     tr.add_argument("--width", type=int, default=10, help="FNN neurons per layer (paper: 10)")
     tr.add_argument("--q", type=int, default=8, help="history offset q [samples] (paper: 2, 4, 6, 8)")
