@@ -112,8 +112,9 @@ def _diff(x: np.ndarray) -> np.ndarray:
     return np.concatenate((np.zeros_like(x[:1]), np.diff(x, axis=0)), axis=0)
 
 
-def check_episode(episode) -> None:
-    """Raise ``DatasetError`` naming what is missing or non-finite in an episode (never train on garbage)."""
+def check_episode(episode, rate_hz: float = 100.0) -> None:
+    """Raise ``DatasetError`` naming what is missing, non-finite or at another sample rate than ``rate_hz``
+    [Hz] in an episode (never train on garbage)."""
     missing = [c for c in REQUIRED_COLUMNS if c not in episode.columns]
     if missing:
         raise DatasetError(f"{episode.path}: missing channels {missing}")
@@ -125,6 +126,11 @@ def check_episode(episode) -> None:
     bad = [c for c in REQUIRED_COLUMNS if not np.isfinite(episode[c]).all()]
     if bad:
         raise DatasetError(f"{episode.path}: non-finite values in {bad}")
+    step = float(np.median(np.diff(episode["time"])))
+    if abs(step * rate_hz - 1.0) > 1e-6:
+        raise DatasetError(
+            f"{episode.path}: sampled at {1 / step:g} Hz, the features need {rate_hz:g} Hz (resample the log first)"
+        )
 
 
 @dataclass(frozen=True)
@@ -143,7 +149,7 @@ class EpisodeSignals:
 
 def episode_signals(episode, spec: FeatureSpec) -> EpisodeSignals:
     """Inputs (causally filtered if asked) and labels (zero-phase filtered then) of one episode."""
-    check_episode(episode)
+    check_episode(episode, spec.rate_hz)
     inputs = episode.select(["ax", "ay", "yaw_rate", "steering_wheel_angle", *(f"omega_{w}" for w in WHEELS)])
     labels = episode.select(["vx", "vy"])
     if spec.filter_inputs:

@@ -165,6 +165,8 @@ class EstimatorArtifact:
             raise
         except Exception as err:  # zipfile / numpy / json errors of a damaged file
             raise ArtifactError(f"{path}: not a readable estimator file ({type(err).__name__}: {err})") from err
+        if not isinstance(header, dict):
+            raise ArtifactError(f"{path}: the header is not a JSON object")
         if header.get("format") != ARTIFACT_FORMAT:
             raise ArtifactError(f"{path}: format {header.get('format')!r} is not {ARTIFACT_FORMAT!r}")
         if header.get("version") != ARTIFACT_VERSION:
@@ -182,5 +184,7 @@ class EstimatorArtifact:
                     float(header["slope"][name]),
                 )
             return cls(nets["vx"], nets["vy"], arrays["vx_maxima"], arrays["vy_maxima"], header["spec"], header["info"])
-        except KeyError as err:
-            raise ArtifactError(f"{path}: incomplete estimator file (missing {err})") from err
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise ArtifactError(
+                f"{path}: incomplete or malformed estimator file ({type(err).__name__}: {err})"
+            ) from err

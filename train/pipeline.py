@@ -89,22 +89,29 @@ class TrainArgs:
     exclude_vehicles: tuple[str, ...] = field(default_factory=tuple)
 
 
-def load_episodes(folders, exclude_vehicles=()) -> tuple[list, list[dict]]:
-    """All recordings of ``folders``; episodes that cannot be used are excluded and reported, never used."""
-    from recorders import load_dataset
+def episode_id(episode) -> str:
+    """A recording's identity across machines and folders: its test id, else its file name."""
+    return str(episode.metadata.get("test_id") or episode.path.name)
+
+
+def load_episodes(folders, exclude_vehicles=(), rate_hz: float = 100.0) -> tuple[list, list[dict]]:
+    """All recordings of ``folders``; episodes that cannot be used (corrupt files, missing channels or
+    parameters, NaN, another sample rate) are excluded and reported, never used."""
+    from recorders import CorruptRecordingError, read_episode, recording_files
     from train.features import check_episode
 
     episodes, excluded = [], []
     for folder in folders:
         if not Path(folder).exists():
             raise DatasetError(f"data folder {folder} does not exist (record one with `vvenv record`)")
-        for episode in load_dataset(folder):
-            if episode.metadata.get("vehicle") in exclude_vehicles:
-                continue
+        for path in recording_files(folder):
             try:
-                check_episode(episode)
-            except DatasetError as err:
-                excluded.append({"file": str(episode.path), "reason": str(err)})
+                episode = read_episode(path)
+                if episode.metadata.get("vehicle") in exclude_vehicles:
+                    continue
+                check_episode(episode, rate_hz)
+            except (DatasetError, CorruptRecordingError) as err:
+                excluded.append({"file": str(path), "reason": str(err)})
                 continue
             episodes.append(episode)
     if not episodes:
@@ -122,7 +129,8 @@ def split_episodes(episodes, test_share: float, seed: int) -> tuple[list, list]:
     for name in sorted(by_maneuver):
         group = sorted(by_maneuver[name], key=lambda e: str(e.path))
         order = rng.permutation(len(group))
-        n_test = int(round(test_share * len(group))) if len(group) >= 10 else (1 if len(group) >= 3 else 0)
+        n = len(group)
+        n_test = 0 if test_share <= 0 or n < 3 else max(1, math.floor(test_share * n + 0.5))
         test += [group[i] for i in order[:n_test]]
         train += [group[i] for i in order[n_test:]]
     return train, test
@@ -271,6 +279,7 @@ def train(args: TrainArgs) -> dict:
         "args": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(args).items()},
         "train_episodes": [str(e.path) for e in train_eps],
         "test_episodes": [str(e.path) for e in test_eps],
+        "test_ids": [episode_id(e) for e in test_eps],
         "excluded": excluded,
         "samples": int(len(y_vx)),
         "fnn_wall_s": fnn_wall,
@@ -357,16 +366,17 @@ def evaluate(
 ) -> dict:
     """Evaluate every estimator of ``model_dir`` on the held-out episodes of ``data`` (the split saved with
     the model) and on all episodes of ``unseen_data``; writes report.json, report.md and PNG plots."""
-    from recorders import read_episode
-
     model_dir = Path(model_dir)
     training = json.loads((model_dir / "training.json").read_text())
     artifact = EstimatorArtifact.load(model_dir / "estimator.npz")
     args = training["args"]
     baselines = _load_baselines(model_dir, artifact, args)
     gains = ObserverGains(**training["observer"]["gains"]) if training.get("observer") else None
-    test_files = set(training["test_episodes"])
-    episodes = [(read_episode(p), False) for p in sorted(test_files)]
+    test_ids = set(training["test_ids"])
+    found, _ = load_episodes(data)
+    episodes = [(e, False) for e in found if episode_id(e) in test_ids]
+    if len(episodes) != len(test_ids):
+        raise DatasetError(f"{len(test_ids) - len(episodes)} held-out episodes of {model_dir} are not in {list(data)}")
     if unseen_data:
         unseen, _ = load_episodes(unseen_data)
         episodes += [(e, True) for e in unseen]
