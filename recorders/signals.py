@@ -8,19 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from vvenv.sensors import SENSOR_CHANNELS
+
 WHEELS = ("fl", "fr", "rl", "rr")
 
+# The simulator's sensor channels (one definition, in vvenv.sensors), then the env's GNSS observation.
 SENSOR_COLUMNS: tuple[tuple[str, str], ...] = (
-    ("ax", "m/s^2"),
-    ("ay", "m/s^2"),
-    ("az", "m/s^2"),
-    ("roll_rate", "rad/s"),
-    ("pitch_rate", "rad/s"),
-    ("yaw_rate", "rad/s"),
-    *((f"omega_{w}", "rad/s") for w in WHEELS),
-    ("steering_wheel_angle", "rad"),
-    *((f"drive_torque_{w}", "N m") for w in WHEELS),
-    *((f"brake_torque_{w}", "N m") for w in WHEELS),
+    *SENSOR_CHANNELS,
     ("gnss_x", "m"),
     ("gnss_y", "m"),
     ("gnss_heading", "rad"),
