@@ -125,7 +125,7 @@ def record_test(spec, out) -> dict:
         recorder.record(obs, None, 0.0, info)
         driver = env.unwrapped.make_driver(truth_velocity)
         driver.reset(obs, info)
-        dt = env.unwrapped._sim.config.sample_dt
+        dt = env.unwrapped.sample_dt
         steps = 0
         while True:
             action = driver(obs, info, dt)

@@ -280,7 +280,7 @@ def run_test(spec: TestSpec, on_step=None, velocity_source=None, **env_overrides
         obs, info = env.reset(seed=spec.seed)
         driver = env.unwrapped.make_driver(velocity_source or truth_velocity)
         driver.reset(obs, info)
-        dt = env.unwrapped._sim.config.sample_dt
+        dt = env.unwrapped.sample_dt
         steps, worst = 0, 0.0
         while True:
             action = driver(obs, info, dt)

@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
+from vvenv.analysis import road_load
 from vvenv.sim import Command, Sample, VehicleSim
-from vvenv.vehicles import G
 
 
 def cruise_torque(sim: VehicleSim, speed: float) -> tuple[float, float, float, float]:
     """Per-wheel drive torque [N m] that balances drag and rolling resistance at ``speed`` [m/s] on flat ground."""
     v = sim.vehicle
-    resistance = 0.5 * 1.2 * v.drag_area * speed * speed + v.rolling_resistance * v.mass * G
-    return tuple(share * resistance * v.tire_radius for share in v.drive_shares())
+    return tuple(share * road_load(v, speed) * v.tire_radius for share in v.drive_shares())
 
 
 def full_throttle(sim: VehicleSim) -> tuple[float, float, float, float]:

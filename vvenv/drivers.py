@@ -14,9 +14,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from vvenv.analysis import understeer_gradient
+from vvenv.analysis import road_load, understeer_gradient
 from vvenv.path import ReferencePath
-from vvenv.vehicles import G, VehicleParams
+from vvenv.vehicles import VehicleParams
 
 VelocitySource = Callable[[dict, dict], tuple[float, float]]
 
@@ -95,8 +95,7 @@ class SpeedController:
         if not saturated:  # anti-windup: integrate only while the demand is feasible
             self.integral += self.ki * error * dt
         demand = min(self.max_accel, max(-self.max_decel, demand))
-        resistance = 0.5 * 1.2 * v.drag_area * speed * abs(speed) + v.rolling_resistance * v.mass * G
-        force = v.mass * demand + resistance * (1.0 if speed > 0.1 else 0.0)
+        force = v.mass * demand + (road_load(v, speed) if speed > 0.1 else 0.0)
         if target <= 0.05 and speed < 0.3:
             return -0.3  # hold at standstill on the brakes
         return force / self.drive_force if force >= 0 else force / self.brake_force

@@ -352,6 +352,11 @@ class VehicleEnv(gym.Env):
         return top_down(self.course, self.vehicle, self.sample.truth, self._trace)
 
     @property
+    def sample_dt(self) -> float:
+        """Time between steps [s] (the sensor period)."""
+        return 1.0 / self.sensor_config.rate_hz
+
+    @property
     def trace(self) -> np.ndarray:
         """The CG's x, y of every step of the episode so far [m]."""
         return np.array(self._trace)
