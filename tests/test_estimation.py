@@ -1,0 +1,68 @@
+"""The online estimator equals the offline pipeline sample for sample (same features, same networks)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from recorders import read_episode, record_test
+from train.features import FeatureSpec, Scaler, episode_signals, vx_features, vy_features
+from train.models import EstimatorArtifact, NumpyFNN, make_fnn
+from vvenv.campaigns import TestSpec
+from vvenv.errors import InvalidParameterError
+from vvenv.estimation import OnlineEstimator
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec")
+    spec = TestSpec("est/dlc", "dlc", "vvenv/DoubleLaneChange-v0", "c_class_sedan", "dry", 0.0, 50.0, seed=4)
+    return read_episode(record_test(spec, out)["file"])
+
+
+def _artifact(spec: FeatureSpec, episode) -> EstimatorArtifact:
+    """Random (untrained) networks with the features' real scaling: the test is about the plumbing."""
+    import torch
+
+    torch.manual_seed(0)
+    s = episode_signals(episode, spec)
+    fx = vx_features(s, spec)
+    fy = vy_features(s, s.vx, spec)
+    vx = NumpyFNN.from_torch(make_fnn(fx.shape[1], 3, 8, 0.01), 0.01)
+    vy = NumpyFNN.from_torch(make_fnn(fy.shape[1], 3, 8, 0.01), 0.01)
+    spec_dict = {**spec.__dict__}
+    return EstimatorArtifact(vx, vy, Scaler.fit(fx).maxima, Scaler.fit(fy).maxima, spec_dict, {})
+
+
+@pytest.mark.parametrize(
+    "spec",
+    (FeatureSpec(), FeatureSpec(q=4, history=0), FeatureSpec(normalized=False, filter_inputs=False)),
+    ids=("paper", "short_history", "raw_unnormalized"),
+)
+def test_online_estimates_equal_offline(episode, spec):
+    """Step by step, causally, the online estimator gives the offline pipeline's estimates (1e-9 m/s:
+    the same arithmetic in another order)."""
+    artifact = _artifact(spec, episode)
+    s = episode_signals(episode, spec)
+    vx_off = artifact.vx(vx_features(s, spec) / artifact.vx_maxima)
+    vy_off = artifact.vy(vy_features(s, vx_off, spec) / artifact.vy_maxima)
+    online = OnlineEstimator(artifact, episode.vehicle)
+    rows = episode.select(
+        ["ax", "ay", "yaw_rate", "steering_wheel_angle", "omega_fl", "omega_fr", "omega_rl", "omega_rr"]
+    )
+    estimates = np.array([online.step(*row[:4], row[4:]) for row in rows])
+    assert np.abs(estimates[:, 0] - vx_off).max() < 1e-9
+    assert np.abs(estimates[:, 1] - vy_off).max() < 1e-9
+    # reset() starts a new episode: the same inputs give the same estimates again.
+    online.reset()
+    again = np.array([online.step(*row[:4], row[4:]) for row in rows[:50]])
+    assert np.array_equal(again, estimates[:50])
+
+
+def test_bad_inputs(episode):
+    artifact = _artifact(FeatureSpec(), episode)
+    with pytest.raises(InvalidParameterError, match="mass"):
+        OnlineEstimator(artifact, {k: v for k, v in episode.vehicle.items() if k != "mass"})
+    online = OnlineEstimator(artifact, episode.vehicle)
+    with pytest.raises(InvalidParameterError, match="non-finite"):
+        online.step(float("nan"), 0.0, 0.0, 0.0, (1.0, 1.0, 1.0, 1.0))

@@ -1,0 +1,48 @@
+"""The online-estimate wrapper with the shipped default estimator, driving a course closed loop."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import vvenv  # noqa: F401
+from vvenv.errors import InvalidParameterError
+from vvenv.wrappers import DEFAULT_ESTIMATOR, VelocityEstimates, estimated_velocity
+
+
+def test_default_estimator_is_small_and_loads_with_numpy():
+    from train.models import EstimatorArtifact
+
+    assert DEFAULT_ESTIMATOR.stat().st_size < 1_000_000
+    artifact = EstimatorArtifact.load(DEFAULT_ESTIMATOR)
+    assert set(artifact.info["training_vehicles"]) == {"c_class_sedan", "e_class_suv", "escalade"}
+
+
+def test_driver_on_estimates_completes_the_double_lane_change():
+    """The scripted driver fed by vx_hat, vy_hat (not the truth) keeps within the cones at 60 km/h, and the
+    estimates stay within 0.1 m/s RMSE of the truth over the run (the held-out NRMS of the model is
+    0.5 % for vx, i.e. about 0.08 m/s at this speed)."""
+    env = VelocityEstimates(gym.make("vvenv/DoubleLaneChange-v0", vehicle="escalade", speed_kph=60))
+    try:
+        obs, info = env.reset(seed=0)
+        assert env.observation_space.contains(obs) and "vx" not in obs  # truth stays in info
+        driver = env.unwrapped.make_driver(estimated_velocity)
+        driver.reset(obs, info)
+        errors = []
+        while True:
+            obs, _, terminated, truncated, info = env.step(driver(obs, info, 0.01))
+            assert env.observation_space.contains(obs)
+            errors.append((obs["vx_hat"][0] - info["vx"], obs["vy_hat"][0] - info["vy"]))
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    assert truncated and info["termination"] == "" and info["progress"] == 1.0
+    rmse = np.sqrt(np.mean(np.square(errors), axis=0))
+    assert rmse[0] < 0.1 and rmse[1] < 0.1
+
+
+def test_unknown_estimator_file_is_a_clear_error():
+    with pytest.raises(InvalidParameterError, match="does not exist"):
+        VelocityEstimates(gym.make("vvenv/StepSteer-v0"), model="no/such/estimator.npz")
