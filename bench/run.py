@@ -521,7 +521,74 @@ def bench_dataset(args: argparse.Namespace) -> dict:
     }
 
 
-BENCHMARKS = {"sim": bench_sim, "env": bench_env, "dataset": bench_dataset}
+def bench_estimator(args: argparse.Namespace) -> dict:
+    """The shipped estimator: one online step (features and both FNNs, numpy) beside the same networks run
+    one sample at a time in torch eager, and batch inference of both networks on a million samples."""
+    import torch
+
+    from train.models import EstimatorArtifact, make_fnn
+    from vvenv.estimation import OnlineEstimator
+    from vvenv.vehicles import get_vehicle
+    from vvenv.wrappers import DEFAULT_ESTIMATOR
+
+    artifact = EstimatorArtifact.load(DEFAULT_ESTIMATOR)
+    online = OnlineEstimator(artifact, get_vehicle("e_class_suv"))
+    rng = np.random.default_rng(0)
+    n = max(2000, round(args.duration * 500))
+    inputs = [
+        (0.5 * rng.normal(), 2 * rng.normal(), 0.2 * rng.normal(), 0.3 * rng.normal(), 40 + rng.normal(size=4))
+        for _ in range(n)
+    ]
+    for row in inputs[:200]:
+        online.step(*row)
+    start = time.perf_counter()
+    for row in inputs:
+        online.step(*row)
+    step_us = (time.perf_counter() - start) / n * 1e6
+
+    torch.set_num_threads(1)
+    nets = []
+    for net in (artifact.vx, artifact.vy):
+        model = make_fnn(net.weights[0].shape[1], len(net.weights) - 1, net.weights[0].shape[0], net.slope)
+        linears = [m for m in model if isinstance(m, torch.nn.Linear)]
+        with torch.no_grad():
+            for m, w, b in zip(linears, net.weights, net.biases, strict=True):
+                m.weight.copy_(torch.as_tensor(w))
+                m.bias.copy_(torch.as_tensor(b))
+        nets.append(model.eval())
+    fx = torch.as_tensor(rng.normal(size=(n, len(artifact.vx_maxima))), dtype=torch.float32)
+    fy = torch.as_tensor(rng.normal(size=(n, len(artifact.vy_maxima))), dtype=torch.float32)
+    with torch.no_grad():
+        start = time.perf_counter()
+        for a, b in zip(fx, fy, strict=True):
+            nets[0](a[None])
+            nets[1](b[None])
+        torch_us = (time.perf_counter() - start) / n * 1e6
+    big = 1_000_000
+    bx = rng.normal(size=(big, len(artifact.vx_maxima)))
+    by = rng.normal(size=(big, len(artifact.vy_maxima)))
+    start = time.perf_counter()
+    artifact.vx(bx)
+    artifact.vy(by)
+    batch = big / (time.perf_counter() - start)
+    return {
+        "estimator_step_us": step_us,
+        "estimator_step_us_torch": torch_us,
+        "estimator_batch_samples_per_s": batch,
+        "targets": {"estimator_step_us_max": 20.0, "estimator_batch_samples_per_s": 1e6},
+        "pass": {"estimator_step_us_max": step_us < 20.0, "estimator_batch_samples_per_s": batch >= 1e6},
+        "details": {
+            "estimator": {
+                "estimator_step_us": "OnlineEstimator.step: causal filter, features, both FNNs (numpy)",
+                "estimator_step_us_torch": "both FNNs only, one sample at a time, torch eager, 1 thread",
+                "batch": "both FNNs (numpy float64) on 1e6 samples each",
+                "file": str(DEFAULT_ESTIMATOR.name),
+            }
+        },
+    }
+
+
+BENCHMARKS = {"sim": bench_sim, "env": bench_env, "dataset": bench_dataset, "estimator": bench_estimator}
 
 
 def profile_sim(duration: float, top: int) -> None:
@@ -585,6 +652,11 @@ def print_summary(new: dict) -> None:
         print(f"{'dataset_samples':<48}{new['dataset_samples']:>10d}")
         print(f"{'dataset_load_s (all episodes, CRCs checked)':<48}{new['dataset_load_s']:>10.2f}")
         print(f"{'train_fnn_wall_s (both FNNs, Table 2)':<48}{new['train_fnn_wall_s']:>10.1f}")
+    if "estimator_step_us" in new:
+        print(f"\n{'estimator':<48}")
+        print(f"{'estimator_step_us (online step, numpy)':<48}{new['estimator_step_us']:>10.1f}")
+        print(f"{'estimator_step_us_torch (networks, eager)':<48}{new['estimator_step_us_torch']:>10.1f}")
+        print(f"{'estimator_batch_samples_per_s':<48}{new['estimator_batch_samples_per_s']:>10.0f}")
     for name, target in new.get("targets", {}).items():
         verdict = "PASS" if new["pass"][name] else "FAIL"
         if name.endswith("_max"):

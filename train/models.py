@@ -93,6 +93,10 @@ class NumpyFNN:
     biases: tuple[np.ndarray, ...]
     slope: float
 
+    def __post_init__(self):
+        if not 0.0 <= self.slope < 1.0:
+            raise ArtifactError(f"Leaky ReLU slope must be in [0, 1), got {self.slope}")
+
     @classmethod
     def from_torch(cls, model, slope: float) -> NumpyFNN:
         import torch.nn as nn
@@ -108,10 +112,12 @@ class NumpyFNN:
         """Outputs for inputs ``x`` (samples, features) or (features,)."""
         h = np.asarray(x, dtype=np.float64)
         last = len(self.weights) - 1
+        slope = self.slope
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = h @ w.T + b
+            h = h @ w.T
+            h += b
             if i < last:
-                h = np.where(h > 0, h, self.slope * h)
+                np.maximum(h, slope * h, out=h)  # Leaky ReLU for 0 <= slope < 1 (Eq. 5)
         return h[..., 0]
 
     @property
