@@ -246,6 +246,27 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate_online(args: argparse.Namespace) -> int:
+    from vvenv.campaigns import get_campaign
+    from vvenv.errors import VvenvError
+    from vvenv.online import evaluate_online, print_table
+
+    try:
+        specs = get_campaign(args.campaign)
+        if args.surface:
+            from dataclasses import replace
+
+            specs = [replace(s, surface=args.surface, test_id=f"{s.test_id}_{args.surface}") for s in specs]
+        specs = specs[: args.limit] if args.limit else specs
+        result = evaluate_online(specs, model=args.model, out=args.out)
+    except VvenvError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print_table(result)
+    print(f"wrote {Path(args.out) / 'online.json'} and {Path(args.out) / 'online_trace.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from vvenv.surfaces import SURFACES
     from vvenv.vehicles import CATALOG
@@ -325,6 +346,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--ablations", action="store_true", help="also train and compare the ablation variants")
     ev.add_argument("--ablation-epochs", type=int, default=15, help="epochs per ablation variant")
     ev.set_defaults(func=_evaluate)
+
+    online = sub.add_parser(
+        "evaluate-online", help="drive a campaign with the controllers on the online estimates and on the truth"
+    )
+    online.add_argument("--model", default="default", help="estimator: default or an estimator.npz")
+    online.add_argument("--campaign", default="unseen", choices=sorted(CAMPAIGNS), help="campaign to drive")
+    online.add_argument("--surface", default=None, choices=sorted(SURFACES), help="override the surface")
+    online.add_argument("--limit", type=int, default=0, help="only the first N tests")
+    online.add_argument("--out", default="online_out", help="folder for online.json and the plot")
+    online.set_defaults(func=_evaluate_online)
     return parser
 
 

@@ -1,0 +1,322 @@
+"""Velocity estimates from recorded or real driving logs of any car: ``vvenv estimate``.
+
+Input: a vvenv recording (``.mcap``, read with :func:`recorders.read_episode`) or a CSV file with a header row
+and at least the columns of :data:`CSV_COLUMNS` (any order; extra columns are ignored):
+
+- ``time`` [s]: sample time, strictly increasing;
+- ``ax``, ``ay`` [m/s^2]: specific force (what an accelerometer reads), body frame;
+- ``yaw_rate`` [rad/s]: yaw rate about body z;
+- ``steering_wheel_angle`` [rad]: steering-wheel angle (not the road-wheel angle);
+- ``omega_fl``, ``omega_fr``, ``omega_rl``, ``omega_rr`` [rad/s]: wheel angular speeds (front/rear, left/right).
+
+The body frame is vvenv's: x forward, y left, z up, so yaw rate and steering-wheel angle are positive
+turning left.
+
+Rate: the estimator runs at its artifact's rate (``spec["rate_hz"]``, 100 Hz for the shipped one). A log whose
+every time step is within 1e-6 s of the estimator's step is used as is. Any other log is resampled: every
+signal is linearly interpolated onto the uniform grid ``t0 + k / rate_hz`` (``t0`` the log's first time, up
+to its last time). Logs with irregular steps (largest / smallest step > 1.5, or gaps > 0.1 s) or slower than
+20 Hz are refused: the features use differences of wheel speeds and yaw rate over one 10 ms step and
+samples up to 0.4 s back, which a coarser log cannot provide.
+
+Output: a CSV with header ``time,vx_hat,vy_hat``: time [s] (6 decimals) on the estimator's grid, and the
+estimated longitudinal and lateral velocity at the centre of gravity, body frame [m/s] (5 decimals).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from vvenv.errors import VvenvError
+
+# name -> (unit, meaning); the order of the signals given to the estimator.
+CSV_COLUMNS: dict[str, tuple[str, str]] = {
+    "time": ("s", "sample time, strictly increasing"),
+    "ax": ("m/s^2", "longitudinal specific force (accelerometer), body frame"),
+    "ay": ("m/s^2", "lateral specific force (accelerometer), body frame"),
+    "yaw_rate": ("rad/s", "yaw rate"),
+    "steering_wheel_angle": ("rad", "steering-wheel angle"),
+    "omega_fl": ("rad/s", "wheel speed, front left"),
+    "omega_fr": ("rad/s", "wheel speed, front right"),
+    "omega_rl": ("rad/s", "wheel speed, rear left"),
+    "omega_rr": ("rad/s", "wheel speed, rear right"),
+}
+SIGNALS = tuple(c for c in CSV_COLUMNS if c != "time")
+VEHICLE_PARAMS: dict[str, str] = {
+    "mass": "kg",
+    "yaw_inertia": "kg m^2",
+    "track_front": "m",
+    "track_rear": "m",
+    "tire_radius": "m",
+    "steering_ratio": "-",
+}
+OUTPUT_COLUMNS = ("time", "vx_hat", "vy_hat")
+
+MIN_RATE_HZ = 20.0  # slower logs are refused
+MAX_STEP_RATIO = 1.5  # largest / smallest time step of a log that is resampled
+MAX_GAP_S = 0.1  # largest time step of a log
+SAME_RATE_TOL_S = 1e-6  # every step within this of the estimator's: used as is
+
+
+class LogError(VvenvError, ValueError):
+    """A log or vehicle description cannot be used; the message says what is wrong and where."""
+
+
+def columns_help() -> str:
+    """The input columns and their units, one per line (for ``--help``)."""
+    lines = [f"  {name:22} [{unit}]  {meaning}" for name, (unit, meaning) in CSV_COLUMNS.items()]
+    return "\n".join(lines)
+
+
+def _expected() -> str:
+    return ", ".join(CSV_COLUMNS)
+
+
+def _check_values(path, time: np.ndarray, signals: dict[str, np.ndarray]) -> None:
+    for name, values in (("time", time), *signals.items()):
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise LogError(f"{path}: column {name!r}, row {bad[0] + 1}: NaN or infinite value ({values[bad[0]]})")
+    if time.size < 2:
+        raise LogError(f"{path}: {time.size} samples; at least 2 are needed")
+    steps = np.diff(time)
+    bad = np.flatnonzero(steps <= 0)
+    if bad.size:
+        i = bad[0]
+        raise LogError(
+            f"{path}: time is not strictly increasing: row {i + 2} has time {time[i + 1]!r} after {time[i]!r} "
+            f"in row {i + 1}"
+        )
+
+
+def _read_mcap(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    from recorders.mcap_io import read_episode
+
+    episode = read_episode(path)  # CorruptRecordingError (a VvenvError) names the file and the problem
+    missing = [c for c in CSV_COLUMNS if c not in episode.columns]
+    if missing:
+        raise LogError(f"{path}: missing columns {', '.join(missing)}; expected columns: {_expected()}")
+    return episode["time"].astype(np.float64), {c: episode[c].astype(np.float64) for c in SIGNALS}
+
+
+def _read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    try:
+        with open(path, newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader, None)
+            while header is not None and not any(h.strip() for h in header):
+                header = next(reader, None)  # leading blank lines
+            if header is None:
+                raise LogError(f"{path}: empty file; a header row with the columns {_expected()} is needed")
+            names = [h.strip() for h in header]
+            missing = [c for c in CSV_COLUMNS if c not in names]
+            if missing:
+                raise LogError(
+                    f"{path}: missing columns {', '.join(missing)} (the header row is required); "
+                    f"expected columns: {_expected()}; found: {', '.join(names)}"
+                )
+            index = {c: names.index(c) for c in CSV_COLUMNS}
+            width = max(index.values()) + 1
+            values: dict[str, list[float]] = {c: [] for c in CSV_COLUMNS}
+            row = 0
+            for fields in reader:
+                if not any(x.strip() for x in fields):
+                    continue  # blank line
+                row += 1
+                if len(fields) < width:
+                    raise LogError(
+                        f"{path}: row {row} (line {reader.line_num}) has {len(fields)} fields; the header has "
+                        f"{len(names)}"
+                    )
+                for c, i in index.items():
+                    text = fields[i].strip()
+                    try:
+                        v = float(text)
+                    except ValueError:
+                        raise LogError(
+                            f"{path}: column {c!r}, row {row} (line {reader.line_num}): non-numeric value {text!r}"
+                        ) from None
+                    if not math.isfinite(v):
+                        raise LogError(
+                            f"{path}: column {c!r}, row {row} (line {reader.line_num}): NaN or infinite value {text!r}"
+                        )
+                    values[c].append(v)
+    except UnicodeDecodeError as err:
+        raise LogError(f"{path}: not a text CSV file ({err})") from err
+    except OSError as err:
+        raise LogError(f"cannot read {path}: {err.strerror or err}") from err
+    arrays = {c: np.asarray(v, dtype=np.float64) for c, v in values.items()}
+    return arrays.pop("time"), arrays
+
+
+def read_log(path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Read a ``.mcap`` recording or a ``.csv`` log.
+
+    Returns:
+        ``(time, signals)``: time [s] and a dict of the other :data:`CSV_COLUMNS` (float64 arrays).
+
+    Raises:
+        LogError: unknown file type, missing columns (named, with the expected ones), a non-numeric, NaN or
+            infinite value (column and row named), fewer than 2 samples, time not strictly increasing.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".mcap", ".csv"):
+        raise LogError(f"{path}: unknown log type {suffix or '(no suffix)'!r}; give a .mcap recording or a .csv file")
+    if not path.is_file():
+        raise LogError(f"{path}: no such file")
+    time, signals = _read_mcap(path) if suffix == ".mcap" else _read_csv(path)
+    _check_values(path, time, signals)
+    return time, signals
+
+
+def vehicle_params(arg) -> dict[str, float]:
+    """The estimator's vehicle parameters from a catalog name (``vvenv.vehicles.CATALOG``), a ``params.json``
+    path, a dict or a ``VehicleParams``.
+
+    A params.json holds one object with at least mass [kg], yaw_inertia [kg m^2], track_front, track_rear [m],
+    tire_radius [m] and steering_ratio [-] (other keys are ignored).
+
+    Returns:
+        those six parameters, as floats.
+
+    Raises:
+        LogError: unknown catalog name (with the valid ones), unreadable JSON, missing parameters (named) or
+            values that are not positive finite numbers.
+    """
+    from vvenv.vehicles import CATALOG, get_vehicle
+
+    if hasattr(arg, "to_dict"):
+        params, where = arg.to_dict(), "vehicle"
+    elif isinstance(arg, dict):
+        params, where = arg, "vehicle"
+    else:
+        text = str(arg)
+        if text in CATALOG:
+            params, where = get_vehicle(text).to_dict(), f"vehicle {text!r}"
+        elif text.lower().endswith(".json") or Path(text).is_file():
+            path = Path(text)
+            where = str(path)
+            try:
+                params = json.loads(path.read_text())
+            except FileNotFoundError:
+                raise LogError(f"vehicle parameters file {path} does not exist") from None
+            except (OSError, UnicodeDecodeError) as err:
+                raise LogError(f"cannot read vehicle parameters file {path}: {err}") from err
+            except json.JSONDecodeError as err:
+                raise LogError(f"{path}: not valid JSON ({err})") from err
+            if not isinstance(params, dict):
+                raise LogError(f"{path}: expected a JSON object with {', '.join(VEHICLE_PARAMS)}")
+        else:
+            raise LogError(
+                f"unknown vehicle {text!r}: neither a catalog vehicle ({', '.join(sorted(CATALOG))}) nor a "
+                f"params.json file"
+            )
+    missing = [k for k in VEHICLE_PARAMS if k not in params]
+    if missing:
+        needed = ", ".join(f"{k} [{u}]" for k, u in VEHICLE_PARAMS.items())
+        raise LogError(f"{where}: missing vehicle parameters {', '.join(missing)}; needed: {needed}")
+    out = {}
+    for k in VEHICLE_PARAMS:
+        v = params[k]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+            raise LogError(f"{where}: vehicle parameter {k} must be a positive number [{VEHICLE_PARAMS[k]}], got {v!r}")
+        out[k] = float(v)
+    return out
+
+
+def log_rate(time: np.ndarray) -> float:
+    """The log's rate [Hz], from its median time step."""
+    return 1.0 / float(np.median(np.diff(time)))
+
+
+def resample(time: np.ndarray, signals: dict[str, np.ndarray], rate_hz: float, path="log"):
+    """Put a log on the estimator's uniform grid.
+
+    A log whose every step is within 1e-6 s of ``1 / rate_hz`` is returned as is. Otherwise every signal is
+    linearly interpolated onto ``t0 + k / rate_hz`` for k = 0, 1, ... while the time is within the log.
+
+    Returns:
+        ``(time, signals, resampled)``.
+
+    Raises:
+        LogError: the log is slower than 20 Hz (too coarse for the features), has irregular steps (largest /
+            smallest > 1.5) or gaps over 0.1 s.
+    """
+    dt = 1.0 / rate_hz
+    steps = np.diff(time)
+    if np.all(np.abs(steps - dt) <= SAME_RATE_TOL_S):
+        return time, signals, False
+    median = float(np.median(steps))
+    if median > 1.0 / MIN_RATE_HZ * (1 + 1e-9):
+        raise LogError(
+            f"{path}: the log's rate is {1 / median:.3g} Hz (median step {median * 1e3:.4g} ms), too coarse for the "
+            f"features: they use wheel-speed and yaw-rate differences over one {dt * 1e3:g} ms step and the "
+            f"estimator runs at {rate_hz:g} Hz; at least {MIN_RATE_HZ:g} Hz is needed"
+        )
+    lo, hi = float(steps.min()), float(steps.max())
+    if hi > MAX_GAP_S:
+        i = int(np.argmax(steps))
+        raise LogError(
+            f"{path}: gap of {hi:.4g} s between rows {i + 1} and {i + 2} (t = {time[i]:.6f} s); logs with gaps "
+            f"over {MAX_GAP_S:g} s cannot be resampled; split the log there"
+        )
+    if hi / lo > MAX_STEP_RATIO:
+        raise LogError(
+            f"{path}: irregular time steps ({lo * 1e3:.4g} to {hi * 1e3:.4g} ms, ratio {hi / lo:.3g} > "
+            f"{MAX_STEP_RATIO:g}); give a log with a steady rate"
+        )
+    n = int(math.floor((time[-1] - time[0]) / dt + 1e-9)) + 1
+    grid = time[0] + np.arange(n) * dt
+    return grid, {c: np.interp(grid, time, v) for c, v in signals.items()}, True
+
+
+def estimate_log(in_path, vehicle, out_path, model="default", info: dict | None = None) -> int:
+    """Run the online estimator (``vvenv.estimation.OnlineEstimator``) causally, sample by sample, over a log
+    and write its estimates as CSV.
+
+    Args:
+        in_path: a ``.mcap`` recording or a ``.csv`` log (:data:`CSV_COLUMNS`).
+        vehicle: catalog name, params.json path, dict or VehicleParams (:func:`vehicle_params`).
+        out_path: the CSV to write: header ``time,vx_hat,vy_hat``; time [s] with 6 decimals, vx_hat and
+            vy_hat [m/s] (body frame, centre of gravity) with 5.
+        model: ``"default"`` (the shipped estimator) or the path of a trained ``estimator.npz``.
+        info: if given, filled with ``rate_hz`` (the log's), ``estimator_rate_hz`` and ``resampled``.
+
+    Returns:
+        the number of rows written (without the header).
+
+    Raises:
+        LogError: bad log or vehicle (see :func:`read_log`, :func:`vehicle_params`, :func:`resample`) or the
+            output cannot be written; other ``VvenvError`` for a missing or incompatible model.
+    """
+    from train.models import EstimatorArtifact
+    from vvenv.estimation import OnlineEstimator
+    from vvenv.wrappers import resolve_estimator
+
+    params = vehicle_params(vehicle)
+    artifact = EstimatorArtifact.load(resolve_estimator(model))
+    rate_hz = float(artifact.spec["rate_hz"])
+    time, signals = read_log(in_path)
+    source_rate = log_rate(time)
+    time, signals, resampled = resample(time, signals, rate_hz, path=in_path)
+    if info is not None:
+        info.update(rate_hz=source_rate, estimator_rate_hz=rate_hz, resampled=resampled)
+    estimator = OnlineEstimator(artifact, params)
+    inputs = np.stack([signals[c] for c in SIGNALS], axis=1)
+    lines = [",".join(OUTPUT_COLUMNS)]
+    for t, u in zip(time, inputs, strict=True):
+        vx, vy = estimator.step(u[0], u[1], u[2], u[3], u[4:8])
+        lines.append(f"{t:.6f},{vx:.5f},{vy:.5f}")
+    out_path = Path(out_path)
+    try:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        out_path.write_text("\n".join(lines) + "\n")
+    except OSError as err:
+        raise LogError(f"cannot write {out_path}: {err.strerror or err}") from err
+    return len(lines) - 1

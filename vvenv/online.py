@@ -1,0 +1,154 @@
+"""The online evaluation loop: each test driven twice, its controllers fed by the ground truth and by the
+online estimates, and what the estimates cost in control (path and speed error, cones, completion)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from vvenv.drivers import truth_velocity
+from vvenv.wrappers import VelocityEstimates, estimated_velocity
+
+
+def drive(spec, model="default", use_estimates: bool = True) -> dict:
+    """One run of ``spec`` with its scripted driver on the estimates (or on the truth); the estimates are
+    computed either way, so their online NRMS is known for both runs."""
+    env = VelocityEstimates(spec.make_env(), model)
+    try:
+        obs, info = env.reset(seed=spec.seed)
+        driver = env.unwrapped.make_driver(estimated_velocity if use_estimates else truth_velocity)
+        driver.reset(obs, info)
+        rows = []
+        while True:
+            obs, _, terminated, truncated, info = env.step(driver(obs, info, env.unwrapped.sample_dt))
+            rows.append(
+                (
+                    info["time"],
+                    info["vx"],
+                    info["vy"],
+                    obs["vx_hat"][0],
+                    obs["vy_hat"][0],
+                    info["lateral_error"],
+                    math.hypot(info["vx"], info["vy"]) - info["target_speed"],
+                )
+            )
+            if terminated or truncated:
+                break
+        tracks_path = env.unwrapped.tracks_path
+    finally:
+        env.close()
+    a = np.array(rows)
+    from train.pipeline import nrms
+
+    return {
+        "completed": bool(truncated and info["progress"] >= 1.0),
+        "termination": info["termination"],
+        "cone_hits": int(info["cone_hits"]),
+        "nrms_vx": nrms(a[:, 1], a[:, 3]),
+        "nrms_vy": nrms(a[:, 2], a[:, 4]),
+        "path_error_rms": float(np.sqrt(np.mean(a[:, 5] ** 2))) if tracks_path else math.nan,
+        "path_error_max": float(np.abs(a[:, 5]).max()) if tracks_path else math.nan,
+        "speed_error_rms": float(np.sqrt(np.mean(a[:, 6] ** 2))),
+        "trace": a,
+    }
+
+
+def evaluate_online(specs, model="default", out=None) -> dict:
+    """Every spec with the truth and with the estimates; returns (and writes to ``out``) the per-test rows,
+    a summary per velocity source, and a PNG of the first test's estimates."""
+    rows = []
+    from tqdm import tqdm
+
+    for spec in tqdm(specs, unit="test"):
+        truth = drive(spec, model, use_estimates=False)
+        est = drive(spec, model, use_estimates=True)
+        rows.append(
+            {
+                "test_id": spec.test_id,
+                "vehicle": spec.vehicle_name,
+                "surface": spec.surface,
+                "speed_kph": spec.speed_kph,
+                "truth": _strip(truth),
+                "estimates": _strip(est),
+            }
+        )
+        if out is not None and len(rows) == 1:
+            _plot(Path(out), spec, truth, est)
+    summary = {}
+    for source in ("truth", "estimates"):
+        runs = [r[source] for r in rows]
+        summary[source] = {
+            "completed": sum(r["completed"] for r in runs),
+            "tests": len(runs),
+            "cone_hits": sum(r["cone_hits"] for r in runs),
+            **{
+                k: _mean([r[k] for r in runs])
+                for k in ("nrms_vx", "nrms_vy", "path_error_rms", "path_error_max", "speed_error_rms")
+            },
+        }
+    result = {"model": str(model), "summary": summary, "tests": rows}
+    if out is not None:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        (Path(out) / "online.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def _strip(run: dict) -> dict:
+    return {k: v for k, v in run.items() if k != "trace"}
+
+
+def _mean(values) -> float | None:
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    return float(np.mean(finite)) if finite else None
+
+
+def _plot(out: Path, spec, truth: dict, est: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    a, b = truth["trace"], est["trace"]
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True, dpi=100)
+    axes[0].plot(b[:, 0], b[:, 1], "k", lw=2, label="vx truth")
+    axes[0].plot(b[:, 0], b[:, 3], lw=1, label="vx_hat (online)")
+    axes[0].set_ylabel("vx [m/s]")
+    axes[1].plot(b[:, 0], b[:, 2], "k", lw=2, label="vy truth")
+    axes[1].plot(b[:, 0], b[:, 4], lw=1, label="vy_hat (online)")
+    axes[1].set_ylabel("vy [m/s]")
+    axes[2].plot(a[:, 0], a[:, 5], label="driver on truth")
+    axes[2].plot(b[:, 0], b[:, 5], label="driver on estimates")
+    axes[2].set_ylabel("path error [m]")
+    axes[2].set_xlabel("time [s]")
+    for ax in axes:
+        ax.legend(fontsize=8)
+    fig.suptitle(f"{spec.test_id} ({spec.vehicle_name}, {spec.speed_kph:g} km/h, {spec.surface})")
+    fig.tight_layout()
+    fig.savefig(out / "online_trace.png")
+    plt.close(fig)
+
+
+def print_table(result: dict) -> None:
+    """The per-test control cost of using the estimates, and the summary."""
+    print(
+        f"{'test':40} {'vehicle':14} {'source':9} {'done':>5} {'cones':>5} {'NRMS vx':>8} {'NRMS vy':>8} "
+        f"{'|e| rms':>8} {'|e| max':>8} {'v err':>7}"
+    )
+    for row in result["tests"]:
+        for source in ("truth", "estimates"):
+            r = row[source]
+            print(
+                f"{row['test_id'][-40:]:40} {row['vehicle']:14} {source:9} {str(r['completed']):>5} "
+                f"{r['cone_hits']:5d} {r['nrms_vx']:8.2f} {r['nrms_vy']:8.2f} {r['path_error_rms']:8.3f} "
+                f"{r['path_error_max']:8.3f} {r['speed_error_rms']:7.3f}"
+            )
+    for source, s in result["summary"].items():
+        print(
+            f"{source:9}: {s['completed']}/{s['tests']} completed, {s['cone_hits']} cone hits, "
+            f"NRMS vx {s['nrms_vx']:.2f} %, vy {s['nrms_vy']:.2f} %, path error rms {s['path_error_rms'] or 0:.3f} m, "
+            f"speed error rms {s['speed_error_rms']:.3f} m/s"
+        )
