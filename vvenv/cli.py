@@ -1,4 +1,4 @@
-"""The ``vvenv`` command line: ``demo``, ``drive`` (one scripted episode), ``campaign`` (list or run one)."""
+"""The ``vvenv`` command line: demo, drive, campaign, record, train, evaluate, evaluate-online, estimate."""
 
 from __future__ import annotations
 
@@ -267,6 +267,25 @@ def _evaluate_online(args: argparse.Namespace) -> int:
     return 0
 
 
+def _estimate(args: argparse.Namespace) -> int:
+    from vvenv.errors import VvenvError
+    from vvenv.logs import estimate_log
+
+    info: dict = {}
+    try:
+        rows = estimate_log(args.input, args.vehicle, args.out, model=args.model, info=info)
+    except VvenvError as err:  # LogError, ArtifactError, CorruptRecordingError, ...
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    how = (
+        f"resampled from {info['rate_hz']:.4g} Hz to {info['estimator_rate_hz']:g} Hz"
+        if info["resampled"]
+        else f"at {info['estimator_rate_hz']:g} Hz"
+    )
+    print(f"wrote {rows} rows (time [s], vx_hat, vy_hat [m/s]; {how}) to {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from vvenv.surfaces import SURFACES
     from vvenv.vehicles import CATALOG
@@ -356,6 +375,34 @@ def build_parser() -> argparse.ArgumentParser:
     online.add_argument("--limit", type=int, default=0, help="only the first N tests")
     online.add_argument("--out", default="online_out", help="folder for online.json and the plot")
     online.set_defaults(func=_evaluate_online)
+
+    from vvenv.logs import columns_help
+
+    est = sub.add_parser(
+        "estimate",
+        help="run the velocity estimators on a recorded (.mcap) or real (.csv) log of any car",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Estimate vx, vy [m/s] (body frame, centre of gravity) sample by sample, causally, from a log.",
+        epilog=(
+            "CSV input: a header row with at least these columns (any order, extra columns ignored):\n"
+            f"{columns_help()}\n"
+            "ax, ay: specific force (accelerometer), body frame x forward, y left; yaw rate and steering-wheel\n"
+            "angle positive turning left. Logs not at the estimator's rate (100 Hz) are linearly interpolated\n"
+            "onto a 100 Hz grid from their first time; irregular logs (step ratio > 1.5, gaps > 0.1 s) and logs\n"
+            "slower than 20 Hz are refused.\n\n"
+            "Output CSV: header time,vx_hat,vy_hat; time [s] (6 decimals), vx_hat, vy_hat [m/s] (5 decimals)."
+        ),
+    )
+    est.add_argument("--in", dest="input", required=True, help="log: a .mcap recording or a .csv file")
+    est.add_argument(
+        "--vehicle",
+        required=True,
+        help="catalog vehicle name, or a params.json with mass [kg], yaw_inertia [kg m^2], track_front, "
+        "track_rear [m], tire_radius [m], steering_ratio [-]",
+    )
+    est.add_argument("--out", required=True, help="CSV file to write (time, vx_hat, vy_hat)")
+    est.add_argument("--model", default="default", help="'default' (shipped estimator) or a trained estimator.npz")
+    est.set_defaults(func=_estimate)
     return parser
 
 

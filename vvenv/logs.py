@@ -69,7 +69,7 @@ class LogError(VvenvError, ValueError):
 
 def columns_help() -> str:
     """The input columns and their units, one per line (for ``--help``)."""
-    lines = [f"  {name:22} [{unit}]  {meaning}" for name, (unit, meaning) in CSV_COLUMNS.items()]
+    lines = [f"  {name:22} {'[' + unit + ']':8} {meaning}" for name, (unit, meaning) in CSV_COLUMNS.items()]
     return "\n".join(lines)
 
 
