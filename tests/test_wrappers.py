@@ -46,3 +46,28 @@ def test_driver_on_estimates_completes_the_double_lane_change():
 def test_unknown_estimator_file_is_a_clear_error():
     with pytest.raises(InvalidParameterError, match="does not exist"):
         VelocityEstimates(gym.make("vvenv/StepSteer-v0"), model="no/such/estimator.npz")
+
+
+def test_make_with_estimator_equals_the_wrapper():
+    """gym.make(id, estimator="default") gives the observation VelocityEstimates gives (same seed, same
+    actions), and passes Gymnasium's env checker with warnings as errors."""
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+
+    made = gym.make("vvenv/StepSteer-v0", estimator="default")
+    wrapped = VelocityEstimates(gym.make("vvenv/StepSteer-v0"))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_env(made.unwrapped)
+        a, _ = made.reset(seed=3)
+        b, _ = wrapped.reset(seed=3)
+        for k in range(100):
+            action = np.array([0.1 * np.sin(k / 10), 0.2], np.float32)
+            a, *_ = made.step(action)
+            b, *_ = wrapped.step(action)
+            assert a["vx_hat"] == b["vx_hat"] and a["vy_hat"] == b["vy_hat"]
+    finally:
+        made.close()
+        wrapped.close()

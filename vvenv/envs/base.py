@@ -59,6 +59,8 @@ class VehicleEnv(gym.Env):
         steering_wheel_angle (1,): [rad].
         drive_torque (4,), brake_torque (4,): applied per wheel [N m].
         position (2,): RTK GNSS position x, y [m]; heading (1,): GNSS heading [rad] (for path following).
+        vx_hat, vy_hat (1,): with ``estimator="default"`` (or a path to an estimator.npz), the online
+            estimates of the trained FNNs [m/s] (``vvenv.estimation``), computed from the sensors above.
 
     Actions (``action_mode``):
         "normalized": Box(-1, 1, (2,)): [steer, longitudinal]. steer * max road-wheel angle is the target
@@ -97,6 +99,7 @@ class VehicleEnv(gym.Env):
         action_mode: str = "normalized",
         steer_input: str = "road_wheel",
         render_mode: str | None = None,
+        estimator: str | None = None,
     ):
         if action_mode not in ACTION_MODES:
             raise UnknownNameError("action_mode", action_mode, list(ACTION_MODES))
@@ -123,6 +126,17 @@ class VehicleEnv(gym.Env):
             }
         )
         self.action_space = self._action_space(self.vehicle)
+        self._artifact = None
+        self._estimator = None
+        if estimator is not None:
+            # The online estimates in the observation (as vvenv.wrappers.VelocityEstimates adds them).
+            from train.models import EstimatorArtifact
+            from vvenv.wrappers import ESTIMATE_SPACE, resolve_estimator
+
+            self._artifact = EstimatorArtifact.load(resolve_estimator(estimator))
+            self.observation_space = spaces.Dict(
+                {**self.observation_space.spaces, "vx_hat": ESTIMATE_SPACE, "vy_hat": ESTIMATE_SPACE}
+            )
         self._sim: VehicleSim | None = None
         self._sim_key = None
         self.course: Course | None = None
@@ -225,6 +239,10 @@ class VehicleEnv(gym.Env):
         self._prev_action = np.zeros(self.action_space.shape, np.float32)
         self._trace = [(x, y)]
         self.cone_hits = 0
+        if self._artifact is not None:
+            from vvenv.estimation import OnlineEstimator
+
+            self._estimator = OnlineEstimator(self._artifact, self.vehicle)
         obs, info = self._observe(termination="")
         return obs, info
 
@@ -327,6 +345,10 @@ class VehicleEnv(gym.Env):
         }
         if lateral is None:
             lateral = self.course.path.project(truth.position[0], truth.position[1], self._s)[1]
+        if self._estimator is not None:
+            from vvenv.wrappers import estimate, with_estimates
+
+            obs = with_estimates(obs, *estimate(self._estimator, obs))
         info = {
             "time": sample.time,
             "vx": truth.vx,
