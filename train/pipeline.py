@@ -34,10 +34,14 @@ ESTIMATORS = ("fnn", "obs", "rnn", "gru", "cnn")
 GROUPS = ("heldout", "dlc", "step_steer", "dry", "wet", "icy", "grade", "unseen")
 
 
+MIN_PEAK = 0.05  # [m/s]: below this peak |y| (a car at standstill, vy of a straight run) NRMS is undefined
+
+
 def nrms(y_true: np.ndarray, y_hat: np.ndarray) -> float:
-    """NRMS of an episode [%]: 100 RMSE / max|y_true| (DESIGN.md section 7)."""
+    """NRMS of an episode [%]: 100 RMSE / max|y_true| (DESIGN.md section 7); nan when max|y_true| is below
+    ``MIN_PEAK`` (the ratio would measure noise against nothing; such episodes still have their RMSE)."""
     peak = float(np.max(np.abs(y_true)))
-    return 100.0 * rmse(y_true, y_hat) / peak if peak > 0 else math.nan
+    return 100.0 * rmse(y_true, y_hat) / peak if peak >= MIN_PEAK else math.nan
 
 
 def rmse(y_true: np.ndarray, y_hat: np.ndarray) -> float:

@@ -29,19 +29,38 @@ def _demo(args: argparse.Namespace) -> int:
             f"{surface:8} {t.vx:9.3f} {t.vy:9.3f} {math.degrees(t.yaw_rate):10.2f} "
             f"{math.degrees(t.sideslip):11.2f} {last.sensor('ay'):11.3f}"
         )
-    from vvenv.campaigns import table2
+    from recorders import build_dataset
+    from train.pipeline import TrainArgs, evaluate, train
+    from vvenv.campaigns import table2, unseen_vehicles
+    from vvenv.online import evaluate_online, print_table
 
-    print("\nOne test of each Table 2 row, driven by the scripted drivers (2 processes):")
-    firsts = {}
-    for spec in table2():
-        firsts.setdefault(spec.row, spec)
-    results = _run_specs(list(firsts.values()), workers=2)
-    _print_results(results)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    dlc = next(s for s in firsts.values() if s.row == "high_speed_dlc_dry")
+    print("\n1. Record a small campaign: the first two tests of each Table 2 row (MCAP, 2 processes)")
+    picked, counts = [], {}
+    for spec in table2():
+        if counts.get(spec.row, 0) < 2:
+            picked.append(spec)
+            counts[spec.row] = counts.get(spec.row, 0) + 1
+    manifest = build_dataset(picked, out / "data", workers=2, campaign="demo")
+    t = manifest["totals"]
+    print(f"   {t['episodes']} episodes, {t['samples']} samples, {t['bytes'] / 1e6:.1f} MB in {out / 'data'}")
+    print("\n2. Train the paper's two FNNs on it (10 x 10 Leaky ReLU; vy on the vx estimate)")
+    summary = train(TrainArgs(data=[str(out / "data")], out=str(out / "model"), epochs=args.epochs, baselines=("obs",)))
+    print(f"   {summary['samples']} samples, FNNs trained in {summary['fnn_wall_s']:.0f} s")
+    report = evaluate(out / "model", [str(out / "data")], plots=True, progress=False)
+    print("   held-out NRMS [%] (a small demo campaign; `vvenv train` on all 203 tests does far better):")
+    for est in ("fnn", "obs"):
+        vx, vy = report["nrms"][est]["vx"]["heldout"], report["nrms"][est]["vy"]["heldout"]
+        if vx["n"]:
+            print(f"   {est.upper():4} vx {vx['mean']:6.2f}  vy {vy['mean']:6.2f}  ({vx['n']} episodes)")
+    print("\n3. Online: the controllers on the shipped default estimator vs on the truth, unseen vehicles")
+    online = evaluate_online(unseen_vehicles()[::3], model="default", out=out / "online")
+    print_table(online)
+    dlc = next(s for s in picked if s.row == "high_speed_dlc_dry")
     _drive_png(dlc, out / "dlc.png")
-    print(f"\nwrote {out / 'dlc.png'} (path, cones and the driven trace of {dlc.test_id})")
+    print(f"\nwrote {out / 'dlc.png'}, {out / 'model' / 'report.md'} (+ trace PNGs),")
+    print(f"      {out / 'online' / 'online_trace.png'} and {out / 'online' / 'online.json'}")
     return 0
 
 
@@ -295,13 +314,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser(
-        "demo", help="step steer on dry and ice, then one test of each Table 2 row, with tables and a PNG"
+        "demo", help="the whole chain on a small campaign: drive, record, train, evaluate, estimate online"
     )
     demo.add_argument("--vehicle", default="e_class_sedan", choices=sorted(CATALOG), help="catalog vehicle")
     demo.add_argument("--speed-kph", type=float, default=60.0, help="test speed [km/h]")
     demo.add_argument("--ay", type=float, default=4.0, help="target lateral acceleration on dry [m/s^2]")
     demo.add_argument("--surfaces", nargs="+", default=["dry", "ice"], choices=sorted(SURFACES), help="surfaces")
-    demo.add_argument("--out", default="demo_out", help="folder for the demo's plots")
+    demo.add_argument("--out", default="demo_out", help="folder for the demo's data, model and plots")
+    demo.add_argument("--epochs", type=int, default=20, help="FNN epochs of the demo's training")
     demo.set_defaults(func=_demo)
 
     from vvenv.envs import IDS
