@@ -69,7 +69,7 @@ def make_env(
     speed_kph: float = 40.0, initial_speed_kph: float | None = 20.0, vehicle: str = "e_class_sedan", monitor=None
 ) -> gym.Env:
     """The training/evaluation env: StepSteer (no step) -> VelocityEstimates -> SensorsAndEstimates
-    (-> ``Monitor`` writing ``monitor`` + ``.monitor.csv`` when given)."""
+    (-> ``Monitor`` writing the episode returns to the csv file ``monitor`` when given)."""
     env = gym.make(
         ENV_ID,
         vehicle=vehicle,
@@ -85,14 +85,22 @@ def make_env(
     return env
 
 
-def train(timesteps: int, seed: int, out: Path, env_kwargs: dict | None = None, n_steps: int = 1024, verbose=0):
-    """PPO (``MultiInputPolicy``) for ``timesteps`` steps; returns ``(model, venv)``, both saved in ``out``."""
+def train(
+    timesteps: int, seed: int, out: Path, env_kwargs: dict | None = None, n_steps: int = 1024, threads=1, verbose=0
+):
+    """PPO (``MultiInputPolicy``) for ``timesteps`` steps; returns ``(model, venv)``, both saved in ``out``.
+
+    ``threads`` sets torch's CPU threads: one is fastest for these small MLPs (more threads spin against the
+    simulator and other processes) and keeps runs reproducible."""
+    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+    if threads:
+        torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
     env_kwargs = dict(env_kwargs or {})
-    venv = DummyVecEnv([lambda: make_env(**env_kwargs, monitor=out / "monitor")])
+    venv = DummyVecEnv([lambda: make_env(**env_kwargs, monitor=out / "monitor.csv")])
     venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=0.99)
     model = PPO(
         "MultiInputPolicy",
@@ -200,12 +208,13 @@ def main(argv=None) -> dict:
     parser.add_argument("--speed-kph", type=float, default=40.0, help="target (test) speed (default 40)")
     parser.add_argument("--initial-speed-kph", type=float, default=20.0, help="speed at the start (default 20)")
     parser.add_argument("--vehicle", default="e_class_sedan", help="vehicle catalog name (default e_class_sedan)")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1; 0 keeps torch's)")
     parser.add_argument("--no-eval", action="store_true", help="skip the evaluation (plot the curve only)")
     parser.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (0, 1)")
     args = parser.parse_args(argv)
 
     env_kwargs = {"speed_kph": args.speed_kph, "initial_speed_kph": args.initial_speed_kph, "vehicle": args.vehicle}
-    model, venv = train(args.timesteps, args.seed, args.out, env_kwargs, verbose=args.verbose)
+    model, venv = train(args.timesteps, args.seed, args.out, env_kwargs, threads=args.threads, verbose=args.verbose)
     results = {} if args.no_eval else evaluate(model, venv, env_kwargs)
     curve = plot_learning_curve(args.out, results)
     for name, value in results.items():
