@@ -495,25 +495,13 @@ def _write_markdown(model_dir: Path, report: dict) -> None:
         for e in ESTIMATORS
         if any(report["nrms"][e][s]["heldout"]["n"] or report["nrms"][e][s]["unseen"]["n"] for s in ("vx", "vy"))
     ]
+    header = ["| group | " + " | ".join(e.upper() for e in present) + " |", "|---" * (len(present) + 1) + "|"]
     for sig in ("vx", "vy"):
-        lines += [
-            f"## {sig}",
-            "",
-            "| group | " + " | ".join(e.upper() for e in present) + " |",
-            "|---" * (len(present) + 1) + "|",
-        ]
-        for g in GROUPS:
-            lines.append(f"| {g} | " + " | ".join(_fmt(report["nrms"][e][sig][g]) for e in present) + " |")
-        lines.append("")
-        lines += [
-            "RMSE [m/s]:",
-            "",
-            "| group | " + " | ".join(e.upper() for e in present) + " |",
-            "|---" * (len(present) + 1) + "|",
-        ]
-        for g in GROUPS:
-            lines.append(f"| {g} | " + " | ".join(_fmt(report["rmse"][e][sig][g]) for e in present) + " |")
-        lines.append("")
+        for title, metric in ((f"## {sig}", "nrms"), ("RMSE [m/s]:", "rmse")):
+            lines += [title, "", *header]
+            for g in GROUPS:
+                lines.append(f"| {g} | " + " | ".join(_fmt(report[metric][e][sig][g]) for e in present) + " |")
+            lines.append("")
     lines += [
         "## Latency and size",
         "",
