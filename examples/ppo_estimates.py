@@ -33,19 +33,12 @@ import gymnasium as gym
 import numpy as np
 
 import vvenv  # noqa: F401  (registers the vvenv/... env ids)
+from recorders.signals import OBS_KEYS
 from vvenv.wrappers import VelocityEstimates, estimated_velocity
 
 ENV_ID = "vvenv/StepSteer-v0"
-KEPT_KEYS = (
-    "acceleration",
-    "angular_rate",
-    "wheel_speed",
-    "steering_wheel_angle",
-    "drive_torque",
-    "brake_torque",
-    "vx_hat",
-    "vy_hat",
-)
+# The recorded sensor observation without GNSS (no path information), plus the online estimates.
+KEPT_KEYS = (*(k for k in OBS_KEYS if k not in ("position", "heading")), "vx_hat", "vy_hat")
 EVAL_SEEDS = (1000, 1001, 1002)
 MODEL_FILE = "ppo_model.zip"
 NORMALIZE_FILE = "vecnormalize.pkl"

@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from train.features import SIDE as FEATURE_SIDE
 from vvenv.errors import InvalidParameterError
 
-SIDE = np.array((1.0, -1.0, 1.0, -1.0))  # +1 left wheels, -1 right wheels (train.features.SIDE)
+SIDE = np.array(FEATURE_SIDE)  # +1 left wheels, -1 right wheels, as the offline features
 
 
 class OnlineEstimator:
