@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 REQUIRED_COLUMNS = ("time", *INPUT_SIGNALS, "vx", "vy")
-REQUIRED_VEHICLE = (*VEHICLE_PARAMS, "lf", "lr")  # lf, lr: the observer's single-track model
+REQUIRED_VEHICLE = tuple(VEHICLE_PARAMS)
 
 
 class DatasetError(VvenvError, ValueError):
@@ -101,6 +101,13 @@ class EpisodeSignals:
     vx: np.ndarray  # labels: zero-phase filtered when inputs are filtered
     vy: np.ndarray
     vehicle: dict
+    vx_true: np.ndarray | None = None  # the truth scores are taken against: unfiltered (None: the labels)
+    vy_true: np.ndarray | None = None
+
+    @property
+    def truth(self) -> tuple[np.ndarray, np.ndarray]:
+        """(vx, vy) [m/s] as every score takes them (``vvenv.estimation.metrics``): the recorded, unfiltered truth."""
+        return (self.vx if self.vx_true is None else self.vx_true, self.vy if self.vy_true is None else self.vy_true)
 
 
 def episode_signals(episode, spec: FeatureSpec) -> EpisodeSignals:
@@ -120,6 +127,8 @@ def episode_signals(episode, spec: FeatureSpec) -> EpisodeSignals:
         vx=labels[:, 0],
         vy=labels[:, 1],
         vehicle=episode.vehicle,
+        vx_true=episode["vx"],
+        vy_true=episode["vy"],
     )
 
 
@@ -138,4 +147,6 @@ def vy_features(s: EpisodeSignals, vx_hat: np.ndarray, spec: FeatureSpec) -> np.
     lags = [j * spec.q for j in range(2, spec.history + 2)]
     r_past = np.stack([_delayed(s.r, d) for d in lags], axis=-1) if lags else np.zeros((len(s.r), 0))
     ay_past = np.stack([_delayed(s.ay, d) for d in lags], axis=-1) if lags else np.zeros((len(s.ay), 0))
-    return _vy_features(s.ax, s.ay, s.r, _delayed(s.r, spec.q), s.swa, s.omega, vx_hat, r_past, ay_past, scales)
+    return _vy_features(
+        s.ax, s.ay, s.r, _delayed(s.r, spec.q), s.swa, s.omega, vx_hat, r_past, ay_past, scales, spec.kinematic
+    )

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -29,13 +30,19 @@ from train.features import (
     vy_features,
 )
 from train.models import make_fnn, make_sequence_model, numpy_fnn, parameter_count, symmetrised
-from train.observer import ObserverGains, run_observer, tune_observer
+from train.observer import ObserverTuning, identify_stiffness, run_ekf, true_stiffness, tune_ekf
 from vvenv.estimation import EstimatorArtifact
-from vvenv.estimation.features import mirror_map
-from vvenv.estimation.metrics import nrms, rmse
+from vvenv.estimation.features import mirror_map, wheel_velocity
+from vvenv.estimation.metrics import nrms, score_episode, summarise
 
-ESTIMATORS = ("fnn", "naive", "obs", "rnn", "gru", "cnn")  # naive: vx = mean R_eff w_i, vy = 0 (the bar)
-GROUPS = ("heldout", "dlc", "step_steer", "dry", "wet", "icy", "grade", "unseen")
+# naive: vx = mean R_eff w_i, vy = 0 (the bar); obs: the EKF given the car's true dry axle stiffness (an upper
+# bound); obs_id: the EKF with the stiffness identified from the car's own dry step / sine steer tests.
+ESTIMATORS = ("fnn", "naive", "obs", "obs_id", "rnn", "gru", "cnn")
+
+
+ROBUST_PERCENTILE = 99.9  # robust scaling: the 99.9th percentile of |x| replaces the maximum of Eq. (7) ...
+ROBUST_CLIP = 4.0  # ... and scaled features beyond 4 such percentiles (spikes) are clipped
+VALIDATION_SAMPLES = 20_000  # samples of the validation tests scored after every epoch (the same for every model)
 
 
 @dataclass
@@ -46,25 +53,35 @@ class TrainArgs:
         data: folders of recordings (``vvenv record``) to train on.
         out: the model folder to write.
         seed: seeds the split, the weight initialisation and the batches.
-        epochs: FNN training epochs; baseline_epochs: for RNN / GRU / CNN.
-        layers, width: FNN depth and width (the paper: 10 x 10); slope: Leaky ReLU slope.
+        epochs: the most epochs of any model (FNN, RNN, GRU, CNN alike); an epoch is ``samples_per_epoch``
+            samples drawn from the training tests; training stops when the validation loss has not improved
+            for ``patience`` epochs, and the best epoch's weights are kept (the same rule for every model).
+        layers, width: FNN depth and width (the paper: 10 x 10; the baselines use the same); slope: Leaky
+            ReLU slope.
         l2: weight decay (L2 regularisation); dropout: FNN dropout probability.
-        lr: Adam learning rate; batch: batch size.
+        lr: Adam learning rate (divided by 3 when the validation loss stalls for patience / 2 epochs).
+        batch: batch size.
         q: history offset [samples]; history: past vy-input samples (``FeatureSpec.history``);
-            normalized: vehicle-parameter normalisation; filter_inputs: 10 Hz
-            Butterworth on the inputs (and zero-phase on the labels); symmetric: both FNNs built mirror
-            symmetric (vx even, vy odd under a left-right mirror image of the features; False: the paper's).
-        test_share: share of episodes held out (per manoeuvre).
+            normalized: vehicle-parameter normalisation; filter_inputs: 10 Hz Butterworth on the inputs
+            (and zero-phase on the labels); kinematic: the kinematic lateral-velocity inputs
+            (``FeatureSpec.kinematic``); residual: the vx network corrects the wheel velocity
+            (``FeatureSpec.residual``); symmetric: both FNNs built mirror symmetric (vx even, vy odd under a
+            left-right mirror image of the features; False: the paper's).
+        robust_scaling: Eq. (7) with the ROBUST_PERCENTILE of |x| and clipping at ROBUST_CLIP (False: maxima).
+        augment: extra copies of each training test with a constant IMU bias drawn per copy (a_x, a_y: 0.1
+            m/s^2 std, r: 0.003 rad/s std, the constant-bias scale of the sensor model) and white noise.
+        test_share: share of the test groups held out (per row); validation_share: share of the remaining
+            groups used for early stopping. A group is the tests sharing (row, vehicle, speed, surface, grade).
         window: input window [samples] of the sequence baselines.
         baselines: which of rnn, gru, cnn, obs to train as well.
-        max_baseline_windows: windows sampled per epoch for the sequence baselines (CPU budget).
     """
 
     data: list[str]
     out: str
     seed: int = 0
     epochs: int = 40
-    baseline_epochs: int = 10
+    patience: int = 6
+    samples_per_epoch: int = 100_000
     layers: int = 10
     width: int = 10
     slope: float = 0.01
@@ -76,11 +93,15 @@ class TrainArgs:
     history: int = 4
     normalized: bool = True
     filter_inputs: bool = True
+    kinematic: bool = False
+    residual: bool = False
     symmetric: bool = True
+    robust_scaling: bool = False
+    augment: int = 0
     test_share: float = 0.1
+    validation_share: float = 0.1
     window: int = 10
     baselines: tuple[str, ...] = ("obs", "rnn", "gru", "cnn")
-    max_baseline_windows: int = 40000
     progress: bool = True
     exclude_vehicles: tuple[str, ...] = field(default_factory=tuple)
 
@@ -115,117 +136,208 @@ def load_episodes(folders, exclude_vehicles=(), rate_hz: float = 100.0) -> tuple
     return episodes, excluded
 
 
-def split_episodes(episodes, test_share: float, seed: int) -> tuple[list, list]:
-    """90 / 10 by episode, stratified by manoeuvre (at least one test episode where a manoeuvre has 3+)."""
-    rng = np.random.default_rng(seed)
-    by_maneuver: dict[str, list] = {}
+def test_group(episode) -> tuple:
+    """The tests that are twins of each other: same (row, vehicle, speed, surface, grade); only the noise
+    seed, the run-up speed or the turning direction differ. A split never separates a group."""
+    m = episode.metadata
+    return (m.get("row", "?"), m.get("vehicle", "?"), m.get("speed_kph"), m.get("surface"), m.get("grade"))
+
+
+def split_groups(episodes, share: float, seed: int) -> tuple[list, list]:
+    """(kept, held out): per campaign and row, whole test groups are held out, drawn at random until they hold
+    ``share`` of the row's tests (at least one group where the row has 3+ groups, none with ``share`` 0). Each
+    row draws from its own generator, so adding another campaign's tests leaves this one's split alone."""
+    by_row: dict[str, dict[tuple, list]] = {}
     for e in episodes:
-        by_maneuver.setdefault(e.metadata.get("maneuver", "?"), []).append(e)
-    train, test = [], []
-    for name in sorted(by_maneuver):
-        group = sorted(by_maneuver[name], key=lambda e: str(e.path))
-        order = rng.permutation(len(group))
-        n = len(group)
-        n_test = 0 if test_share <= 0 or n < 3 else max(1, math.floor(test_share * n + 0.5))
-        test += [group[i] for i in order[:n_test]]
-        train += [group[i] for i in order[n_test:]]
-    return train, test
+        row = f"{episode_id(e).split('/')[0]}/{test_group(e)[0]}"
+        by_row.setdefault(row, {}).setdefault(test_group(e), []).append(e)
+    kept, held = [], []
+    for row in sorted(by_row):
+        rng = np.random.default_rng([seed, zlib.crc32(row.encode())])
+        groups = sorted(by_row[row].values(), key=lambda g: sorted(str(e.path) for e in g))
+        total = sum(len(g) for g in groups)
+        order = rng.permutation(len(groups))
+        wanted = 0 if share <= 0 or len(groups) < 3 else max(1, math.floor(share * total + 0.5))
+        taken = 0
+        for i in order:
+            if taken < wanted:
+                held += groups[i]
+                taken += len(groups[i])
+            else:
+                kept += groups[i]
+    return kept, held
 
 
-def _fit_fnn(x: np.ndarray, y: np.ndarray, args: TrainArgs, seed: int, label: str, mirror: tuple | None = None):
-    """Train an FNN (symmetrised under ``mirror`` = (perm, sign, parity) when given); returns the inner
-    network and the loss per epoch."""
+def _biased(s, rng: np.random.Generator):
+    """A copy of an episode's signals with a constant IMU bias and white noise added (augmentation)."""
+    from dataclasses import replace
+
+    n = len(s.ax)
+    return replace(
+        s,
+        ax=s.ax + rng.normal(0.0, 0.1) + rng.normal(0.0, 0.05, n),
+        ay=s.ay + rng.normal(0.0, 0.1) + rng.normal(0.0, 0.05, n),
+        r=s.r + rng.normal(0.0, 0.003) + rng.normal(0.0, 0.002, n),
+    )
+
+
+class _Windows:
+    """Input windows (window, features) ending at every sample of a set of episodes (each padded with its first
+    sample), cut on demand so that a million windows need no more memory than the features."""
+
+    def __init__(self, features: list[np.ndarray], window: int):
+        padded, starts, offset = [], [], 0
+        for f in features:
+            padded.append(np.concatenate((np.repeat(f[:1], window - 1, axis=0), f), axis=0))
+            starts.append(offset + np.arange(len(f)))
+            offset += len(f) + window - 1
+        self.data = np.concatenate(padded).astype(np.float32)
+        self.starts = np.concatenate(starts)
+        self.window = window
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def __getitem__(self, idx) -> np.ndarray:
+        return self.data[self.starts[idx][:, None] + np.arange(self.window)[None, :]]
+
+
+def _fit(model, x, y, x_val, y_val, args: TrainArgs, seed: int, label: str, target_scale: float = 1.0):
+    """Train ``model`` by Adam on MSE with the one stopping rule of every estimator: epochs of
+    ``samples_per_epoch`` samples, early stopping on the validation loss (patience), the best epoch kept.
+    ``x``: an array (samples, features) or ``_Windows``; targets are divided by ``target_scale``.
+    Returns the training log (losses, epochs, samples seen, wall time)."""
+    import torch
+    from tqdm import tqdm
+
+    torch.manual_seed(seed)
+    optimiser = torch.optim.Adam(model.parameters(), lr=args.lr, weight_decay=args.l2)
+    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(optimiser, factor=1 / 3, patience=max(1, args.patience // 2))
+    yt = torch.as_tensor(y / target_scale, dtype=torch.float32)[:, None]
+    rng = np.random.default_rng(seed)
+    val_idx = rng.permutation(len(y_val))[:VALIDATION_SAMPLES]
+    xv = torch.as_tensor(x_val[val_idx], dtype=torch.float32)
+    yv = torch.as_tensor(y_val[val_idx] / target_scale, dtype=torch.float32)[:, None]
+    best, best_state, stale, log = math.inf, None, 0, {"train_loss": [], "val_loss": []}
+    start = time.perf_counter()
+    per_epoch = min(args.samples_per_epoch, len(y))
+    bar = tqdm(range(args.epochs), desc=label, unit="epoch", disable=not args.progress)
+    for _epoch in bar:
+        order = rng.permutation(len(y))[:per_epoch]
+        total = 0.0
+        model.train()
+        for b in range(0, per_epoch, args.batch):
+            idx = order[b : b + args.batch]
+            xb = torch.as_tensor(x[idx], dtype=torch.float32)
+            optimiser.zero_grad()
+            loss = torch.nn.functional.mse_loss(model(xb), yt[idx])
+            loss.backward()
+            optimiser.step()
+            total += float(loss.detach()) * len(idx)
+        model.eval()
+        with torch.no_grad():
+            val = float(torch.nn.functional.mse_loss(model(xv), yv)) * target_scale**2
+        log["train_loss"].append(total / per_epoch * target_scale**2)
+        log["val_loss"].append(val)
+        scheduler.step(val)
+        if val < best:
+            best, stale = val, 0
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        else:
+            stale += 1
+            if stale >= args.patience:
+                break
+        bar.set_postfix(val=f"{val:.2e}")
+    model.load_state_dict(best_state)
+    model.eval()
+    epochs = len(log["val_loss"])
+    log |= {
+        "epochs": epochs,
+        "best_epoch": int(np.argmin(log["val_loss"])) + 1,
+        "samples_seen": epochs * per_epoch,
+        "wall_s": time.perf_counter() - start,
+        "best_val_mse": best,
+    }
+    return log
+
+
+def _fit_fnn(x, y, x_val, y_val, args: TrainArgs, seed: int, label: str, mirror: tuple | None = None):
+    """The FNN (symmetrised under ``mirror`` = (perm, sign, parity) when given); returns the inner network
+    and the training log."""
     import torch
 
     torch.manual_seed(seed)
     net = make_fnn(x.shape[1], args.layers, args.width, args.slope, args.dropout)
     model = net if mirror is None else symmetrised(net, *mirror)
-    optimiser = torch.optim.Adam(model.parameters(), lr=args.lr, weight_decay=args.l2)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=args.epochs)
-    xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)[:, None]
-    generator = torch.Generator().manual_seed(seed)
-    losses = []
-    from tqdm import tqdm
-
-    for _epoch in tqdm(range(args.epochs), desc=f"FNN {label}", unit="epoch", disable=not args.progress):
-        order = torch.randperm(len(xt), generator=generator)
-        total = 0.0
-        model.train()
-        for start in range(0, len(xt), args.batch):
-            idx = order[start : start + args.batch]
-            optimiser.zero_grad()
-            loss = torch.nn.functional.mse_loss(model(xt[idx]), yt[idx])
-            loss.backward()
-            optimiser.step()
-            total += float(loss.detach()) * len(idx)
-        scheduler.step()
-        losses.append(total / len(xt))
-    model.eval()
-    return net, losses
+    return net, _fit(model, x, y, x_val, y_val, args, seed, f"FNN {label}")
 
 
-def _windows(features: list[np.ndarray], labels: list[np.ndarray], window: int):
-    """All (window, features) inputs ending at each sample (padded with the first sample) and the labels."""
-    xs, ys = [], []
-    for f, y in zip(features, labels, strict=True):
-        padded = np.concatenate((np.repeat(f[:1], window - 1, axis=0), f), axis=0)
-        idx = np.arange(len(f))[:, None] + np.arange(window)[None, :]
-        xs.append(padded[idx])
-        ys.append(y)
-    return np.concatenate(xs), np.concatenate(ys)
-
-
-def _fit_sequence(kind: str, x: np.ndarray, y: np.ndarray, args: TrainArgs, seed: int, label: str):
+def _fit_sequence(kind: str, windows: _Windows, y, val: _Windows, y_val, args: TrainArgs, seed: int, label: str):
     import torch
 
     torch.manual_seed(seed)
-    model = make_sequence_model(kind, x.shape[2], args.window, width=args.width, layers=args.layers)
-    optimiser = torch.optim.Adam(model.parameters(), lr=args.lr, weight_decay=args.l2)
+    model = make_sequence_model(kind, windows.data.shape[1], args.window, width=args.width, layers=args.layers)
     # Targets scaled to [-1, 1] by their training maximum: a tanh RNN cannot reach 30 m/s otherwise.
-    scale = float(np.max(np.abs(y))) or 1.0
-    model.output_scale = scale
-    xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y / scale, dtype=torch.float32)[:, None]
-    generator = torch.Generator().manual_seed(seed)
-    from tqdm import tqdm
-
-    for _epoch in tqdm(
-        range(args.baseline_epochs), desc=f"{kind.upper()} {label}", unit="epoch", disable=not args.progress
-    ):
-        order = torch.randperm(len(xt), generator=generator)[: args.max_baseline_windows]
-        model.train()
-        for start in range(0, len(order), args.batch):
-            idx = order[start : start + args.batch]
-            optimiser.zero_grad()
-            torch.nn.functional.mse_loss(model(xt[idx]), yt[idx]).backward()
-            optimiser.step()
-    model.eval()
-    return model
+    model.output_scale = float(np.max(np.abs(y))) or 1.0
+    log = _fit(model, windows, y, val, y_val, args, seed, f"{kind.upper()} {label}", model.output_scale)
+    return model, log
 
 
 def _predict_sequence(model, features: np.ndarray, window: int) -> np.ndarray:
     import torch
 
-    x, _ = _windows([features], [np.zeros(len(features))], window)
+    x = _Windows([features], window)[np.arange(len(features))]
     with torch.no_grad():
-        return model(torch.as_tensor(x, dtype=torch.float32))[:, 0].double().numpy() * model.output_scale
+        return model(torch.as_tensor(x))[:, 0].double().numpy() * model.output_scale
 
 
 def spec_of(args: TrainArgs) -> FeatureSpec:
-    return FeatureSpec(q=args.q, history=args.history, normalized=args.normalized, filter_inputs=args.filter_inputs)
+    return FeatureSpec(
+        q=args.q,
+        history=args.history,
+        normalized=args.normalized,
+        filter_inputs=args.filter_inputs,
+        kinematic=args.kinematic,
+        residual=args.residual,
+    )
+
+
+def _scaler(features: np.ndarray, mirror, args: TrainArgs) -> Scaler:
+    perm = mirror[0] if mirror else None
+    if args.robust_scaling:
+        return Scaler.fit(features, perm, ROBUST_PERCENTILE, ROBUST_CLIP)
+    return Scaler.fit(features, perm)
+
+
+def _stiffness_sources(episodes) -> dict[str, list]:
+    """Per vehicle name, its dry step-steer and sine-steer tests: what the observer's identification may use."""
+    out: dict[str, list] = {}
+    for e in episodes:
+        m = e.metadata
+        if m.get("surface") == "dry" and m.get("maneuver") in ("step_steer", "sine_steer") and not m.get("grade"):
+            out.setdefault(m.get("vehicle"), []).append(e)
+    return out
 
 
 def train(args: TrainArgs) -> dict:
     """Train everything; returns the training summary (also written to ``out/training.json``)."""
     import torch
 
-    torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
+    # One thread: these networks are too small to gain from more, and the bits then do not depend on the machine.
+    torch.set_num_threads(1)
     start = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     spec = spec_of(args)
     episodes, excluded = load_episodes(args.data, args.exclude_vehicles)
-    train_eps, test_eps = split_episodes(episodes, args.test_share, args.seed)
-    signals = [episode_signals(e, spec) for e in train_eps]
+    fit_eps, test_eps = split_groups(episodes, args.test_share, args.seed)
+    train_eps, val_eps = split_groups(fit_eps, args.validation_share, args.seed + 1)
+    if not val_eps:
+        raise DatasetError(f"too few test groups for a validation split ({len(fit_eps)} training tests)")
+    rng = np.random.default_rng(args.seed)
+    base = [episode_signals(e, spec) for e in train_eps]
+    signals = base + [_biased(s, rng) for _ in range(args.augment) for s in base]
+    val_signals = [episode_signals(e, spec) for e in val_eps]
 
     # Mirror symmetry: vx even, vy odd under the mirror image of the features (a left turn and the same
     # turn to the right give the same vx and opposite vy), built into both networks.
@@ -233,19 +345,26 @@ def train(args: TrainArgs) -> dict:
     mirror_y = (*mirror_map(vy_feature_names(spec)), -1.0) if args.symmetric else None
     # vx network, Eq. (3).
     fx = [vx_features(s, spec) for s in signals]
-    vx_scaler = Scaler.fit(np.concatenate(fx), mirror_x[0] if mirror_x else None)
-    x_vx = vx_scaler(np.concatenate(fx))
-    y_vx = np.concatenate([s.vx for s in signals])
-    t0 = time.perf_counter()
-    vx_model, vx_losses = _fit_fnn(x_vx, y_vx, args, args.seed, "vx", mirror_x)
+    fx_val = [vx_features(s, spec) for s in val_signals]
+    vx_scaler = _scaler(np.concatenate(fx), mirror_x, args)
+    y_vx, y_vx_val = np.concatenate([s.vx for s in signals]), np.concatenate([s.vx for s in val_signals])
+    x_vx, x_vx_val = vx_scaler(np.concatenate(fx)), vx_scaler(np.concatenate(fx_val))
+    # A residual vx network learns vx - mean(R_eff w_i) (the wheel velocity is added back at inference).
+    prior = (lambda f: wheel_velocity(f)) if args.residual else (lambda f: 0.0)
+    target, target_val = y_vx - prior(np.concatenate(fx)), y_vx_val - prior(np.concatenate(fx_val))
+    vx_model, vx_log = _fit_fnn(x_vx, target, x_vx_val, target_val, args, args.seed, "vx", mirror_x)
     vx_net = numpy_fnn(vx_model, args.slope, mirror_x)
+
+    def vx_estimate(f):
+        return vx_net(vx_scaler(f)) + prior(f)
+
     # vy network, Eq. (4), on the vx network's estimate (Section 2.3).
-    fy = [vy_features(s, vx_net(vx_scaler(f)), spec) for s, f in zip(signals, fx, strict=True)]
-    vy_scaler = Scaler.fit(np.concatenate(fy), mirror_y[0] if mirror_y else None)
-    x_vy = vy_scaler(np.concatenate(fy))
-    y_vy = np.concatenate([s.vy for s in signals])
-    vy_model, vy_losses = _fit_fnn(x_vy, y_vy, args, args.seed + 1, "vy", mirror_y)
-    fnn_wall = time.perf_counter() - t0
+    fy = [vy_features(s, vx_estimate(f), spec) for s, f in zip(signals, fx, strict=True)]
+    fy_val = [vy_features(s, vx_estimate(f), spec) for s, f in zip(val_signals, fx_val, strict=True)]
+    vy_scaler = _scaler(np.concatenate(fy), mirror_y, args)
+    y_vy, y_vy_val = np.concatenate([s.vy for s in signals]), np.concatenate([s.vy for s in val_signals])
+    x_vy, x_vy_val = vy_scaler(np.concatenate(fy)), vy_scaler(np.concatenate(fy_val))
+    vy_model, vy_log = _fit_fnn(x_vy, y_vy, x_vy_val, y_vy_val, args, args.seed + 1, "vy", mirror_y)
     vy_net = numpy_fnn(vy_model, args.slope, mirror_y)
     vehicles = sorted({e.metadata.get("vehicle") for e in train_eps})
     artifact = EstimatorArtifact(
@@ -253,19 +372,32 @@ def train(args: TrainArgs) -> dict:
         vy_net,
         vx_scaler.maxima,
         vy_scaler.maxima,
-        spec=asdict(spec) | {"vx_features": vx_feature_names(spec), "vy_features": vy_feature_names(spec)},
+        spec=asdict(spec)
+        | {
+            "vx_features": vx_feature_names(spec),
+            "vy_features": vy_feature_names(spec),
+            "clip": ROBUST_CLIP if args.robust_scaling else None,
+        },
         info={"training_vehicles": vehicles, "train_episodes": len(train_eps), "seed": args.seed},
     )
     artifact.save(out / "estimator.npz")
+    budgets = {"fnn": {"vx": vx_log, "vy": vy_log}}
 
-    # Baselines on the same features.
+    # Baselines on the same samples (the same features, scaled alike), with the same stopping rule.
     baselines, baseline_state = {}, {}
     for kind in (k for k in args.baselines if k in ("rnn", "gru", "cnn")):
-        xv, yv = _windows([vx_scaler(f) for f in fx], [s.vx for s in signals], args.window)
-        mx = _fit_sequence(kind, xv, yv, args, args.seed, "vx")
-        xw, yw = _windows([vy_scaler(f) for f in fy], [s.vy for s in signals], args.window)
-        my = _fit_sequence(kind, xw, yw, args, args.seed + 1, "vy")
+        wx, wx_val = (
+            _Windows([vx_scaler(f) for f in fx], args.window),
+            _Windows([vx_scaler(f) for f in fx_val], args.window),
+        )
+        mx, log_x = _fit_sequence(kind, wx, target, wx_val, target_val, args, args.seed, "vx")  # as the FNN's
+        wy, wy_val = (
+            _Windows([vy_scaler(f) for f in fy], args.window),
+            _Windows([vy_scaler(f) for f in fy_val], args.window),
+        )
+        my, log_y = _fit_sequence(kind, wy, y_vy, wy_val, y_vy_val, args, args.seed + 1, "vy")
         baselines[kind] = (mx, my)
+        budgets[kind] = {"vx": log_x, "vy": log_y}
         baseline_state[kind] = {
             "vx": mx.state_dict(),
             "vy": my.state_dict(),
@@ -274,20 +406,24 @@ def train(args: TrainArgs) -> dict:
     torch.save(baseline_state, out / "baselines.pt")
     observer = {}
     if "obs" in args.baselines:
-        rng = np.random.default_rng(args.seed)
-        subset = [signals[i] for i in rng.permutation(len(signals))[: min(30, len(signals))]]
-        gains, tuning = tune_observer(subset, nrms)
-        observer = {"gains": asdict(gains), "tuning": tuning}
+        t0 = time.perf_counter()
+        subset = [base[i] for i in rng.permutation(len(base))[: min(40, len(base))]]
+        tuning, report = tune_ekf(subset, [true_stiffness(s.vehicle) for s in subset], nrms)
+        observer = {"tuning": asdict(tuning), "report": report, "wall_s": time.perf_counter() - t0}
     summary = {
         "args": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(args).items()},
+        "split": "by test group: no held-out or validation test shares (row, vehicle, speed, surface, grade) "
+        "with a training test",
         "train_episodes": [str(e.path) for e in train_eps],
+        "validation_episodes": [str(e.path) for e in val_eps],
         "test_episodes": [str(e.path) for e in test_eps],
         "test_ids": [episode_id(e) for e in test_eps],
+        "train_ids": [episode_id(e) for e in train_eps],
         "excluded": excluded,
         "samples": int(len(y_vx)),
-        "fnn_wall_s": fnn_wall,
+        "fnn_wall_s": vx_log["wall_s"] + vy_log["wall_s"],
         "wall_s": time.perf_counter() - start,
-        "losses": {"vx": vx_losses, "vy": vy_losses},
+        "budgets": budgets,
         "observer": observer,
         "parameters": {
             "fnn": {"vx": vx_net.parameters, "vy": vy_net.parameters},
@@ -296,48 +432,69 @@ def train(args: TrainArgs) -> dict:
         "training_vehicles": vehicles,
     }
     (out / "split.json").write_text(
-        json.dumps({"train": summary["train_episodes"], "test": summary["test_episodes"]}, indent=1)
+        json.dumps(
+            {
+                "train": summary["train_episodes"],
+                "validation": summary["validation_episodes"],
+                "test": summary["test_episodes"],
+            },
+            indent=1,
+        )
     )
     (out / "training.json").write_text(json.dumps(summary, indent=1))
     return summary
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
-def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, gains: ObserverGains | None, window: int):
-    """Estimates of every estimator for one episode: {name: (vx_hat, vy_hat)}, and the labels."""
-    spec = FeatureSpec(
-        **{k: artifact.spec[k] for k in ("q", "history", "normalized", "filter_inputs", "cutoff_hz", "rate_hz")}
-    )
+def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, observer: dict, window: int):
+    """Estimates of every estimator for one episode, {name: (vx_hat, vy_hat)} [m/s], and its signals.
+    ``observer``: {"tuning": ObserverTuning, "identified": {vehicle: (C_f, C_r)}} (or empty: no OBS); an
+    episode of a vehicle without identified stiffness gets no OBS_ID estimate (it is counted, not guessed)."""
+    spec = FeatureSpec.from_dict(artifact.spec)
     s = episode_signals(episode, spec)
-    fx = vx_features(s, spec) / artifact.vx_maxima
-    vx_hat = artifact.vx(fx)
-    fy = vy_features(s, vx_hat, spec) / artifact.vy_maxima
-    out = {"fnn": (vx_hat, artifact.vy(fy))}
+    fx = vx_features(s, spec)
+    vx_hat = artifact.estimate_vx(fx)
+    fy = vy_features(s, vx_hat, spec)
+    out = {"fnn": (vx_hat, artifact.estimate_vy(fy))}
     # The trivial estimates every table stands beside: the wheel speeds' mean times the catalog R_eff, vy = 0.
     wheels = episode.select([f"omega_{w}" for w in WHEELS]).mean(axis=1) * s.vehicle["tire_radius"]
     out["naive"] = (wheels, np.zeros_like(s.vy))
+    prior = wheel_velocity(fx) if artifact.spec.get("residual") else 0.0  # the baselines learn what the FNN does
+    fx, fy = artifact.scale_vx(fx), artifact.scale_vy(fy)
     for kind, (mx, my) in baselines.items():
-        out[kind] = (_predict_sequence(mx, fx, window), _predict_sequence(my, fy, window))
-    if gains is not None:
-        out["obs"] = run_observer(s, gains)
+        out[kind] = (_predict_sequence(mx, fx, window) + prior, _predict_sequence(my, fy, window))
+    if observer:
+        out["obs"] = run_ekf(s, true_stiffness(s.vehicle), observer["tuning"])
+        identified = observer["identified"].get(episode.metadata.get("vehicle"))
+        if identified is not None:
+            out["obs_id"] = run_ekf(s, identified, observer["tuning"])
     return out, s
 
 
-def _groups(episode, unseen: bool) -> list[str]:
+SURFACE_GROUP = {"dry": "dry", "wet": "wet", "snow": "snow", "ice": "icy"}
+
+
+def _groups(episode, kind: str) -> list[str]:
+    """The report groups of an episode; ``kind``: heldout, unseen (the paper's protocol) or extended."""
+    from vvenv.simulator.vehicles import UNSEEN_VEHICLES
+
     m = episode.metadata
-    groups = ["unseen"] if unseen else ["heldout"]
-    if unseen:
-        return groups
+    surface = SURFACE_GROUP.get(m.get("surface"), str(m.get("surface")))
+    if kind == "unseen":
+        return ["unseen"]
+    if kind == "extended":
+        cars = "extended/unseen cars" if m.get("vehicle") in UNSEEN_VEHICLES else "extended/random cars"
+        return ["extended", f"extended/{surface}", cars]
+    if not str(m.get("test_id", "")).startswith("table2/"):
+        return ["heldout (fleet)"]
     maneuver = m.get("maneuver", "")
+    groups = ["heldout", f"heldout/{surface}"]
     if "lane_change" in maneuver:
-        groups.append("dlc")
-    if maneuver == "step_steer":
-        groups.append("step_steer")
-    surface = {"dry": "dry", "wet": "wet", "ice": "icy"}.get(m.get("surface"))
-    if surface:
-        groups.append(surface)
+        groups.append("heldout/dlc")
+    if maneuver in ("step_steer", "sine_steer"):
+        groups.append(f"heldout/{maneuver}")
     if m.get("grade"):
-        groups.append("grade")
+        groups.append("heldout/grade")
     return groups
 
 
@@ -360,67 +517,103 @@ def _load_baselines(model_dir: Path, artifact: EstimatorArtifact, args: dict) ->
     return models
 
 
-def _summary(values: list[float]) -> dict:
-    finite = [v for v in values if math.isfinite(v)]
-    if not finite:
-        return {"mean": None, "std": None, "n": 0}
-    return {"mean": float(np.mean(finite)), "std": float(np.std(finite)), "n": len(finite)}
+def _identify(episodes, spec: FeatureSpec) -> dict:
+    """Per vehicle, the axle stiffness [N/rad] the observer identifies from that car's dry step and sine steer
+    tests among ``episodes`` (sensor signals only); vehicles without such tests are left out."""
+    out = {}
+    for vehicle, tests in sorted(_stiffness_sources(episodes).items()):
+        out[vehicle] = tuple(float(c) for c in identify_stiffness([episode_signals(e, spec) for e in tests]))
+    return out
 
 
 def evaluate(
-    model_dir, data: list[str], unseen_data: list[str] = (), plots: bool = True, progress: bool = True
+    model_dir,
+    data: list[str],
+    unseen_data: list[str] = (),
+    extended_data: list[str] = (),
+    plots: bool = True,
+    progress: bool = True,
 ) -> dict:
-    """Evaluate every estimator of ``model_dir`` on the held-out episodes of ``data`` (the split saved with
-    the model) and on all episodes of ``unseen_data``; writes report.json, report.md and PNG plots."""
+    """Evaluate every estimator of ``model_dir`` on the held-out test groups of ``data`` (the split saved with
+    the model), on all episodes of ``unseen_data`` (the paper's unseen-vehicle protocol) and of
+    ``extended_data`` (the extended unseen campaign); writes report.json, report.md and PNG plots."""
     model_dir = Path(model_dir)
     training = json.loads((model_dir / "training.json").read_text())
     artifact = EstimatorArtifact.load(model_dir / "estimator.npz")
     args = training["args"]
     baselines = _load_baselines(model_dir, artifact, args)
-    gains = ObserverGains(**training["observer"]["gains"]) if training.get("observer") else None
     test_ids = set(training["test_ids"])
     found, _ = load_episodes(data)
-    episodes = [(e, False) for e in found if episode_id(e) in test_ids]
+    episodes = [(e, "heldout") for e in found if episode_id(e) in test_ids]
     if len(episodes) != len(test_ids):
         raise DatasetError(f"{len(test_ids) - len(episodes)} held-out episodes of {model_dir} are not in {list(data)}")
-    if unseen_data:
-        unseen, _ = load_episodes(unseen_data)
-        episodes += [(e, True) for e in unseen]
-    per_episode = []
-    scores = {est: {sig: {g: [] for g in GROUPS} for sig in ("vx", "vy")} for est in ESTIMATORS}
-    rmses = {est: {sig: {g: [] for g in GROUPS} for sig in ("vx", "vy")} for est in ESTIMATORS}
-    traces = {}
+    every = list(found)
+    for kind, folders in (("unseen", unseen_data), ("extended", extended_data)):
+        if folders:
+            more, _ = load_episodes(folders)
+            episodes += [(e, kind) for e in more]
+            every += more
+    observer = {}
+    if training.get("observer"):
+        # Identification may use any car's own dry step / sine tests, except the held-out tests themselves.
+        train_ids = set(training["train_ids"])
+        sources = [e for e in every if episode_id(e) in train_ids or episode_id(e) not in test_ids]
+        observer = {
+            "tuning": ObserverTuning(**training["observer"]["tuning"]),
+            "identified": _identify(sources, FeatureSpec.from_dict(artifact.spec)),
+        }
+    scores: dict[str, dict[str, list]] = {est: {} for est in ESTIMATORS}
+    missing: dict[str, dict[str, int]] = {est: {} for est in ESTIMATORS}
+    per_episode, traces = [], {}
     from tqdm import tqdm
 
-    for episode, is_unseen in tqdm(episodes, desc="evaluate", unit="episode", disable=not progress):
-        estimates, s = estimate_episode(episode, artifact, baselines, gains, args["window"])
-        groups = _groups(episode, is_unseen)
-        row = {"file": str(episode.path), "groups": groups, "maneuver": episode.metadata.get("maneuver")}
-        for est, (vx_hat, vy_hat) in estimates.items():
-            for sig, truth, hat in (("vx", s.vx, vx_hat), ("vy", s.vy, vy_hat)):
-                value, err = nrms(truth, hat), rmse(truth, hat)
-                row[f"{est}_{sig}_nrms"], row[f"{est}_{sig}_rmse"] = value, err
+    for episode, kind in tqdm(episodes, desc="evaluate", unit="episode", disable=not progress):
+        estimates, s = estimate_episode(episode, artifact, baselines, observer, args["window"])
+        vx, vy = s.truth
+        groups = _groups(episode, kind)
+        row = {"file": str(episode.path), "test_id": episode_id(episode), "groups": groups}
+        row["maneuver"], row["vehicle"] = episode.metadata.get("maneuver"), episode.metadata.get("vehicle")
+        for est in ESTIMATORS:
+            if est not in estimates:
                 for g in groups:
-                    scores[est][sig][g].append(value)
-                    rmses[est][sig][g].append(err)
+                    missing[est][g] = missing[est].get(g, 0) + 1
+                continue
+            score = score_episode(vx, vy, *estimates[est])
+            row[est] = {sig: {k: score[sig][k] for k in ("nrms", "rmse")} for sig in ("vx", "vy")}
+            for g in groups:
+                scores[est].setdefault(g, []).append(score)
         per_episode.append(row)
-        key = episode.metadata.get("maneuver", "?") + (" (unseen)" if is_unseen else "")
+        key = episode.metadata.get("maneuver", "?") + ("" if kind == "heldout" else f" ({kind})")
         if key not in traces:
             traces[key] = (episode, s, estimates)
+    order = {g: i for i, g in enumerate(dict.fromkeys(g for r in per_episode for g in r["groups"]))}
+    groups = sorted(order, key=lambda g: (g.split("/")[0] != "heldout", g.split("/")[0], "/" in g, order[g]))
     report = {
-        "nrms": {
-            est: {sig: {g: _summary(v) for g, v in by.items()} for sig, by in d.items()} for est, d in scores.items()
-        },
-        "rmse": {
-            est: {sig: {g: _summary(v) for g, v in by.items()} for sig, by in d.items()} for est, d in rmses.items()
-        },
+        "truth": "the simulator's unfiltered CG velocity (vvenv.estimation.metrics); scores never use filtered truth",
+        "split": training.get("split"),
+        "groups": groups,
+        "scores": {est: {g: summarise(v) for g, v in by.items()} for est, by in scores.items() if by},
+        "not_scored": {est: m for est, m in missing.items() if m and est in scores and scores[est]},
         "episodes": per_episode,
         "latency_us_per_sample": _latency(artifact, baselines, args["window"]),
         "parameters": training["parameters"],
+        "budgets": {
+            est: {
+                sig: {k: log[k] for k in ("epochs", "best_epoch", "samples_seen", "wall_s")} for sig, log in by.items()
+            }
+            for est, by in training.get("budgets", {}).items()
+        },
+        "observer": {
+            "tuning": training.get("observer", {}).get("tuning"),
+            "identified_stiffness": {k: list(v) for k, v in observer.get("identified", {}).items()},
+        },
         "training": {
             "fnn_wall_s": training["fnn_wall_s"],
             "samples": training["samples"],
             "vehicles": training["training_vehicles"],
+            "train_episodes": len(training["train_episodes"]),
+            "validation_episodes": len(training.get("validation_episodes", [])),
+            "test_episodes": len(training["test_episodes"]),
         },
     }
     (model_dir / "report.json").write_text(json.dumps(report, indent=1))
@@ -443,8 +636,8 @@ def _latency(artifact: EstimatorArtifact, baselines: dict, window: int) -> dict:
         artifact.vy(b)
     out["fnn"] = (time.perf_counter() - start) / len(fx) * 1e6
     for kind, (mx, my) in baselines.items():
-        xs = torch.as_tensor(np.repeat(fx[None, :window], 1, axis=0), dtype=torch.float32)
-        ys = torch.as_tensor(np.repeat(fy[None, :window], 1, axis=0), dtype=torch.float32)
+        xs = torch.as_tensor(fx[None, :window], dtype=torch.float32)
+        ys = torch.as_tensor(fy[None, :window], dtype=torch.float32)
         with torch.no_grad():
             start = time.perf_counter()
             for _ in range(100):
@@ -463,7 +656,7 @@ def _plot_traces(model_dir: Path, traces: dict) -> None:
     for key, (episode, s, estimates) in traces.items():
         t = episode["time"]
         fig, axes = plt.subplots(2, 2, figsize=(12, 6.5), sharex=True, dpi=100)
-        for col, (sig, truth) in enumerate((("vx", s.vx), ("vy", s.vy))):
+        for col, (sig, truth) in enumerate(zip(("vx", "vy"), s.truth, strict=True)):
             axes[0, col].plot(t, truth, "k", lw=2, label="truth")
             for est, (vx_hat, vy_hat) in estimates.items():
                 hat = vx_hat if sig == "vx" else vy_hat
@@ -475,37 +668,92 @@ def _plot_traces(model_dir: Path, traces: dict) -> None:
         axes[0, 0].legend(fontsize=8)
         fig.suptitle(f"{key}: {episode.metadata.get('test_id', episode.path.name)} ({episode.metadata.get('vehicle')})")
         fig.tight_layout()
-        fig.savefig(model_dir / f"trace_{key.replace(' ', '_').replace('(', '').replace(')', '')}.png")
+        name = key.replace(" ", "_").replace("(", "").replace(")", "")
+        fig.savefig(model_dir / f"trace_{name}.png")
         plt.close(fig)
 
 
-def _fmt(entry: dict) -> str:
+def _fmt(entry: dict | None) -> str:
     if not entry or entry.get("n", 0) == 0:
         return "-"
     return f"{entry['mean']:.2f} ± {entry['std']:.2f} ({entry['n']})"
 
 
+def _num(value, digits: int = 3) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+METRIC_TABLES = (  # (title, how a cell is read from a group summary of one signal)
+    ("per-episode NRMS [%], mean ± std (episodes)", lambda d: _fmt(d["nrms"])),
+    ("pooled NRMS [%] (RMSE of all samples / max|y| of the group)", lambda d: _num(d["pooled_nrms"], 2)),
+    ("RMSE [m/s] (all samples of the group)", lambda d: _num(d["rmse"])),
+    ("per-episode NRMS [%] of the dynamic episodes (peak |vy| >= 0.3 m/s)", lambda d: _fmt(d["nrms_dynamic"])),
+)
+
+
+def _ratio(report: dict, est: str, ref: str, g: str, sig: str) -> str:
+    a = report["scores"].get(est, {}).get(g, {}).get(sig, {}).get("rmse")
+    b = report["scores"].get(ref, {}).get(g, {}).get(sig, {}).get("rmse")
+    if a is None or not b:
+        return "-"
+    return f"{a / b:.2f}" + (" (no better)" if a >= b else "")
+
+
 def _write_markdown(model_dir: Path, report: dict) -> None:
+    present = [e for e in ESTIMATORS if e in report["scores"]]
+    groups = report["groups"]
     lines = [
         "# Velocity estimators: evaluation",
         "",
-        "NRMS per episode = 100 RMSE / max|y| [%], mean ± std (episodes). NAIVE: vx = mean of the four",
-        "R_eff omega_i (raw wheel speeds, catalog R_eff), vy = 0: the bar every estimator must clear.",
+        f"Split: {report.get('split')}. Truth: {report['truth']}.",
+        "",
+        "NAIVE: vx = mean of the four R_eff omega_i (raw wheel speeds, catalog R_eff), vy = 0: the bar every",
+        "estimator must clear. OBS: an EKF on the single-track model (wheel-speed and lateral-acceleration updates)",
+        "given the car's true dry axle cornering stiffness (an upper bound: a vehicle team does not know it);",
+        "OBS_ID: the same EKF with the stiffness identified from the car's own dry step / sine steer tests (yaw",
+        "rate and steering only). FNN/NAIVE and FNN/OBS: ratios of the pooled RMSE; below 1 the FNN is better.",
         "",
     ]
-    present = [
-        e
-        for e in ESTIMATORS
-        if any(report["nrms"][e][s]["heldout"]["n"] or report["nrms"][e][s]["unseen"]["n"] for s in ("vx", "vy"))
-    ]
-    header = ["| group | " + " | ".join(e.upper() for e in present) + " |", "|---" * (len(present) + 1) + "|"]
+    header = "| group | episodes | " + " | ".join(e.upper() for e in present) + " | FNN/NAIVE | FNN/OBS | FNN/OBS_ID |"
+    rule = "|---" * (len(present) + 5) + "|"
     for sig in ("vx", "vy"):
-        for title, metric in ((f"## {sig}", "nrms"), ("RMSE [m/s]:", "rmse")):
-            lines += [title, "", *header]
-            for g in GROUPS:
-                lines.append(f"| {g} | " + " | ".join(_fmt(report[metric][e][sig][g]) for e in present) + " |")
+        lines += [f"## {sig}", ""]
+        for title, cell in METRIC_TABLES:
+            lines += [f"{title}:", "", header, rule]
+            for g in groups:
+                cells = [cell(report["scores"][e][g][sig]) if g in report["scores"][e] else "-" for e in present]
+                n = report["scores"]["fnn"][g]["episodes"]
+                ratios = [_ratio(report, "fnn", ref, g, sig) for ref in ("naive", "obs", "obs_id")]
+                lines.append(f"| {g} | {n} | " + " | ".join(cells + ratios) + " |")
             lines.append("")
     lines += [
+        "## Sideslip angle",
+        "",
+        "error RMS [deg] where vx > 5 m/s:",
+        "",
+        "| group | " + " | ".join(e.upper() for e in present) + " |",
+        "|---" * (len(present) + 1) + "|",
+    ]
+    for g in groups:
+        cells = [_num(report["scores"][e][g]["beta_rms_deg"], 2) if g in report["scores"][e] else "-" for e in present]
+        lines.append(f"| {g} | " + " | ".join(cells) + " |")
+    if report["not_scored"]:
+        lines += ["", "Episodes an estimator could not score (no identification tests of that car):", ""]
+        for est, by in report["not_scored"].items():
+            lines.append(f"- {est.upper()}: " + ", ".join(f"{g} {n}" for g, n in by.items()))
+    lines += [
+        "",
+        "## Training budget (the same samples, stopping rule and epoch cap for every network)",
+        "",
+        "| estimator | network | epochs run | best epoch | samples seen | wall [s] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for est, by in report["budgets"].items():
+        for sig, b in by.items():
+            cells = (est.upper(), sig, b["epochs"], b["best_epoch"], b["samples_seen"], f"{b['wall_s']:.0f}")
+            lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    lines += [
+        "",
         "## Latency and size",
         "",
         "| estimator | us per sample (both networks) | parameters (vx + vy) |",
@@ -514,70 +762,96 @@ def _write_markdown(model_dir: Path, report: dict) -> None:
     for est, us in report["latency_us_per_sample"].items():
         p = report["parameters"].get(est, {})
         lines.append(f"| {est.upper()} | {us:.1f} | {p.get('vx', 0) + p.get('vy', 0)} |")
-    lines += ["", "Plots: `trace_*.png` (estimate vs truth and error, one episode per manoeuvre)."]
+    lines += ["", "Plots: `trace_*.png` (estimate vs truth and error, one episode per manoeuvre and campaign)."]
     (model_dir / "report.md").write_text("\n".join(lines) + "\n")
 
 
-ABLATIONS = {
-    "normalization": ({"normalized": True}, {"normalized": False}),
-    "architecture": (
-        {"layers": 10, "width": 10},
-        {"layers": 4, "width": 10},
-        {"layers": 12, "width": 10},
-        {"layers": 10, "width": 5},
-        {"layers": 10, "width": 20},
-        {"layers": 4, "width": 32},
-    ),
-    "filtering": ({"filter_inputs": True}, {"filter_inputs": False}),
-    "q": ({"q": 2}, {"q": 4}, {"q": 6}, {"q": 8}),
+_KR = {"robust_scaling": True, "kinematic": True}
+_KRR = _KR | {"residual": True}
+ABLATIONS = (  # (name, changes to the base arguments (the paper's configuration), train on the random fleet too)
+    ("paper 10x10", {}, False),
+    ("+ random fleet", {}, True),
+    ("+ robust scaling", {"robust_scaling": True}, True),
+    ("+ kinematic inputs", _KR, True),
+    ("+ residual vx", _KRR, True),
+    ("+ bias augmentation", _KRR | {"augment": 1}, True),
+    ("  4 x 10", _KRR | {"layers": 4}, True),
+    ("  12 x 10", _KRR | {"layers": 12}, True),
+    ("  10 x 5", _KRR | {"width": 5}, True),
+    ("  6 x 20", _KRR | {"layers": 6, "width": 20}, True),
+    ("  10 x 20", _KRR | {"width": 20}, True),
+)
+PAPER_CONFIGURATION = {
+    "robust_scaling": False,
+    "kinematic": False,
+    "residual": False,
+    "augment": 0,
+    "layers": 10,
+    "width": 10,
 }
+ABLATION_GROUPS = ("heldout", "unseen", "extended")
 
 
-def run_ablations(base: TrainArgs, out_dir, unseen_data=(), epochs: int = 15, only=None) -> dict:
-    """Train the FNNs of each variant (the base arguments with one change; ``epochs`` each, no baselines)
-    and evaluate them on the held-out split and the unseen vehicles; returns and writes ``ablations.json``.
-    Every variant of a study, the reference included, gets the same budget, so they compare fairly."""
+def run_ablations(base: TrainArgs, out_dir, fleet_data=(), unseen_data=(), extended_data=(), only=None) -> dict:
+    """Train the FNNs of each variant (``ABLATIONS``: the paper's configuration, then one change at a time, then
+    the architectures the paper's own ablation allows; no baselines) and evaluate each on the held-out Table 2
+    groups, the paper's unseen cars and the extended campaign; writes ``ablations.json`` and
+    ``ablations.md``. Every variant gets the same stopping rule and epoch cap."""
     from dataclasses import replace
 
     out_dir = Path(out_dir)
-    results = {}
-    for study, variants in ABLATIONS.items():
-        if only and study not in only:
+    rows = []
+    for name, change, with_fleet in ABLATIONS:
+        if only and name.strip() not in only:
             continue
-        rows = []
-        for change in variants:
-            name = "_".join(f"{k}={v}" for k, v in change.items())
-            args = replace(base, out=str(out_dir / "ablations" / study / name), epochs=epochs, baselines=(), **change)
-            summary = train(args)
-            report = evaluate(args.out, base.data, unseen_data=unseen_data, plots=False, progress=False)
-            rows.append(
-                {
-                    "change": change,
-                    "fnn_wall_s": summary["fnn_wall_s"],
-                    **{
-                        f"{sig}_{g}": report["nrms"]["fnn"][sig][g]
-                        for sig in ("vx", "vy")
-                        for g in ("heldout", "unseen")
-                    },
-                }
-            )
-        results[study] = rows
-    (out_dir / "ablations.json").write_text(json.dumps(results, indent=1))
-    return results
+        folder = out_dir / "ablations" / name.strip().replace(" ", "_").replace("+", "plus")
+        data = list(base.data) + (list(fleet_data) if with_fleet else [])
+        args = replace(base, data=data, out=str(folder), baselines=(), **(PAPER_CONFIGURATION | change))
+        summary = train(args)
+        report = evaluate(args.out, data, unseen_data, extended_data, plots=False, progress=False)
+        fnn = report["scores"]["fnn"]
+        naive = report["scores"]["naive"]
+        rows.append(
+            {
+                "variant": name.strip(),
+                "change": change,
+                "random_fleet": with_fleet,
+                "fnn_wall_s": summary["fnn_wall_s"],
+                "scores": {g: fnn[g] for g in ABLATION_GROUPS if g in fnn},
+                "naive": {g: naive[g] for g in ABLATION_GROUPS if g in naive},
+            }
+        )
+    result = {"base": asdict(base), "rows": rows}
+    (out_dir / "ablations.json").write_text(json.dumps(result, indent=1, default=list))
+    (out_dir / "ablations.md").write_text(ablation_markdown(result))
+    return result
 
 
-def ablation_markdown(results: dict) -> str:
-    lines = ["## Ablations (FNN only, equal training budget within each study)", ""]
-    for study, rows in results.items():
-        lines += [
-            f"### {study}",
-            "",
-            "| variant | vx held-out | vx unseen | vy held-out | vy unseen | train [s] |",
-            "|---|---|---|---|---|---|",
-        ]
-        for row in rows:
-            variant = ", ".join(f"{k}={v}" for k, v in row["change"].items())
-            cells = [_fmt(row[f"{s}_{g}"]) for s in ("vx", "vy") for g in ("heldout", "unseen")]
-            lines.append(f"| {variant} | " + " | ".join(cells) + f" | {row['fnn_wall_s']:.0f} |")
-        lines.append("")
-    return "\n".join(lines)
+def ablation_markdown(result: dict) -> str:
+    rows = result["rows"]
+    groups = [g for g in ABLATION_GROUPS if any(g in r["scores"] for r in rows)]
+    head = ["variant"] + [f"{sig} {g} NRMS [%]" for sig in ("vx", "vy") for g in groups]
+    head += [f"vy {g} RMSE [m/s]" for g in groups] + ["FNN train [s]"]
+    lines = [
+        "## Ablations (FNN only; each variant with the same stopping rule and epoch cap)",
+        "",
+        "Each row adds one change to the one above it (indented rows: architectures on the residual variant). NRMS:",
+        "per-episode mean ± std (episodes); RMSE pooled over the group. vy = 0 scores the RMSE in the last row.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|---" * len(head) + "|",
+    ]
+
+    def cell(r, g, sig, key):
+        d = r["scores"].get(g, {}).get(sig)
+        return "-" if d is None else (_fmt(d[key]) if key == "nrms" else _num(d[key]))
+
+    for r in rows:
+        cells = [cell(r, g, sig, "nrms") for sig in ("vx", "vy") for g in groups]
+        cells += [cell(r, g, "vy", "rmse") for g in groups]
+        lines.append(f"| {r['variant']} | " + " | ".join(cells) + f" | {r['fnn_wall_s']:.0f} |")
+    if rows:
+        naive = {"scores": rows[0]["naive"]}
+        cells = ["-"] * (2 * len(groups)) + [cell(naive, g, "vy", "rmse") for g in groups]
+        lines.append("| vy = 0 (NAIVE) | " + " | ".join(cells) + " | - |")
+    return "\n".join(lines) + "\n"

@@ -51,9 +51,13 @@ def _demo(args: argparse.Namespace) -> int:
     report = evaluate(out / "model", [str(out / "data")], plots=True, progress=False)
     print("   held-out NRMS [%] (a small demo campaign; `vvenv train` on all 203 tests does far better):")
     for est in ("fnn", "naive", "obs"):
-        vx, vy = report["nrms"][est]["vx"]["heldout"], report["nrms"][est]["vy"]["heldout"]
-        if vx["n"]:
-            print(f"   {est.upper():4} vx {vx['mean']:6.2f}  vy {vy['mean']:6.2f}  ({vx['n']} episodes)")
+        group = report["scores"].get(est, {}).get("heldout")
+        if group:
+            vx, vy = group["vx"], group["vy"]
+            print(
+                f"   {est.upper():5} vx {_mean(vx['nrms'])}  vy {_mean(vy['nrms'])}  vy RMSE {vy['rmse']:.3f} m/s "
+                f"({group['episodes']} episodes)"
+            )
     print("\n3. Online: the controllers on the shipped default estimator vs on the truth, unseen vehicles")
     online = evaluate_online(unseen_vehicles()[::3], model="default", out=out / "online")
     print_table(online)
@@ -62,6 +66,10 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"\nwrote {out / 'dlc.png'}, {out / 'model' / 'report.md'} (+ trace PNGs),")
     print(f"      {out / 'online' / 'online_trace.png'} and {out / 'online' / 'online.json'}")
     return 0
+
+
+def _mean(entry: dict) -> str:
+    return "   -  " if entry["mean"] is None else f"{entry['mean']:6.2f}"
 
 
 def _run_one(spec):
@@ -178,7 +186,7 @@ def _record(args: argparse.Namespace) -> int:
                 surface=args.surface,
                 grade=args.grade,
                 speed_kph=args.speed_kph,
-                seed=args.seed,
+                seed=args.seed or 0,
             )
             entry = record_test(spec, out.parent)
             print(
@@ -186,8 +194,7 @@ def _record(args: argparse.Namespace) -> int:
                 f"{'course done' if entry['completed'] else entry['termination']}"
             )
             return 0
-        kwargs = {"seed": args.seed} if args.campaign != "unseen" or args.seed else {}
-        specs = get_campaign(args.campaign, **kwargs)
+        specs = get_campaign(args.campaign, **({} if args.seed is None else {"seed": args.seed}))
         if args.vehicles:
             specs = [s for s in specs if s.vehicle_name in args.vehicles]
         if args.limit:
@@ -218,7 +225,8 @@ def _train(args: argparse.Namespace) -> int:
                 out=args.out,
                 seed=args.seed,
                 epochs=args.epochs,
-                baseline_epochs=args.baseline_epochs,
+                patience=args.patience,
+                samples_per_epoch=args.samples_per_epoch,
                 layers=args.layers,
                 width=args.width,
                 q=args.q,
@@ -226,6 +234,9 @@ def _train(args: argparse.Namespace) -> int:
                 normalized=not args.no_normalization,
                 filter_inputs=not args.raw,
                 symmetric=not args.asymmetric,
+                kinematic=args.kinematic,
+                robust_scaling=args.robust_scaling,
+                augment=args.augment,
                 baselines=tuple(args.baselines),
             )
         )
@@ -243,23 +254,22 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from train.features import DatasetError
     from train.pipeline import TrainArgs, ablation_markdown, evaluate, run_ablations
     from vvenv.estimation import ArtifactError
 
     model = Path(args.model)
     try:
-        evaluate(model, args.data, unseen_data=args.unseen or [])
-        if args.ablations:
+        evaluate(model, args.data, unseen_data=args.unseen or [], extended_data=args.extended or [])
+        if args.ablations is not None:
             import json
 
-            base = TrainArgs(
-                **{
-                    k: (tuple(v) if isinstance(v, list) and k != "data" else v)
-                    for k, v in json.loads((model / "training.json").read_text())["args"].items()
-                }
-            )
-            results = run_ablations(base, model, unseen_data=args.unseen or [], epochs=args.ablation_epochs)
+            stored = json.loads((model / "training.json").read_text())["args"]
+            base = TrainArgs(**{k: (tuple(v) if isinstance(v, list) and k != "data" else v) for k, v in stored.items()})
+            base = replace(base, data=[d for d in base.data if d not in args.ablations])  # Table 2 only
+            results = run_ablations(base, model, args.ablations, args.unseen or [], args.extended or [])
             with open(model / "report.md", "a") as f:
                 f.write("\n" + ablation_markdown(results))
     except (DatasetError, ArtifactError, FileNotFoundError) as err:
@@ -277,11 +287,16 @@ def _evaluate_online(args: argparse.Namespace) -> int:
 
     try:
         specs = get_campaign(args.campaign)
-        if args.surface:
-            from dataclasses import replace
-
-            specs = [replace(s, surface=args.surface, test_id=f"{s.test_id}_{args.surface}") for s in specs]
         specs = specs[: args.limit] if args.limit else specs
+        if args.surface:
+            from vvenv.scenarios.campaigns import on_surface
+
+            picked = on_surface(specs, args.surface)
+            print(f"{args.surface}: the speed each test's car can make there (near its limit), km/h:")
+            for before, spec in zip(specs, picked, strict=True):
+                note = "" if spec.feasible else " (infeasible even at the floor)"
+                print(f"  {spec.test_id}: {before.speed_kph:g} -> {spec.speed_kph:g}{note}")
+            specs = picked
         result = evaluate_online(specs, model=args.model, out=args.out)
     except VvenvError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -377,7 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--executor", choices=("local", "ray"), default="local", help="where tests run")
     record.add_argument("--vehicles", nargs="+", default=None, help="only these vehicles (campaign)")
     record.add_argument("--limit", type=int, default=0, help="only the first N tests (campaign)")
-    record.add_argument("--seed", type=int, default=0, help="campaign / episode seed")
+    record.add_argument(
+        "--seed", type=int, default=None, help="campaign / episode seed (default: the campaign's own, 0 for --env)"
+    )
     record.add_argument("--vehicle", default=None, choices=sorted(CATALOG), help="vehicle (--env)")
     record.add_argument("--surface", default="dry", choices=sorted(SURFACES), help="surface (--env)")
     record.add_argument("--grade", type=float, default=0.0, help="grade [%%] (--env)")
@@ -388,8 +405,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--data", nargs="+", required=True, help="folders of recordings (vvenv record)")
     tr.add_argument("--out", required=True, help="model folder to write")
     tr.add_argument("--seed", type=int, default=0, help="split, initialisation and batch seed")
-    tr.add_argument("--epochs", type=int, default=40, help="FNN epochs")
-    tr.add_argument("--baseline-epochs", type=int, default=10, help="RNN / GRU / CNN epochs")
+    tr.add_argument("--epochs", type=int, default=40, help="most epochs of any network (early stopping ends sooner)")
+    tr.add_argument("--patience", type=int, default=6, help="early stopping: epochs without a better validation loss")
+    tr.add_argument("--samples-per-epoch", type=int, default=100_000, help="samples per epoch, every network alike")
     tr.add_argument("--layers", type=int, default=10, help="FNN hidden layers (paper: 10)")
     tr.add_argument("--width", type=int, default=10, help="FNN neurons per layer (paper: 10)")
     tr.add_argument("--q", type=int, default=8, help="history offset q [samples] (paper: 2, 4, 6, 8)")
@@ -399,6 +417,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument(
         "--asymmetric", action="store_true", help="the paper's plain FNNs, not built mirror symmetric (vx even, vy odd)"
     )
+    tr.add_argument("--kinematic", action="store_true", help="add the kinematic vy inputs l_r r, vx delta l_r / L")
+    tr.add_argument("--robust-scaling", action="store_true", help="Eq. (7) by the 99.9th percentile, clipped at 4")
+    tr.add_argument("--augment", type=int, default=0, help="copies of each test with a drawn IMU bias and noise")
     tr.add_argument("--baselines", nargs="*", default=["obs", "rnn", "gru", "cnn"], help="baselines to train too")
     tr.set_defaults(func=_train)
 
@@ -406,8 +427,15 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--model", required=True, help="model folder (vvenv train --out)")
     ev.add_argument("--data", nargs="+", required=True, help="the training data folders (held-out split)")
     ev.add_argument("--unseen", nargs="*", default=None, help="folders of unseen-vehicle recordings")
-    ev.add_argument("--ablations", action="store_true", help="also train and compare the ablation variants")
-    ev.add_argument("--ablation-epochs", type=int, default=15, help="epochs per ablation variant")
+    ev.add_argument("--extended", nargs="*", default=None, help="folders of the extended unseen campaign")
+    ev.add_argument(
+        "--ablations",
+        nargs="*",
+        default=None,
+        metavar="FLEET",
+        help="also train and compare the ablation variants; FLEET: the random-fleet folders (vvenv record --campaign "
+        "fleet) of the variants that train on it, left out of --data for the others",
+    )
     ev.set_defaults(func=_evaluate)
 
     online = sub.add_parser(
@@ -415,7 +443,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     online.add_argument("--model", default="default", help="estimator: default or an estimator.npz")
     online.add_argument("--campaign", default="unseen", choices=sorted(CAMPAIGNS), help="campaign to drive")
-    online.add_argument("--surface", default=None, choices=sorted(SURFACES), help="override the surface")
+    online.add_argument(
+        "--surface",
+        default=None,
+        choices=sorted(SURFACES),
+        help="drive the campaign on this surface at the speed each car can make there (near its limit)",
+    )
     online.add_argument("--limit", type=int, default=0, help="only the first N tests")
     online.add_argument("--out", default="online_out", help="folder for online.json and the plot")
     online.set_defaults(func=_evaluate_online)

@@ -49,6 +49,8 @@ def drive(spec, model="default", use_estimates: bool = True) -> dict:
         "cone_hits": int(info["cone_hits"]),
         "nrms_vx": nrms(a[:, 1], a[:, 3]),
         "nrms_vy": nrms(a[:, 2], a[:, 4]),
+        "rmse_vy": float(np.sqrt(np.mean((a[:, 4] - a[:, 2]) ** 2))),
+        "peak_vy": float(np.abs(a[:, 2]).max()),
         "path_error_rms": float(np.sqrt(np.mean(a[:, 5] ** 2))) if path else math.nan,
         "path_error_max": float(np.abs(a[:, 5]).max()) if path else math.nan,
         "speed_error_rms": float(np.sqrt(np.mean(a[:, 6] ** 2))),
@@ -57,8 +59,10 @@ def drive(spec, model="default", use_estimates: bool = True) -> dict:
 
 
 def evaluate_online(specs, model="default", out=None) -> dict:
-    """Every spec with the truth and with the estimates; returns (and writes to ``out``) the per-test rows,
-    a summary per velocity source, and a PNG of the first test's estimates."""
+    """Every spec with the truth and with the estimates; returns (and writes to ``out``) the per-test rows
+    (with the speed and surface each test was driven at), a summary per velocity source (tests completed,
+    cone hits, mean NRMS over the runs where it is defined, path and speed error), the number of tests
+    completed on both sources, and a PNG of the first test's estimates."""
     rows = []
     from tqdm import tqdm
 
@@ -86,10 +90,12 @@ def evaluate_online(specs, model="default", out=None) -> dict:
             "cone_hits": sum(r["cone_hits"] for r in runs),
             **{
                 k: _mean([r[k] for r in runs])
-                for k in ("nrms_vx", "nrms_vy", "path_error_rms", "path_error_max", "speed_error_rms")
+                for k in ("nrms_vx", "nrms_vy", "rmse_vy", "path_error_rms", "path_error_max", "speed_error_rms")
             },
+            "nrms_vy_defined": sum(math.isfinite(r["nrms_vy"]) for r in runs),
         }
-    result = {"model": str(model), "summary": summary, "tests": rows}
+    both = sum(r["truth"]["completed"] and r["estimates"]["completed"] for r in rows)
+    result = {"model": str(model), "summary": summary, "completed_both": both, "tests": rows}
     if out is not None:
         Path(out).mkdir(parents=True, exist_ok=True)
         (Path(out) / "online.json").write_text(json.dumps(result, indent=1))
@@ -133,22 +139,33 @@ def _plot(out: Path, spec, truth: dict, est: dict) -> None:
 
 
 def print_table(result: dict) -> None:
-    """The per-test control cost of using the estimates, and the summary."""
+    """The per-test control cost of using the estimates (with the speed and surface each test was driven
+    at), and the summary: tests completed per velocity source and on both."""
     print(
-        f"{'test':40} {'vehicle':14} {'source':9} {'done':>5} {'cones':>5} {'NRMS vx':>8} {'NRMS vy':>8} "
-        f"{'|e| rms':>8} {'|e| max':>8} {'v err':>7}"
+        f"{'test':40} {'vehicle':14} {'surface':7} {'km/h':>5} {'source':9} {'done':>5} {'cones':>5} "
+        f"{'NRMS vx':>8} {'NRMS vy':>8} {'vy rmse':>8} {'|e| rms':>8} {'|e| max':>8} {'v err':>7}"
     )
     for row in result["tests"]:
         for source in ("truth", "estimates"):
             r = row[source]
             print(
-                f"{row['test_id'][-40:]:40} {row['vehicle']:14} {source:9} {str(r['completed']):>5} "
-                f"{r['cone_hits']:5d} {r['nrms_vx']:8.2f} {r['nrms_vy']:8.2f} {r['path_error_rms']:8.3f} "
-                f"{r['path_error_max']:8.3f} {r['speed_error_rms']:7.3f}"
+                f"{row['test_id'][-40:]:40} {row['vehicle']:14} {row['surface']:7} {row['speed_kph']:5g} {source:9} "
+                f"{str(r['completed']):>5} {r['cone_hits']:5d} {r['nrms_vx']:8.2f} {r['nrms_vy']:8.2f} "
+                f"{r.get('rmse_vy', math.nan):8.3f} {r['path_error_rms']:8.3f} {r['path_error_max']:8.3f} "
+                f"{r['speed_error_rms']:7.3f}"
             )
     for source, s in result["summary"].items():
         print(
             f"{source:9}: {s['completed']}/{s['tests']} completed, {s['cone_hits']} cone hits, "
-            f"NRMS vx {s['nrms_vx']:.2f} %, vy {s['nrms_vy']:.2f} %, path error rms {s['path_error_rms'] or 0:.3f} m, "
-            f"speed error rms {s['speed_error_rms']:.3f} m/s"
+            f"NRMS vx {_fmt(s['nrms_vx'])} %, vy {_fmt(s['nrms_vy'])} % "
+            f"({s.get('nrms_vy_defined', s['tests'])} of {s['tests']} runs with |vy| >= 0.05 m/s), "
+            f"vy rmse {_fmt(s.get('rmse_vy'), 3)} m/s, path error rms {_fmt(s['path_error_rms'], 3)} m, "
+            f"speed error rms {_fmt(s['speed_error_rms'], 3)} m/s"
         )
+    if "completed_both" in result:
+        n = len(result["tests"])
+        print(f"both     : {result['completed_both']}/{n} tests completed on the truth and on the estimates")
+
+
+def _fmt(value, digits: int = 2) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"

@@ -10,6 +10,8 @@ vx network, Eq. (3):   a_x(k), a_x(k-q), r(k), R_eff w_i(k), a_x - R_eff dw_i/dt
 vy network, Eq. (4):   m a_x(k), m a_y(k), I_z r(k), I_z r(k-q), delta(k)/S_ratio, R_eff w_i(k),
                        a_y(k) - r(k) vx_hat(k)                (vx_hat: the vx network's estimate, Sec. 2.3)
                        plus I_z r and m a_y at k - j q, j = 2..history+1 ("eight previous time steps", Sec. 2.3)
+                       and, with ``kinematic`` (ours, beyond the paper), the kinematic lateral velocities of the
+                       CG that the single-track model gives at low speed: l_r r(k) and vx_hat(k) delta(k) l_r / L
 
 The fifth term of Eq. (3) is printed as a_x - T_w r - R_eff w_dot, which mixes units; we use the
 dimensionally consistent form it stands for: the mismatch between the body's and each wheel's
@@ -21,6 +23,9 @@ instead of delta/S_ratio, T_w = 1 m).
 
 Eq. (7): every feature is divided by its maximum magnitude over the training set (stored with the model),
 so a new vehicle's physically normalised features are rescaled exactly as the training vehicles' were.
+``Scaler.fit(..., percentile=p)`` is the robust variant (ours): the p-th percentile of |x| instead of the
+maximum, and the scaled features clipped to +-``clip``, so that a few wheel-speed spikes (wheel lock, a
+kerb) do not squash the slip signals to a hundredth of their range.
 
 numpy only: the runtime (envs, ``vvenv estimate``) and ``train/`` both import this module.
 """
@@ -45,6 +50,8 @@ VEHICLE_PARAMS: dict[str, str] = {
     "track_rear": "m",
     "tire_radius": "m",
     "steering_ratio": "-",
+    "lf": "m",  # CG to front axle: the kinematic features (``FeatureSpec.kinematic``)
+    "lr": "m",  # CG to rear axle
 }
 # The measured signals the features are made from, in the order the estimator takes them.
 INPUT_SIGNALS = ("ax", "ay", "yaw_rate", "steering_wheel_angle", *(f"omega_{w}" for w in WHEELS))
@@ -61,6 +68,10 @@ class FeatureSpec:
         normalized: divide/multiply by the vehicle parameters (the paper's formulation) or not (ablation).
         filter_inputs: causal 2nd-order Butterworth low pass on the input signals.
         cutoff_hz: the filter's cutoff [Hz] (the paper: 10 Hz); rate_hz: the sample rate [Hz].
+        kinematic: add the kinematic CG lateral velocities l_r r and vx_hat delta l_r / L [m/s] to the vy
+            inputs (not in the paper).
+        residual: the vx network learns the correction to the wheel-speed velocity mean(R_eff w_i) rather than
+            vx itself (not in the paper): ``wheel_velocity`` of its inputs is added to its output.
     """
 
     q: int = 8
@@ -69,6 +80,8 @@ class FeatureSpec:
     filter_inputs: bool = True
     cutoff_hz: float = 10.0
     rate_hz: float = 100.0
+    kinematic: bool = False
+    residual: bool = False
 
     def __post_init__(self):
         if not (0 <= self.history <= 20):
@@ -90,6 +103,8 @@ class FeatureSpec:
             filter_inputs=bool(spec["filter_inputs"]),
             cutoff_hz=float(spec["cutoff_hz"]),
             rate_hz=float(spec["rate_hz"]),
+            kinematic=bool(spec.get("kinematic", False)),
+            residual=bool(spec.get("residual", False)),
         )
 
     @property
@@ -114,11 +129,20 @@ def vy_feature_names(spec: FeatureSpec) -> list[str]:
         + [f"R_w_{w}" for w in WHEELS]
         + ["ay_corner"]
         + [name for pair in past for name in pair]
+        + (["lr_r", "vy_kin"] if spec.kinematic else [])
     )
 
 
 MIRROR_WHEEL = {"fl": "fr", "fr": "fl", "rl": "rr", "rr": "rl"}
-ODD_FEATURES = ("r", "Iz_r", "m_ay", "delta", "ay_corner")  # change sign when the car turns the other way
+ODD_FEATURES = (
+    "r",
+    "Iz_r",
+    "m_ay",
+    "delta",
+    "ay_corner",
+    "lr_r",
+    "vy_kin",
+)  # change sign when the car turns the other way
 
 
 def mirror_map(names: list[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -155,7 +179,8 @@ class FeatureScales:
 
     Attributes:
         mass [kg], inertia: yaw inertia [kg m^2], ratio: steering ratio [-], radius: R_eff [m],
-        half_track: half the mean track T_w/2 [m].
+        half_track: half the mean track T_w/2 [m]; lr: CG to rear axle [m], wheelbase [m] (1 and 2 when not
+        normalized).
     """
 
     mass: float
@@ -163,6 +188,8 @@ class FeatureScales:
     ratio: float
     radius: float
     half_track: float
+    lr: float = 1.0
+    wheelbase: float = 2.0
 
     @classmethod
     def of(cls, vehicle, normalized: bool) -> FeatureScales:
@@ -175,6 +202,8 @@ class FeatureScales:
             v["steering_ratio"],
             v["tire_radius"],
             0.25 * (v["track_front"] + v["track_rear"]),
+            v["lr"],
+            v["lf"] + v["lr"],
         )
 
 
@@ -188,16 +217,30 @@ def vx_features(ax, ax_q, r, omega, d_omega, d_r, scales: FeatureScales, dt: flo
     )
 
 
-def vy_features(ax, ay, r, r_q, swa, omega, vx_hat, r_past, ay_past, scales: FeatureScales) -> np.ndarray:
-    """Eq. (4) plus the history: (..., 10 + 2 history) from a_x, a_y [m/s^2], r, r(k-q) [rad/s], the
-    steering-wheel angle [rad], w_i [rad/s] (..., 4), the vx network's estimate [m/s], and r, a_y at
-    k - j q for j = 2..history+1 (..., history)."""
+WHEEL_VELOCITY_COLUMNS = slice(3, 7)  # the R_eff w_i columns of the Eq. (3) features
+
+
+def wheel_velocity(vx_inputs: np.ndarray) -> np.ndarray:
+    """mean(R_eff w_i) [m/s] of Eq. (3) feature rows (..., 15): the prior a ``residual`` vx network corrects."""
+    return np.mean(vx_inputs[..., WHEEL_VELOCITY_COLUMNS], axis=-1)
+
+
+def vy_features(
+    ax, ay, r, r_q, swa, omega, vx_hat, r_past, ay_past, scales: FeatureScales, kinematic: bool = False
+) -> np.ndarray:
+    """Eq. (4) plus the history: (..., 10 + 2 history [+ 2 kinematic]) from a_x, a_y [m/s^2], r, r(k-q)
+    [rad/s], the steering-wheel angle [rad], w_i [rad/s] (..., 4), the vx network's estimate [m/s], and r, a_y
+    at k - j q for j = 2..history+1 (..., history); ``kinematic`` appends l_r r and vx_hat delta l_r / L [m/s]."""
     s = scales
     ax, ay, r = np.asarray(ax), np.asarray(ay), np.asarray(r)
-    head = np.stack(np.broadcast_arrays(s.mass * ax, s.mass * ay, s.inertia * r, s.inertia * r_q, swa / s.ratio), -1)
+    delta = swa / s.ratio
+    head = np.stack(np.broadcast_arrays(s.mass * ax, s.mass * ay, s.inertia * r, s.inertia * r_q, delta), -1)
     corner = (ay - r * vx_hat)[..., None]
     past = np.stack((s.inertia * np.asarray(r_past), s.mass * np.asarray(ay_past)), axis=-1)  # (..., history, 2)
-    return np.concatenate((head, s.radius * omega, corner, past.reshape(*past.shape[:-2], -1)), axis=-1)
+    parts = [head, s.radius * omega, corner, past.reshape(*past.shape[:-2], -1)]
+    if kinematic:
+        parts.append(np.stack(np.broadcast_arrays(s.lr * r, vx_hat * delta * s.lr / s.wheelbase), -1))
+    return np.concatenate(parts, axis=-1)
 
 
 def butterworth2(cutoff_hz: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -213,18 +256,24 @@ def butterworth2(cutoff_hz: float, rate_hz: float) -> tuple[np.ndarray, np.ndarr
 
 @dataclass(frozen=True)
 class Scaler:
-    """Eq. (7): each feature divided by its maximum magnitude over the training set."""
+    """Eq. (7): each feature divided by its maximum magnitude over the training set (``maxima``), then
+    clipped to +-``clip`` (inf: the paper's, nothing clipped)."""
 
     maxima: np.ndarray
+    clip: float = math.inf
 
     @classmethod
-    def fit(cls, features: np.ndarray, perm: np.ndarray | None = None) -> Scaler:
-        """Maxima of |features| per column; with a mirror ``perm`` the larger of each mirrored pair for both,
-        so that scaling commutes with mirroring."""
-        m = np.abs(features).max(axis=0)
+    def fit(
+        cls, features: np.ndarray, perm: np.ndarray | None = None, percentile: float = 100.0, clip: float = math.inf
+    ) -> Scaler:
+        """The ``percentile`` of |features| per column (100: the maxima, Eq. 7); with a mirror ``perm`` the larger
+        of each mirrored pair for both, so that scaling commutes with mirroring."""
+        a = np.abs(features)
+        m = a.max(axis=0) if percentile >= 100.0 else np.percentile(a, percentile, axis=0)
         if perm is not None:
             m = np.maximum(m, m[perm])
-        return cls(np.where(m > 0, m, 1.0))
+        return cls(np.where(m > 0, m, 1.0), clip)
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
-        return features / self.maxima
+        x = features / self.maxima
+        return x if math.isinf(self.clip) else np.clip(x, -self.clip, self.clip)

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from vvenv.errors import VvenvError
+from vvenv.estimation.features import Scaler, wheel_velocity
 
 ARTIFACT_FORMAT = "vvenv-estimator"
 ARTIFACT_VERSION = 1
@@ -83,6 +85,30 @@ class EstimatorArtifact:
     vy_maxima: np.ndarray
     spec: dict
     info: dict
+
+    @property
+    def clip(self) -> float:
+        """Where the scaled features are clipped (``spec["clip"]``; None or absent: never, the paper's Eq. 7)."""
+        clip = self.spec.get("clip")
+        return math.inf if clip is None else float(clip)
+
+    def scale_vx(self, features: np.ndarray) -> np.ndarray:
+        """Eq. (7) scaling of the vx inputs (and the clipping the model was trained with)."""
+        return Scaler(self.vx_maxima, self.clip)(features)
+
+    def scale_vy(self, features: np.ndarray) -> np.ndarray:
+        """Eq. (7) scaling of the vy inputs (and the clipping the model was trained with)."""
+        return Scaler(self.vy_maxima, self.clip)(features)
+
+    def estimate_vx(self, features: np.ndarray) -> np.ndarray:
+        """vx_hat [m/s] from unscaled Eq. (3) features: the vx network on the scaled features, plus the wheel
+        velocity when the network was trained as a residual (``FeatureSpec.residual``)."""
+        out = self.vx(self.scale_vx(features))
+        return out + wheel_velocity(features) if self.spec.get("residual") else out
+
+    def estimate_vy(self, features: np.ndarray) -> np.ndarray:
+        """vy_hat [m/s] from unscaled Eq. (4) features."""
+        return self.vy(self.scale_vy(features))
 
     def save(self, path) -> None:
         """Write the artifact (one ``.npz``: arrays plus a JSON header)."""

@@ -78,9 +78,9 @@ class OnlineEstimator:
         q = self.spec.q
         ax_q, _ay_q, r_q = self._delayed(q)
         x = vx_features(ax, ax_q, r, w, dw, dr, self.scales, self.dt)
-        vx_hat = float(self.artifact.vx(x / self.artifact.vx_maxima))
+        vx_hat = float(self.artifact.estimate_vx(x))
         past = np.array([self._delayed(j * q) for j in range(2, self.spec.history + 2)]).reshape(-1, 3)
-        y = vy_features(ax, ay, r, r_q, swa, w, vx_hat, past[:, 2], past[:, 1], self.scales)
-        vy_hat = float(self.artifact.vy(y / self.artifact.vy_maxima))
+        y = vy_features(ax, ay, r, r_q, swa, w, vx_hat, past[:, 2], past[:, 1], self.scales, self.spec.kinematic)
+        vy_hat = float(self.artifact.estimate_vy(y))
         self.k += 1
         return vx_hat, vy_hat

@@ -202,6 +202,11 @@ def _replace(spec: TestSpec, **changes) -> TestSpec:
 def _expand(
     campaign: str, rows: tuple[Row, ...], vehicles, seed: int, alternate_grades=GRADE_ROWS_ALTERNATE
 ) -> list[TestSpec]:
+    return [_with_feasibility(s) for s in _specs(campaign, rows, vehicles, seed, alternate_grades)]
+
+
+def _specs(campaign: str, rows: tuple[Row, ...], vehicles, seed: int, alternate_grades) -> list[TestSpec]:
+    """The rows' tests, feasibility not yet judged."""
     specs = []
     for r, row in enumerate(rows, start=1):
         for k in range(row.count):
@@ -230,7 +235,7 @@ def _expand(
                     env_kwargs=row.env_kwargs,
                 )
             )
-    return [_with_feasibility(s) for s in specs]
+    return specs
 
 
 def table2(seed: int = 0) -> list[TestSpec]:
@@ -262,23 +267,120 @@ def enclave(seed: int = 0) -> list[TestSpec]:
     return _expand("enclave", rows, ("buick_enclave",), seed)
 
 
-def randomized_fleet(n_vehicles: int = 10, seed: int = 0, rows: tuple[Row, ...] = TABLE2_ROWS) -> list[TestSpec]:
-    """``n_vehicles`` random vehicles (``sample_vehicle``) driving every row of Table 2 once per speed."""
+SNOW_ROWS = (  # snow is not in Table 2; these cover it in the fleets (2 m/s^2 open-loop targets: 0.68 mu g)
+    Row("low_speed_dlc_snow", "vvenv/DoubleLaneChange-v0", 3, (20, 30, 40), "snow"),
+    Row("step_steer_snow", "vvenv/StepSteer-v0", 3, (30, 50, 70), "snow", env_kwargs=(("lateral_acceleration", 2.0),)),
+    Row("sine_wave_snow", "vvenv/SineSteer-v0", 3, (30, 50, 70), "snow", env_kwargs=(("lateral_acceleration", 2.0),)),
+    Row("loop_road_snow", "vvenv/LoopRoad-v0", 3, (10, 20, 30), "snow"),
+)
+FLEET_ROWS = TABLE2_ROWS + SNOW_ROWS
+TRAINING_FLEET_SEED = 0  # random vehicles that may be trained on (``fleet``)
+EXTENDED_FLEET_SEED = 7001  # random vehicles kept apart from training (``extended``), never drawn by ``fleet``
+
+
+def random_vehicles(n_vehicles: int, seed: int) -> list[VehicleParams]:
+    """``n_vehicles`` draws of ``sample_vehicle`` from ``seed``, named ``fleet<seed>_<i>`` (unique per seed)."""
     rng = np.random.default_rng(seed)
-    fleet = [sample_vehicle(rng, name=f"random_{i:03d}") for i in range(n_vehicles)]
-    once = tuple(Row(r.name, r.env_id, len(r.speeds), r.speeds, r.surface, r.grade, r.env_kwargs) for r in rows)
+    return [sample_vehicle(rng, name=f"fleet{seed}_{i:03d}") for i in range(n_vehicles)]
+
+
+def _each_row_once(campaign: str, vehicles, seed: int, rows: tuple[Row, ...]) -> list[TestSpec]:
+    """Every row once per vehicle, the row's speeds cycled over the vehicles (vehicle j drives speed j mod n),
+    the turning direction alternated over the vehicles where the row leaves it open."""
     specs = []
-    for vehicle in fleet:
-        for spec in _expand(f"fleet{seed}", once, (vehicle,), seed):
-            specs.append(_replace(spec, test_id=spec.test_id.replace("/t", f"/{vehicle.name}_t")))
-    return specs
+    for j, vehicle in enumerate(vehicles):
+        name = vehicle if isinstance(vehicle, str) else vehicle.name
+        picked = tuple(
+            Row(r.name, r.env_id, 1, (r.speeds[j % len(r.speeds)],), r.surface, r.grade, r.env_kwargs) for r in rows
+        )
+        for spec in _specs(campaign, picked, (vehicle,), seed + 100_000 * j, GRADE_ROWS_ALTERNATE):
+            flip = spec.row in MIRRORED_ROWS and j % 2 == 1
+            grade = -spec.grade if spec.row in GRADE_ROWS_ALTERNATE and j % 2 == 1 else spec.grade
+            specs.append(_replace(spec, test_id=spec.test_id.replace("/t01", f"/{name}"), mirror=flip, grade=grade))
+    return [_with_feasibility(s) for s in specs]
 
 
-CAMPAIGNS = {"table2": table2, "unseen": unseen_vehicles, "enclave": enclave, "fleet": randomized_fleet}
+def randomized_fleet(
+    n_vehicles: int = 20, seed: int = TRAINING_FLEET_SEED, rows: tuple[Row, ...] = FLEET_ROWS
+) -> list[TestSpec]:
+    """Domain randomisation for training: ``n_vehicles`` random vehicles (``sample_vehicle``) driving every
+    row of Table 2 and the snow rows once (speeds cycled over the vehicles)."""
+    return _each_row_once(f"fleet{seed}", random_vehicles(n_vehicles, seed), seed, rows)
+
+
+def extended_unseen(n_random: int = 10, seed: int = EXTENDED_FLEET_SEED) -> list[TestSpec]:
+    """The extended unseen-vehicle campaign: the three unseen cars of Section 4.1.3 and ``n_random`` random
+    vehicles drawn from a seed kept apart from training, each driving every row of Table 2 and the snow rows
+    once (every surface: dry, wet, snow, ice; both grades)."""
+    vehicles = (*UNSEEN_VEHICLES, *random_vehicles(n_random, seed))
+    return _each_row_once("extended", vehicles, seed, FLEET_ROWS)
+
+
+CAMPAIGNS = {
+    "table2": table2,
+    "unseen": unseen_vehicles,
+    "extended": extended_unseen,
+    "enclave": enclave,
+    "fleet": randomized_fleet,
+}
 
 
 def get_campaign(name: str, **kwargs) -> list[TestSpec]:
-    """The campaign ``name`` (table2, unseen, enclave, fleet)."""
+    """The campaign ``name`` (table2, unseen, extended, enclave, fleet)."""
     if name not in CAMPAIGNS:
         raise UnknownNameError("campaign", name, list(CAMPAIGNS))
     return CAMPAIGNS[name](**kwargs)
+
+
+def near_limit_speed(spec: TestSpec, surface: str, share: float = 1.0) -> float:
+    """The highest speed [km/h] at which ``spec``'s course is still drivable on ``surface``, times ``share``.
+
+    Drivable: ``feasibility`` at that speed asks for at most ``FEASIBLE_SHARE_OF_MU`` mu g and leaves more
+    than ``MARGINAL_CLEARANCE`` to the cones, so the outcome is not marginal. The search is a bisection on a
+    1 km/h grid between 5 km/h and the spec's own speed (both grow with speed, so the drivable speeds are an
+    interval from 5 km/h up); the spec's own speed where that is drivable, and 5 km/h where nothing is.
+    ``share`` defaults to 1: the check already keeps 10 % of mu g and 5 cm of the cones in reserve, and a
+    lower speed would leave the loop further from the limit, where a wrong vy_hat costs the controller less.
+    """
+    mu_g = get_surface(surface).mu * G
+    base = _replace(spec, surface=surface, initial_speed_kph=None)
+
+    def drivable(v: float) -> bool:
+        accel, clearance = feasibility(_replace(base, speed_kph=float(v)))
+        return accel <= FEASIBLE_SHARE_OF_MU * mu_g and clearance > MARGINAL_CLEARANCE
+
+    top = float(spec.speed_kph)
+    if top <= 5.0:
+        return top
+    if drivable(top):
+        return max(5.0, top * share)
+    lo, hi = 5, math.ceil(top) - 1  # the grid below the spec's speed
+    if drivable(hi):
+        return max(5.0, hi * share)
+    if not drivable(lo):
+        return 5.0
+    while hi - lo > 1:  # invariant: lo drivable, hi not
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if drivable(mid) else (lo, mid)
+    return max(5.0, lo * share)
+
+
+def on_surface(specs: list[TestSpec], surface: str, share: float = 1.0) -> list[TestSpec]:
+    """``specs`` moved to ``surface``, each at its ``near_limit_speed`` there (never faster than its own
+    speed), starting at that speed (``initial_speed_kph=None``), ``test_id`` suffixed ``_<surface>``, and its
+    feasibility judged anew."""
+    moved = []
+    for spec in specs:
+        speed = near_limit_speed(spec, surface, share)
+        moved.append(
+            _with_feasibility(
+                _replace(
+                    spec,
+                    surface=surface,
+                    speed_kph=speed,
+                    initial_speed_kph=None,
+                    test_id=f"{spec.test_id}_{surface}",
+                )
+            )
+        )
+    return moved
