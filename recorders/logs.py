@@ -174,10 +174,11 @@ def vehicle_params(arg) -> dict[str, float]:
     path, a dict or a ``VehicleParams``.
 
     A params.json holds one object with at least mass [kg], yaw_inertia [kg m^2], track_front, track_rear [m],
-    tire_radius [m] and steering_ratio [-] (other keys are ignored).
+    tire_radius [m], steering_ratio [-] and the CG position lf, lr [m] (CG to front / rear axle; the
+    kinematic inputs need them); other keys are ignored.
 
     Returns:
-        those six parameters, as floats.
+        those eight parameters, as floats.
 
     Raises:
         LogError: unknown catalog name (with the valid ones), unreadable JSON, missing parameters (named) or

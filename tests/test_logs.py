@@ -153,6 +153,8 @@ def test_bad_vehicles_name_the_problem(tmp_path):
         "track_rear": 1.55,
         "tire_radius": 0.315,
         "steering_ratio": 16.0,
+        "lf": 1.36,
+        "lr": 1.48,
     }
     with pytest.raises(LogError, match=r"unknown vehicle 'tesla'.*c_class_sedan.*params.json") as err:
         vehicle_params("tesla")

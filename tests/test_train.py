@@ -1,10 +1,12 @@
 """The paper's estimators end to end (Sections 2.1-2.3): features (Eqs. 3, 4, 7), filtering, dataset checks,
-the split, the FNN and its numpy artifact, the observer baseline, training and the evaluation report."""
+the split by test group, the FNN and its numpy artifact, training (one stopping rule for every network) and the
+evaluation report (scored against the unfiltered truth). The observer (OBS) has its own tests (test_observer.py)."""
 
 import json
 import math
 import subprocess
 import sys
+from dataclasses import fields, replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -29,22 +31,27 @@ from train.features import (
     vy_features,
 )
 from train.models import make_fnn, numpy_fnn
-from train.observer import ObserverGains, run_observer
+from train.observer import TUNING_GRID, ObserverTuning, identify_stiffness, run_ekf, true_stiffness
 from train.pipeline import (
     ESTIMATORS,
-    GROUPS,
+    ROBUST_CLIP,
+    ROBUST_PERCENTILE,
+    VALIDATION_SAMPLES,
     TrainArgs,
     estimate_episode,
     evaluate,
     load_episodes,
-    nrms,
-    rmse,
-    split_episodes,
+    split_groups,
+    test_group,
     train,
 )
 from vvenv.estimation import ArtifactError, EstimatorArtifact
+from vvenv.estimation.metrics import MIN_PEAK, nrms, rmse, score_episode
 from vvenv.scenarios.campaigns import TestSpec
 from vvenv.simulator.sensors import SensorConfig
+from vvenv.simulator.vehicles import UNSEEN_VEHICLES
+
+test_group.__test__ = False  # a library function whose name pytest would otherwise collect
 
 DT = 0.01
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -58,33 +65,56 @@ VEHICLE = {  # the parameters the features use (c-class-like numbers); equal tra
     "tire_radius": 0.31,
     "steering_ratio": 15.0,
 }
-RECORDED = (  # (test id, env, vehicle, surface, grade, speed [km/h])
-    ("t/ss1", "vvenv/StepSteer-v0", "e_class_suv", "dry", 0.0, 50.0),
-    ("t/ss2", "vvenv/StepSteer-v0", "c_class_sedan", "wet", 0.0, 40.0),
-    ("t/ss3", "vvenv/StepSteer-v0", "c_class_sedan", "dry", 2.0, 60.0),
-    ("t/sine1", "vvenv/SineSteer-v0", "e_class_suv", "dry", 0.0, 50.0),
-    ("t/dlc1", "vvenv/DoubleLaneChange-v0", "c_class_sedan", "dry", 0.0, 50.0),
-    ("t/dlc2", "vvenv/DoubleLaneChange-v0", "e_class_suv", "wet", 0.0, 40.0),
-    ("t/dlc3", "vvenv/DoubleLaneChange-v0", "e_class_suv", "dry", 0.0, 45.0),
+STEP, SINE, DLC = "vvenv/StepSteer-v0", "vvenv/SineSteer-v0", "vvenv/DoubleLaneChange-v0"
+RECORDED = (  # (test id, row, env, vehicle, surface, grade [%], speed [km/h]): two campaigns
+    ("table2/ss1", "t", STEP, "e_class_suv", "dry", 0.0, 50.0),
+    ("table2/ss2", "t", STEP, "c_class_sedan", "wet", 0.0, 40.0),
+    ("table2/ss3", "t", STEP, "c_class_sedan", "dry", 2.0, 60.0),
+    ("table2/sine1", "t", SINE, "e_class_suv", "dry", 0.0, 50.0),
+    ("table2/sine2", "t", SINE, "c_class_sedan", "dry", 0.0, 50.0),
+    ("table2/dlc1", "t", DLC, "c_class_sedan", "dry", 0.0, 50.0),
+    ("table2/dlc1b", "t", DLC, "c_class_sedan", "dry", 0.0, 50.0),  # a twin of dlc1 (its own seed): one group
+    ("table2/dlc2", "t", DLC, "e_class_suv", "wet", 0.0, 40.0),
+    ("table2/dlc3", "t", DLC, "e_class_suv", "dry", 0.0, 45.0),
+    ("fleet/ss1", "f", STEP, "c_class_sedan", "dry", 0.0, 45.0),
+    ("fleet/dlc1", "f", DLC, "e_class_suv", "dry", 0.0, 50.0),
+    ("fleet/sine1", "f", SINE, "c_class_sedan", "wet", 0.0, 40.0),
 )
+UNSEEN = (  # the paper's unseen cars: one with a dry step steer (identifiable), one without
+    ("u/ss1", "u", STEP, "midsize_sedan", "dry", 0.0, 50.0),
+    ("u/dlc1", "u", DLC, "compact_suv", "dry", 0.0, 50.0),
+)
+EXTENDED = (  # the extended campaign: an unseen car on snow, a catalog car on wet
+    ("x/ss1", "x", STEP, "pickup_truck", "snow", 0.0, 40.0),
+    ("x/ss2", "x", STEP, "c_class_sedan", "wet", 0.0, 40.0),
+)
+SURFACE_GROUP = {"dry": "dry", "wet": "wet", "snow": "snow", "ice": "icy"}
 
 
 # ---------------------------------------------------------------------------------------------- fixtures
+def _record(tests, out: Path, first_seed: int) -> Path:
+    for seed, (test_id, row, env_id, vehicle, surface, grade, speed) in enumerate(tests, first_seed):
+        record_test(TestSpec(test_id, row, env_id, vehicle, surface, grade, speed, seed), out)
+    return out
+
+
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    """Seven short recordings (3 step steers, 1 sine steer, 3 double lane changes) on two vehicles."""
-    out = tmp_path_factory.mktemp("recorded")
-    for seed, (test_id, env_id, vehicle, surface, grade, speed) in enumerate(RECORDED):
-        record_test(TestSpec(test_id, "t", env_id, vehicle, surface, grade, speed, seed), out)
-    return out
+    """Twelve short recordings: a Table 2 campaign (step, sine, DLC; two cars, dry / wet, a grade, twin DLCs)
+    and a small fleet campaign."""
+    return _record(RECORDED, tmp_path_factory.mktemp("recorded"), 0)
 
 
 @pytest.fixture(scope="module")
 def unseen(tmp_path_factory):
-    """One step steer of a vehicle not in the training fleet."""
-    out = tmp_path_factory.mktemp("unseen")
-    record_test(TestSpec("u/ss1", "u", "vvenv/StepSteer-v0", "midsize_sedan", "dry", 0.0, 50.0, 11), out)
-    return out
+    """Two tests of vehicles not in the training fleet."""
+    return _record(UNSEEN, tmp_path_factory.mktemp("unseen"), 20)
+
+
+@pytest.fixture(scope="module")
+def extended(tmp_path_factory):
+    """Two tests of the extended campaign."""
+    return _record(EXTENDED, tmp_path_factory.mktemp("extended"), 30)
 
 
 class _Vehicle:
@@ -111,7 +141,7 @@ def _rewrite(source: Episode, path: Path, data: np.ndarray | None = None, vehicl
 def bad_folder(recorded, tmp_path_factory):
     """Two readable recordings that must not be trained on: a NaN in vy, and a vehicle record without mass."""
     out = tmp_path_factory.mktemp("bad")
-    good = read_episode(recorded / "t" / "ss1.mcap")
+    good = read_episode(recorded / "table2" / "ss1.mcap")
     data = good.data.copy()
     data[100, good.columns.index("vy")] = np.nan
     _rewrite(good, out / "nan_vy.mcap", data=data)
@@ -120,22 +150,27 @@ def bad_folder(recorded, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def trained(recorded, unseen, bad_folder, tmp_path_factory):
-    """A quick training run (the bad recordings in the data too) and its evaluation with plots."""
+def trained(recorded, unseen, extended, bad_folder, tmp_path_factory):
+    """A quick training run (the bad recordings in the data too: few epochs of few samples, early stopping
+    after 2 stale epochs) and its evaluation on the held-out, unseen and extended tests, with plots."""
     out = tmp_path_factory.mktemp("model")
     args = TrainArgs(
         data=[str(recorded), str(bad_folder)],
         out=str(out),
-        epochs=3,
-        baseline_epochs=1,
+        epochs=5,
+        patience=2,
+        samples_per_epoch=2000,
+        lr=1e-2,
         baselines=("obs", "rnn", "gru", "cnn"),
         layers=3,
         width=8,
-        max_baseline_windows=2000,
+        test_share=0.3,
         progress=False,
     )
     summary = train(args)
-    report = evaluate(out, [str(recorded)], unseen_data=[str(unseen)], plots=True, progress=False)
+    report = evaluate(
+        out, [str(recorded)], unseen_data=[str(unseen)], extended_data=[str(extended)], plots=True, progress=False
+    )
     return SimpleNamespace(out=out, args=args, summary=summary, report=report)
 
 
@@ -232,6 +267,14 @@ def test_vy_features_eq4_closed_form():
         np.testing.assert_allclose(col[f"Iz_r_k-{4 * j}"], iz * _delayed(s.r, 4 * j), rtol=1e-15)
         np.testing.assert_allclose(col[f"m_ay_k-{4 * j}"], m * _delayed(s.ay, 4 * j), rtol=1e-15)
     assert vy_feature_names(FeatureSpec(q=4, history=0)) == vy_feature_names(spec)[:10]
+    # kinematic (ours): l_r r and vx_hat delta l_r / L appended, the rest unchanged
+    kin = replace(spec, kinematic=True)
+    fk = vy_features(s, vx_hat, kin)
+    assert vy_feature_names(kin) == [*names, "lr_r", "vy_kin"] and fk.shape == (len(s.ax), f.shape[1] + 2)
+    np.testing.assert_array_equal(fk[:, :-2], f)
+    lr, wheelbase = VEHICLE["lr"], VEHICLE["lf"] + VEHICLE["lr"]
+    np.testing.assert_allclose(fk[:, -2], lr * s.r, rtol=1e-15)
+    np.testing.assert_allclose(fk[:, -1], vx_hat * (s.swa / VEHICLE["steering_ratio"]) * lr / wheelbase, rtol=1e-12)
 
 
 def test_unnormalized_features_are_the_raw_signals():
@@ -255,6 +298,10 @@ def test_unnormalized_features_are_the_raw_signals():
     np.testing.assert_array_equal(cy["Iz_r_k-24"], _delayed(s.r, 24))
     np.testing.assert_array_equal(cy["m_ay_k-16"], _delayed(s.ay, 16))
     np.testing.assert_array_equal(cy["ay_corner"], s.ay - s.r * vx_hat)
+    # the kinematic inputs without the vehicle parameters: l_r = 1 m, L = 2 m
+    fk = vy_features(s, vx_hat, replace(spec, kinematic=True))
+    np.testing.assert_array_equal(fk[:, -2], s.r)
+    np.testing.assert_allclose(fk[:, -1], vx_hat * s.swa / 2.0, rtol=1e-15)
 
 
 def test_scaler_eq7_divides_by_training_maxima():
@@ -276,6 +323,23 @@ def test_scaler_eq7_divides_by_training_maxima():
     # an all-zero feature is left as is (maximum 1), never divided by 0
     z = Scaler.fit(np.column_stack((np.zeros(5), np.arange(5.0))))
     np.testing.assert_array_equal(z.maxima, [1.0, 4.0])
+    # with a mirror permutation: the larger maximum of each pair for both
+    pair = Scaler.fit(np.array([[1.0, -3.0, 2.0], [0.5, 1.0, -4.0]]), perm=np.array([1, 0, 2]))
+    np.testing.assert_array_equal(pair.maxima, [3.0, 3.0, 4.0])
+
+
+def test_robust_scaler_percentile_and_clip():
+    """The robust variant: the p-th percentile of |x| (numpy's linear interpolation) instead of the maximum,
+    the scaled features clipped to +-clip; a spike no longer sets the scale."""
+    x = np.column_stack((np.r_[np.arange(1.0, 100.0), 1000.0], -np.linspace(0.0, 2.0, 100)))
+    robust = Scaler.fit(x, percentile=90.0, clip=2.0)
+    # index 0.9 * 99 = 89.1 of the sorted |x|: 90 + 0.1 (91 - 90), and 2 * 89.1 / 99
+    np.testing.assert_allclose(robust.maxima, [90.1, 1.8], rtol=1e-12)
+    assert robust.clip == 2.0
+    scaled = robust(x)
+    np.testing.assert_array_equal(scaled, np.clip(x / robust.maxima, -2.0, 2.0))
+    assert scaled[-1, 0] == 2.0 and scaled[50, 0] == pytest.approx(51.0 / 90.1)  # the spike clipped, the rest not
+    assert Scaler.fit(x, percentile=100.0).maxima[0] == 1000.0 and math.isinf(Scaler.fit(x).clip)
 
 
 def test_wheel_sign_convention_matches_the_simulator(recorded):
@@ -283,7 +347,7 @@ def test_wheel_sign_convention_matches_the_simulator(recorded):
     inside in a left turn), the convention the features and the observer use (SIDE = +1 left)."""
     assert tuple(SIDE) == (1.0, -1.0, 1.0, -1.0)
     for name in ("ss1", "ss2", "ss3"):
-        e = read_episode(recorded / "t" / f"{name}.mcap")
+        e = read_episode(recorded / "table2" / f"{name}.mcap")
         steady = slice(len(e.data) // 2, None)
         radius, track = e.vehicle["tire_radius"], e.vehicle["track_rear"]
         diff = radius * (e["omega_rl"] - e["omega_rr"])[steady].mean()
@@ -367,7 +431,9 @@ def test_load_episodes_excludes_and_reports_bad_files(recorded, bad_folder, tmp_
     files only, or a folder that does not exist, is a DatasetError."""
     episodes, excluded = load_episodes([recorded, bad_folder])
     assert len(episodes) == len(RECORDED)
-    assert {Path(e.path).name for e in episodes} == {f"{t.split('/')[1]}.mcap" for t, *_ in RECORDED}
+    assert {Path(e.path).relative_to(recorded).with_suffix("").as_posix() for e in episodes} == {
+        t for t, *_ in RECORDED
+    }
     reasons = {Path(x["file"]).name: x["reason"] for x in excluded}
     assert set(reasons) == {"nan_vy.mcap", "no_mass.mcap"}
     assert "vy" in reasons["nan_vy.mcap"] and str(bad_folder / "nan_vy.mcap") in reasons["nan_vy.mcap"]
@@ -381,31 +447,99 @@ def test_load_episodes_excludes_and_reports_bad_files(recorded, bad_folder, tmp_
 
 
 # ---------------------------------------------------------------------------------------------- 4. split
-def _fake(maneuver: str, i: int):
-    return SimpleNamespace(path=Path(f"/d/{maneuver}_{i:03d}.mcap"), metadata={"maneuver": maneuver})
+def _stub(campaign: str, row: str, i: int, vehicle: str, speed: float, surface: str = "dry", grade: float = 0.0):
+    """What split_groups reads of an episode: its path and metadata (test id, row and the test-group fields)."""
+    metadata = {"test_id": f"{campaign}/{row}_{i:03d}", "row": row, "vehicle": vehicle}
+    metadata |= {"speed_kph": speed, "surface": surface, "grade": grade}
+    return SimpleNamespace(path=Path(f"/d/{campaign}/{row}_{i:03d}.mcap"), metadata=metadata)
 
 
-def test_split_by_episode_stratified_and_deterministic(recorded):
-    """By episode (no file on both sides, none lost), every manoeuvre with >= 3 episodes has a test episode
-    (10 % of a large group), one with fewer has none, and the same seed gives the same split."""
-    sizes = {"dlc": 30, "step_steer": 12, "sine_steer": 3, "slalom": 2, "loop": 1}
-    episodes = [_fake(m, i) for m, n in sizes.items() for i in range(n)]
-    train_eps, test_eps = split_episodes(episodes, 0.1, seed=4)
-    names_train, names_test = {str(e.path) for e in train_eps}, {str(e.path) for e in test_eps}
-    assert not names_train & names_test and len(names_train) + len(names_test) == len(episodes)
-    assert names_train | names_test == {str(e.path) for e in episodes}
-    count = {m: sum(e.metadata["maneuver"] == m for e in test_eps) for m in sizes}
-    assert count == {"dlc": 3, "step_steer": 1, "sine_steer": 1, "slalom": 0, "loop": 0}
-    again = split_episodes(list(reversed(episodes)), 0.1, seed=4)  # order of the input does not matter
-    assert [str(e.path) for e in again[1]] == [str(e.path) for e in test_eps]
-    assert [str(e.path) for e in again[0]] == [str(e.path) for e in train_eps]
-    splits = {tuple(sorted(str(e.path) for e in split_episodes(episodes, 0.1, seed)[1])) for seed in range(6)}
-    assert len(splits) > 1  # the seed matters
-    # the recorded campaign: one step steer and one DLC held out, the single sine steer trained on
+def _campaign(campaign: str) -> list:
+    """Rows with duplicate test groups: "a" 24 groups of 1-3 twins, "b" 4 groups of 3, "c" 2 groups, "d" one."""
+    stubs, i = [], 0
+    for k, (vehicle, speed, surface) in enumerate(
+        (v, s, f) for v in ("car_1", "car_2", "car_3") for s in (40.0, 60.0, 80.0, 100.0) for f in ("dry", "wet")
+    ):
+        for _ in range(1 + k % 3):  # 1, 2 or 3 tests of the same group (seeds, run-up speeds, directions)
+            stubs.append(_stub(campaign, "a", i, vehicle, speed, surface))
+            i += 1
+    for k in range(12):
+        stubs.append(_stub(campaign, "b", i, "car_1", 50.0, "dry", grade=float(k % 4)))
+        i += 1
+    stubs += [_stub(campaign, "c", i + k, "car_2", 50.0 + 10.0 * (k % 2)) for k in range(4)]
+    stubs += [_stub(campaign, "d", i + 4 + k, "car_3", 70.0) for k in range(3)]
+    return stubs
+
+
+def _names(episodes) -> set[str]:
+    return {str(e.path) for e in episodes}
+
+
+def _group_key(e) -> tuple:
+    """A test group within its campaign (the split keeps every campaign's groups whole)."""
+    return (e.metadata["test_id"].split("/")[0], *test_group(e))
+
+
+def test_split_holds_out_whole_test_groups():
+    """split_groups partitions the tests (none lost, none on both sides) and never separates a test group;
+    per row it holds out whole groups, drawn until they hold the row's share (at least one group in a row of 3+
+    groups, where the last group drawn took it past the share), none in a row of fewer groups or with share 0;
+    the same seed gives the same split whatever the input order, and the seed matters."""
+    episodes = _campaign("alpha")
+    assert len({test_group(e) for e in episodes}) == 24 + 4 + 2 + 1 < len(episodes)  # there are twins
+    kept, held = split_groups(episodes, 0.1, seed=4)
+    assert not _names(kept) & _names(held) and len(kept) + len(held) == len(episodes)
+    assert _names(kept) | _names(held) == _names(episodes)
+    assert not {_group_key(e) for e in kept} & {_group_key(e) for e in held}
+    for row in "abcd":
+        members = [e for e in episodes if e.metadata["row"] == row]
+        groups = {test_group(e) for e in members}
+        out = [e for e in held if e.metadata["row"] == row]
+        if len(groups) < 3:
+            assert not out, row
+            continue
+        wanted = max(1, math.floor(0.1 * len(members) + 0.5))
+        sizes = [sum(test_group(e) == g for e in members) for g in {test_group(e) for e in out}]
+        assert len(out) == sum(sizes) >= wanted and len(out) - max(sizes) < wanted, row
+    assert {e.metadata["row"] for e in held} == {"a", "b"}
+    again = split_groups(list(reversed(episodes)), 0.1, seed=4)  # the order of the input does not matter
+    assert (_names(again[0]), _names(again[1])) == (_names(kept), _names(held))
+    assert len({frozenset(_names(split_groups(episodes, 0.1, seed)[1])) for seed in range(6)}) > 1  # seed matters
+    assert split_groups(episodes, 0.0, seed=4)[1] == []
+    # a larger share holds out more whole groups (row a: 48 tests, 0.3 of them: 14 or more)
+    big = split_groups(episodes, 0.3, seed=4)[1]
+    assert sum(e.metadata["row"] == "a" for e in big) >= 14
+    assert not {_group_key(e) for e in big} & {_group_key(e) for e in episodes if str(e.path) not in _names(big)}
+
+
+def test_split_of_a_campaign_ignores_other_campaigns():
+    """Each row draws from its own generator: adding another campaign's tests (even with the same rows and
+    groups) or another row leaves the first campaign's split as it was."""
+    first = _campaign("alpha")
+    alone = split_groups(first, 0.1, seed=7)
+    other = _campaign("beta")
+    extra_row = [_stub("alpha", "e", 900 + k, "car_1", 30.0 + 10 * k) for k in range(5)]
+    for more in (other, extra_row, other + extra_row):
+        kept, held = split_groups(first + more, 0.1, seed=7)
+        assert _names(kept) & _names(first) == _names(alone[0])
+        assert _names(held) & _names(first) == _names(alone[1])
+    # and the other campaign's own split is the one it has alone
+    kept, held = split_groups(first + other, 0.1, seed=7)
+    assert _names(held) & _names(other) == _names(split_groups(other, 0.1, seed=7)[1])
+
+
+def test_split_of_the_recorded_campaigns(recorded):
+    """The recorded campaigns: the twin DLCs always on the same side, the Table 2 row (8 groups, 9 tests) holds
+    out 3 tests or more at share 0.3, the fleet row (3 groups) one group, for every seed."""
     real, _ = load_episodes([recorded])
-    tr, te = split_episodes(real, 0.1, seed=0)
-    assert sorted(e.metadata["maneuver"] for e in te) == ["double_lane_change", "step_steer"]
-    assert not {str(e.path) for e in tr} & {str(e.path) for e in te} and len(tr) + len(te) == len(real)
+    for seed in range(5):
+        kept, held = split_groups(real, 0.3, seed)
+        assert not _names(kept) & _names(held) and len(kept) + len(held) == len(real)
+        assert not {_group_key(e) for e in kept} & {_group_key(e) for e in held}
+        twins = {e.metadata["test_id"] for e in held} & {"table2/dlc1", "table2/dlc1b"}
+        assert len(twins) in (0, 2)
+        assert sum(e.metadata["row"] == "t" for e in held) >= 3
+        assert sum(e.metadata["row"] == "f" for e in held) == 1
 
 
 # ---------------------------------------------------------------------------------------------- 5. models
@@ -519,6 +653,27 @@ def test_artifact_round_trip_and_errors(tmp_path):
         EstimatorArtifact.load(tmp_path / "missing.npz")
 
 
+def test_artifact_scaling_divides_by_maxima_and_clips(tmp_path):
+    """scale_vx / scale_vy: Eq. (7) division by the stored maxima, never clipped when spec["clip"] is None or
+    absent (the paper's), clipped to +-clip when the model was trained so; the clip survives save / load."""
+    art = _artifact()
+    rng = np.random.default_rng(8)
+    x, z = rng.normal(0.0, 30.0, size=(40, 15)), rng.normal(0.0, 30.0, size=(40, 18))
+    for spec in (art.spec, {**art.spec, "clip": None}):
+        plain = replace(art, spec=spec)
+        assert math.isinf(plain.clip)
+        np.testing.assert_array_equal(plain.scale_vx(x), x / art.vx_maxima)
+        np.testing.assert_array_equal(plain.scale_vy(z), z / art.vy_maxima)
+    clipped = replace(art, spec={**art.spec, "clip": 4.0})
+    assert np.abs(x / art.vx_maxima).max() > 4.0  # something to clip
+    np.testing.assert_array_equal(clipped.scale_vx(x), np.clip(x / art.vx_maxima, -4.0, 4.0))
+    np.testing.assert_array_equal(clipped.scale_vy(z), np.clip(z / art.vy_maxima, -4.0, 4.0))
+    clipped.save(tmp_path / "clipped.npz")
+    back = EstimatorArtifact.load(tmp_path / "clipped.npz")
+    assert back.clip == 4.0
+    np.testing.assert_array_equal(back.scale_vx(x), clipped.scale_vx(x))
+
+
 def test_artifact_loads_without_torch(tmp_path):
     """Loading and running the shipped FNNs needs numpy only: torch is never imported."""
     path = tmp_path / "estimator.npz"
@@ -536,45 +691,7 @@ def test_artifact_loads_without_torch(tmp_path):
     assert done.stdout.strip() == "ok"
 
 
-# ---------------------------------------------------------------------------------------------- 6. observer
-def test_observer_tracks_consistent_signals():
-    """Kinematically consistent signals (vy = 0: a_x = dvx/dt, a_y = r vx, wheels rolling without slip):
-    the observer's vx is within 1 % of the truth after 1 s."""
-    n = 1500
-    t = np.arange(n) * DT
-    vx = 15.0 + 3.0 * np.sin(0.4 * t) + 0.5 * t
-    ax = 1.2 * np.cos(0.4 * t) + 0.5
-    r = 0.25 * np.sin(0.8 * t)
-    half_track = 0.25 * (VEHICLE["track_front"] + VEHICLE["track_rear"])
-    omega = (vx[:, None] - np.array(SIDE)[None, :] * half_track * r[:, None]) / VEHICLE["tire_radius"]
-    s = EpisodeSignals(ax=ax, ay=r * vx, r=r, swa=np.zeros(n), omega=omega, vx=vx, vy=np.zeros(n), vehicle=VEHICLE)
-    vx_hat, vy_hat = run_observer(s, ObserverGains())
-    assert vx_hat.shape == vy_hat.shape == (n,) and np.isfinite(vy_hat).all()
-    assert np.max(np.abs(vx_hat[100:] - vx[100:]) / vx[100:]) < 0.01
-    # causal: the estimate up to k does not change when later samples do
-    later = EpisodeSignals(**{**s.__dict__, "ax": np.r_[ax[:700], ax[700:] + 3.0]})
-    np.testing.assert_array_equal(run_observer(later, ObserverGains())[0][:700], vx_hat[:700])
-
-
-def test_observer_tuning_scores_around_undefined_episodes():
-    """An episode whose NRMS is undefined (vy = 0 throughout: no peak) is left out of every grid point alike
-    and counted; the search then picks a gain set on its grid by the scorable episodes (the same as tuning
-    on those alone), never the untuned defaults. With no scorable episode it refuses."""
-    from train.observer import tune_observer
-    from vvenv.estimation import nrms
-
-    base = _free_rolling()
-    moving = EpisodeSignals(**{**base.__dict__, "vy": 0.3 * np.sin(np.linspace(0.0, 6.0, len(base.vy)))})
-    straight = EpisodeSignals(**{**base.__dict__, "vy": np.zeros_like(base.vy)})  # vy NRMS undefined
-    gains, report = tune_observer([moving, straight], nrms)
-    alone, _ = tune_observer([moving], nrms)
-    assert report["unscored"] == 1 and report["episodes"] == 2 and np.isfinite(report["best_score"])
-    assert gains == alone
-    assert all(gains.__dict__[k] in v for k, v in report["grid"].items())  # on the grid
-    with pytest.raises(ValueError, match="no tuning episode"):
-        tune_observer([straight], nrms)
-
-
+# ---------------------------------------------------------------------------------------------- 6. metrics
 def test_nrms_and_rmse_closed_form():
     """NRMS = 100 RMSE / max|y|: nrms([0, 1, 2], [0, 1, 3]) = 100 sqrt(1/3) / 2; NaN for an all-zero truth."""
     assert nrms(np.array([0.0, 1.0, 2.0]), np.array([0.0, 1.0, 3.0])) == pytest.approx(100 * math.sqrt(1 / 3) / 2)
@@ -585,119 +702,374 @@ def test_nrms_and_rmse_closed_form():
 
 
 # ---------------------------------------------------------------------------------------------- 7. end to end
-def test_train_writes_the_model_folder(trained, bad_folder):
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def _spec(art: EstimatorArtifact) -> FeatureSpec:
+    return FeatureSpec.from_dict(art.spec)
+
+
+def test_train_writes_the_model_folder(trained, recorded, bad_folder):
     """train() writes estimator.npz (small, the Eq. (7) maxima of the training features), baselines.pt,
-    split.json (by episode) and training.json (the bad recordings excluded and reported)."""
-    out = trained.out
+    split.json (train / validation / test by test group) and training.json (the bad recordings excluded and
+    reported, the observer's tuning on its grid)."""
+    out, args = trained.out, trained.args
     for name in ("estimator.npz", "baselines.pt", "split.json", "training.json"):
         assert (out / name).is_file(), name
     assert (out / "estimator.npz").stat().st_size < 1_000_000
-    split = json.loads((out / "split.json").read_text())
-    training = json.loads((out / "training.json").read_text())
-    assert split == {"train": training["train_episodes"], "test": training["test_episodes"]}
-    assert not set(split["train"]) & set(split["test"]) and len(split["train"]) + len(split["test"]) == len(RECORDED)
+    split, training = _json(out / "split.json"), _json(out / "training.json")
+    assert training == json.loads(json.dumps(trained.summary))
+    assert split == {
+        "train": training["train_episodes"],
+        "validation": training["validation_episodes"],
+        "test": training["test_episodes"],
+    }
+    every = split["train"] + split["validation"] + split["test"]
+    assert len(set(every)) == len(every) == len(RECORDED) and all(split.values())
+    assert {Path(p).relative_to(recorded).with_suffix("").as_posix() for p in every} == {t[0] for t in RECORDED}
     assert {Path(x["file"]).name for x in training["excluded"]} == {"nan_vy.mcap", "no_mass.mcap"}
-    assert not any(str(bad_folder) in p for p in split["train"] + split["test"])
-    assert len(training["losses"]["vx"]) == len(training["losses"]["vy"]) == 3
-    assert set(training["parameters"]) == {"fnn", "rnn", "gru", "cnn"}
-    assert training["observer"]["gains"].keys() == {"k_vx", "k_vy", "spread", "mismatch"}
+    assert not any(str(bad_folder) in p for p in every)
+    # no validation or held-out test shares a test group (of its campaign) with a training test, nor each other
+    episodes = {p: read_episode(p) for p in every}
+    sides = {side: {_group_key(episodes[p]) for p in paths} for side, paths in split.items()}
+    assert not sides["train"] & sides["validation"] and not sides["train"] & sides["test"]
+    assert not sides["validation"] & sides["test"]
+    assert training["train_ids"] == [episodes[p].metadata["test_id"] for p in split["train"]]
+    assert training["test_ids"] == [episodes[p].metadata["test_id"] for p in split["test"]]
+    assert "losses" not in training
+    assert set(training["parameters"]) == set(training["budgets"]) == {"fnn", "rnn", "gru", "cnn"}
+    train_eps = [episodes[p] for p in split["train"]]
+    assert training["samples"] == sum(len(e.data) for e in train_eps)
+    # the observer: tuned on (at most 40 of) the training tests, its tuning the best point of its grid
+    observer = training["observer"]
+    assert set(observer) == {"tuning", "report", "wall_s"} and observer["wall_s"] > 0
+    assert set(observer["tuning"]) == {f.name for f in fields(ObserverTuning)}
+    assert observer["report"]["best"] == observer["tuning"] and observer["report"]["episodes"] == len(train_eps)
+    assert observer["report"]["best_score"] == min(p["score"] for p in observer["report"]["points"])
+    for key, values in TUNING_GRID.items():
+        point = tuple(observer["tuning"][k] for k in key.split(","))
+        assert point in [v if isinstance(v, tuple) else (v,) for v in values], key
 
     art = EstimatorArtifact.load(out / "estimator.npz")
+    spec = _spec(art)
+    assert spec == FeatureSpec(
+        q=args.q,
+        history=args.history,
+        normalized=args.normalized,
+        filter_inputs=args.filter_inputs,
+        kinematic=args.kinematic,
+        residual=args.residual,
+    )
+    assert art.spec["clip"] == (ROBUST_CLIP if args.robust_scaling else None)
+    n_vy = 10 + 2 * args.history + 2 * args.kinematic
     assert len(art.vx.weights) == len(art.vy.weights) == 4 and art.vx.weights[0].shape == (8, 15)
-    assert art.vy.weights[0].shape == (8, 18) and art.spec["vx_features"] == vx_feature_names(FeatureSpec())
-    train_eps = [read_episode(p) for p in split["train"]]
+    assert art.vy.weights[0].shape == (8, n_vy) and art.spec["vx_features"] == vx_feature_names(spec)
+    assert art.spec["vy_features"] == vy_feature_names(spec) and len(vy_feature_names(spec)) == n_vy
+    assert art.vx.parity == 1.0 and art.vy.parity == -1.0  # symmetric: vx even, vy odd
     assert art.info["training_vehicles"] == training["training_vehicles"]
     assert training["training_vehicles"] == sorted({e.metadata["vehicle"] for e in train_eps})
-    assert training["samples"] == sum(len(e.data) for e in train_eps)
-    # Eq. (7): the stored maxima are those of the training split's features (vy: on the vx FNN's estimate)
-    spec = FeatureSpec(**{k: art.spec[k] for k in ("q", "history", "normalized", "filter_inputs")})
+    # Eq. (7): the stored maxima are those of the training split's features (not of the validation tests;
+    # vy: on the vx FNN's estimate), the larger of each mirrored pair for both (symmetric networks); with
+    # robust scaling the ROBUST_PERCENTILE of |x| stands for the maximum.
     signals = [episode_signals(e, spec) for e in train_eps]
     fx = [vx_features(s, spec) for s in signals]
-    # Eq. (7) maxima over the training set, the larger of each mirrored pair for both (symmetric networks).
-    perm_x, perm_y = art.vx.mirror[0], art.vy.mirror[0]
-    max_x = np.abs(np.concatenate(fx)).max(axis=0)
-    np.testing.assert_array_equal(art.vx_maxima, np.maximum(max_x, max_x[perm_x]))
-    fy = [vy_features(s, art.vx(f / art.vx_maxima), spec) for s, f in zip(signals, fx, strict=True)]
-    max_y = np.abs(np.concatenate(fy)).max(axis=0)
-    np.testing.assert_array_equal(art.vy_maxima, np.maximum(max_y, max_y[perm_y]))
+    np.testing.assert_array_equal(art.vx_maxima, _training_maxima(fx, art.vx.mirror[0], args))
+    fy = [vy_features(s, _fnn_vx(art, f), spec) for s, f in zip(signals, fx, strict=True)]
+    np.testing.assert_array_equal(art.vy_maxima, _training_maxima(fy, art.vy.mirror[0], args))
+    if args.robust_scaling:  # only a few samples beyond the percentile (those are clipped at ROBUST_CLIP of it)
+        beyond = np.mean(np.abs(np.concatenate(fx)) > art.vx_maxima, axis=0)
+        assert 0 < beyond.max() <= 2 * (1 - ROBUST_PERCENTILE / 100)
 
 
-def test_evaluate_report_contract(trained, recorded, unseen):
-    """evaluate() writes report.json with nrms[est][sig][group] = {mean, std, n} for every estimator, signal
-    and group, the groups counted from the episodes' metadata; report.md; PNG plots."""
+def _training_maxima(features: list[np.ndarray], perm: np.ndarray, args: TrainArgs) -> np.ndarray:
+    """Eq. (7)'s scale of each feature over ``features``: max |x| (robust: the ROBUST_PERCENTILE of |x|), the
+    larger of each mirrored pair for both."""
+    a = np.abs(np.concatenate(features))
+    m = np.percentile(a, ROBUST_PERCENTILE, axis=0) if args.robust_scaling else a.max(axis=0)
+    return np.maximum(m, m[perm])
+
+
+def _fnn_vx(art: EstimatorArtifact, fx: np.ndarray) -> np.ndarray:
+    """The vx FNN's estimate by its definition: the network on the Eq. (7)-scaled features (clipped at
+    spec["clip"] when given), plus the wheel velocity mean(R_eff w_i) for a residual network."""
+    clip = np.inf if art.spec.get("clip") is None else art.spec["clip"]
+    out = art.vx(np.clip(fx / art.vx_maxima, -clip, clip))
+    if art.spec.get("residual"):
+        columns = [art.spec["vx_features"].index(f"R_w_{w}") for w in WHEELS]
+        out = out + fx[:, columns].mean(axis=1)
+    return out
+
+
+def _fnn_vy(art: EstimatorArtifact, fy: np.ndarray) -> np.ndarray:
+    clip = np.inf if art.spec.get("clip") is None else art.spec["clip"]
+    return art.vy(np.clip(fy / art.vy_maxima, -clip, clip))
+
+
+def _validation_mse(log: dict, predict, y: np.ndarray, seed: int) -> float:
+    """The MSE of ``predict`` on the validation samples _fit scores (a random subset of VALIDATION_SAMPLES)."""
+    idx = np.random.default_rng(seed).permutation(len(y))[:VALIDATION_SAMPLES]
+    return float(np.mean((predict[idx] - y[idx]) ** 2))
+
+
+def test_every_network_has_the_same_budget_and_stopping_rule(trained):
+    """Every network (FNN, RNN, GRU, CNN; vx and vy) ran at most args.epochs epochs of min(samples_per_epoch,
+    training samples) samples and stopped by the one rule: early stopping after ``patience`` epochs without a
+    better validation loss, the best epoch kept. The kept model's validation MSE, recomputed from the saved
+    networks on the validation tests, is the least of its val_loss (not the last epoch's)."""
+    from train.pipeline import _load_baselines, _predict_sequence
+
+    out, args = trained.out, trained.args
+    training = _json(out / "training.json")
+    per_epoch = min(args.samples_per_epoch, training["samples"])
+    assert per_epoch == args.samples_per_epoch < training["samples"]  # an epoch is a sample, not the data
+    stopped_early = 0
+    for est, by in training["budgets"].items():
+        assert set(by) == {"vx", "vy"}
+        for sig, log in by.items():
+            epochs, val = log["epochs"], log["val_loss"]
+            assert 1 <= epochs <= args.epochs and len(log["train_loss"]) == len(val) == epochs, (est, sig)
+            assert 1 <= log["best_epoch"] <= epochs and log["samples_seen"] == epochs * per_epoch
+            assert log["wall_s"] > 0 and np.all(np.isfinite(log["train_loss"] + val)) and min(val) >= 0
+            assert log["best_val_mse"] == min(val) and log["best_epoch"] == int(np.argmin(val)) + 1
+            stale = epochs - log["best_epoch"]  # epochs after the best one
+            assert stale <= args.patience and (epochs == args.epochs or stale == args.patience), (est, sig)
+            stopped_early += epochs < args.epochs
+    assert stopped_early  # the rule is exercised, not only the cap
+    # recompute each kept network's validation loss from the model folder
+    art = EstimatorArtifact.load(out / "estimator.npz")
+    baselines = _load_baselines(out, art, training["args"])
+    spec = _spec(art)
+    val = [episode_signals(read_episode(p), spec) for p in training["validation_episodes"]]
+    fx = [vx_features(s, spec) for s in val]
+    fy = [vy_features(s, _fnn_vx(art, f), spec) for s, f in zip(val, fx, strict=True)]
+    y = {"vx": np.concatenate([s.vx for s in val]), "vy": np.concatenate([s.vy for s in val])}  # the labels
+    fnn = {"vx": np.concatenate([_fnn_vx(art, f) for f in fx]), "vy": _fnn_vy(art, np.concatenate(fy))}
+    predictions = {"fnn": fnn}
+    # the baselines learn what the FNN's network does (the residual too) on the same scaled features
+    prior = [_fnn_vx(art, f) - art.vx(art.scale_vx(f)) for f in fx]
+    for kind, (mx, my) in baselines.items():
+        vx_hat = [_predict_sequence(mx, art.scale_vx(f), args.window) + p for f, p in zip(fx, prior, strict=True)]
+        vy_hat = [_predict_sequence(my, art.scale_vy(f), args.window) for f in fy]
+        predictions[kind] = {"vx": np.concatenate(vx_hat), "vy": np.concatenate(vy_hat)}
+    assert set(predictions) == set(training["budgets"])
+    for est, by in predictions.items():
+        for sig, prediction in by.items():
+            log = training["budgets"][est][sig]
+            mse = _validation_mse(log, prediction, y[sig], args.seed + (sig == "vy"))
+            assert mse == pytest.approx(log["best_val_mse"], rel=1e-4), (est, sig)
+            if log["val_loss"][-1] > log["best_val_mse"] * 1.001:  # the last epoch was worse: it was not kept
+                assert mse != pytest.approx(log["val_loss"][-1], rel=1e-4), (est, sig)
+
+
+def _expected_groups(episode, kind: str) -> list[str]:
+    """The report groups of an evaluated test, from its metadata (the rules of the report)."""
+    m = episode.metadata
+    surface = SURFACE_GROUP[m["surface"]]
+    if kind == "unseen":
+        return ["unseen"]
+    if kind == "extended":
+        return [
+            "extended",
+            f"extended/{surface}",
+            "extended/" + ("unseen" if m["vehicle"] in UNSEEN_VEHICLES else "random") + " cars",
+        ]
+    if not m["test_id"].startswith("table2/"):
+        return ["heldout (fleet)"]
+    groups = ["heldout", f"heldout/{surface}"]
+    groups += ["heldout/dlc"] if "lane_change" in m["maneuver"] else []
+    groups += [f"heldout/{m['maneuver']}"] if m["maneuver"] in ("step_steer", "sine_steer") else []
+    return groups + (["heldout/grade"] if m["grade"] != 0 else [])
+
+
+def _evaluated(trained, unseen, extended) -> list[tuple]:
+    """(episode, kind) of every test the report scores: the held-out tests, the unseen and extended ones."""
+    split = _json(trained.out / "split.json")
+    out = [(read_episode(p), "heldout") for p in split["test"]]
+    for kind, folder, tests in (("unseen", unseen, UNSEEN), ("extended", extended, EXTENDED)):
+        out += [(read_episode(folder / f"{t[0]}.mcap"), kind) for t in tests]
+    return out
+
+
+def _identifiable(trained) -> set[str]:
+    """The cars with a dry, flat step or sine steer that is not a held-out test: those OBS_ID can identify."""
+    test_ids = set(_json(trained.out / "training.json")["test_ids"])
+    tests = [t for t in RECORDED + UNSEEN + EXTENDED if t[0] not in test_ids]
+    return {t[3] for t in tests if t[2] in (STEP, SINE) and t[4] == "dry" and t[5] == 0.0}
+
+
+def test_evaluate_report_contract(trained, unseen, extended):
+    """evaluate() writes report.json: scores[est][group] (metrics.summarise) for every estimator and group, the
+    groups counted from the tests' metadata, OBS_ID's unidentifiable cars counted in not_scored; the group
+    statistics are those of the per-episode rows (NRMS mean / std, pooled RMSE and NRMS over the samples, the
+    dynamic episodes), all against the unfiltered truth (NAIVE's vy RMSE is the rms of the recorded vy);
+    report.md; one PNG per manoeuvre and campaign."""
     out, report = trained.out, trained.report
     assert json.loads((out / "report.json").read_text()) == json.loads(json.dumps(report))
-    test_eps = [read_episode(p) for p in json.loads((out / "split.json").read_text())["test"]]
-    expected_n = {
-        "heldout": len(test_eps),
-        "dlc": sum("lane_change" in e.metadata["maneuver"] for e in test_eps),
-        "step_steer": sum(e.metadata["maneuver"] == "step_steer" for e in test_eps),
-        "dry": sum(e.metadata["surface"] == "dry" for e in test_eps),
-        "wet": sum(e.metadata["surface"] == "wet" for e in test_eps),
-        "icy": sum(e.metadata["surface"] == "ice" for e in test_eps),
-        "grade": sum(e.metadata["grade"] != 0 for e in test_eps),
-        "unseen": 1,
-    }
-    assert expected_n["heldout"] == 2 and expected_n["dlc"] == expected_n["step_steer"] == 1
-    assert set(ESTIMATORS) == {"fnn", "naive", "obs", "rnn", "gru", "cnn"}
-    # The naive row is what it says: vy = 0 has the RMSE rms(vy) of the (filtered) labels, on every episode.
-    art = EstimatorArtifact.load(out / "estimator.npz")
-    spec = FeatureSpec(**{k: art.spec[k] for k in ("q", "history", "normalized", "filter_inputs")})
-    by_file = {r["file"]: r for r in report["episodes"]}
-    for e in test_eps:
-        vy = episode_signals(e, spec).vy
-        assert by_file[str(e.path)]["naive_vy_rmse"] == pytest.approx(float(np.sqrt(np.mean(vy**2))), rel=1e-12)
-    assert set(GROUPS) == set(expected_n)
-    for key in ("nrms", "rmse"):
-        assert set(report[key]) == set(ESTIMATORS)
-        for est in ESTIMATORS:
-            assert set(report[key][est]) == {"vx", "vy"}
-            for sig in ("vx", "vy"):
-                assert set(report[key][est][sig]) == set(GROUPS)
-                for g in GROUPS:
-                    entry = report[key][est][sig][g]
-                    assert set(entry) == {"mean", "std", "n"} and entry["n"] == expected_n[g], (est, sig, g)
-                    if entry["n"]:
-                        assert math.isfinite(entry["mean"]) and entry["mean"] >= 0 and entry["std"] >= 0
-                    else:
-                        assert entry["mean"] is None
-    # group statistics are those of the per-episode rows
-    rows = report["episodes"]
-    assert len(rows) == len(test_eps) + 1
+    training = _json(out / "training.json")
+    evaluated = _evaluated(trained, unseen, extended)
+    expected = {e.metadata["test_id"]: _expected_groups(e, kind) for e, kind in evaluated}
+    counts: dict[str, int] = {}
+    for groups in expected.values():
+        for g in groups:
+            counts[g] = counts.get(g, 0) + 1
+    assert counts["heldout"] >= 3 and counts["heldout (fleet)"] == 1 and counts["unseen"] == 2
+    assert counts["extended"] == 2 and counts["extended/unseen cars"] == counts["extended/random cars"] == 1
+    assert sorted(report["groups"]) == sorted(counts) and report["groups"][0] == "heldout"
+    first = [g.split("/")[0] == "heldout" for g in report["groups"]]  # the Table 2 groups come first
+    assert first == sorted(first, reverse=True)
+    assert ESTIMATORS == ("fnn", "naive", "obs", "obs_id", "rnn", "gru", "cnn")
+    assert set(report["scores"]) == set(ESTIMATORS)
+    identified = _identifiable(trained)
+    assert set(report["observer"]["identified_stiffness"]) == identified
+    assert report["observer"]["tuning"] == training["observer"]["tuning"]
+    vehicles = {e.metadata["test_id"]: e.metadata["vehicle"] for e, _ in evaluated}
     for est in ESTIMATORS:
-        values = [r[f"{est}_vx_nrms"] for r in rows if "heldout" in r["groups"]]
-        assert report["nrms"][est]["vx"]["heldout"]["mean"] == pytest.approx(np.mean(values), rel=1e-12)
-        assert report["nrms"][est]["vx"]["heldout"]["std"] == pytest.approx(np.std(values), rel=1e-12, abs=1e-12)
+        for g, n in counts.items():
+            lost = sum(g in groups and vehicles[t] not in identified for t, groups in expected.items())
+            lost = lost if est == "obs_id" else 0
+            assert report["not_scored"].get(est, {}).get(g, 0) == lost, (est, g)
+            if n > lost:
+                summary = report["scores"][est][g]
+                assert summary["episodes"] == n - lost and set(summary) == {
+                    "episodes",
+                    "vx",
+                    "vy",
+                    "beta_rms_deg",
+                    "beta_samples",
+                }
+            else:
+                assert g not in report["scores"][est]
+    assert set(report["not_scored"]) == {"obs_id"} and report["not_scored"]["obs_id"]["unseen"] == 1
+
+    # group statistics are those of the per-episode rows, and of the episodes' own (unfiltered) truth
+    rows = {r["test_id"]: r for r in report["episodes"]}
+    assert len(rows) == len(report["episodes"]) == len(evaluated)
+    episodes = {e.metadata["test_id"]: e for e, _ in evaluated}
+    for t, row in rows.items():
+        assert row["groups"] == expected[t] and row["file"] == str(episodes[t].path)
+        assert set(row) - {"file", "test_id", "groups", "maneuver", "vehicle"} == (
+            set(ESTIMATORS) if vehicles[t] in identified else set(ESTIMATORS) - {"obs_id"}
+        )
+    undefined_seen = dynamic_seen = 0
+    for est, by in report["scores"].items():
+        for g, summary in by.items():
+            members = [t for t, r in rows.items() if g in r["groups"] and est in r]
+            assert len(members) == summary["episodes"]
+            moving = sum(int(np.count_nonzero(episodes[t]["vx"] > 5.0)) for t in members)
+            assert summary["beta_samples"] == moving and summary["beta_rms_deg"] >= 0
+            for sig in ("vx", "vy"):
+                d = summary[sig]
+                # NRMS is undefined (nan) where the truth's peak is below MIN_PEAK (vy of a gentle DLC) and
+                # left out of the mean; those episodes still count in the pooled RMSE
+                for t in members:
+                    undefined = np.abs(episodes[t][sig]).max() < MIN_PEAK
+                    assert math.isnan(rows[t][est][sig]["nrms"]) == undefined, (t, est, sig)
+                values = [rows[t][est][sig]["nrms"] for t in members if math.isfinite(rows[t][est][sig]["nrms"])]
+                assert d["nrms"]["n"] == len(values)
+                undefined_seen += len(values) < len(members)
+                if values:
+                    assert d["nrms"]["mean"] == pytest.approx(np.mean(values), rel=1e-12)
+                    assert d["nrms"]["std"] == pytest.approx(np.std(values), rel=1e-9, abs=1e-12)
+                else:
+                    assert d["nrms"] == {"mean": None, "std": None, "n": 0}
+                n = np.array([len(episodes[t].data) for t in members])
+                pooled = math.sqrt(
+                    sum(rows[t][est][sig]["rmse"] ** 2 * k for t, k in zip(members, n, strict=True)) / n.sum()
+                )
+                peak = max(float(np.abs(episodes[t][sig]).max()) for t in members)
+                assert d["rmse"] == pytest.approx(pooled, rel=1e-9)
+                assert d["pooled_nrms"] == pytest.approx(100.0 * pooled / peak, rel=1e-9)
+                dynamic = [rows[t][est][sig]["nrms"] for t in members if np.abs(episodes[t]["vy"]).max() >= 0.3]
+                assert d["nrms_dynamic"]["n"] == len(dynamic)
+                if dynamic:
+                    assert d["nrms_dynamic"]["mean"] == pytest.approx(np.mean(dynamic), rel=1e-12)
+                    dynamic_seen += 1
+    assert undefined_seen and dynamic_seen  # both rules are exercised
+    # NAIVE is what it says, against the unfiltered truth: vy = 0 scores the rms of the recorded vy, vx the
+    # error of the mean R_eff omega_i; the filtered labels would score otherwise
+    art = EstimatorArtifact.load(out / "estimator.npz")
+    differs = 0
+    for t, e in episodes.items():
+        rms_vy = float(np.sqrt(np.mean(e["vy"] ** 2)))
+        assert rows[t]["naive"]["vy"]["rmse"] == pytest.approx(rms_vy, rel=1e-12)
+        wheels = e.select([f"omega_{w}" for w in WHEELS]).mean(axis=1) * e.vehicle["tire_radius"]
+        assert rows[t]["naive"]["vx"]["rmse"] == pytest.approx(rmse(e["vx"], wheels), rel=1e-12)
+        labels = episode_signals(e, _spec(art)).vy
+        differs += abs(float(np.sqrt(np.mean(labels**2))) - rms_vy) > 1e-9 * rms_vy
+    assert differs
+    # what the report carries over from training
+    assert report["split"] == training["split"] and "unfiltered" in report["truth"]
+    for est, by in training["budgets"].items():
+        for sig, log in by.items():
+            assert report["budgets"][est][sig] == {
+                k: log[k] for k in ("epochs", "best_epoch", "samples_seen", "wall_s")
+            }
+    assert report["training"]["validation_episodes"] == len(training["validation_episodes"])
+    assert report["training"]["test_episodes"] == len(training["test_episodes"])
     md = (out / "report.md").read_text()
-    assert md.startswith("# Velocity estimators") and all(f"| {g} |" in md for g in GROUPS)
-    assert all(e.upper() in md for e in ESTIMATORS)
+    assert md.startswith("# Velocity estimators") and all(f"| {g} |" in md for g in report["groups"])
+    assert all(e.upper() in md for e in ESTIMATORS) and "could not score" in md
     pngs = sorted(out.glob("*.png"))
-    assert len(pngs) == 3  # one per manoeuvre of the held-out episodes, plus the unseen step steer
+    keys = {e.metadata["maneuver"] + ("" if kind == "heldout" else f" ({kind})") for e, kind in evaluated}
+    assert len(pngs) == len(keys)  # one per manoeuvre of the held-out tests, and per manoeuvre of each campaign
     for p in pngs:
         assert p.read_bytes()[:8] == PNG_SIGNATURE, p
 
 
-def test_report_nrms_recomputed_from_predictions(trained, unseen):
-    """The per-episode NRMS in report.json equals nrms() of the model's own predictions (estimate_episode),
-    and an unseen vehicle's features are scaled by the stored training maxima (Eq. 7)."""
+def test_report_recomputed_from_predictions(trained, recorded, unseen, extended):
+    """The per-episode NRMS / RMSE in report.json are those of the model's own predictions (estimate_episode)
+    against the unfiltered truth; the FNN's features are scaled by the stored training maxima (Eq. 7, also for
+    unseen cars), OBS is the EKF with the car's true stiffness and OBS_ID the one with the identified stiffness
+    (the fit of identify_stiffness on the car's own dry steering tests), absent for a car without them; a
+    one-test group's summary is summarise() of that test's score."""
     from train.pipeline import _load_baselines
+    from vvenv.estimation.metrics import summarise
 
     out, report = trained.out, trained.report
     art = EstimatorArtifact.load(out / "estimator.npz")
-    training = json.loads((out / "training.json").read_text())
+    training = _json(out / "training.json")
     baselines = _load_baselines(out, art, training["args"])
-    gains = ObserverGains(**training["observer"]["gains"])
-    rows = {r["file"]: r for r in report["episodes"]}
-    for path in (json.loads((out / "split.json").read_text())["test"][0], str(unseen / "u" / "ss1.mcap")):
+    identified = {k: tuple(v) for k, v in report["observer"]["identified_stiffness"].items()}
+    observer = {"tuning": ObserverTuning(**training["observer"]["tuning"]), "identified": identified}
+    rows = {r["test_id"]: r for r in report["episodes"]}
+    spec = _spec(art)
+    split = _json(out / "split.json")
+    paths = [split["test"][0], split["test"][-1]] + [str(unseen / f"{t[0]}.mcap") for t in UNSEEN]
+    paths.append(str(extended / f"{EXTENDED[0][0]}.mcap"))
+    for path in paths:
         episode = read_episode(path)
-        estimates, s = estimate_episode(episode, art, baselines, gains, training["args"]["window"])
-        assert set(estimates) == set(ESTIMATORS)
-        row = rows[str(episode.path)]
+        estimates, s = estimate_episode(episode, art, baselines, observer, training["args"]["window"])
+        vehicle = episode.metadata["vehicle"]
+        has_id = vehicle in identified
+        assert set(estimates) == (set(ESTIMATORS) if has_id else set(ESTIMATORS) - {"obs_id"})
+        vx, vy = episode["vx"], episode["vy"]  # the recorded truth, unfiltered
+        np.testing.assert_array_equal(s.truth[0], vx)
+        np.testing.assert_array_equal(s.truth[1], vy)
+        row = rows[episode.metadata["test_id"]]
         for est, (vx_hat, vy_hat) in estimates.items():
-            assert vx_hat.shape == vy_hat.shape == s.vx.shape
-            assert row[f"{est}_vx_nrms"] == pytest.approx(nrms(s.vx, vx_hat), rel=1e-9)
-            assert row[f"{est}_vy_nrms"] == pytest.approx(nrms(s.vy, vy_hat), rel=1e-9)
-            assert row[f"{est}_vx_rmse"] == pytest.approx(rmse(s.vx, vx_hat), rel=1e-9)
-        spec = FeatureSpec(**{k: art.spec[k] for k in ("q", "history", "normalized", "filter_inputs")})
-        np.testing.assert_array_equal(estimates["fnn"][0], art.vx(vx_features(s, spec) / art.vx_maxima))
-    assert rows[str(unseen / "u" / "ss1.mcap")]["groups"] == ["unseen"]
+            assert vx_hat.shape == vy_hat.shape == vx.shape
+            for sig, truth, hat in (("vx", vx, vx_hat), ("vy", vy, vy_hat)):
+                assert row[est][sig]["nrms"] == pytest.approx(nrms(truth, hat), rel=1e-9), (est, sig)
+                assert row[est][sig]["rmse"] == pytest.approx(rmse(truth, hat), rel=1e-9), (est, sig)
+        # Eq. (7): divided by the training maxima (clipped as trained), vy on the vx FNN's estimate
+        vx_fnn = _fnn_vx(art, vx_features(s, spec))
+        np.testing.assert_array_equal(estimates["fnn"][0], vx_fnn)
+        np.testing.assert_array_equal(estimates["fnn"][1], _fnn_vy(art, vy_features(s, vx_fnn, spec)))
+        np.testing.assert_array_equal(estimates["naive"][1], 0.0)
+        for est, stiffness in (("obs", true_stiffness(episode.vehicle)), ("obs_id", identified.get(vehicle))):
+            if stiffness is not None:
+                want = run_ekf(s, stiffness, observer["tuning"])
+                np.testing.assert_array_equal(np.stack(estimates[est]), np.stack(want))
+        if path.endswith(f"{EXTENDED[0][0]}.mcap"):  # the only test of "extended/unseen cars"
+            for est, (vx_hat, vy_hat) in estimates.items():
+                one = summarise([score_episode(vx, vy, vx_hat, vy_hat)])
+                assert json.loads(json.dumps(one)) == report["scores"][est]["extended/unseen cars"], est
+    assert rows["u/ss1"]["groups"] == ["unseen"] and "obs_id" in rows["u/ss1"] and "obs_id" not in rows["u/dlc1"]
+    # the identified stiffness of a training car: identify_stiffness on its dry flat step / sine tests not held out
+    test_ids = set(training["test_ids"])
+    car = sorted(set(identified) & set(training["training_vehicles"]))[0]
+    tests = [t for t in RECORDED if t[0] not in test_ids and t[3] == car and t[2] in (STEP, SINE)]
+    tests = [t for t in tests if t[4] == "dry" and t[5] == 0.0]
+    signals = [episode_signals(read_episode(recorded / f"{t[0]}.mcap"), spec) for t in tests]
+    assert identified[car] == pytest.approx(identify_stiffness(signals), rel=1e-6)

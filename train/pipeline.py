@@ -93,10 +93,10 @@ class TrainArgs:
     history: int = 4
     normalized: bool = True
     filter_inputs: bool = True
-    kinematic: bool = False
-    residual: bool = False
+    kinematic: bool = True
+    residual: bool = True
     symmetric: bool = True
-    robust_scaling: bool = False
+    robust_scaling: bool = True
     augment: int = 0
     test_share: float = 0.1
     validation_share: float = 0.1

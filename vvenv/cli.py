@@ -218,6 +218,8 @@ def _train(args: argparse.Namespace) -> int:
     from train.features import DatasetError
     from train.pipeline import TrainArgs, train
 
+    if args.paper:
+        args.no_kinematic = args.no_residual = args.max_scaling = True
     try:
         summary = train(
             TrainArgs(
@@ -234,8 +236,9 @@ def _train(args: argparse.Namespace) -> int:
                 normalized=not args.no_normalization,
                 filter_inputs=not args.raw,
                 symmetric=not args.asymmetric,
-                kinematic=args.kinematic,
-                robust_scaling=args.robust_scaling,
+                kinematic=not args.no_kinematic,
+                residual=not args.no_residual,
+                robust_scaling=not args.max_scaling,
                 augment=args.augment,
                 baselines=tuple(args.baselines),
             )
@@ -417,8 +420,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument(
         "--asymmetric", action="store_true", help="the paper's plain FNNs, not built mirror symmetric (vx even, vy odd)"
     )
-    tr.add_argument("--kinematic", action="store_true", help="add the kinematic vy inputs l_r r, vx delta l_r / L")
-    tr.add_argument("--robust-scaling", action="store_true", help="Eq. (7) by the 99.9th percentile, clipped at 4")
+    tr.add_argument(
+        "--paper", action="store_true", help="the paper's configuration: --no-kinematic --no-residual --max-scaling"
+    )
+    tr.add_argument("--no-kinematic", action="store_true", help="without the kinematic vy inputs l_r r, vx delta l_r/L")
+    tr.add_argument("--no-residual", action="store_true", help="the vx FNN outputs vx, not a wheel-velocity correction")
+    tr.add_argument("--max-scaling", action="store_true", help="Eq. (7) by the maxima (not the 99.9th percentile)")
     tr.add_argument("--augment", type=int, default=0, help="copies of each test with a drawn IMU bias and noise")
     tr.add_argument("--baselines", nargs="*", default=["obs", "rnn", "gru", "cnn"], help="baselines to train too")
     tr.set_defaults(func=_train)
