@@ -1,6 +1,10 @@
-"""The online estimator equals the offline pipeline sample for sample (same features, same networks)."""
+"""The online estimator equals the offline pipeline sample for sample (same features, same networks); the
+scores (``vvenv.estimation.metrics``) in closed form."""
 
 from __future__ import annotations
+
+import json
+import math
 
 import numpy as np
 import pytest
@@ -127,3 +131,109 @@ def test_shipped_estimator_is_mirror_symmetric(episode):
         online = OnlineEstimator(plain, episode.vehicle)
         runs.append(np.array([online.step(*row[:4], row[4:]) for row in inputs]))
     assert np.abs(runs[1][:, 1] + runs[0][:, 1]).max() > 1e-3
+
+
+# ---------------------------------------------------------------------------------------------- metrics
+def _hand_made():
+    """Three episodes with known scores (vx, vy, vx_hat, vy_hat) [m/s]:
+    A: 4 samples at 10 m/s, vx errors (1, -1, 0, 0), vy = (0, 0.5, -1, 0) estimated as 0 (peak 1: dynamic);
+    B: vx = (5, 6) (5 m/s is not above SIDESLIP_MIN_SPEED: its sideslip error, large, is not scored), vx errors
+       (0, 2), vy = (0.1, -0.2) (peak 0.2: not dynamic) estimated as (3.1, 0);
+    C: 3 samples at 20 m/s, vx exact, vy = 0 (peak 0: its NRMS undefined) estimated as 0.1."""
+    a = (np.full(4, 10.0), np.array([0.0, 0.5, -1.0, 0.0]), np.array([11.0, 9.0, 10.0, 10.0]), np.zeros(4))
+    b = (np.array([5.0, 6.0]), np.array([0.1, -0.2]), np.array([5.0, 8.0]), np.array([3.1, 0.0]))
+    c = (np.full(3, 20.0), np.zeros(3), np.full(3, 20.0), np.full(3, 0.1))
+    return a, b, c
+
+
+def _beta_deg(vy, vx) -> float:
+    return math.degrees(math.atan2(vy, vx))
+
+
+def test_score_episode_closed_form():
+    """score_episode: per signal NRMS = 100 RMSE / peak |y| [%] (nan below MIN_PEAK), RMSE, the sum of squared
+    errors, the sample count and the peak; the squared sideslip errors [deg^2] where vx > 5 m/s only; dynamic
+    when peak |vy| >= 0.3 m/s."""
+    from vvenv.estimation.metrics import DYNAMIC_PEAK, MIN_PEAK, SIDESLIP_MIN_SPEED, score_episode
+
+    assert (MIN_PEAK, SIDESLIP_MIN_SPEED, DYNAMIC_PEAK) == (0.05, 5.0, 0.3)
+    a, b, c = (score_episode(*e) for e in _hand_made())
+    assert a["vx"] == {
+        "nrms": pytest.approx(100 * math.sqrt(0.5) / 10),
+        "rmse": pytest.approx(math.sqrt(0.5)),
+        "sse": pytest.approx(2.0),
+        "n": 4,
+        "peak": 10.0,
+    }
+    assert a["vy"] == {
+        "nrms": pytest.approx(100 * math.sqrt(1.25 / 4)),
+        "rmse": pytest.approx(math.sqrt(1.25 / 4)),
+        "sse": pytest.approx(1.25),
+        "n": 4,
+        "peak": 1.0,
+    }
+    assert a["beta"]["n"] == 4 and a["dynamic"] is True
+    assert a["beta"]["sse"] == pytest.approx(_beta_deg(0.5, 10.0) ** 2 + _beta_deg(-1.0, 10.0) ** 2, rel=1e-12)
+    assert b["vx"]["nrms"] == pytest.approx(100 * math.sqrt(2.0) / 6) and b["vx"]["sse"] == pytest.approx(4.0)
+    assert b["vy"]["rmse"] == pytest.approx(math.sqrt(9.04 / 2)) and b["vy"]["peak"] == pytest.approx(0.2)
+    assert b["vy"]["nrms"] == pytest.approx(100 * math.sqrt(4.52) / 0.2)
+    assert b["beta"] == {"sse": pytest.approx(_beta_deg(-0.2, 6.0) ** 2, rel=1e-12), "n": 1}  # not the 5 m/s one
+    assert b["dynamic"] is False
+    assert c["vx"]["nrms"] == 0.0 and math.isnan(c["vy"]["nrms"]) and c["vy"]["rmse"] == pytest.approx(0.1)
+    assert c["beta"] == {"sse": pytest.approx(3 * _beta_deg(0.1, 20.0) ** 2, rel=1e-12), "n": 3}
+    assert c["dynamic"] is False
+    # the boundaries: a peak of exactly MIN_PEAK has an NRMS, exactly DYNAMIC_PEAK is dynamic
+    edge = score_episode(np.full(2, 10.0), np.array([0.05, 0.3]), np.full(2, 10.0), np.array([0.05, 0.0]))
+    assert edge["vy"]["nrms"] == pytest.approx(100 * math.sqrt(0.09 / 2) / 0.3) and edge["dynamic"] is True
+    assert math.isfinite(score_episode([1.0, 1.0], [0.05, 0.0], [1.0, 1.0], [0.0, 0.0])["vy"]["nrms"])
+    assert math.isnan(score_episode([1.0, 1.0], [0.049, 0.0], [1.0, 1.0], [0.0, 0.0])["vy"]["nrms"])
+
+
+def test_summarise_closed_form():
+    """summarise of the hand-made group: per-episode NRMS mean / std / count of the episodes where it is
+    defined; pooled RMSE over all samples (sqrt of the summed squared errors over the summed samples) and pooled
+    NRMS = 100 pooled RMSE / the group's peak |y|; the per-episode NRMS of the dynamic episodes only; the
+    sideslip error RMS over the samples above 5 m/s. An empty group and a group without a defined NRMS give
+    None, never a made-up number."""
+    from vvenv.estimation.metrics import score_episode, summarise
+
+    scores = [score_episode(*e) for e in _hand_made()]
+    s = summarise(scores)
+    assert set(s) == {"episodes", "vx", "vy", "beta_rms_deg", "beta_samples"} and s["episodes"] == 3
+    nrms_vx = [100 * math.sqrt(0.5) / 10, 100 * math.sqrt(2.0) / 6, 0.0]
+    assert s["vx"]["nrms"] == {"mean": pytest.approx(np.mean(nrms_vx)), "std": pytest.approx(np.std(nrms_vx)), "n": 3}
+    assert s["vx"]["rmse"] == pytest.approx(math.sqrt((2.0 + 4.0 + 0.0) / 9))
+    assert s["vx"]["pooled_nrms"] == pytest.approx(100 * math.sqrt(6.0 / 9) / 20.0)  # C's 20 m/s is the peak
+    assert s["vx"]["nrms_dynamic"] == {"mean": pytest.approx(nrms_vx[0]), "std": 0.0, "n": 1}  # A only
+    nrms_vy = [100 * math.sqrt(1.25 / 4), 100 * math.sqrt(4.52) / 0.2]  # C's is undefined: left out
+    assert s["vy"]["nrms"] == {"mean": pytest.approx(np.mean(nrms_vy)), "std": pytest.approx(np.std(nrms_vy)), "n": 2}
+    assert s["vy"]["rmse"] == pytest.approx(math.sqrt((1.25 + 9.04 + 0.03) / 9))  # ... but not from the pool
+    assert s["vy"]["pooled_nrms"] == pytest.approx(100 * math.sqrt(10.32 / 9) / 1.0)
+    assert s["vy"]["nrms_dynamic"]["n"] == 1
+    beta_sse = _beta_deg(0.5, 10.0) ** 2 + _beta_deg(-1.0, 10.0) ** 2 + _beta_deg(-0.2, 6.0) ** 2
+    beta_sse += 3 * _beta_deg(0.1, 20.0) ** 2
+    assert s["beta_samples"] == 4 + 1 + 3 and s["beta_rms_deg"] == pytest.approx(math.sqrt(beta_sse / 8), rel=1e-12)
+    # one episode: its own numbers
+    one = summarise(scores[:1])
+    assert one["vx"]["nrms"]["mean"] == pytest.approx(nrms_vx[0]) and one["vx"]["nrms"]["std"] == 0.0
+    assert one["vx"]["pooled_nrms"] == pytest.approx(nrms_vx[0]) and one["vy"]["rmse"] == pytest.approx(
+        scores[0]["vy"]["rmse"]
+    )
+    # nothing defined
+    flat = summarise(scores[2:])
+    assert flat["vy"]["nrms"] == {"mean": None, "std": None, "n": 0} and flat["vy"]["pooled_nrms"] is None
+    assert flat["vy"]["rmse"] == pytest.approx(0.1) and flat["vx"]["nrms_dynamic"] == {
+        "mean": None,
+        "std": None,
+        "n": 0,
+    }
+    empty = summarise([])
+    assert empty["episodes"] == 0 and empty["beta_rms_deg"] is None and empty["beta_samples"] == 0
+    for sig in ("vx", "vy"):
+        assert empty[sig] == {
+            "nrms": {"mean": None, "std": None, "n": 0},
+            "pooled_nrms": None,
+            "rmse": None,
+            "nrms_dynamic": {"mean": None, "std": None, "n": 0},
+        }
+    json.dumps(s, allow_nan=False)  # plain JSON

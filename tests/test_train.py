@@ -42,16 +42,14 @@ from train.pipeline import (
     evaluate,
     load_episodes,
     split_groups,
-    test_group,
     train,
 )
+from train.pipeline import group_key as group_of
 from vvenv.estimation import ArtifactError, EstimatorArtifact
 from vvenv.estimation.metrics import MIN_PEAK, nrms, rmse, score_episode
 from vvenv.scenarios.campaigns import TestSpec
 from vvenv.simulator.sensors import SensorConfig
 from vvenv.simulator.vehicles import UNSEEN_VEHICLES
-
-test_group.__test__ = False  # a library function whose name pytest would otherwise collect
 
 DT = 0.01
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -89,6 +87,7 @@ EXTENDED = (  # the extended campaign: an unseen car on snow, a catalog car on w
     ("x/ss2", "x", STEP, "c_class_sedan", "wet", 0.0, 40.0),
 )
 SURFACE_GROUP = {"dry": "dry", "wet": "wet", "snow": "snow", "ice": "icy"}
+SUMMARY_KEYS = {"episodes", "vx", "vy", "beta_rms_deg", "beta_samples"}  # of metrics.summarise
 
 
 # ---------------------------------------------------------------------------------------------- fixtures
@@ -160,7 +159,7 @@ def trained(recorded, unseen, extended, bad_folder, tmp_path_factory):
         epochs=5,
         patience=2,
         samples_per_epoch=2000,
-        lr=1e-2,
+        lr=1e-2,  # a lively rate: validation losses that go up again, so that early stopping happens
         baselines=("obs", "rnn", "gru", "cnn"),
         layers=3,
         width=8,
@@ -477,7 +476,7 @@ def _names(episodes) -> set[str]:
 
 def _group_key(e) -> tuple:
     """A test group within its campaign (the split keeps every campaign's groups whole)."""
-    return (e.metadata["test_id"].split("/")[0], *test_group(e))
+    return (e.metadata["test_id"].split("/")[0], *group_of(e))
 
 
 def test_split_holds_out_whole_test_groups():
@@ -486,20 +485,20 @@ def test_split_holds_out_whole_test_groups():
     groups, where the last group drawn took it past the share), none in a row of fewer groups or with share 0;
     the same seed gives the same split whatever the input order, and the seed matters."""
     episodes = _campaign("alpha")
-    assert len({test_group(e) for e in episodes}) == 24 + 4 + 2 + 1 < len(episodes)  # there are twins
+    assert len({group_of(e) for e in episodes}) == 24 + 4 + 2 + 1 < len(episodes)  # there are twins
     kept, held = split_groups(episodes, 0.1, seed=4)
     assert not _names(kept) & _names(held) and len(kept) + len(held) == len(episodes)
     assert _names(kept) | _names(held) == _names(episodes)
     assert not {_group_key(e) for e in kept} & {_group_key(e) for e in held}
     for row in "abcd":
         members = [e for e in episodes if e.metadata["row"] == row]
-        groups = {test_group(e) for e in members}
+        groups = {group_of(e) for e in members}
         out = [e for e in held if e.metadata["row"] == row]
         if len(groups) < 3:
             assert not out, row
             continue
         wanted = max(1, math.floor(0.1 * len(members) + 0.5))
-        sizes = [sum(test_group(e) == g for e in members) for g in {test_group(e) for e in out}]
+        sizes = [sum(group_of(e) == g for e in members) for g in {group_of(e) for e in out}]
         assert len(out) == sum(sizes) >= wanted and len(out) - max(sizes) < wanted, row
     assert {e.metadata["row"] for e in held} == {"a", "b"}
     again = split_groups(list(reversed(episodes)), 0.1, seed=4)  # the order of the input does not matter
@@ -655,7 +654,8 @@ def test_artifact_round_trip_and_errors(tmp_path):
 
 def test_artifact_scaling_divides_by_maxima_and_clips(tmp_path):
     """scale_vx / scale_vy: Eq. (7) division by the stored maxima, never clipped when spec["clip"] is None or
-    absent (the paper's), clipped to +-clip when the model was trained so; the clip survives save / load."""
+    absent (the paper's), clipped to +-clip when the model was trained so; the clip survives save / load; the
+    estimates of a residual vx network add the wheel velocity back."""
     art = _artifact()
     rng = np.random.default_rng(8)
     x, z = rng.normal(0.0, 30.0, size=(40, 15)), rng.normal(0.0, 30.0, size=(40, 18))
@@ -672,6 +672,14 @@ def test_artifact_scaling_divides_by_maxima_and_clips(tmp_path):
     back = EstimatorArtifact.load(tmp_path / "clipped.npz")
     assert back.clip == 4.0
     np.testing.assert_array_equal(back.scale_vx(x), clipped.scale_vx(x))
+    # estimate_vx / estimate_vy: the networks on the scaled features; a residual vx network's output is the
+    # correction to the wheel velocity mean(R_eff w_i) of its (unscaled) inputs
+    names = vx_feature_names(FeatureSpec())
+    wheel = x[:, [names.index(f"R_w_{w}") for w in WHEELS]].mean(axis=1)
+    np.testing.assert_array_equal(clipped.estimate_vx(x), art.vx(np.clip(x / art.vx_maxima, -4.0, 4.0)))
+    np.testing.assert_array_equal(clipped.estimate_vy(z), art.vy(np.clip(z / art.vy_maxima, -4.0, 4.0)))
+    residual = replace(clipped, spec={**clipped.spec, "residual": True})
+    np.testing.assert_allclose(residual.estimate_vx(x), clipped.estimate_vx(x) + wheel, rtol=1e-15, atol=0)
 
 
 def test_artifact_loads_without_torch(tmp_path):
@@ -853,6 +861,7 @@ def test_every_network_has_the_same_budget_and_stopping_rule(trained):
         vy_hat = [_predict_sequence(my, art.scale_vy(f), args.window) for f in fy]
         predictions[kind] = {"vx": np.concatenate(vx_hat), "vy": np.concatenate(vy_hat)}
     assert set(predictions) == set(training["budgets"])
+    not_last = 0
     for est, by in predictions.items():
         for sig, prediction in by.items():
             log = training["budgets"][est][sig]
@@ -860,6 +869,8 @@ def test_every_network_has_the_same_budget_and_stopping_rule(trained):
             assert mse == pytest.approx(log["best_val_mse"], rel=1e-4), (est, sig)
             if log["val_loss"][-1] > log["best_val_mse"] * 1.001:  # the last epoch was worse: it was not kept
                 assert mse != pytest.approx(log["val_loss"][-1], rel=1e-4), (est, sig)
+                not_last += 1
+    assert not_last  # some network's kept epoch is not its last one
 
 
 def _expected_groups(episode, kind: str) -> list[str]:
@@ -924,23 +935,20 @@ def test_evaluate_report_contract(trained, unseen, extended):
     assert set(report["observer"]["identified_stiffness"]) == identified
     assert report["observer"]["tuning"] == training["observer"]["tuning"]
     vehicles = {e.metadata["test_id"]: e.metadata["vehicle"] for e, _ in evaluated}
+    # An episode that is its car's only identification test is never scored with a fit to itself.
+    left_out = report["observer"]["left_out_stiffness"]
+    scorable = {t for t in vehicles if vehicles[t] in identified and left_out.get(t, ()) is not None}
     for est in ESTIMATORS:
         for g, n in counts.items():
-            lost = sum(g in groups and vehicles[t] not in identified for t, groups in expected.items())
+            lost = sum(g in groups and t not in scorable for t, groups in expected.items())
             lost = lost if est == "obs_id" else 0
             assert report["not_scored"].get(est, {}).get(g, 0) == lost, (est, g)
             if n > lost:
                 summary = report["scores"][est][g]
-                assert summary["episodes"] == n - lost and set(summary) == {
-                    "episodes",
-                    "vx",
-                    "vy",
-                    "beta_rms_deg",
-                    "beta_samples",
-                }
+                assert summary["episodes"] == n - lost and set(summary) == SUMMARY_KEYS
             else:
                 assert g not in report["scores"][est]
-    assert set(report["not_scored"]) == {"obs_id"} and report["not_scored"]["obs_id"]["unseen"] == 1
+    assert set(report["not_scored"]) == {"obs_id"} and report["not_scored"]["obs_id"]["unseen"] == 2
 
     # group statistics are those of the per-episode rows, and of the episodes' own (unfiltered) truth
     rows = {r["test_id"]: r for r in report["episodes"]}
@@ -949,7 +957,7 @@ def test_evaluate_report_contract(trained, unseen, extended):
     for t, row in rows.items():
         assert row["groups"] == expected[t] and row["file"] == str(episodes[t].path)
         assert set(row) - {"file", "test_id", "groups", "maneuver", "vehicle"} == (
-            set(ESTIMATORS) if vehicles[t] in identified else set(ESTIMATORS) - {"obs_id"}
+            set(ESTIMATORS) if t in scorable else set(ESTIMATORS) - {"obs_id"}
         )
     undefined_seen = dynamic_seen = 0
     for est, by in report["scores"].items():
@@ -964,8 +972,8 @@ def test_evaluate_report_contract(trained, unseen, extended):
                 # left out of the mean; those episodes still count in the pooled RMSE
                 for t in members:
                     undefined = np.abs(episodes[t][sig]).max() < MIN_PEAK
-                    assert math.isnan(rows[t][est][sig]["nrms"]) == undefined, (t, est, sig)
-                values = [rows[t][est][sig]["nrms"] for t in members if math.isfinite(rows[t][est][sig]["nrms"])]
+                    assert (rows[t][est][sig]["nrms"] is None) == undefined, (t, est, sig)  # null in strict JSON
+                values = [rows[t][est][sig]["nrms"] for t in members if rows[t][est][sig]["nrms"] is not None]
                 assert d["nrms"]["n"] == len(values)
                 undefined_seen += len(values) < len(members)
                 if values:
@@ -979,7 +987,10 @@ def test_evaluate_report_contract(trained, unseen, extended):
                 )
                 peak = max(float(np.abs(episodes[t][sig]).max()) for t in members)
                 assert d["rmse"] == pytest.approx(pooled, rel=1e-9)
-                assert d["pooled_nrms"] == pytest.approx(100.0 * pooled / peak, rel=1e-9)
+                if peak >= MIN_PEAK:
+                    assert d["pooled_nrms"] == pytest.approx(100.0 * pooled / peak, rel=1e-9)
+                else:  # a group of gentle DLCs only: no peak to normalise by
+                    assert d["pooled_nrms"] is None
                 dynamic = [rows[t][est][sig]["nrms"] for t in members if np.abs(episodes[t]["vy"]).max() >= 0.3]
                 assert d["nrms_dynamic"]["n"] == len(dynamic)
                 if dynamic:
@@ -1031,7 +1042,12 @@ def test_report_recomputed_from_predictions(trained, recorded, unseen, extended)
     training = _json(out / "training.json")
     baselines = _load_baselines(out, art, training["args"])
     identified = {k: tuple(v) for k, v in report["observer"]["identified_stiffness"].items()}
-    observer = {"tuning": ObserverTuning(**training["observer"]["tuning"]), "identified": identified}
+    left_out = {k: v and tuple(v) for k, v in report["observer"]["left_out_stiffness"].items()}
+    observer = {
+        "tuning": ObserverTuning(**training["observer"]["tuning"]),
+        "identified": identified,
+        "left_out": left_out,
+    }
     rows = {r["test_id"]: r for r in report["episodes"]}
     spec = _spec(art)
     split = _json(out / "split.json")
@@ -1041,7 +1057,7 @@ def test_report_recomputed_from_predictions(trained, recorded, unseen, extended)
         episode = read_episode(path)
         estimates, s = estimate_episode(episode, art, baselines, observer, training["args"]["window"])
         vehicle = episode.metadata["vehicle"]
-        has_id = vehicle in identified
+        has_id = vehicle in identified and left_out.get(episode.metadata["test_id"], ()) is not None
         assert set(estimates) == (set(ESTIMATORS) if has_id else set(ESTIMATORS) - {"obs_id"})
         vx, vy = episode["vx"], episode["vy"]  # the recorded truth, unfiltered
         np.testing.assert_array_equal(s.truth[0], vx)
@@ -1050,14 +1066,17 @@ def test_report_recomputed_from_predictions(trained, recorded, unseen, extended)
         for est, (vx_hat, vy_hat) in estimates.items():
             assert vx_hat.shape == vy_hat.shape == vx.shape
             for sig, truth, hat in (("vx", vx, vx_hat), ("vy", vy, vy_hat)):
-                assert row[est][sig]["nrms"] == pytest.approx(nrms(truth, hat), rel=1e-9), (est, sig)
+                expected = nrms(truth, hat)  # undefined (nan) is null in the strict JSON report
+                got = math.nan if row[est][sig]["nrms"] is None else row[est][sig]["nrms"]
+                assert got == pytest.approx(expected, rel=1e-9, nan_ok=True), (est, sig)
                 assert row[est][sig]["rmse"] == pytest.approx(rmse(truth, hat), rel=1e-9), (est, sig)
         # Eq. (7): divided by the training maxima (clipped as trained), vy on the vx FNN's estimate
         vx_fnn = _fnn_vx(art, vx_features(s, spec))
         np.testing.assert_array_equal(estimates["fnn"][0], vx_fnn)
         np.testing.assert_array_equal(estimates["fnn"][1], _fnn_vy(art, vy_features(s, vx_fnn, spec)))
         np.testing.assert_array_equal(estimates["naive"][1], 0.0)
-        for est, stiffness in (("obs", true_stiffness(episode.vehicle)), ("obs_id", identified.get(vehicle))):
+        own = left_out.get(episode.metadata["test_id"], identified.get(vehicle))  # never a fit to this episode
+        for est, stiffness in (("obs", true_stiffness(episode.vehicle)), ("obs_id", own)):
             if stiffness is not None:
                 want = run_ekf(s, stiffness, observer["tuning"])
                 np.testing.assert_array_equal(np.stack(estimates[est]), np.stack(want))
@@ -1065,7 +1084,10 @@ def test_report_recomputed_from_predictions(trained, recorded, unseen, extended)
             for est, (vx_hat, vy_hat) in estimates.items():
                 one = summarise([score_episode(vx, vy, vx_hat, vy_hat)])
                 assert json.loads(json.dumps(one)) == report["scores"][est]["extended/unseen cars"], est
-    assert rows["u/ss1"]["groups"] == ["unseen"] and "obs_id" in rows["u/ss1"] and "obs_id" not in rows["u/dlc1"]
+    # u/ss1 is its car's only identification test: the car is identified (for its other tests), but u/ss1 itself
+    # is never scored with a fit to itself; u/dlc1's car has no identification test at all.
+    assert rows["u/ss1"]["groups"] == ["unseen"] and left_out["u/ss1"] is None and "obs_id" not in rows["u/ss1"]
+    assert "obs_id" not in rows["u/dlc1"]
     # the identified stiffness of a training car: identify_stiffness on its dry flat step / sine tests not held out
     test_ids = set(training["test_ids"])
     car = sorted(set(identified) & set(training["training_vehicles"]))[0]

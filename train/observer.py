@@ -344,9 +344,7 @@ def tune_ekf(
     grid = TUNING_GRID if grid is None else grid
     if len(stiffnesses) != len(signals):
         raise ValueError(f"{len(signals)} episodes but {len(stiffnesses)} stiffnesses")
-    scorable = [
-        i for i, s in enumerate(signals) if math.isfinite(score(s.vx, s.vx)) and math.isfinite(score(s.vy, s.vy))
-    ]
+    scorable = [i for i, s in enumerate(signals) if all(math.isfinite(score(t, t)) for t in s.truth)]
     if not scorable:
         raise ValueError(f"no tuning episode has a defined score of vx and vy ({len(signals)} episodes)")
     names = [key.split(",") for key in grid]
@@ -360,7 +358,8 @@ def tune_ekf(
         for i in scorable:
             s = signals[i]
             vx_hat, vy_hat = run_ekf(s, stiffnesses[i], tuning)
-            errors.append(score(s.vx, vx_hat) + score(s.vy, vy_hat))
+            vx, vy = s.truth  # the unfiltered truth, as every score (vvenv.estimation.metrics)
+            errors.append(score(vx, vx_hat) + score(vy, vy_hat))
         if not np.isfinite(errors).all():
             raise ValueError(f"non-finite score of a scorable episode with {tuning}")
         value = float(np.mean(errors))

@@ -1,8 +1,9 @@
 """Training and evaluation of the paper's estimators and the baselines on recorded campaigns.
 
-``train(TrainArgs(...))`` loads the recordings, splits them 90/10 by episode (stratified by manoeuvre),
-builds the features (``train.features``), trains the vx FNN, then the vy FNN on the vx FNN's estimate
-(Section 2.3), the RNN / GRU / CNN baselines on the same features and the tuned observer (OBS), and writes
+``train(TrainArgs(...))`` loads the recordings, holds out whole test groups (``split_groups``) and a
+validation share of the rest, builds the features (``train.features``), trains the vx FNN, then the vy FNN
+on the vx FNN's estimate (Section 2.3), the RNN / GRU / CNN baselines on the same features and the samples,
+with the same stopping rule, and tunes the EKF observer (OBS), and writes
 the model folder: ``estimator.npz`` (both FNNs, numpy), ``baselines.pt``, ``split.json``, ``training.json``.
 ``evaluate(model_dir, data)`` writes ``report.md``, ``report.json`` and PNG plots.
 """
@@ -136,7 +137,7 @@ def load_episodes(folders, exclude_vehicles=(), rate_hz: float = 100.0) -> tuple
     return episodes, excluded
 
 
-def test_group(episode) -> tuple:
+def group_key(episode) -> tuple:
     """The tests that are twins of each other: same (row, vehicle, speed, surface, grade); only the noise
     seed, the run-up speed or the turning direction differ. A split never separates a group."""
     m = episode.metadata
@@ -149,8 +150,9 @@ def split_groups(episodes, share: float, seed: int) -> tuple[list, list]:
     row draws from its own generator, so adding another campaign's tests leaves this one's split alone."""
     by_row: dict[str, dict[tuple, list]] = {}
     for e in episodes:
-        row = f"{episode_id(e).split('/')[0]}/{test_group(e)[0]}"
-        by_row.setdefault(row, {}).setdefault(test_group(e), []).append(e)
+        campaign = str(e.metadata.get("test_id") or "").split("/")[0]  # "" for a recording without a test id
+        row = f"{campaign}/{group_key(e)[0]}"
+        by_row.setdefault(row, {}).setdefault(group_key(e), []).append(e)
     kept, held = [], []
     for row in sorted(by_row):
         rng = np.random.default_rng([seed, zlib.crc32(row.encode())])
@@ -248,6 +250,8 @@ def _fit(model, x, y, x_val, y_val, args: TrainArgs, seed: int, label: str, targ
             if stale >= args.patience:
                 break
         bar.set_postfix(val=f"{val:.2e}")
+    if best_state is None:
+        raise DatasetError(f"{label}: the validation loss was never finite (NaN or inf in the data or a diverged run)")
     model.load_state_dict(best_state)
     model.eval()
     epochs = len(log["val_loss"])
@@ -448,8 +452,9 @@ def train(args: TrainArgs) -> dict:
 # ---------------------------------------------------------------------------------------------- evaluation
 def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, observer: dict, window: int):
     """Estimates of every estimator for one episode, {name: (vx_hat, vy_hat)} [m/s], and its signals.
-    ``observer``: {"tuning": ObserverTuning, "identified": {vehicle: (C_f, C_r)}} (or empty: no OBS); an
-    episode of a vehicle without identified stiffness gets no OBS_ID estimate (it is counted, not guessed)."""
+    ``observer``: {"tuning": ObserverTuning, "identified": {vehicle: (C_f, C_r)}, "left_out": {episode id:
+    (C_f, C_r) or None}} (or empty: no OBS); an episode of a vehicle without identified stiffness gets no
+    OBS_ID estimate (it is counted, not guessed)."""
     spec = FeatureSpec.from_dict(artifact.spec)
     s = episode_signals(episode, spec)
     fx = vx_features(s, spec)
@@ -466,6 +471,7 @@ def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, obse
     if observer:
         out["obs"] = run_ekf(s, true_stiffness(s.vehicle), observer["tuning"])
         identified = observer["identified"].get(episode.metadata.get("vehicle"))
+        identified = observer.get("left_out", {}).get(episode_id(episode), identified)
         if identified is not None:
             out["obs_id"] = run_ekf(s, identified, observer["tuning"])
     return out, s
@@ -517,13 +523,25 @@ def _load_baselines(model_dir: Path, artifact: EstimatorArtifact, args: dict) ->
     return models
 
 
-def _identify(episodes, spec: FeatureSpec) -> dict:
-    """Per vehicle, the axle stiffness [N/rad] the observer identifies from that car's dry step and sine steer
-    tests among ``episodes`` (sensor signals only); vehicles without such tests are left out."""
-    out = {}
-    for vehicle, tests in sorted(_stiffness_sources(episodes).items()):
-        out[vehicle] = tuple(float(c) for c in identify_stiffness([episode_signals(e, spec) for e in tests]))
-    return out
+def _identify(episodes, spec: FeatureSpec, scored) -> tuple[dict, dict]:
+    """The axle stiffness [N/rad] the observer identifies per vehicle from that car's dry step and sine steer
+    tests among ``episodes`` (sensor signals only; vehicles without such tests are left out), and for each
+    ``scored`` episode that is itself one of those tests, the stiffness identified from the others (an
+    episode is never scored with a stiffness fitted to it): ({vehicle: (C_f, C_r)}, {episode id: ...})."""
+    by_vehicle = {
+        v: [(episode_id(e), episode_signals(e, spec)) for e in tests]
+        for v, tests in sorted(_stiffness_sources(episodes).items())
+    }
+    identified = {
+        v: tuple(float(c) for c in identify_stiffness([s for _, s in tests])) for v, tests in by_vehicle.items()
+    }
+    left_out = {}
+    for e in scored:
+        tests = by_vehicle.get(e.metadata.get("vehicle"), [])
+        if any(i == episode_id(e) for i, _ in tests):
+            others = [s for i, s in tests if i != episode_id(e)]
+            left_out[episode_id(e)] = tuple(float(c) for c in identify_stiffness(others)) if others else None
+    return identified, left_out
 
 
 def evaluate(
@@ -555,12 +573,14 @@ def evaluate(
             every += more
     observer = {}
     if training.get("observer"):
-        # Identification may use any car's own dry step / sine tests, except the held-out tests themselves.
-        train_ids = set(training["train_ids"])
-        sources = [e for e in every if episode_id(e) in train_ids or episode_id(e) not in test_ids]
+        # Identification may use any car's own dry step / sine tests: a vehicle team drives them on every
+        # new car. Held-out Table 2 tests are not used, and no episode is scored with a fit to itself.
+        sources = [e for e in every if episode_id(e) not in test_ids]
+        identified, left_out = _identify(sources, FeatureSpec.from_dict(artifact.spec), [e for e, _ in episodes])
         observer = {
             "tuning": ObserverTuning(**training["observer"]["tuning"]),
-            "identified": _identify(sources, FeatureSpec.from_dict(artifact.spec)),
+            "identified": identified,
+            "left_out": left_out,
         }
     scores: dict[str, dict[str, list]] = {est: {} for est in ESTIMATORS}
     missing: dict[str, dict[str, int]] = {est: {} for est in ESTIMATORS}
@@ -593,7 +613,7 @@ def evaluate(
         "split": training.get("split"),
         "groups": groups,
         "scores": {est: {g: summarise(v) for g, v in by.items()} for est, by in scores.items() if by},
-        "not_scored": {est: m for est, m in missing.items() if m and est in scores and scores[est]},
+        "not_scored": {est: m for est, m in missing.items() if m and (est != "obs_id" or observer)},
         "episodes": per_episode,
         "latency_us_per_sample": _latency(artifact, baselines, args["window"]),
         "parameters": training["parameters"],
@@ -606,6 +626,7 @@ def evaluate(
         "observer": {
             "tuning": training.get("observer", {}).get("tuning"),
             "identified_stiffness": {k: list(v) for k, v in observer.get("identified", {}).items()},
+            "left_out_stiffness": {k: v and list(v) for k, v in observer.get("left_out", {}).items()},
         },
         "training": {
             "fnn_wall_s": training["fnn_wall_s"],
@@ -616,11 +637,23 @@ def evaluate(
             "test_episodes": len(training["test_episodes"]),
         },
     }
-    (model_dir / "report.json").write_text(json.dumps(report, indent=1))
+    report = _strict(report)
+    (model_dir / "report.json").write_text(json.dumps(report, indent=1, allow_nan=False))
     if plots:
         _plot_traces(model_dir, traces)
     _write_markdown(model_dir, report)
     return report
+
+
+def _strict(value):
+    """``value`` with every non-finite float as None (strict JSON: an undefined NRMS is null, not NaN)."""
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def _latency(artifact: EstimatorArtifact, baselines: dict, window: int) -> dict:
