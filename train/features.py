@@ -143,10 +143,21 @@ def vx_features(s: EpisodeSignals, spec: FeatureSpec) -> np.ndarray:
 def vy_features(s: EpisodeSignals, vx_hat: np.ndarray, spec: FeatureSpec) -> np.ndarray:
     """Eq. (4) plus the history for every sample: (samples, 10 + 2 history); ``vx_hat``: the vx network's
     estimate."""
-    scales = FeatureScales.of(s.vehicle, spec.normalized)
+    scales = FeatureScales.of(s.vehicle, spec.normalized, spec.axle_stiffness)
     lags = [j * spec.q for j in range(2, spec.history + 2)]
     r_past = np.stack([_delayed(s.r, d) for d in lags], axis=-1) if lags else np.zeros((len(s.r), 0))
     ay_past = np.stack([_delayed(s.ay, d) for d in lags], axis=-1) if lags else np.zeros((len(s.ay), 0))
     return _vy_features(
-        s.ax, s.ay, s.r, _delayed(s.r, spec.q), s.swa, s.omega, vx_hat, r_past, ay_past, scales, spec.kinematic
+        s.ax,
+        s.ay,
+        s.r,
+        _delayed(s.r, spec.q),
+        s.swa,
+        s.omega,
+        vx_hat,
+        r_past,
+        ay_past,
+        scales,
+        spec.kinematic,
+        spec.axle_stiffness,
     )

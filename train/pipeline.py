@@ -14,7 +14,7 @@ import json
 import math
 import time
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,12 +33,13 @@ from train.features import (
 from train.models import make_fnn, make_sequence_model, numpy_fnn, parameter_count, symmetrised
 from train.observer import ObserverTuning, identify_stiffness, run_ekf, true_stiffness, tune_ekf
 from vvenv.estimation import EstimatorArtifact
-from vvenv.estimation.features import mirror_map, wheel_velocity
+from vvenv.estimation.features import AXLE_STIFFNESS, mirror_map, wheel_velocity
 from vvenv.estimation.metrics import nrms, score_episode, summarise
 
 # naive: vx = mean R_eff w_i, vy = 0 (the bar); obs: the EKF given the car's true dry axle stiffness (an upper
 # bound); obs_id: the EKF with the stiffness identified from the car's own dry step / sine steer tests.
-ESTIMATORS = ("fnn", "naive", "obs", "obs_id", "rnn", "gru", "cnn")
+# fnn_id: an FNN with the rear-axle stiffness input given the identified stiffness instead of the true one.
+ESTIMATORS = ("fnn", "fnn_id", "naive", "obs", "obs_id", "rnn", "gru", "cnn")
 
 
 ROBUST_PERCENTILE = 99.9  # robust scaling: the 99.9th percentile of |x| replaces the maximum of Eq. (7) ...
@@ -66,8 +67,10 @@ class TrainArgs:
             normalized: vehicle-parameter normalisation; filter_inputs: 10 Hz Butterworth on the inputs
             (and zero-phase on the labels); kinematic: the kinematic lateral-velocity inputs
             (``FeatureSpec.kinematic``); residual: the vx network corrects the wheel velocity
-            (``FeatureSpec.residual``); symmetric: both FNNs built mirror symmetric (vx even, vy odd under a
-            left-right mirror image of the features; False: the paper's).
+            (``FeatureSpec.residual``); axle_stiffness: the rear-axle lateral velocity input, from the car's
+            true dry rear-axle stiffness in training (``FeatureSpec.axle_stiffness``); symmetric: both FNNs
+            built mirror symmetric (vx even, vy odd under a left-right mirror image of the features; False: the
+            paper's).
         robust_scaling: Eq. (7) with the ROBUST_PERCENTILE of |x| and clipping at ROBUST_CLIP (False: maxima).
         augment: extra copies of each training test with a constant IMU bias drawn per copy (a_x, a_y: 0.1
             m/s^2 std, r: 0.003 rad/s std, the constant-bias scale of the sensor model) and white noise.
@@ -96,6 +99,7 @@ class TrainArgs:
     filter_inputs: bool = True
     kinematic: bool = True
     residual: bool = True
+    axle_stiffness: bool = False
     symmetric: bool = True
     robust_scaling: bool = True
     augment: int = 0
@@ -105,6 +109,20 @@ class TrainArgs:
     baselines: tuple[str, ...] = ("obs", "rnn", "gru", "cnn")
     progress: bool = True
     exclude_vehicles: tuple[str, ...] = field(default_factory=tuple)
+
+
+def source_commit() -> str:
+    """The git commit of the code that runs (``+dirty`` when tracked files have changes), or ``unknown``."""
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        run = dict(capture_output=True, text=True, check=True, cwd=here)
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], **run).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], **run).stdout.strip()
+        return sha + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def episode_id(episode) -> str:
@@ -172,7 +190,6 @@ def split_groups(episodes, share: float, seed: int) -> tuple[list, list]:
 
 def _biased(s, rng: np.random.Generator):
     """A copy of an episode's signals with a constant IMU bias and white noise added (augmentation)."""
-    from dataclasses import replace
 
     n = len(s.ax)
     return replace(
@@ -281,8 +298,10 @@ def _fit_sequence(kind: str, windows: _Windows, y, val: _Windows, y_val, args: T
 
     torch.manual_seed(seed)
     model = make_sequence_model(kind, windows.data.shape[1], args.window, width=args.width, layers=args.layers)
-    # Targets scaled to [-1, 1] by their training maximum: a tanh RNN cannot reach 30 m/s otherwise.
-    model.output_scale = float(np.max(np.abs(y))) or 1.0
+    # Targets scaled to unit spread: the recurrent layers' tanh states then work in their range. The spread,
+    # not the maximum: a few spin-outs (|vy| up to ~10 m/s) would squash every ordinary vy to ~0.01 and the
+    # networks would learn vy = 0.
+    model.output_scale = float(np.std(y)) or 1.0
     log = _fit(model, windows, y, val, y_val, args, seed, f"{kind.upper()} {label}", model.output_scale)
     return model, log
 
@@ -303,6 +322,7 @@ def spec_of(args: TrainArgs) -> FeatureSpec:
         filter_inputs=args.filter_inputs,
         kinematic=args.kinematic,
         residual=args.residual,
+        axle_stiffness=args.axle_stiffness,
     )
 
 
@@ -415,6 +435,7 @@ def train(args: TrainArgs) -> dict:
         tuning, report = tune_ekf(subset, [true_stiffness(s.vehicle) for s in subset], nrms)
         observer = {"tuning": asdict(tuning), "report": report, "wall_s": time.perf_counter() - t0}
     summary = {
+        "commit": source_commit(),
         "args": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(args).items()},
         "split": "by test group: no held-out or validation test shares (row, vehicle, speed, surface, grade) "
         "with a training test",
@@ -474,6 +495,9 @@ def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, obse
         identified = observer.get("left_out", {}).get(episode_id(episode), identified)
         if identified is not None:
             out["obs_id"] = run_ekf(s, identified, observer["tuning"])
+            if spec.axle_stiffness:
+                s_id = replace(s, vehicle={**s.vehicle, AXLE_STIFFNESS: identified[1]})
+                out["fnn_id"] = (vx_hat, artifact.estimate_vy(vy_features(s_id, vx_hat, spec)))
     return out, s
 
 
@@ -606,14 +630,19 @@ def evaluate(
         key = episode.metadata.get("maneuver", "?") + ("" if kind == "heldout" else f" ({kind})")
         if key not in traces:
             traces[key] = (episode, s, estimates)
+    # The estimators this evaluation runs; any episode one of them could not score is reported.
+    applicable = {"fnn", "naive", *baselines} | ({"obs", "obs_id"} if observer else set())
+    applicable |= {"fnn_id"} if observer and artifact.spec.get("axle_stiffness") else set()
     order = {g: i for i, g in enumerate(dict.fromkeys(g for r in per_episode for g in r["groups"]))}
     groups = sorted(order, key=lambda g: (g.split("/")[0] != "heldout", g.split("/")[0], "/" in g, order[g]))
     report = {
+        "commit": source_commit(),
+        "model_commit": training.get("commit", "unknown"),
         "truth": "the simulator's unfiltered CG velocity (vvenv.estimation.metrics); scores never use filtered truth",
         "split": training.get("split"),
         "groups": groups,
         "scores": {est: {g: summarise(v) for g, v in by.items()} for est, by in scores.items() if by},
-        "not_scored": {est: m for est, m in missing.items() if m and (est != "obs_id" or observer)},
+        "not_scored": {est: m for est, m in missing.items() if m and est in applicable},
         "episodes": per_episode,
         "latency_us_per_sample": _latency(artifact, baselines, args["window"]),
         "parameters": training["parameters"],
@@ -813,6 +842,7 @@ ABLATIONS = (  # (name, changes to the base arguments (the paper's configuration
     ("  10 x 5", _KRR | {"width": 5}, True),
     ("  6 x 20", _KRR | {"layers": 6, "width": 20}, True),
     ("  10 x 20", _KRR | {"width": 20}, True),
+    ("+ rear-axle stiffness", _KRR | {"axle_stiffness": True}, True),
 )
 PAPER_CONFIGURATION = {
     "robust_scaling": False,
@@ -830,7 +860,6 @@ def run_ablations(base: TrainArgs, out_dir, fleet_data=(), unseen_data=(), exten
     the architectures the paper's own ablation allows; no baselines) and evaluate each on the held-out Table 2
     groups, the paper's unseen cars and the extended campaign; writes ``ablations.json`` and
     ``ablations.md``. Every variant gets the same stopping rule and epoch cap."""
-    from dataclasses import replace
 
     out_dir = Path(out_dir)
     rows = []
@@ -847,6 +876,7 @@ def run_ablations(base: TrainArgs, out_dir, fleet_data=(), unseen_data=(), exten
         rows.append(
             {
                 "variant": name.strip(),
+                "commit": source_commit(),
                 "change": change,
                 "random_fleet": with_fleet,
                 "fnn_wall_s": summary["fnn_wall_s"],
@@ -854,8 +884,12 @@ def run_ablations(base: TrainArgs, out_dir, fleet_data=(), unseen_data=(), exten
                 "naive": {g: naive[g] for g in ABLATION_GROUPS if g in naive},
             }
         )
-    result = {"base": asdict(base), "rows": rows}
-    (out_dir / "ablations.json").write_text(json.dumps(result, indent=1, default=list))
+    path = out_dir / "ablations.json"
+    if only and path.exists():  # a partial run replaces its rows of the last full one, in ABLATIONS' order
+        kept = {r["variant"]: r for r in json.loads(path.read_text())["rows"]} | {r["variant"]: r for r in rows}
+        rows = [kept[n.strip()] for n, _, _ in ABLATIONS if n.strip() in kept]
+    result = {"commits": sorted({r.get("commit", "unknown") for r in rows}), "base": asdict(base), "rows": rows}
+    path.write_text(json.dumps(_strict(result), indent=1, default=list))
     (out_dir / "ablations.md").write_text(ablation_markdown(result))
     return result
 

@@ -38,7 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from vvenv.errors import InvalidParameterError
-from vvenv.simulator.vehicles import WHEEL_SIDE, WHEELS
+from vvenv.simulator.analysis import effective_axle_stiffness
+from vvenv.simulator.vehicles import WHEEL_SIDE, WHEELS, vehicle_from_dict
 
 SIDE = np.array(WHEEL_SIDE)  # +1 left wheels, -1 right wheels
 
@@ -72,6 +73,9 @@ class FeatureSpec:
             inputs (not in the paper).
         residual: the vx network learns the correction to the wheel-speed velocity mean(R_eff w_i) rather than
             vx itself (not in the paper): ``wheel_velocity`` of its inputs is added to its output.
+        axle_stiffness: add the rear axle's quasi-static lateral velocity l_r r - vx_hat m a_y l_f / (L C_r)
+            [m/s] to the vy inputs (not in the paper; it needs the car's rear-axle cornering stiffness C_r,
+            ``rear_axle_stiffness``).
     """
 
     q: int = 8
@@ -82,6 +86,7 @@ class FeatureSpec:
     rate_hz: float = 100.0
     kinematic: bool = False
     residual: bool = False
+    axle_stiffness: bool = False
 
     def __post_init__(self):
         if not (0 <= self.history <= 20):
@@ -105,6 +110,7 @@ class FeatureSpec:
             rate_hz=float(spec["rate_hz"]),
             kinematic=bool(spec.get("kinematic", False)),
             residual=bool(spec.get("residual", False)),
+            axle_stiffness=bool(spec.get("axle_stiffness", False)),
         )
 
     @property
@@ -130,6 +136,7 @@ def vy_feature_names(spec: FeatureSpec) -> list[str]:
         + ["ay_corner"]
         + [name for pair in past for name in pair]
         + (["lr_r", "vy_kin"] if spec.kinematic else [])
+        + (["vy_axle"] if spec.axle_stiffness else [])
     )
 
 
@@ -173,6 +180,20 @@ def check_vehicle(vehicle) -> dict:
     return params
 
 
+AXLE_STIFFNESS = "rear_axle_stiffness"  # [N/rad]: both rear tires, compliance included, on dry
+
+
+def rear_axle_stiffness(params: dict) -> float:
+    """C_r [N/rad] of a vehicle's parameters: the ``rear_axle_stiffness`` given (e.g. identified by a vehicle
+    team), else, for a full vehicle record (catalog car, recording), its true dry effective value
+    (``vvenv.simulator.analysis.effective_axle_stiffness``)."""
+    if AXLE_STIFFNESS in params:
+        return float(params[AXLE_STIFFNESS])
+    if "tire" in params:
+        return float(effective_axle_stiffness(vehicle_from_dict(params), "dry")[1])
+    raise InvalidParameterError(f"vehicle parameters missing for the estimator: {AXLE_STIFFNESS} [N/rad]")
+
+
 @dataclass(frozen=True)
 class FeatureScales:
     """The vehicle parameters that multiply or divide the signals (all 1, T_w/2 = 0.5 m, when not normalized).
@@ -180,7 +201,7 @@ class FeatureScales:
     Attributes:
         mass [kg], inertia: yaw inertia [kg m^2], ratio: steering ratio [-], radius: R_eff [m],
         half_track: half the mean track T_w/2 [m]; lr: CG to rear axle [m], wheelbase [m] (1 and 2 when not
-        normalized).
+        normalized); c_rear: rear-axle cornering stiffness [N/rad] (only with ``axle_stiffness``).
     """
 
     mass: float
@@ -190,12 +211,14 @@ class FeatureScales:
     half_track: float
     lr: float = 1.0
     wheelbase: float = 2.0
+    c_rear: float = math.nan
 
     @classmethod
-    def of(cls, vehicle, normalized: bool) -> FeatureScales:
+    def of(cls, vehicle, normalized: bool, axle_stiffness: bool = False) -> FeatureScales:
         v = check_vehicle(vehicle)
+        c_rear = rear_axle_stiffness(v) if axle_stiffness else math.nan
         if not normalized:
-            return cls(1.0, 1.0, 1.0, 1.0, 0.5)
+            return cls(1.0, 1.0, 1.0, 1.0, 0.5, c_rear=c_rear)
         return cls(
             v["mass"],
             v["yaw_inertia"],
@@ -204,6 +227,7 @@ class FeatureScales:
             0.25 * (v["track_front"] + v["track_rear"]),
             v["lr"],
             v["lf"] + v["lr"],
+            c_rear,
         )
 
 
@@ -226,7 +250,18 @@ def wheel_velocity(vx_inputs: np.ndarray) -> np.ndarray:
 
 
 def vy_features(
-    ax, ay, r, r_q, swa, omega, vx_hat, r_past, ay_past, scales: FeatureScales, kinematic: bool = False
+    ax,
+    ay,
+    r,
+    r_q,
+    swa,
+    omega,
+    vx_hat,
+    r_past,
+    ay_past,
+    scales: FeatureScales,
+    kinematic: bool = False,
+    axle_stiffness: bool = False,
 ) -> np.ndarray:
     """Eq. (4) plus the history: (..., 10 + 2 history [+ 2 kinematic]) from a_x, a_y [m/s^2], r, r(k-q)
     [rad/s], the steering-wheel angle [rad], w_i [rad/s] (..., 4), the vx network's estimate [m/s], and r, a_y
@@ -240,6 +275,9 @@ def vy_features(
     parts = [head, s.radius * omega, corner, past.reshape(*past.shape[:-2], -1)]
     if kinematic:
         parts.append(np.stack(np.broadcast_arrays(s.lr * r, vx_hat * delta * s.lr / s.wheelbase), -1))
+    if axle_stiffness:  # rear slip angle from the rear axle's share m a_y l_f / L of the lateral force
+        lf = s.wheelbase - s.lr
+        parts.append(np.asarray(s.lr * r - vx_hat * s.mass * ay * lf / (s.wheelbase * s.c_rear))[..., None])
     return np.concatenate(parts, axis=-1)
 
 

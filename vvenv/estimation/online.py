@@ -32,7 +32,7 @@ class OnlineEstimator:
             artifact = EstimatorArtifact.load(artifact)
         self.artifact = artifact
         self.spec = spec = FeatureSpec.from_dict(artifact.spec)
-        self.scales = FeatureScales.of(vehicle, spec.normalized)
+        self.scales = FeatureScales.of(vehicle, spec.normalized, spec.axle_stiffness)
         self.dt = 1.0 / spec.rate_hz
         self.b, self.a = butterworth2(spec.cutoff_hz, spec.rate_hz)
         self.reset()
@@ -80,7 +80,20 @@ class OnlineEstimator:
         x = vx_features(ax, ax_q, r, w, dw, dr, self.scales, self.dt)
         vx_hat = float(self.artifact.estimate_vx(x))
         past = np.array([self._delayed(j * q) for j in range(2, self.spec.history + 2)]).reshape(-1, 3)
-        y = vy_features(ax, ay, r, r_q, swa, w, vx_hat, past[:, 2], past[:, 1], self.scales, self.spec.kinematic)
+        y = vy_features(
+            ax,
+            ay,
+            r,
+            r_q,
+            swa,
+            w,
+            vx_hat,
+            past[:, 2],
+            past[:, 1],
+            self.scales,
+            self.spec.kinematic,
+            self.spec.axle_stiffness,
+        )
         vy_hat = float(self.artifact.estimate_vy(y))
         self.k += 1
         return vx_hat, vy_hat
