@@ -24,8 +24,9 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/run.py
 
-# The published figures (docs/report.md names the commit): records ~1,000 tests, trains, evaluates (about 2 h
-# on 2 cores); recordings in report_work/ are reused when it runs again.
+# The published figures (docs/report.md names the commit): records ~960 tests (about 30 min on 2 cores), then
+# trains, evaluates, runs the ablations and the online loop (about 20 min); recordings in report_work/ are
+# reused when it runs again.
 report: $(STAMP)
 	$(BIN)/python -m train.report --work report_work --docs docs
 

@@ -9,7 +9,19 @@ from concurrent.futures import ProcessPoolExecutor
 import pytest
 
 from vvenv.errors import UnknownNameError
-from vvenv.scenarios.campaigns import TABLE2_ROWS, enclave, get_campaign, randomized_fleet, table2, unseen_vehicles
+from vvenv.scenarios.campaigns import (
+    EXTENDED_FLEET_SEED,
+    FLEET_ROWS,
+    MIRRORED_ROWS,
+    TABLE2_ROWS,
+    TRAINING_FLEET_SEED,
+    enclave,
+    extended_unseen,
+    get_campaign,
+    randomized_fleet,
+    table2,
+    unseen_vehicles,
+)
 from vvenv.scenarios.episode import run_test
 from vvenv.simulator.vehicles import SIMULATION_FLEET, UNSEEN_VEHICLES
 
@@ -105,7 +117,28 @@ def test_further_campaigns():
     assert {s.vehicle for s in enclave()} == {"buick_enclave"} and len(enclave()) == 7
     fleet = randomized_fleet(n_vehicles=2, seed=1)
     assert len({s.vehicle_name for s in fleet}) == 2
-    assert len(fleet) == 2 * sum(len(r.speeds) for r in TABLE2_ROWS)
+    # every row once per vehicle, vehicle j at the row's speed j mod n, direction alternated over the vehicles
+    assert len(fleet) == 2 * len(FLEET_ROWS) and {s.surface for s in fleet} == {"dry", "wet", "snow", "ice"}
+    for s in fleet:
+        row = next(r for r in FLEET_ROWS if r.name == s.row)
+        j = int(s.vehicle_name.rsplit("_", 1)[1])
+        assert s.speed_kph == row.speeds[j % len(row.speeds)] and s.mirror == (s.row in MIRRORED_ROWS and j == 1)
+    assert len({s.test_id for s in fleet}) == len(fleet)
+
+
+def test_extended_campaign_keeps_its_cars_apart_from_training():
+    """The extended unseen campaign: the three unseen cars and 10 random cars of their own seed, none of them a
+    car the training fleet or Table 2 drives (by name or by parameters), every row on every surface."""
+    extended = extended_unseen()
+    training = randomized_fleet()
+    cars = {s.vehicle_name: s.vehicle for s in extended}
+    assert set(UNSEEN_VEHICLES) < set(cars) and len(cars) == 13 and len(extended) == 13 * len(FLEET_ROWS)
+    trained = {s.vehicle_name: s.vehicle for s in training} | {v: v for v in SIMULATION_FLEET}
+    assert not set(cars) & set(trained)
+    masses = {v.mass for v in trained.values() if not isinstance(v, str)}
+    assert not {v.mass for v in cars.values() if not isinstance(v, str)} & masses
+    assert {s.surface for s in extended} == {"dry", "wet", "snow", "ice"}
+    assert EXTENDED_FLEET_SEED != TRAINING_FLEET_SEED
     with pytest.raises(UnknownNameError, match="table2"):
         get_campaign("table3")
 

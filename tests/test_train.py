@@ -51,6 +51,8 @@ from vvenv.scenarios.campaigns import TestSpec
 from vvenv.simulator.sensors import SensorConfig
 from vvenv.simulator.vehicles import UNSEEN_VEHICLES
 
+# The estimators a model without the rear-axle stiffness input is evaluated with (FNN_ID needs that input).
+RUN = set(ESTIMATORS) - {"fnn_id"}
 DT = 0.01
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 VEHICLE = {  # the parameters the features use (c-class-like numbers); equal tracks: one T_w
@@ -929,8 +931,8 @@ def test_evaluate_report_contract(trained, unseen, extended):
     assert sorted(report["groups"]) == sorted(counts) and report["groups"][0] == "heldout"
     first = [g.split("/")[0] == "heldout" for g in report["groups"]]  # the Table 2 groups come first
     assert first == sorted(first, reverse=True)
-    assert ESTIMATORS == ("fnn", "naive", "obs", "obs_id", "rnn", "gru", "cnn")
-    assert set(report["scores"]) == set(ESTIMATORS)
+    assert ESTIMATORS == ("fnn", "fnn_id", "naive", "obs", "obs_id", "rnn", "gru", "cnn")
+    assert set(report["scores"]) == RUN
     identified = _identifiable(trained)
     assert set(report["observer"]["identified_stiffness"]) == identified
     assert report["observer"]["tuning"] == training["observer"]["tuning"]
@@ -938,7 +940,7 @@ def test_evaluate_report_contract(trained, unseen, extended):
     # An episode that is its car's only identification test is never scored with a fit to itself.
     left_out = report["observer"]["left_out_stiffness"]
     scorable = {t for t in vehicles if vehicles[t] in identified and left_out.get(t, ()) is not None}
-    for est in ESTIMATORS:
+    for est in RUN:
         for g, n in counts.items():
             lost = sum(g in groups and t not in scorable for t, groups in expected.items())
             lost = lost if est == "obs_id" else 0
@@ -957,7 +959,7 @@ def test_evaluate_report_contract(trained, unseen, extended):
     for t, row in rows.items():
         assert row["groups"] == expected[t] and row["file"] == str(episodes[t].path)
         assert set(row) - {"file", "test_id", "groups", "maneuver", "vehicle"} == (
-            set(ESTIMATORS) if t in scorable else set(ESTIMATORS) - {"obs_id"}
+            RUN if t in scorable else RUN - {"obs_id"}
         )
     undefined_seen = dynamic_seen = 0
     for est, by in report["scores"].items():
@@ -1020,7 +1022,7 @@ def test_evaluate_report_contract(trained, unseen, extended):
     assert report["training"]["test_episodes"] == len(training["test_episodes"])
     md = (out / "report.md").read_text()
     assert md.startswith("# Velocity estimators") and all(f"| {g} |" in md for g in report["groups"])
-    assert all(e.upper() in md for e in ESTIMATORS) and "could not score" in md
+    assert all(e.upper() in md for e in RUN) and "could not score" in md
     pngs = sorted(out.glob("*.png"))
     keys = {e.metadata["maneuver"] + ("" if kind == "heldout" else f" ({kind})") for e, kind in evaluated}
     assert len(pngs) == len(keys)  # one per manoeuvre of the held-out tests, and per manoeuvre of each campaign
@@ -1058,7 +1060,7 @@ def test_report_recomputed_from_predictions(trained, recorded, unseen, extended)
         estimates, s = estimate_episode(episode, art, baselines, observer, training["args"]["window"])
         vehicle = episode.metadata["vehicle"]
         has_id = vehicle in identified and left_out.get(episode.metadata["test_id"], ()) is not None
-        assert set(estimates) == (set(ESTIMATORS) if has_id else set(ESTIMATORS) - {"obs_id"})
+        assert set(estimates) == (RUN if has_id else RUN - {"obs_id"})
         vx, vy = episode["vx"], episode["vy"]  # the recorded truth, unfiltered
         np.testing.assert_array_equal(s.truth[0], vx)
         np.testing.assert_array_equal(s.truth[1], vy)

@@ -17,7 +17,12 @@ def test_default_estimator_is_small_and_loads_with_numpy():
 
     assert DEFAULT_ESTIMATOR.stat().st_size < 1_000_000
     artifact = EstimatorArtifact.load(DEFAULT_ESTIMATOR)
-    assert set(artifact.info["training_vehicles"]) == {"c_class_sedan", "e_class_suv", "escalade"}
+    # Trained on Table 2 (the paper's simulation fleet) and the random training fleet, none of the unseen cars.
+    vehicles = set(artifact.info["training_vehicles"])
+    assert {"c_class_sedan", "e_class_suv", "escalade"} <= vehicles
+    assert {v for v in vehicles - {"c_class_sedan", "e_class_suv", "escalade"}} == {
+        f"fleet0_{i:03d}" for i in range(20)
+    }
 
 
 def test_driver_on_estimates_completes_the_double_lane_change():

@@ -238,6 +238,7 @@ def _train(args: argparse.Namespace) -> int:
                 symmetric=not args.asymmetric,
                 kinematic=not args.no_kinematic,
                 residual=not args.no_residual,
+                axle_stiffness=args.axle_stiffness,
                 robust_scaling=not args.max_scaling,
                 augment=args.augment,
                 baselines=tuple(args.baselines),
@@ -425,6 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tr.add_argument("--no-kinematic", action="store_true", help="without the kinematic vy inputs l_r r, vx delta l_r/L")
     tr.add_argument("--no-residual", action="store_true", help="the vx FNN outputs vx, not a wheel-velocity correction")
+    tr.add_argument(
+        "--axle-stiffness", action="store_true", help="add the rear-axle vy input (needs C_r: rear_axle_stiffness)"
+    )
     tr.add_argument("--max-scaling", action="store_true", help="Eq. (7) by the maxima (not the 99.9th percentile)")
     tr.add_argument("--augment", type=int, default=0, help="copies of each test with a drawn IMU bias and noise")
     tr.add_argument("--baselines", nargs="*", default=["obs", "rnn", "gru", "cnn"], help="baselines to train too")
