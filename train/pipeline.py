@@ -165,12 +165,20 @@ def group_key(episode) -> tuple:
 def split_groups(episodes, share: float, seed: int) -> tuple[list, list]:
     """(kept, held out): per campaign and row, whole test groups are held out, drawn at random until they hold
     ``share`` of the row's tests (at least one group where the row has 3+ groups, none with ``share`` 0). Each
-    row draws from its own generator, so adding another campaign's tests leaves this one's split alone."""
+    row draws from its own generator, so adding another campaign's tests leaves this one's split alone. A small
+    campaign whose rows all have fewer than 3 groups (the demo's) is stratified by manoeuvre instead."""
+    kept, held = _split_by(episodes, share, seed, "row")
+    if share > 0 and not held:
+        kept, held = _split_by(episodes, share, seed, "maneuver")
+    return kept, held
+
+
+def _split_by(episodes, share: float, seed: int, stratum: str) -> tuple[list, list]:
     by_row: dict[str, dict[tuple, list]] = {}
     for e in episodes:
         campaign = str(e.metadata.get("test_id") or "").split("/")[0]  # "" for a recording without a test id
-        row = f"{campaign}/{group_key(e)[0]}"
-        by_row.setdefault(row, {}).setdefault(group_key(e), []).append(e)
+        key = group_key(e)[0] if stratum == "row" else e.metadata.get("maneuver", "?")
+        by_row.setdefault(f"{campaign}/{key}", {}).setdefault(group_key(e), []).append(e)
     kept, held = [], []
     for row in sorted(by_row):
         rng = np.random.default_rng([seed, zlib.crc32(row.encode())])
