@@ -521,13 +521,114 @@ def bench_dataset(args: argparse.Namespace) -> dict:
     }
 
 
+C_LOOP_SAMPLES = 10_000  # samples of the one CompiledEstimator.run call timed
+
+
+def measure_compiled_estimator(artifact, vehicle, inputs, repeats: int) -> dict:
+    """The fused online step (``CompiledEstimator``: the double C export via ctypes): per ``step`` call from
+    Python on ``inputs`` (after a warm-up, like the numpy figure), and per sample of one ``run`` over
+    C_LOOP_SAMPLES samples (best of the repeats); {"skipped": reason} when there is no C compiler."""
+    import shutil
+    import tempfile
+
+    from vvenv.estimation.export import CompiledEstimator, ExportError
+
+    cache = Path(tempfile.mkdtemp(prefix="vvenv_bench_cc_"))
+    try:
+        compiled = CompiledEstimator(artifact, vehicle, cache_dir=cache)
+    except ExportError as err:
+        return {"skipped": str(err)}
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)  # the library stays loaded
+    for row in inputs[:200]:
+        compiled.step(*row)
+    compiled.reset()
+    start = time.perf_counter()
+    for row in inputs:
+        compiled.step(*row)
+    step_us = (time.perf_counter() - start) / len(inputs) * 1e6
+    rows = np.array([[*row[:4], *row[4]] for row in inputs])
+    log = np.resize(rows, (C_LOOP_SAMPLES, 8))
+    walls = []
+    for _ in range(max(3, repeats)):
+        compiled.reset()
+        start = time.perf_counter()
+        compiled.run(log)
+        walls.append(time.perf_counter() - start)
+    return {
+        "step_us": step_us,
+        "loop_us": min(walls) / C_LOOP_SAMPLES * 1e6,
+        "loop_us_runs": [w / C_LOOP_SAMPLES * 1e6 for w in walls],
+    }
+
+
+def measure_c_export(artifact, vehicle) -> dict:
+    """What the float32 C export (``vvenv export --format c``) takes on a target, compiled here with ``cc -c -O2``
+    (host code, x86-64 or so: an ECU compiler gives other but similar figures): the object's sections in bytes
+    (``size -A``: code .text, constants .rodata*, writable data), the static RAM per car
+    (sizeof(vvenv_state), from the compiled code) and the stack of the step (``-fstack-usage``: the sum of
+    every function's frame, an upper bound of the deepest call chain); {"skipped": reason} without a compiler."""
+    import ctypes
+    import shutil
+    import tempfile
+
+    from vvenv.estimation.export import ExportError, c_source, compile_shared, find_compiler
+
+    try:
+        cc = find_compiler()
+    except ExportError as err:
+        return {"skipped": str(err)}
+    header, source = c_source(artifact, vehicle, real="float")
+    work = Path(tempfile.mkdtemp(prefix="vvenv_bench_export_"))
+    try:
+        (work / "vvenv_estimator.h").write_text(header)
+        (work / "vvenv_estimator.c").write_text(source)
+        obj = work / "vvenv_estimator.o"
+        cmd = [cc, "-std=c99", "-O2", "-fstack-usage", "-c", "-o", str(obj), str(work / "vvenv_estimator.c")]
+        subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+        sections = {}
+        if shutil.which("size"):
+            listing = subprocess.run(["size", "-A", str(obj)], capture_output=True, text=True, timeout=60).stdout
+            for line in listing.splitlines():
+                fields = line.split()
+                if len(fields) >= 2 and fields[0].startswith(".") and fields[1].isdigit():
+                    sections[fields[0]] = int(fields[1])
+        stack = 0
+        for line in (
+            (work / "vvenv_estimator.su").read_text().splitlines() if (work / "vvenv_estimator.su").exists() else []
+        ):
+            fields = line.split("\t")
+            if len(fields) >= 2 and fields[1].isdigit():
+                stack += int(fields[1])
+        object_bytes = obj.stat().st_size
+        library = ctypes.CDLL(str(compile_shared(header, source, cache_dir=work)))
+        library.vvenv_state_size.restype = ctypes.c_ulong
+        state_bytes = int(library.vvenv_state_size())
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    code = sections.get(".text", object_bytes)  # without binutils' size: the whole object file, an upper bound
+    const = sum(v for k, v in sections.items() if k.startswith(".rodata"))
+    data = sum(v for k, v in sections.items() if k.startswith((".data", ".bss")))
+    return {
+        "code_bytes": code,
+        "const_bytes": const if sections else None,
+        "flash_bytes": code + const + data if sections else None,
+        "object_file_bytes": object_bytes,
+        "state_bytes": state_bytes,
+        "stack_bytes_max": stack or None,
+        "sections": sections,
+        "source_bytes": len(header) + len(source),
+        "compiler": cc,
+    }
+
+
 def bench_estimator(args: argparse.Namespace) -> dict:
     """The shipped estimator: one online step (features and both FNNs, numpy) beside the same networks run
     one sample at a time in torch eager, and batch inference of both networks on a million samples."""
     import torch
 
-    from train.models import EstimatorArtifact, make_fnn
-    from vvenv.estimation import DEFAULT_ESTIMATOR, OnlineEstimator
+    from train.models import make_fnn
+    from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, OnlineEstimator
     from vvenv.simulator.vehicles import get_vehicle
 
     artifact = EstimatorArtifact.load(DEFAULT_ESTIMATOR)
@@ -570,9 +671,16 @@ def bench_estimator(args: argparse.Namespace) -> dict:
     artifact.vx(bx)
     artifact.vy(by)
     batch = big / (time.perf_counter() - start)
+    compiled = measure_compiled_estimator(artifact, get_vehicle("e_class_suv"), inputs, args.repeats)
+    export = measure_c_export(artifact, get_vehicle("e_class_suv"))
     return {
         "estimator_step_us": step_us,
         "estimator_step_us_torch": torch_us,
+        "estimator_step_us_compiled": compiled.get("step_us"),
+        "estimator_step_us_c_loop": compiled.get("loop_us"),
+        "estimator_c_code_bytes": export.get("code_bytes"),
+        "estimator_c_const_bytes": export.get("const_bytes"),
+        "estimator_c_state_bytes": export.get("state_bytes"),
         "estimator_batch_samples_per_s": batch,
         "targets": {"estimator_step_us_max": 20.0, "estimator_batch_samples_per_s": 1e6},
         "pass": {"estimator_step_us_max": step_us < 20.0, "estimator_batch_samples_per_s": batch >= 1e6},
@@ -581,6 +689,15 @@ def bench_estimator(args: argparse.Namespace) -> dict:
                 "estimator_step_us": "OnlineEstimator.step: causal filter, features, both FNNs (numpy)",
                 "estimator_step_us_torch": "both FNNs only, one sample at a time, torch eager, 1 thread",
                 "batch": "both FNNs (numpy float64) on 1e6 samples each",
+                "estimator_step_us_compiled": "CompiledEstimator.step from Python (the double C export via ctypes): "
+                "filter, features, both FNNs, the same inputs as estimator_step_us",
+                "estimator_step_us_c_loop": f"CompiledEstimator.run over {C_LOOP_SAMPLES} samples in one C call, per "
+                "sample (best of the repeats)",
+                "estimator_c_code_bytes": "float32 C export (e_class_suv) compiled with cc -c -O2: .text of the object",
+                "estimator_c_const_bytes": ".rodata* of that object: the weights, maxima and constants",
+                "estimator_c_state_bytes": "static RAM per car: sizeof(vvenv_state) of the float32 export",
+                "compiled": compiled,
+                "c_export": export,
                 "file": str(DEFAULT_ESTIMATOR.name),
             }
         },
@@ -656,6 +773,15 @@ def print_summary(new: dict) -> None:
         print(f"{'estimator_step_us (online step, numpy)':<48}{new['estimator_step_us']:>10.1f}")
         print(f"{'estimator_step_us_torch (networks, eager)':<48}{new['estimator_step_us_torch']:>10.1f}")
         print(f"{'estimator_batch_samples_per_s':<48}{new['estimator_batch_samples_per_s']:>10.0f}")
+        for key, label, fmt in (
+            ("estimator_step_us_compiled", "estimator_step_us_compiled (C via ctypes)", ".2f"),
+            ("estimator_step_us_c_loop", "estimator_step_us_c_loop (run(), per sample)", ".3f"),
+            ("estimator_c_code_bytes", "estimator_c_code_bytes (float32, .text)", ".0f"),
+            ("estimator_c_const_bytes", "estimator_c_const_bytes (weights, .rodata)", ".0f"),
+            ("estimator_c_state_bytes", "estimator_c_state_bytes (sizeof(vvenv_state))", ".0f"),
+        ):
+            if new.get(key) is not None:
+                print(f"{label:<48}{new[key]:>10{fmt}}")
     for name, target in new.get("targets", {}).items():
         verdict = "PASS" if new["pass"][name] else "FAIL"
         if name.endswith("_max"):

@@ -329,6 +329,46 @@ def _estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    import json
+
+    from recorders.logs import vehicle_params
+    from vvenv.errors import VvenvError
+    from vvenv.estimation import resolve_estimator
+    from vvenv.estimation.export import c_source, onnx_model
+    from vvenv.estimation.features import AXLE_STIFFNESS
+    from vvenv.simulator.vehicles import CATALOG, get_vehicle
+
+    out = Path(args.out)
+    try:
+        model = resolve_estimator(args.model)
+        if args.vehicle in CATALOG:
+            vehicle = get_vehicle(args.vehicle)
+        else:
+            vehicle = vehicle_params(args.vehicle)  # validated; a given rear-axle stiffness is kept too
+            raw = json.loads(Path(args.vehicle).read_text())
+            if AXLE_STIFFNESS in raw:
+                vehicle[AXLE_STIFFNESS] = float(raw[AXLE_STIFFNESS])
+        if args.format == "c":
+            header, source = c_source(model, vehicle, real="float")
+            files = {"vvenv_estimator.h": header.encode(), "vvenv_estimator.c": source.encode()}
+        else:
+            files = {"vvenv_estimator.onnx": onnx_model(model, dtype="float32").SerializeToString()}
+        out.mkdir(parents=True, exist_ok=True)
+        for name, data in files.items():
+            (out / name).write_bytes(data)
+    except (VvenvError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for name, data in files.items():
+        print(f"wrote {out / name} ({len(data)} bytes)")
+    if args.format == "c":
+        print("float32 C99 online step for this car: vvenv_reset / vvenv_step / vvenv_run (see the header)")
+    else:
+        print("float32 ONNX graph of both networks: unscaled features in, vx_hat, vy_hat [m/s] out")
+    return 0
+
+
 def _env_id(text: str) -> str:
     """An env id as ``gym.make`` takes it (``vvenv/DoubleLaneChange-v0``); the ``vvenv/`` prefix is optional."""
     from vvenv.envs import IDS, NAMESPACE
@@ -491,6 +531,21 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--out", required=True, help="CSV file to write (time, vx_hat, vy_hat)")
     est.add_argument("--model", default="default", help="'default' (shipped estimator) or a trained estimator.npz")
     est.set_defaults(func=_estimate)
+
+    exp = sub.add_parser(
+        "export",
+        help="export the estimator for deployment: a C99 online step for one car, or an ONNX graph of the networks",
+        description=(
+            "c: vvenv_estimator.h/.c, the whole online step (filter, features, both networks) in float32 C99, "
+            "the car's parameters baked in, no malloc, no libm. onnx: vvenv_estimator.onnx, both networks "
+            "(scaling, clip, mirror symmetry, residual inside) as one float32 graph, unscaled features in."
+        ),
+    )
+    exp.add_argument("--model", default="default", help="'default' (shipped estimator) or a trained estimator.npz")
+    exp.add_argument("--vehicle", required=True, help="catalog vehicle name, or a params.json (as for vvenv estimate)")
+    exp.add_argument("--format", required=True, choices=("c", "onnx"), help="what to write")
+    exp.add_argument("--out", required=True, help="folder to write into")
+    exp.set_defaults(func=_export)
 
     card = sub.add_parser(
         "physics-card",

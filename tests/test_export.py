@@ -1,0 +1,352 @@
+"""The estimator out of Python (``vvenv.estimation.export``): the C99 online step (float ECU export and the
+double ``CompiledEstimator``), the ONNX graph of the networks, and ``vvenv export``; each against the numpy
+implementation it stands for, with the tolerance stated where it is checked."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from recorders import read_episode, record_test
+from vvenv import cli
+from vvenv.errors import InvalidParameterError, VvenvError
+from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, NumpyFNN, OnlineEstimator, load_estimator
+from vvenv.estimation.export import CompiledEstimator, CompilerNotFoundError, c_source, onnx_model
+from vvenv.estimation.features import (
+    INPUT_SIGNALS,
+    VEHICLE_PARAMS,
+    FeatureSpec,
+    mirror_map,
+    vx_feature_names,
+    vy_feature_names,
+)
+from vvenv.scenarios.campaigns import TestSpec
+from vvenv.simulator.vehicles import get_vehicle
+
+CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler")
+STRICT = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+
+# The test driver of the float export: doubles in (n x 8, as logged), float estimates out (n x 2).
+DRIVER = r"""
+#include <stdio.h>
+#include "vvenv_estimator.h"
+
+int main(int argc, char **argv)
+{
+    FILE *in, *out;
+    double row[8];
+    vvenv_real u[8], y[2];
+    vvenv_state s;
+    int i;
+    if (argc != 3) return 2;
+    in = fopen(argv[1], "rb");
+    out = fopen(argv[2], "wb");
+    if (!in || !out) return 3;
+    vvenv_reset(&s);
+    while (fread(row, sizeof row[0], 8, in) == 8) {
+        for (i = 0; i < 8; i++) u[i] = (vvenv_real)row[i];
+        if (vvenv_step(&s, u, y)) return 4;
+        if (fwrite(y, sizeof y[0], 2, out) != 2) return 5;
+    }
+    fclose(in);
+    fclose(out);
+    printf("%lu\n", (unsigned long)sizeof(vvenv_state));
+    return 0;
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory):
+    """A recorded ISO double lane change of the pickup (58 km/h, dry, default noisy sensors): (inputs, vehicle)."""
+    out = tmp_path_factory.mktemp("episode")
+    spec = TestSpec(
+        test_id="x",
+        row="x",
+        env_id="vvenv/DoubleLaneChange-v0",
+        vehicle="pickup_truck",
+        surface="dry",
+        grade=0.0,
+        speed_kph=58,
+        seed=1,
+    )
+    entry = record_test(spec, out)
+    e = read_episode(out / entry["file"])
+    return e.select(list(INPUT_SIGNALS)), e.vehicle
+
+
+@pytest.fixture(scope="module")
+def artifact():
+    return load_estimator("default")
+
+
+def _online(artifact, vehicle, inputs) -> np.ndarray:
+    est = OnlineEstimator(artifact, vehicle)
+    return np.array([est.step(*row[:4], row[4:]) for row in inputs])
+
+
+def _features(artifact, vehicle, inputs) -> tuple[np.ndarray, np.ndarray]:
+    """The unscaled vx and vy features OnlineEstimator computes for each sample (captured from its calls)."""
+    fx, fy = [], []
+
+    class Spy:
+        spec = artifact.spec
+
+        def estimate_vx(self, x):
+            fx.append(np.array(x))
+            return artifact.estimate_vx(x)
+
+        def estimate_vy(self, y):
+            fy.append(np.array(y))
+            return artifact.estimate_vy(y)
+
+    _online(Spy(), vehicle, inputs)
+    return np.array(fx), np.array(fy)
+
+
+# ---------------------------------------------------------------------------------------------- ONNX
+def _onnx_run(model, fx, fy, dtype):
+    ort = pytest.importorskip("onnxruntime")
+
+    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    return session.run(None, {"vx_features": fx.astype(dtype), "vy_features": fy.astype(dtype)})
+
+
+def test_onnx_graph_equals_the_numpy_networks(artifact, episode):
+    """onnxruntime on the graph == artifact.estimate_vx / estimate_vy (scaling, clip, mirror, residual inside) on
+    random features (spread over +-2 maxima, so the clip at 4 is reached) and on a recorded episode's features.
+
+    float64 graph: within 1e-6 m/s (reached: 1.4e-14, the rounding of another summation order). float32 graph
+    (the one ``vvenv export`` writes): float32 has a 24-bit mantissa (eps 1.2e-7) and each of the 11 layers
+    rounds, so 1e-6 m/s is out of reach at 15-70 m/s; checked to 1e-5 m/s absolute + 1e-6 relative (reached:
+    7.7e-6 m/s on the random features, |vx| up to 68 m/s; 2.9e-6 m/s on the episode's)."""
+    inputs, vehicle = episode
+    rng = np.random.default_rng(0)
+    fx_rand = rng.uniform(-2, 2, size=(4000, len(artifact.vx_maxima))) * artifact.vx_maxima
+    fy_rand = rng.uniform(-2, 2, size=(4000, len(artifact.vy_maxima))) * artifact.vy_maxima
+    fx_rec, fy_rec = _features(artifact, vehicle, inputs)
+    for fx, fy in ((fx_rand, fy_rand), (fx_rec, fy_rec)):
+        ref_vx, ref_vy = artifact.estimate_vx(fx), artifact.estimate_vy(fy)
+        vx, vy = _onnx_run(onnx_model(artifact, dtype="float64"), fx, fy, np.float64)
+        np.testing.assert_allclose(vx, ref_vx, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(vy, ref_vy, rtol=0, atol=1e-6)
+        vx, vy = _onnx_run(onnx_model(artifact, dtype="float32"), fx, fy, np.float32)
+        np.testing.assert_allclose(vx, ref_vx, rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(vy, ref_vy, rtol=1e-6, atol=1e-5)
+
+
+def test_onnx_graph_carries_its_provenance(artifact):
+    pytest.importorskip("onnx")
+    model = onnx_model(DEFAULT_ESTIMATOR)
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert meta["model"] == DEFAULT_ESTIMATOR.name and "sha256" in meta["model_provenance"]
+    assert json.loads(meta["vy_features"]) == artifact.spec["vy_features"]
+    assert json.loads(meta["spec"]) == artifact.spec
+    assert [i.name for i in model.graph.input] == ["vx_features", "vy_features"]
+    assert [o.name for o in model.graph.output] == ["vx_hat", "vy_hat"]
+
+
+# ---------------------------------------------------------------------------------------------- C, float
+def _build_driver(folder, header, source) -> str:
+    (folder / "vvenv_estimator.h").write_text(header)
+    (folder / "vvenv_estimator.c").write_text(source)
+    (folder / "main.c").write_text(DRIVER)
+    exe = folder / "driver"
+    cmd = [CC, *STRICT, "-o", str(exe), str(folder / "main.c"), str(folder / "vvenv_estimator.c")]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return str(exe)
+
+
+@needs_cc
+def test_float_c_export_follows_the_online_estimator(artifact, episode, tmp_path):
+    """The float32 C export, compiled with -std=c99 -Wall -Wextra -Werror -pedantic and a test driver, on a recorded
+    episode (the logged doubles rounded to float on the way in): within 1e-4 m/s of OnlineEstimator (float64)
+    on every sample (reached: 4.9e-6 m/s vx, 7.7e-7 m/s vy; mostly the float rounding of the wheel speeds near
+    40 rad/s in the dw/dt features)."""
+    inputs, vehicle = episode
+    header, source = c_source(artifact, vehicle, real="float")
+    exe = _build_driver(tmp_path, header, source)
+    np.ascontiguousarray(inputs, dtype="<f8").tofile(tmp_path / "in.bin")
+    done = subprocess.run(
+        [exe, str(tmp_path / "in.bin"), str(tmp_path / "out.bin")], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    got = np.fromfile(tmp_path / "out.bin", dtype="<f4").reshape(-1, 2)
+    ref = _online(artifact, vehicle, inputs)
+    assert got.shape == ref.shape
+    err = np.abs(got - ref).max(axis=0)
+    assert err.max() < 1e-4, err
+    assert int(done.stdout) < 1024  # static RAM per car: the filter, the 41-sample ring, the last sample
+
+
+@needs_cc
+def test_c_export_is_self_contained(artifact, tmp_path):
+    """No libm, no malloc: the object needs no symbol but what GCC may call for a byte loop (memset/memcpy, which
+    every C environment, freestanding ones included, provides for the compiler). The header states the car's
+    parameters with units and the model's provenance."""
+    vehicle = get_vehicle("pickup_truck")
+    header, source = c_source(DEFAULT_ESTIMATOR, vehicle, real="float")
+    (tmp_path / "vvenv_estimator.h").write_text(header)
+    (tmp_path / "vvenv_estimator.c").write_text(source)
+    obj = tmp_path / "e.o"
+    cmd = [CC, *STRICT, "-c", "-o", str(obj), str(tmp_path / "vvenv_estimator.c")]
+    assert subprocess.run(cmd, capture_output=True, timeout=120).returncode == 0
+    if shutil.which("nm"):
+        undefined = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True, timeout=30).stdout.split()
+        assert set(undefined) - {"U", "memset", "memcpy"} == set(), undefined
+    assert "#include" not in header and source.count("#include") == 1  # only its own header
+    assert f"{vehicle.mass:.10g} [kg]" in header and "tire_radius" in header and "[rad/s]" in header
+    assert DEFAULT_ESTIMATOR.name in header and "sha256" in header and "typedef float vvenv_real;" in header
+    for name in artifact.info["training_vehicles"]:
+        assert name in header
+
+
+# ---------------------------------------------------------------------------------------------- compiled
+@needs_cc
+def test_compiled_estimator_equals_the_online_estimator(artifact, episode, tmp_path):
+    """CompiledEstimator (the double C step via ctypes) == OnlineEstimator within 1e-9 m/s on a recorded episode,
+    step by step and in one run() (reached: 3.6e-15 m/s, the rounding of BLAS's summation order in numpy)."""
+    inputs, vehicle = episode
+    ref = _online(artifact, vehicle, inputs)
+    est = CompiledEstimator(artifact, vehicle, cache_dir=tmp_path)
+    stepped = np.array([est.step(*row[:4], row[4:]) for row in inputs])
+    np.testing.assert_allclose(stepped, ref, rtol=0, atol=1e-9)
+    est.reset()
+    np.testing.assert_allclose(est.run(inputs), ref, rtol=0, atol=1e-9)
+    est.reset()  # run continues from the state: two halves are the whole
+    half = len(inputs) // 2
+    both = np.concatenate((est.run(inputs[:half]), est.run(inputs[half:])))
+    np.testing.assert_allclose(both, ref, rtol=0, atol=1e-9)
+    again = CompiledEstimator(DEFAULT_ESTIMATOR, vehicle, cache_dir=tmp_path)  # from the cache
+    assert again.library_path == est.library_path
+
+
+def _variant(spec_changes: dict, mirror: bool, seed: int) -> EstimatorArtifact:
+    """A random artifact of another spec, to exercise the generator's other branches."""
+    spec = {
+        "q": 4,
+        "history": 2,
+        "normalized": True,
+        "filter_inputs": True,
+        "cutoff_hz": 10.0,
+        "rate_hz": 100.0,
+        "kinematic": False,
+        "residual": False,
+        "axle_stiffness": False,
+        "clip": None,
+        **spec_changes,
+    }
+    fs = FeatureSpec.from_dict(spec)
+    spec["vx_features"], spec["vy_features"] = vx_feature_names(fs), vy_feature_names(fs)
+    rng = np.random.default_rng(seed)
+
+    def net(names, parity):
+        dims = [len(names), 8, 6, 1]
+        ws = tuple(rng.normal(size=(o, i)) / math.sqrt(i) for i, o in zip(dims[:-1], dims[1:], strict=True))
+        bs = tuple(0.1 * rng.normal(size=o) for o in dims[1:])
+        return NumpyFNN(ws, bs, 0.05, (*mirror_map(names), parity) if mirror else None)
+
+    vx_max = np.abs(rng.normal(size=len(spec["vx_features"]))) + 0.5
+    vy_max = np.abs(rng.normal(size=len(spec["vy_features"]))) + 0.5
+    vx_perm, _ = mirror_map(spec["vx_features"])
+    vy_perm, _ = mirror_map(spec["vy_features"])
+    vx_max, vy_max = np.maximum(vx_max, vx_max[vx_perm]), np.maximum(vy_max, vy_max[vy_perm])
+    return EstimatorArtifact(net(spec["vx_features"], 1.0), net(spec["vy_features"], -1.0), vx_max, vy_max, spec, {})
+
+
+VARIANTS = {
+    "axle_stiffness_no_mirror": ({"axle_stiffness": True}, False),
+    "raw_inputs_not_normalized_clip": ({"filter_inputs": False, "normalized": False, "clip": 2.5}, True),
+    "kinematic_residual_no_history": ({"kinematic": True, "residual": True, "history": 0, "q": 3}, True),
+}
+
+
+@needs_cc
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_compiled_estimator_covers_other_specs(variant, tmp_path):
+    """The generator's branches (no mirror, axle stiffness, raw inputs, no normalisation, clip, no history) on
+    random networks and random inputs: CompiledEstimator == OnlineEstimator within 1e-9 m/s."""
+    changes, mirror = VARIANTS[variant]
+    art = _variant(changes, mirror, seed=len(variant))
+    vehicle = get_vehicle("midsize_sedan")
+    rng = np.random.default_rng(1)
+    n = 400
+    inputs = np.column_stack(
+        [rng.normal(size=n), 3 * rng.normal(size=n), 0.3 * rng.normal(size=n), rng.normal(size=n)]
+        + [30 + np.cumsum(0.2 * rng.normal(size=n)) for _ in range(4)]
+    )
+    ref = _online(art, vehicle, inputs)
+    est = CompiledEstimator(art, vehicle, cache_dir=tmp_path)
+    np.testing.assert_allclose(est.run(inputs), ref, rtol=0, atol=1e-9)
+
+
+@needs_cc
+def test_compiled_estimator_refuses_non_finite_inputs_like_the_online_one(artifact, tmp_path):
+    vehicle = get_vehicle("pickup_truck")
+    online, compiled = OnlineEstimator(artifact, vehicle), CompiledEstimator(artifact, vehicle, cache_dir=tmp_path)
+    rows = [(0.1, 0.2, 0.01, 0.05, (40.0, 40.1, 40.0, 40.1))] * 3
+    for row in rows:
+        assert compiled.step(*row) == pytest.approx(online.step(*row), abs=1e-9)
+    for est in (online, compiled):
+        with pytest.raises(InvalidParameterError, match="non-finite"):
+            est.step(0.1, math.nan, 0.01, 0.05, (40.0, 40.1, 40.0, 40.1))
+    assert compiled.step(*rows[0]) == pytest.approx(online.step(*rows[0]), abs=1e-9)  # the state was kept
+    bad = np.tile(np.array([0.1, 0.2, 0.01, 0.05, 40, 40, 40, 40.0]), (5, 1))
+    bad[3, 6] = math.inf
+    with pytest.raises(InvalidParameterError, match="sample 3"):
+        compiled.run(bad)
+
+
+def test_missing_compiler_is_a_typed_error_naming_the_fix(artifact, tmp_path, monkeypatch):
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    monkeypatch.delenv("CC", raising=False)
+    with pytest.raises(CompilerNotFoundError, match="install one") as err:
+        CompiledEstimator(artifact, get_vehicle("pickup_truck"), cache_dir=tmp_path / "cache")
+    assert isinstance(err.value, VvenvError) and "OnlineEstimator" in str(err.value)
+    with pytest.raises(CompilerNotFoundError, match="no-such-cc"):
+        CompiledEstimator(artifact, get_vehicle("pickup_truck"), cache_dir=tmp_path / "cache", compiler="no-such-cc")
+
+
+# ---------------------------------------------------------------------------------------------- CLI
+@needs_cc
+def test_cli_export_c_writes_a_header_and_source_that_compile(tmp_path, capsys):
+    car = get_vehicle("pickup_truck").to_dict()
+    params = {k: car[k] for k in VEHICLE_PARAMS}  # what a vehicle team gives for its car
+    (tmp_path / "params.json").write_text(json.dumps(params))
+    out = tmp_path / "c"
+    code = cli.main(
+        ["export", "--model", "default", "--vehicle", str(tmp_path / "params.json"), "--format", "c", "--out", str(out)]
+    )
+    assert code == 0
+    header, source = (out / "vvenv_estimator.h").read_text(), (out / "vvenv_estimator.c").read_text()
+    assert (header, source) == c_source(DEFAULT_ESTIMATOR, params, real="float")
+    printed = capsys.readouterr().out
+    assert "vvenv_estimator.h" in printed and "bytes" in printed
+    cmd = [CC, *STRICT, "-c", "-o", str(tmp_path / "e.o"), str(out / "vvenv_estimator.c")]
+    assert subprocess.run(cmd, capture_output=True, timeout=120).returncode == 0
+
+
+def test_cli_export_onnx_writes_a_model_onnxruntime_loads(tmp_path, capsys):
+    ort = pytest.importorskip("onnxruntime")
+
+    code = cli.main(["export", "--vehicle", "pickup_truck", "--format", "onnx", "--out", str(tmp_path)])
+    assert code == 0
+    path = tmp_path / "vvenv_estimator.onnx"
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert [i.type for i in session.get_inputs()] == ["tensor(float)"] * 2
+    assert "vvenv_estimator.onnx" in capsys.readouterr().out
+
+
+def test_cli_export_refuses_an_unknown_format_and_vehicle(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["export", "--vehicle", "pickup_truck", "--format", "tflite", "--out", str(tmp_path)])
+    assert "onnx" in capsys.readouterr().err
+    assert cli.main(["export", "--vehicle", "no_such_car", "--format", "c", "--out", str(tmp_path)]) == 2
+    assert "no_such_car" in capsys.readouterr().err

@@ -1,0 +1,763 @@
+"""The estimator out of Python: a dependency-free C99 online step (an ECU export, and the fused fast path of
+``CompiledEstimator``) and an ONNX graph of the two networks.
+
+- ``c_source(artifact, vehicle, real="float")`` generates a header and a source file of the *whole* online
+  step of ``OnlineEstimator``: the causal Butterworth filter, the ring of past filtered a_x, a_y, r, the
+  Eq. (3) and (4) features exactly as ``vvenv.estimation.features`` writes them (with whichever of
+  ``kinematic``, ``residual``, ``clip``, the mirror symmetrisation and ``axle_stiffness`` the artifact uses),
+  the Eq. (7) scaling and both networks, weights as ``static const`` arrays. One model for one car: the
+  vehicle parameters are baked in as constants. No malloc, no libm, no globals that change: the whole state
+  is one ``vvenv_state`` the caller owns (static RAM = ``sizeof(vvenv_state)``), so several cars or
+  channels run side by side.
+- ``onnx_model(artifact)`` is the two networks as one ONNX graph (features in, velocities out) for runtimes
+  and toolchains that take ONNX; the filter and the feature equations stay with the caller there.
+- ``CompiledEstimator(artifact, vehicle)`` compiles the double-precision C source with the system C compiler
+  and runs it through ``ctypes``: ``step`` like ``OnlineEstimator`` (equal to it to ~1e-15 m/s), and
+  ``run`` for a whole log in one call.
+
+Why generated C through ``ctypes`` rather than numba, cython or a C extension: it adds no runtime dependency
+(``ctypes`` is in the standard library; only a C compiler, and only for ``CompiledEstimator``), it needs no
+build step at install time, and the code that runs fast in Python is the very code a vehicle team compiles
+for its ECU (the same generator, ``real`` = ``double`` instead of ``float``), so the fast path is also the
+test of the export. numba would be a large dependency (llvmlite) tied to numpy versions, and would test a
+different implementation than the one deployed.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import json
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from vvenv.errors import InvalidParameterError, VvenvError
+from vvenv.estimation.features import (
+    AXLE_STIFFNESS,
+    INPUT_SIGNALS,
+    VEHICLE_PARAMS,
+    FeatureScales,
+    FeatureSpec,
+    butterworth2,
+    check_vehicle,
+    rear_axle_stiffness,
+    vx_feature_names,
+    vy_feature_names,
+)
+from vvenv.estimation.fnn import ArtifactError, EstimatorArtifact, NumpyFNN
+from vvenv.simulator.vehicles import WHEEL_SIDE, WHEELS
+
+__all__ = [
+    "CompilationError",
+    "CompiledEstimator",
+    "CompilerNotFoundError",
+    "ExportError",
+    "c_source",
+    "onnx_model",
+]
+
+REALS = ("float", "double")
+INPUT_UNITS = ("m/s^2", "m/s^2", "rad/s", "rad", "rad/s", "rad/s", "rad/s", "rad/s")
+COMPILE_FLAGS = ("-std=c99", "-O2", "-shared", "-fPIC", "-ffp-contract=off")  # no FMA: the bits of numpy
+COMPILERS = ("cc", "gcc", "clang")
+
+
+class ExportError(VvenvError, RuntimeError):
+    """The estimator cannot be exported or compiled."""
+
+
+class CompilerNotFoundError(ExportError):
+    """``CompiledEstimator`` found no C compiler."""
+
+
+class CompilationError(ExportError):
+    """The C compiler failed on the generated source."""
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _artifact_and_name(artifact, model_name: str | None) -> tuple[EstimatorArtifact, str, str | None]:
+    """(artifact, its provenance: the file's name, sha256 and the vvenv version that wrote it where known)."""
+    if isinstance(artifact, EstimatorArtifact):
+        return artifact, model_name or "an EstimatorArtifact object", None
+    from vvenv.estimation import resolve_estimator
+
+    path = resolve_estimator(artifact)
+    loaded = EstimatorArtifact.load(path)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    with np.load(path, allow_pickle=False) as z:
+        written_by = json.loads(bytes(z["header"]).decode()).get("package_version", "?")
+    return loaded, model_name or path.name, f"sha256 {digest}, written by vvenv {written_by}"
+
+
+def _check_names(artifact: EstimatorArtifact, spec: FeatureSpec) -> None:
+    """The generated code computes the features in ``features.py``'s order: the artifact must agree."""
+    for key, names, maxima in (
+        ("vx_features", vx_feature_names(spec), artifact.vx_maxima),
+        ("vy_features", vy_feature_names(spec), artifact.vy_maxima),
+    ):
+        stored = artifact.spec.get(key)
+        if stored is not None and list(stored) != names:
+            raise ArtifactError(f"the artifact's {key} {stored} are not the features of its spec {names}")
+        if len(maxima) != len(names):
+            raise ArtifactError(f"{len(maxima)} scaling maxima for the {len(names)} {key}")
+    for name, net, n_in in (("vx", artifact.vx, len(artifact.vx_maxima)), ("vy", artifact.vy, len(artifact.vy_maxima))):
+        if net.weights[0].shape[1] != n_in or net.weights[-1].shape[0] != 1:
+            raise ArtifactError(f"the {name} network takes {net.weights[0].shape[1]} inputs, expected {n_in}")
+        if not all(np.isfinite(w).all() and np.isfinite(b).all() for w, b in zip(net.weights, net.biases, strict=True)):
+            raise ArtifactError(f"the {name} network has non-finite weights")
+
+
+def _literal(x: float, real: str) -> str:
+    """A C literal that reads back as exactly ``x`` rounded to ``real``."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise ArtifactError(f"cannot export the non-finite constant {x}")
+    if real == "double":
+        return repr(x)  # the shortest string that reads back as the same double
+    text = f"{float(np.float32(x)):.9g}"  # 9 significant digits read back as the same float
+    if not any(c in text for c in ".e"):
+        text += ".0"
+    return text + "f"
+
+
+def _array(name: str, values, real: str, per_line: int = 8) -> str:
+    values = np.asarray(values, dtype=np.float64).ravel()
+    items = [_literal(v, real) for v in values]
+    lines = [", ".join(items[i : i + per_line]) for i in range(0, len(items), per_line)]
+    body = ",\n    ".join(lines)
+    return f"static const vvenv_real {name}[{len(values)}] = {{\n    {body}\n}};\n"
+
+
+def _vehicle_lines(vehicle, spec: FeatureSpec) -> tuple[list[str], dict]:
+    params = check_vehicle(vehicle)
+    units = dict(VEHICLE_PARAMS)
+    if spec.axle_stiffness:
+        params = {**params, AXLE_STIFFNESS: rear_axle_stiffness(params)}
+        units[AXLE_STIFFNESS] = "N/rad"
+    lines = [f"   {k:20} {float(params[k]):.10g} [{u}]" for k, u in units.items()]
+    return lines, params
+
+
+# ---------------------------------------------------------------------------------------------- C
+def c_source(artifact, vehicle, real: str = "float", model_name: str | None = None) -> tuple[str, str]:
+    """A C99 header and source of the whole online step for one car.
+
+    Args:
+        artifact: an ``EstimatorArtifact``, ``"default"`` or the path of an estimator ``.npz``.
+        vehicle: the car's parameters (``VehicleParams`` or a dict with ``features.VEHICLE_PARAMS``, and
+            ``rear_axle_stiffness`` [N/rad] for a model with ``axle_stiffness``), baked in as constants.
+        real: ``"float"`` (the ECU export) or ``"double"`` (what ``CompiledEstimator`` runs).
+        model_name: the model file named in the header's provenance (default: the file's name).
+
+    Returns:
+        ``(header, source)``: the text of ``vvenv_estimator.h`` and of ``vvenv_estimator.c`` (which includes
+        the header by that name). API: ``vvenv_reset``, ``vvenv_step``, ``vvenv_run``, ``vvenv_state_size``
+        on a caller-owned ``vvenv_state``; ``vvenv_real`` is ``real``.
+    """
+    if real not in REALS:
+        raise InvalidParameterError(f"real must be one of {', '.join(REALS)}, got {real!r}")
+    artifact, name, provenance = _artifact_and_name(artifact, model_name)
+    spec = FeatureSpec.from_dict(artifact.spec)
+    _check_names(artifact, spec)
+    vehicle_lines, params = _vehicle_lines(vehicle, spec)
+    s = FeatureScales.of(params, spec.normalized, spec.axle_stiffness)
+    b, a = butterworth2(spec.cutoff_hz, spec.rate_hz)
+    L = lambda x: _literal(x, real)  # noqa: E731
+
+    import vvenv
+
+    vehicle_name = getattr(vehicle, "name", None) or (vehicle.get("name") if isinstance(vehicle, dict) else None)
+    car = f" ({vehicle_name})" if vehicle_name else ""
+    spec_text = json.dumps({k: v for k, v in artifact.spec.items() if not k.endswith("_features")}, sort_keys=True)
+    trained_on = ", ".join(artifact.info.get("training_vehicles", [])) or "(not recorded)"
+    inputs = "\n".join(
+        f"   in[{i}] {n:22} [{u}]" for i, (n, u) in enumerate(zip(INPUT_SIGNALS, INPUT_UNITS, strict=True))
+    )
+    header_comment = "\n".join(
+        [
+            "/* vvenv velocity estimator: the online step of vvenv.estimation.OnlineEstimator in C99.",
+            f"   Generated by vvenv {vvenv.__version__} (vvenv.estimation.export.c_source), vvenv_real = {real}.",
+            "",
+            f"   Model: {name}" + (f" ({provenance})" if provenance else ""),
+            f"   Spec: {spec_text}",
+            f"   Trained on: {trained_on}",
+            f"   vx network: {_shape(artifact.vx)}; vy network: {_shape(artifact.vy)}",
+            "",
+            f"   One model for ONE car{car}: its parameters are constants here;",
+            "   another car needs another export (vvenv export --vehicle ...):",
+            *vehicle_lines,
+            "",
+            f"   Call vvenv_step once per sample, at exactly {spec.rate_hz:g} Hz, in time order; vvenv_reset (or a",
+            "   zeroed state) starts an episode. Inputs (body frame: x forward, y left, z up; positive turning left):",
+            inputs,
+            "   ax, ay: specific force (the accelerometer's); omega: wheel spin speeds.",
+            "   Outputs: out[0] vx_hat, out[1] vy_hat [m/s], the velocity of the centre of gravity, body frame.",
+            "",
+            "   vvenv_step returns 0, or 1 (state unchanged, out untouched) when an input is NaN or infinite.",
+            "   No malloc, no libm, no global state; compile without -ffast-math (the NaN check needs IEEE).",
+            "   Static RAM: sizeof(vvenv_state) per estimated vehicle. */",
+        ]
+    )
+    depth = spec.depth
+    header = f"""{header_comment}
+#ifndef VVENV_ESTIMATOR_H
+#define VVENV_ESTIMATOR_H
+
+#ifdef __cplusplus
+extern "C" {{
+#endif
+
+typedef {real} vvenv_real;
+
+#define VVENV_N_INPUTS 8
+#define VVENV_N_OUTPUTS 2
+#define VVENV_RATE_HZ {spec.rate_hz!r}
+#define VVENV_DEPTH {depth} /* samples of the past the features reach back, plus the current one */
+
+typedef struct {{
+    vvenv_real x0[8];                /* the first sample: the filter runs on the deviation from it */
+    vvenv_real z[2][8];              /* Butterworth state per input (direct form II transposed) */
+    vvenv_real past[VVENV_DEPTH][3]; /* ring of filtered a_x, a_y, r */
+    vvenv_real prev_w[4];            /* filtered wheel speeds of the previous sample */
+    vvenv_real prev_r;               /* filtered yaw rate of the previous sample */
+    unsigned int head;               /* where the current sample goes in past */
+    unsigned int count;              /* samples seen, saturating at VVENV_DEPTH (0: a new episode) */
+}} vvenv_state;
+
+/* Forget the past: the next sample starts an episode. */
+void vvenv_reset(vvenv_state *s);
+/* One sample: in[8] as listed above, out[2] = (vx_hat, vy_hat) [m/s]; 0, or 1 for a non-finite input. */
+int vvenv_step(vvenv_state *s, const vvenv_real in[8], vvenv_real out[2]);
+/* n samples (in: n x 8 row-major, out: n x 2); returns how many were done (< n: sample that many is not finite). */
+long vvenv_run(vvenv_state *s, long n, const vvenv_real *in, vvenv_real *out);
+/* sizeof(vvenv_state), for callers that allocate it without this header (FFI). */
+unsigned long vvenv_state_size(void);
+
+#ifdef __cplusplus
+}}
+#endif
+
+#endif /* VVENV_ESTIMATOR_H */
+"""
+    nx, ny = len(artifact.vx_maxima), len(artifact.vy_maxima)
+    width = max(max(w.shape[0] for w in net.weights) for net in (artifact.vx, artifact.vy))
+    parts = [
+        f"/* vvenv velocity estimator, vvenv_real = {real}: see vvenv_estimator.h. Generated; do not edit. */",
+        '#include "vvenv_estimator.h"',
+        "",
+        f"#define NX {nx} /* Eq. (3) features */",
+        f"#define NY {ny} /* Eq. (4) features */",
+        f"#define MAXW {width} /* widest layer */",
+        "",
+        *(
+            [
+                f"/* Butterworth low pass, 2nd order, {spec.cutoff_hz:g} Hz at {spec.rate_hz:g} Hz (bilinear transform,"
+                " pre-warped) */",
+                f"static const vvenv_real B0 = {L(b[0])}, B1 = {L(b[1])}, B2 = {L(b[2])};",
+                f"static const vvenv_real A1 = {L(a[1])}, A2 = {L(a[2])};",
+            ]
+            if spec.filter_inputs
+            else []
+        ),
+        f"static const vvenv_real DT = {L(1.0 / spec.rate_hz)}; /* sample period [s] */",
+        "",
+        "/* vehicle scales (FeatureScales"
+        + ("" if spec.normalized else ", not normalized: the ablation's 1s")
+        + ") */",
+        f"static const vvenv_real MASS = {L(s.mass)};       /* [kg] */",
+        f"static const vvenv_real INERTIA = {L(s.inertia)}; /* [kg m^2] */",
+        f"static const vvenv_real RATIO = {L(s.ratio)};     /* steering ratio [-] */",
+        f"static const vvenv_real RADIUS = {L(s.radius)};   /* R_eff [m] */",
+        f"static const vvenv_real HALF_TRACK = {L(s.half_track)}; /* mean track / 2 [m] */",
+    ]
+    uses_lr = spec.kinematic or spec.axle_stiffness
+    if uses_lr:
+        parts.append(f"static const vvenv_real LR = {L(s.lr)};          /* CG to rear axle [m] */")
+    if spec.kinematic:
+        parts.append(f"static const vvenv_real WHEELBASE = {L(s.wheelbase)}; /* [m] */")
+    if spec.axle_stiffness:
+        lf = s.wheelbase - s.lr
+        parts.append(f"static const vvenv_real LF = {L(lf)};          /* CG to front axle [m] */")
+        parts.append(f"static const vvenv_real AXLE_DEN = {L(s.wheelbase * s.c_rear)}; /* L C_r [m N/rad] */")
+    parts.append("")
+    for tag, net, maxima in (("VX", artifact.vx, artifact.vx_maxima), ("VY", artifact.vy, artifact.vy_maxima)):
+        parts.append(f"/* {tag.lower()} network: Eq. (7) maxima, layers (row-major out x in), mirror map */")
+        parts.append(_array(f"{tag}_MAX", maxima, real))
+        for i, (w, bias) in enumerate(zip(net.weights, net.biases, strict=True)):
+            parts.append(_array(f"{tag}_W{i}", w, real))
+            parts.append(_array(f"{tag}_B{i}", bias, real))
+        parts.append(f"static const vvenv_real {tag}_SLOPE = {L(net.slope)};")
+        if net.mirror is not None:
+            perm, sign, _ = net.mirror
+            parts.append(f"static const unsigned char {tag}_PERM[{len(perm)}] = {{{', '.join(map(str, perm))}}};")
+            parts.append(_array(f"{tag}_SIGN", sign, real, per_line=16))
+        parts.append("")
+    clip = artifact.clip
+    clip_code = (
+        ""
+        if math.isinf(clip)
+        else f"        if (v > {L(clip)}) v = {L(clip)}; else if (v < {L(-clip)}) v = {L(-clip)};\n"
+    )
+    parts.append(
+        f"""/* One layer: out = W in + b (W row-major n_out x n_in), Leaky ReLU when act. */
+static void dense(const vvenv_real *w, const vvenv_real *b, const vvenv_real *in, vvenv_real *out, int n_out,
+                  int n_in, vvenv_real slope, int act)
+{{
+    int o, j;
+    for (o = 0; o < n_out; o++) {{
+        const vvenv_real *row = w + o * n_in;
+        vvenv_real acc = 0;
+        for (j = 0; j < n_in; j++) acc += row[j] * in[j];
+        acc += b[o];
+        if (act && acc < 0) acc = slope * acc;
+        out[o] = acc;
+    }}
+}}
+
+/* Eq. (7) scaling (and the clip the model was trained with) of n features into xs. */
+static void scale(const vvenv_real *x, const vvenv_real *maxima, int n, vvenv_real *xs)
+{{
+    int i;
+    for (i = 0; i < n; i++) {{
+        vvenv_real v = x[i] / maxima[i];
+{clip_code}        xs[i] = v;
+    }}
+}}
+"""
+    )
+    for tag, net in (("VX", artifact.vx), ("VY", artifact.vy)):
+        n = "NX" if tag == "VX" else "NY"
+        parts.append(_forward(tag, net))
+        call = f"forward_{tag.lower()}("
+        if net.mirror is None:
+            body = f"    return {call}xs);"
+        else:
+            parity = net.parity
+            op, kind = ("+", "even") if parity > 0 else ("-", "odd")
+            body = (
+                f"    for (i = 0; i < {n}; i++) xm[i] = {tag}_SIGN[i] * xs[{tag}_PERM[i]];\n"
+                f"    /* mirror symmetric: (f(x) {op} f(mirror image of x)) / 2 ({kind}) */\n"
+                f"    return {L(0.5)} * ({call}xs) {op} {call}xm));"
+            )
+        decl = f"    vvenv_real xm[{n}];\n    int i;\n" if net.mirror is not None else ""  # C89 compilers too
+        parts.append(
+            f"""/* The {tag.lower()} network on unscaled features. */
+static vvenv_real net_{tag.lower()}(const vvenv_real x[{n}])
+{{
+    vvenv_real xs[{n}];
+{decl}    scale(x, {tag}_MAX, {n}, xs);
+{body}
+}}
+"""
+        )
+    filt = (
+        """    if (s->count == 0) for (i = 0; i < 8; i++) s->x0[i] = in[i];
+    for (i = 0; i < 8; i++) { /* causal Butterworth on the deviation from the first sample */
+        vvenv_real v = in[i] - s->x0[i];
+        vvenv_real o = B0 * v + s->z[0][i];
+        s->z[0][i] = B1 * v - A1 * o + s->z[1][i];
+        s->z[1][i] = B2 * v - A2 * o;
+        f[i] = o + s->x0[i];
+    }"""
+        if spec.filter_inputs
+        else "    for (i = 0; i < 8; i++) f[i] = in[i]; /* the model takes the raw signals */"
+    )
+    history = "".join(
+        f"    p = delayed(s, {j * spec.q});\n"
+        f"    y[{10 + 2 * (j - 2)}] = INERTIA * p[2]; y[{11 + 2 * (j - 2)}] = MASS * p[1]; /* k-{j * spec.q} */\n"
+        for j in range(2, spec.history + 2)
+    )
+    mismatch = "".join(  # a_x - R_eff dw_i/dt - s_i (T_w/2) dr/dt, s_i = +1 left, -1 right (a - (-b) is a + b)
+        f"    x[{7 + i}] = ax - RADIUS * (dw[{i}] / DT) {'-' if side > 0 else '+'} HALF_TRACK * (dr / DT); /* {w} */\n"
+        for i, (w, side) in enumerate(zip(WHEELS, WHEEL_SIDE, strict=True))
+    )
+    tail = 10 + 2 * spec.history
+    extra = ""
+    if spec.kinematic:
+        extra += f"    y[{tail}] = LR * r;                             /* l_r r */\n"
+        extra += f"    y[{tail + 1}] = vx * delta * LR / WHEELBASE;       /* vx_hat delta l_r / L */\n"
+        tail += 2
+    if spec.axle_stiffness:
+        extra += f"    y[{tail}] = LR * r - vx * MASS * ay * LF / AXLE_DEN; /* rear-axle quasi-static vy */\n"
+    residual = (
+        "    vx += (((x[3] + x[4]) + x[5]) + x[6]) / 4; /* residual: plus mean(R_eff w_i) */\n"
+        if artifact.spec.get("residual")
+        else ""
+    )
+    parts.append(
+        f"""/* Filtered (a_x, a_y, r) of sample k - d (the first sample's while there were not d yet). */
+static const vvenv_real *delayed(const vvenv_state *s, unsigned int d)
+{{
+    return s->past[s->count < d ? 0 : (s->head + VVENV_DEPTH - d) % VVENV_DEPTH];
+}}
+
+static int is_finite(vvenv_real v)
+{{
+    vvenv_real d = v - v; /* NaN for NaN and +-inf */
+    return d == d;
+}}
+
+void vvenv_reset(vvenv_state *s)
+{{
+    unsigned char *p = (unsigned char *)s;
+    unsigned long i;
+    for (i = 0; i < sizeof *s; i++) p[i] = 0;
+}}
+
+unsigned long vvenv_state_size(void)
+{{
+    return (unsigned long)sizeof(vvenv_state);
+}}
+
+int vvenv_step(vvenv_state *s, const vvenv_real in[8], vvenv_real out[2])
+{{
+    vvenv_real f[8], x[NX], y[NY], dw[4], dr, vx;
+    const vvenv_real *p, *w = f + 4;
+    vvenv_real ax, ay, r, swa, delta;
+    int i;
+    for (i = 0; i < 8; i++)
+        if (!is_finite(in[i])) return 1;
+{filt}
+    ax = f[0]; ay = f[1]; r = f[2]; swa = f[3];
+    s->past[s->head][0] = ax; s->past[s->head][1] = ay; s->past[s->head][2] = r;
+    if (s->count == 0) {{
+        for (i = 0; i < 4; i++) s->prev_w[i] = w[i];
+        s->prev_r = r;
+    }}
+    for (i = 0; i < 4; i++) {{
+        dw[i] = w[i] - s->prev_w[i];
+        s->prev_w[i] = w[i];
+    }}
+    dr = r - s->prev_r;
+    s->prev_r = r;
+
+    /* Eq. (3) */
+    p = delayed(s, {spec.q});
+    x[0] = ax; x[1] = p[0]; x[2] = r;
+    for (i = 0; i < 4; i++) {{
+        x[3 + i] = RADIUS * w[i];
+        x[11 + i] = dw[i];
+    }}
+{mismatch}    vx = net_vx(x);
+{residual}
+    /* Eq. (4), history{", kinematic" if spec.kinematic else ""}{", axle" if spec.axle_stiffness else ""} */
+    delta = swa / RATIO;
+    y[0] = MASS * ax; y[1] = MASS * ay; y[2] = INERTIA * r; y[3] = INERTIA * p[2]; y[4] = delta;
+    for (i = 0; i < 4; i++) y[5 + i] = RADIUS * w[i];
+    y[9] = ay - r * vx;
+{history}{extra}
+    out[0] = vx;
+    out[1] = net_vy(y);
+    s->head = (s->head + 1) % VVENV_DEPTH;
+    if (s->count < VVENV_DEPTH) s->count++;
+    return 0;
+}}
+
+long vvenv_run(vvenv_state *s, long n, const vvenv_real *in, vvenv_real *out)
+{{
+    long k;
+    for (k = 0; k < n; k++)
+        if (vvenv_step(s, in + 8 * k, out + 2 * k)) return k;
+    return n;
+}}
+"""
+    )
+    return header, "\n".join(parts)
+
+
+def _forward(tag: str, net: NumpyFNN) -> str:
+    """The network's layers as straight-line calls of ``dense`` with literal sizes (which the compiler unrolls)."""
+    dims = [net.weights[0].shape[1]] + [w.shape[0] for w in net.weights]
+    last = len(net.weights) - 1
+    lines = []
+    for i in range(len(net.weights)):
+        src = "x" if i == 0 else f"h[{(i - 1) & 1}]"
+        act = int(i < last)
+        lines.append(
+            f"    dense({tag}_W{i}, {tag}_B{i}, {src}, h[{i & 1}], {dims[i + 1]}, {dims[i]}, {tag}_SLOPE, {act});"
+        )
+    return (
+        f"/* The {tag.lower()} network ({_shape(net)}) on scaled features. */\n"
+        f"static vvenv_real forward_{tag.lower()}(const vvenv_real *x)\n{{\n    vvenv_real h[2][MAXW];\n"
+        + "\n".join(lines)
+        + f"\n    return h[{last & 1}][0];\n}}\n"
+    )
+
+
+def _shape(net: NumpyFNN) -> str:
+    dims = [net.weights[0].shape[1]] + [w.shape[0] for w in net.weights]
+    mirror = f", mirror symmetric (parity {net.parity:+g})" if net.mirror is not None else ""
+    return f"{' x '.join(map(str, dims))}, Leaky ReLU {net.slope:g}{mirror}"
+
+
+# ---------------------------------------------------------------------------------------------- ONNX
+ONNX_OPSET = 17  # onnxruntime >= 1.13, TensorRT 8.6, OpenVINO 2022.3 and later read it
+ONNX_IR_VERSION = 8
+
+
+def onnx_model(artifact, dtype: str = "float32", model_name: str | None = None):
+    """Both networks as one ONNX graph: UNSCALED features in, velocities out.
+
+    The graph covers exactly ``artifact.estimate_vx`` and ``artifact.estimate_vy``: the Eq. (7) scaling by the
+    stored maxima, the clip to +-``spec["clip"]`` (when the model has one), the network, its mirror
+    symmetrisation (f(x) + parity f(sign * x[perm])) / 2 (when it has one) and, for vx with ``spec["residual"]``,
+    the wheel velocity mean(R_eff w_i) of the unscaled inputs added to the output. It does NOT cover the causal
+    input filter, the history ring or the feature equations (``features.vx_features``, ``vy_features``): the
+    caller computes the features, and the vy features need the vx estimate of the same sample (a_y - r vx_hat,
+    vx_hat delta l_r / L), so a runtime computes vx first and then the vy features (or uses the C export, which
+    does all of it).
+
+    Inputs: ``vx_features`` (N, 15) and ``vy_features`` (N, len(spec["vy_features"])), in the order of
+    ``spec["vx_features"]`` / ``spec["vy_features"]`` (stored in the graph's metadata). Outputs: ``vx_hat``,
+    ``vy_hat`` (N,) [m/s]. The two halves are independent: feed zeros to the one not needed.
+
+    Args:
+        artifact: an ``EstimatorArtifact``, ``"default"`` or the path of an estimator ``.npz``.
+        dtype: ``"float32"`` (what deployment runtimes take) or ``"float64"`` (the numpy networks' arithmetic).
+
+    Returns:
+        an ``onnx.ModelProto`` (``.SerializeToString()`` for the bytes); needs the ``onnx`` package.
+    """
+    try:
+        import onnx
+        from onnx import TensorProto, helper, numpy_helper
+    except ImportError as err:
+        raise ExportError("the ONNX export needs the onnx package: pip install onnx") from err
+    if dtype not in ("float32", "float64"):
+        raise InvalidParameterError(f"dtype must be float32 or float64, got {dtype!r}")
+    artifact, name, provenance = _artifact_and_name(artifact, model_name)
+    spec = FeatureSpec.from_dict(artifact.spec)
+    _check_names(artifact, spec)
+    np_type = np.float32 if dtype == "float32" else np.float64
+    elem = TensorProto.FLOAT if dtype == "float32" else TensorProto.DOUBLE
+    nodes, inits = [], []
+
+    def const(tag: str, value, np_dtype=None) -> str:
+        inits.append(numpy_helper.from_array(np.asarray(value, dtype=np_dtype or np_type), tag))
+        return tag
+
+    def node(op: str, inputs: list[str], output: str, **attrs) -> str:
+        nodes.append(helper.make_node(op, inputs, [output], name=output, **attrs))
+        return output
+
+    def network(tag: str, net_tag: str, net: NumpyFNN, x: str) -> str:
+        """The layers of ``net`` (initializers ``{net_tag}_W{i}``, ``_B{i}``) on ``x`` (N, n_in) -> (N, 1); ``tag``
+        names this pass's nodes."""
+        h = x
+        for i in range(len(net.weights)):
+            h = node("MatMul", [h, f"{net_tag}_W{i}"], f"{tag}_mm{i}")
+            h = node("Add", [h, f"{net_tag}_B{i}"], f"{tag}_add{i}")
+            if i < len(net.weights) - 1 and dtype == "float32":
+                h = node("LeakyRelu", [h], f"{tag}_act{i}", alpha=float(net.slope))
+            elif i < len(net.weights) - 1:  # LeakyRelu's alpha is a float32 attribute: max(h, slope h) in double
+                scaled = node("Mul", [h, f"{net_tag}_slope"], f"{tag}_slope{i}")
+                h = node("Max", [h, scaled], f"{tag}_act{i}")
+        return h
+
+    for net_tag, net, maxima in (("vx", artifact.vx, artifact.vx_maxima), ("vy", artifact.vy, artifact.vy_maxima)):
+        for i, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
+            const(f"{net_tag}_W{i}", w.T)  # x @ W^T
+            const(f"{net_tag}_B{i}", b)
+        if dtype == "float64":
+            const(f"{net_tag}_slope", net.slope)
+        x = f"{net_tag}_features"
+        xs = node("Div", [x, const(f"{net_tag}_maxima", maxima)], f"{net_tag}_scaled")
+        if not math.isinf(artifact.clip):
+            if net_tag == "vx":  # one pair of bounds for both networks
+                const("clip_lo", -artifact.clip), const("clip_hi", artifact.clip)
+            xs = node("Clip", [xs, "clip_lo", "clip_hi"], f"{net_tag}_clipped")
+        y = network(f"{net_tag}_f", net_tag, net, xs)
+        if net.mirror is not None:
+            perm, sign, parity = net.mirror
+            xm = node("Gather", [xs, const(f"{net_tag}_perm", perm, np.int64)], f"{net_tag}_permuted", axis=1)
+            xm = node("Mul", [xm, const(f"{net_tag}_sign", sign)], f"{net_tag}_mirrored")
+            ym = network(f"{net_tag}_fm", net_tag, net, xm)
+            y = node("Add" if parity > 0 else "Sub", [y, ym], f"{net_tag}_sym")
+            y = node("Mul", [y, const(f"{net_tag}_half", 0.5)], f"{net_tag}_half_sym")
+        y = node("Reshape", [y, const(f"{net_tag}_flat", [-1], np.int64)], f"{net_tag}_net")
+        if net_tag == "vx" and artifact.spec.get("residual"):
+            wheels = node(
+                "Slice",
+                [x, const("w_start", [3], np.int64), const("w_end", [7], np.int64), const("w_axis", [1], np.int64)],
+                "vx_wheel_columns",
+            )
+            prior = node("ReduceMean", [wheels], "vx_wheel_velocity", axes=[1], keepdims=0)
+            y = node("Add", [y, prior], "vx_residual")
+        node("Identity", [y], f"{net_tag}_hat")
+    names = {"vx": vx_feature_names(spec), "vy": vy_feature_names(spec)}
+    graph = helper.make_graph(
+        nodes,
+        "vvenv_estimator",
+        [helper.make_tensor_value_info(f"{t}_features", elem, ["N", len(names[t])]) for t in ("vx", "vy")],
+        [helper.make_tensor_value_info(f"{t}_hat", elem, ["N"]) for t in ("vx", "vy")],
+        inits,
+    )
+    import vvenv
+
+    model = helper.make_model(
+        graph,
+        opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
+        producer_name="vvenv",
+        producer_version=vvenv.__version__,
+        doc_string=(
+            "vvenv velocity estimator networks (vvenv.estimation.export.onnx_model): unscaled Eq. (3) / (4) features "
+            "in (vx_features, vy_features), vx_hat, vy_hat [m/s] out; scaling, clip, mirror symmetrisation and the "
+            "residual wheel velocity are inside; the causal input filter and the feature equations are not."
+        ),
+    )
+    model.ir_version = ONNX_IR_VERSION
+    meta = {
+        "model": name,
+        "model_provenance": provenance or "",
+        "spec": json.dumps(artifact.spec, sort_keys=True),
+        "training_vehicles": json.dumps(artifact.info.get("training_vehicles", [])),
+        "vx_features": json.dumps(names["vx"]),
+        "vy_features": json.dumps(names["vy"]),
+        "units": "inputs: features as vvenv.estimation.features computes them (SI units); outputs: m/s",
+    }
+    helper.set_model_props(model, meta)
+    onnx.checker.check_model(model)
+    return model
+
+
+# ---------------------------------------------------------------------------------------------- compiled
+def _cache_dir(cache_dir=None) -> Path:
+    """``cache_dir``, else $VVENV_CACHE_DIR, else $XDG_CACHE_HOME/vvenv/compiled (~/.cache/vvenv/compiled); a
+    per-user temporary folder when that cannot be written."""
+    if cache_dir is None:
+        env = os.environ.get("VVENV_CACHE_DIR")
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        cache_dir = Path(env) if env else base / "vvenv" / "compiled"
+    path = Path(cache_dir)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path, delete=True)
+        probe.close()
+        return path
+    except OSError:
+        fallback = Path(tempfile.gettempdir()) / f"vvenv-compiled-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
+        fallback.mkdir(parents=True, exist_ok=True)
+        return fallback
+
+
+def find_compiler(compiler: str | None = None) -> str:
+    """The C compiler's path: ``compiler``, else $CC, else the first of cc, gcc, clang on the PATH;
+    ``CompilerNotFoundError`` naming the fix when there is none."""
+    wanted = [compiler] if compiler else [os.environ["CC"]] if os.environ.get("CC") else list(COMPILERS)
+    for name in wanted:
+        found = shutil.which(name)
+        if found:
+            return found
+    raise CompilerNotFoundError(
+        f"no C compiler found (looked for {', '.join(wanted)} on the PATH); CompiledEstimator compiles the generated "
+        "C step at first use: install one (Debian/Ubuntu: apt-get install gcc; Fedora: dnf install gcc; macOS: "
+        "xcode-select --install; Windows: MinGW-w64 gcc), or set CC / pass compiler= to its path, or use "
+        "vvenv.estimation.OnlineEstimator (numpy, no compiler)"
+    )
+
+
+def compile_shared(header: str, source: str, cache_dir=None, compiler: str | None = None) -> Path:
+    """The shared library of the generated C (header + source), compiled once per source, compiler and flags
+    into the cache (``cc -O2 -shared -fPIC``) and reused after."""
+    folder = _cache_dir(cache_dir)
+    key_text = "\0".join((header, source, " ".join(COMPILE_FLAGS), compiler or os.environ.get("CC", "")))
+    key = hashlib.sha256(key_text.encode()).hexdigest()[:20]
+    library = folder / f"vvenv_{key}.so"
+    if library.exists():
+        return library
+    cc = find_compiler(compiler)
+    work = Path(tempfile.mkdtemp(prefix="build_", dir=folder))
+    try:
+        (work / "vvenv_estimator.h").write_text(header)
+        (work / "vvenv_estimator.c").write_text(source)
+        built = work / library.name
+        cmd = [cc, *COMPILE_FLAGS, "-o", str(built), str(work / "vvenv_estimator.c")]
+        try:
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        except (OSError, subprocess.SubprocessError) as err:
+            raise CompilationError(f"{' '.join(cmd)} could not run: {err}") from err
+        if done.returncode != 0:
+            raise CompilationError(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr.strip()[-4000:]}")
+        os.replace(built, library)  # atomic: a concurrent process sees the whole library or none
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return library
+
+
+class CompiledEstimator:
+    """``OnlineEstimator`` as compiled C: the double-precision ``c_source`` of the artifact and the car, built
+    with the system C compiler at first use (cached by the hash of the source) and called through ``ctypes``.
+
+    ``step`` takes and returns what ``OnlineEstimator.step`` does (and equals it to rounding, ~1e-15 m/s);
+    ``run`` does a whole log in one C call. The C code is the very code of the ECU export with ``double``.
+
+    Args:
+        artifact: an ``EstimatorArtifact``, ``"default"`` or the path of an estimator ``.npz``.
+        vehicle: the car's parameters (``VehicleParams`` or a dict), as for ``OnlineEstimator``.
+        cache_dir: where compiled libraries are kept (default ``~/.cache/vvenv/compiled``, $VVENV_CACHE_DIR).
+        compiler: the C compiler (default $CC, else cc, gcc or clang on the PATH).
+
+    Raises:
+        CompilerNotFoundError: no C compiler (the message names the fix); CompilationError: it failed.
+    """
+
+    def __init__(self, artifact, vehicle, cache_dir=None, compiler: str | None = None):
+        if isinstance(artifact, str | Path):
+            from vvenv.estimation import load_estimator
+
+            artifact = load_estimator(artifact)
+        self.artifact = artifact
+        self.spec = FeatureSpec.from_dict(artifact.spec)
+        self.header, self.source = c_source(artifact, vehicle, real="double")
+        self.library_path = compile_shared(self.header, self.source, cache_dir, compiler)
+        lib = ctypes.CDLL(str(self.library_path))
+        state_p, real_p = ctypes.c_void_p, ctypes.POINTER(ctypes.c_double)
+        lib.vvenv_state_size.restype = ctypes.c_ulong
+        lib.vvenv_state_size.argtypes = []
+        lib.vvenv_reset.restype = None
+        lib.vvenv_reset.argtypes = [state_p]
+        lib.vvenv_step.restype = ctypes.c_int
+        lib.vvenv_step.argtypes = [state_p, real_p, real_p]
+        lib.vvenv_run.restype = ctypes.c_long
+        lib.vvenv_run.argtypes = [state_p, ctypes.c_long, real_p, real_p]
+        self._lib = lib
+        self.state_size = int(lib.vvenv_state_size())
+        self._state = (ctypes.c_double * -(-self.state_size // 8))()  # 8-byte aligned, zeroed
+        self._state_p = ctypes.cast(self._state, ctypes.c_void_p)
+        self._in = (ctypes.c_double * 8)()
+        self._out = (ctypes.c_double * 2)()
+        self._step = lib.vvenv_step
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the past (a new episode)."""
+        self._lib.vvenv_reset(self._state_p)
+
+    def step(self, ax: float, ay: float, r: float, steering_wheel_angle: float, omega) -> tuple[float, float]:
+        """Estimates [m/s] for this sample; call once per sample, in order (as ``OnlineEstimator.step``)."""
+        buf = self._in
+        w0, w1, w2, w3 = omega
+        buf[:] = (ax, ay, r, steering_wheel_angle, w0, w1, w2, w3)
+        out = self._out
+        if self._step(self._state_p, buf, out):
+            raise InvalidParameterError(f"non-finite sensor values: {list(buf)}")
+        return out[0], out[1]
+
+    def run(self, inputs) -> np.ndarray:
+        """(n, 2) vx_hat, vy_hat [m/s] for (n, 8) inputs in the order of ``features.INPUT_SIGNALS``, in one C
+        call, continuing from the current state (as n calls of ``step``; ``reset`` first for a new log)."""
+        x = np.ascontiguousarray(inputs, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 8:
+            raise InvalidParameterError(f"inputs must be (samples, 8) in the order {INPUT_SIGNALS}, got {x.shape}")
+        out = np.empty((len(x), 2))
+        real_p = ctypes.POINTER(ctypes.c_double)
+        done = self._lib.vvenv_run(self._state_p, len(x), x.ctypes.data_as(real_p), out.ctypes.data_as(real_p))
+        if done < len(x):
+            raise InvalidParameterError(f"non-finite sensor values in sample {done}: {x[done]}")
+        return out
