@@ -682,8 +682,20 @@ def bench_estimator(args: argparse.Namespace) -> dict:
         "estimator_c_const_bytes": export.get("const_bytes"),
         "estimator_c_state_bytes": export.get("state_bytes"),
         "estimator_batch_samples_per_s": batch,
-        "targets": {"estimator_step_us_max": 20.0, "estimator_batch_samples_per_s": 1e6},
-        "pass": {"estimator_step_us_max": step_us < 20.0, "estimator_batch_samples_per_s": batch >= 1e6},
+        # The fused step against torch in the same run (issue 12: at most 1/20), and under 10 us.
+        "estimator_compiled_over_torch": (compiled["step_us"] / torch_us) if "step_us" in compiled else None,
+        "targets": {
+            "estimator_step_us_max": 20.0,
+            "estimator_batch_samples_per_s": 1e6,
+            "estimator_compiled_over_torch_max": 1 / 20,
+            "estimator_step_us_compiled_max": 10.0,
+        },
+        "pass": {
+            "estimator_step_us_max": step_us < 20.0,
+            "estimator_batch_samples_per_s": batch >= 1e6,
+            "estimator_compiled_over_torch_max": "step_us" in compiled and compiled["step_us"] <= torch_us / 20,
+            "estimator_step_us_compiled_max": "step_us" in compiled and compiled["step_us"] < 10.0,
+        },
         "details": {
             "estimator": {
                 "estimator_step_us": "OnlineEstimator.step: causal filter, features, both FNNs (numpy)",
