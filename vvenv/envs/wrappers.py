@@ -25,12 +25,21 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
     Args:
         env: a vvenv env (its ``unwrapped.vehicle`` gives the parameters the features use).
         model: ``"default"`` or the path of an ``estimator.npz`` (``vvenv train``).
+        monitor: detect and mask sensor faults (``OnlineEstimator(..., monitor=True)``); then every step's
+            ``info["estimator_faults"]`` is the channels reported faulty at that step (channel -> kind, e.g.
+            ``{"omega_fl": "dropout"}``; empty when all are healthy), and ``estimator.status`` the whole record.
+        bias_compensation: learn and subtract the sensors' offsets (``OnlineEstimator(...,
+            bias_compensation=True)``).
     """
 
-    def __init__(self, env: gym.Env, model="default"):
-        gym.utils.RecordConstructorArgs.__init__(self, model=str(model))
+    def __init__(self, env: gym.Env, model="default", monitor: bool = False, bias_compensation: bool = False):
+        extra = {"monitor": True} if monitor else {}
+        if bias_compensation:
+            extra["bias_compensation"] = True
+        gym.utils.RecordConstructorArgs.__init__(self, model=str(model), **extra)
         gym.ObservationWrapper.__init__(self, env)
         self.artifact = load_estimator(model)
+        self.monitor, self.bias_compensation = bool(monitor), bool(bias_compensation)
         self.observation_space = spaces.Dict(
             {**env.observation_space.spaces, **dict.fromkeys(ESTIMATE_KEYS, ESTIMATE_SPACE)}
         )
@@ -38,8 +47,19 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self.estimator = OnlineEstimator(self.artifact, self.env.unwrapped.vehicle)  # the episode's vehicle
-        return self.observation(obs), info
+        self.estimator = OnlineEstimator(  # the episode's vehicle
+            self.artifact, self.env.unwrapped.vehicle, monitor=self.monitor, bias_compensation=self.bias_compensation
+        )
+        return self.observation(obs), self._with_faults(info)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self.observation(obs), reward, terminated, truncated, self._with_faults(info)
+
+    def _with_faults(self, info: dict) -> dict:
+        if not self.monitor:
+            return info
+        return {**info, "estimator_faults": self.estimator.monitor.active}
 
     def observation(self, observation: dict) -> dict:
         acc, rate = observation["acceleration"], observation["angular_rate"]

@@ -4,6 +4,13 @@
 Butterworth filter's state, the last wheel speeds and yaw rate, a ring of past a_x, a_y and r for the
 history inputs), so that step k computes exactly the features the offline pipeline computes for sample k
 of the same episode, and then both networks. It needs numpy only (the artifact is read without torch).
+
+Two safeguards for deployment, both off by default (and then the estimator is bit for bit what it was, the
+path ``vvenv.estimation.export`` generates C for): ``monitor=True`` detects dead, stuck and spiking wheel-speed
+sensors and a stuck yaw rate, and replaces their readings by what the healthy sensors say
+(``vvenv.estimation.monitor.SensorMonitor``); ``bias_compensation=True`` learns and subtracts the a_y and
+yaw-rate offsets at standstill and in straight driving (``BiasEstimator``; a_x too with ``flat_road=True``).
+Both act on the raw readings, in front of the filter and the features.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ import numpy as np
 from vvenv.errors import InvalidParameterError
 from vvenv.estimation.features import FeatureScales, FeatureSpec, butterworth2, vx_features, vy_features
 from vvenv.estimation.fnn import EstimatorArtifact
+from vvenv.estimation.monitor import BiasEstimator, MonitorThresholds, SensorMonitor
 
 
 class OnlineEstimator:
@@ -25,9 +33,23 @@ class OnlineEstimator:
         artifact: an ``EstimatorArtifact`` or the path of its ``.npz`` file.
         vehicle: the vehicle's parameters (a ``VehicleParams`` or a dict with the keys of
             ``vvenv.estimation.features.VEHICLE_PARAMS``).
+        monitor: detect and mask sensor faults (``SensorMonitor``); ``thresholds`` its ``MonitorThresholds``.
+        bias_compensation: learn and subtract the sensors' offsets (``BiasEstimator``); ``flat_road``: the road
+            has no grade, so that a_x's offset is learnt too (on a grade it is indistinguishable from g sin(grade)).
+
+    ``status``: what the safeguards saw (``SensorMonitor.status`` under ``"monitor"``, the learnt offsets under
+    ``"bias"``; ``active`` is the channels reported faulty now).
     """
 
-    def __init__(self, artifact, vehicle):
+    def __init__(
+        self,
+        artifact,
+        vehicle,
+        monitor: bool = False,
+        bias_compensation: bool = False,
+        thresholds: MonitorThresholds | None = None,
+        flat_road: bool = False,
+    ):
         if isinstance(artifact, str | Path):
             artifact = EstimatorArtifact.load(artifact)
         self.artifact = artifact
@@ -35,6 +57,8 @@ class OnlineEstimator:
         self.scales = FeatureScales.of(vehicle, spec.normalized, spec.axle_stiffness)
         self.dt = 1.0 / spec.rate_hz
         self.b, self.a = butterworth2(spec.cutoff_hz, spec.rate_hz)
+        self.monitor = SensorMonitor(vehicle, spec.rate_hz, thresholds) if monitor else None
+        self.bias = BiasEstimator(vehicle, spec.rate_hz, flat_road=flat_road) if bias_compensation else None
         self.reset()
 
     def reset(self) -> None:
@@ -45,6 +69,34 @@ class OnlineEstimator:
         self.past = np.zeros((self.spec.depth, 3))  # ring of filtered (a_x, a_y, r)
         self.prev_omega = None
         self.prev_r = None
+        if self.monitor is not None:
+            self.monitor.reset()
+        if self.bias is not None:
+            self.bias.reset()
+
+    @property
+    def status(self) -> dict:
+        """What the monitor and the bias compensation saw so far (empty parts for those that are off)."""
+        out: dict = {"active": {}, "monitor": None, "bias": None}
+        if self.monitor is not None:
+            out["monitor"] = self.monitor.status
+            out["active"] = dict(self.monitor.active)
+        if self.bias is not None:
+            out["bias"] = self.bias.status
+        return out
+
+    def _safeguard(self, u: np.ndarray) -> np.ndarray:
+        """The inputs after the bias compensation and the fault masking (a new array)."""
+        ax, ay, r_raw, swa = float(u[0]), float(u[1]), float(u[2]), float(u[3])
+        b = self.bias.value if self.bias is not None else np.zeros(3)
+        ax, ay, r = ax - b[0], ay - b[1], r_raw - b[2]
+        omega = u[4:8]
+        if self.monitor is not None:
+            r, omega = self.monitor.step(ax, ay, r, r_raw, swa, omega)
+        if self.bias is not None:  # learn from what the monitor let through; nothing while a fault is reported
+            faulty = self.monitor is not None and bool(self.monitor.active)
+            self.bias.update(float(u[0]), float(u[1]), r + b[2], swa, omega, hold=faulty)
+        return np.array((ax, ay, r, swa, *omega), dtype=np.float64)
 
     def _filter(self, u: np.ndarray) -> np.ndarray:
         if not self.spec.filter_inputs:
@@ -67,6 +119,8 @@ class OnlineEstimator:
         u = np.array((ax, ay, r, steering_wheel_angle, *omega), dtype=np.float64)
         if not np.isfinite(u).all():
             raise InvalidParameterError(f"non-finite sensor values: {u}")
+        if self.monitor is not None or self.bias is not None:
+            u = self._safeguard(u)
         f = self._filter(u)
         ax, ay, r, swa, w = f[0], f[1], f[2], f[3], f[4:8]
         self.past[self.k % self.spec.depth] = (ax, ay, r)

@@ -1,21 +1,26 @@
 """Sensor channels and composable sensor effects (IMU mounting, bias, bias drift, white noise, spikes,
-quantisation).
+quantisation) and injected sensor faults (:class:`Fault`).
 
 The simulator computes the ideal value of every channel once per sample, at the CG in the body frame; a
 :class:`SensorModel` built from a :class:`SensorConfig` then moves the IMU channels to where the IMU is
 mounted (lever arm and misalignment, :meth:`SensorModel.mount`) and applies its effects in order (bias, bias
-drift, noise, spikes, quantisation), drawing all randomness from one seeded generator so that the same seed
-gives the same bits. The ground truth stays at the CG.
+drift, noise, spikes, quantisation, then the faults), drawing all randomness from one seeded generator so that
+the same seed gives the same bits. The faults draw from a generator of their own, derived from that one's
+state without drawing from it: a config with faults gives bit for bit the readings of the same config without
+them, except on the faulted channel while its fault lasts. The ground truth stays at the CG.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
-from vvenv.errors import InvalidParameterError
+from vvenv.errors import InvalidParameterError, UnknownNameError
 from vvenv.simulator.vehicles import WHEELS
 
 SENSOR_CHANNELS: tuple[tuple[str, str], ...] = (
@@ -39,6 +44,82 @@ STEERING = slice(10, 11)
 TORQUE = slice(11, 19)
 SIGNED = {"imu_x", "imu_y", "imu_z"}  # settings that may be negative
 KEPT_IN_IDEAL = {"rate_hz", "bias_drift_time"}  # not effects: ideal() keeps them
+NOT_NUMBERS = {"faults"}  # settings that are not a number (checked on their own)
+
+# The injectable sensor faults (kind -> what the channel reads while the fault lasts).
+FAULT_KINDS: dict[str, str] = {
+    "wheel_dropout": "the wheel-speed sensor reads 0 rad/s (broken wire or connector, lost tone-wheel signal)",
+    "wheel_stuck": "the wheel-speed sensor holds its last reading (a frozen signal: stale CAN message, ECU fault)",
+    "spike_burst": "spikes of +-magnitude [rad/s] on the wheel speed, Poisson at rate_hz (damaged tone wheel, EMI)",
+    "yaw_rate_stuck": "the gyro's yaw-rate channel holds its last reading",
+}
+WHEEL_FAULT_KINDS = ("wheel_dropout", "wheel_stuck", "spike_burst")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A sensor fault injected into one channel from ``start_s`` for ``duration_s`` (sample times t with
+    start_s <= t < start_s + duration_s; ``math.inf`` for a permanent fault).
+
+    Attributes:
+        kind: one of :data:`FAULT_KINDS`.
+        start_s: start time [s] from the episode start (>= 0); duration_s: length [s] (> 0, may be inf).
+        channel: the wheel of a wheel fault, ``"fl"``, ``"fr"``, ``"rl"``, ``"rr"`` (or ``"omega_fl"`` ...);
+            ``"yaw_rate"`` for ``yaw_rate_stuck`` (its default).
+        magnitude: spike amplitude of ``spike_burst`` [rad/s] (> 0; each spike adds +-magnitude, sign drawn at
+            random); must be 0 for the other kinds.
+        rate_hz: expected spikes per second of ``spike_burst`` [1/s] (each sample has a spike with probability
+            1 - exp(-rate_hz / sample rate)); 20 by default, a burst (the random isolated spikes of
+            ``SensorConfig.wheel_spike_rate`` are 0.02 per second).
+    """
+
+    kind: str
+    start_s: float
+    duration_s: float
+    channel: str | None = None
+    magnitude: float = 0.0
+    rate_hz: float = 20.0
+
+    def __post_init__(self):
+        if self.kind not in FAULT_KINDS:
+            raise UnknownNameError("fault kind", self.kind, list(FAULT_KINDS))
+        if not (isinstance(self.start_s, numbers.Real) and math.isfinite(self.start_s) and self.start_s >= 0):
+            raise InvalidParameterError(f"fault start_s must be finite and >= 0 s, got {self.start_s!r}")
+        if not (isinstance(self.duration_s, numbers.Real) and not math.isnan(self.duration_s) and self.duration_s > 0):
+            raise InvalidParameterError(f"fault duration_s must be > 0 s (inf: permanent), got {self.duration_s!r}")
+        if self.kind in WHEEL_FAULT_KINDS:
+            wheel = self.channel.removeprefix("omega_") if isinstance(self.channel, str) else self.channel
+            if wheel not in WHEELS:
+                raise InvalidParameterError(
+                    f"{self.kind} needs channel one of {', '.join(WHEELS)} (a wheel), got {self.channel!r}"
+                )
+            object.__setattr__(self, "channel", wheel)
+        elif self.channel not in (None, "yaw_rate"):
+            raise InvalidParameterError(f"{self.kind} has channel 'yaw_rate' only, got {self.channel!r}")
+        else:
+            object.__setattr__(self, "channel", "yaw_rate")
+        for name in ("magnitude", "rate_hz"):
+            value = getattr(self, name)
+            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value >= 0):
+                raise InvalidParameterError(f"fault {name} must be finite and >= 0, got {value!r}")
+        if self.kind == "spike_burst" and not (self.magnitude > 0 and self.rate_hz > 0):
+            raise InvalidParameterError(
+                f"spike_burst needs magnitude > 0 rad/s and rate_hz > 0, got {self.magnitude}, {self.rate_hz}"
+            )
+        if self.kind != "spike_burst" and self.magnitude != 0:
+            raise InvalidParameterError(
+                f"magnitude is a spike_burst setting; {self.kind} needs 0, got {self.magnitude}"
+            )
+
+    @property
+    def channel_index(self) -> int:
+        """The index of the faulted channel in :data:`CHANNEL_NAMES`."""
+        return CHANNEL_INDEX["yaw_rate" if self.channel == "yaw_rate" else f"omega_{self.channel}"]
+
+    @property
+    def channel_name(self) -> str:
+        """The faulted channel's name in :data:`CHANNEL_NAMES` (``omega_fl``, ..., ``yaw_rate``)."""
+        return CHANNEL_NAMES[self.channel_index]
 
 
 @dataclass(frozen=True)
@@ -64,6 +145,8 @@ class SensorConfig:
         accel_bias_drift, gyro_bias_drift: stationary std of the slowly drifting bias (first-order Gauss-Markov
             from 0 at the episode start, on top of the constant bias) [m/s^2], [rad/s]; bias_drift_time: its
             correlation time [s]. ST's simulation profile of its automotive ASM330LHH IMU: 0.04, 0.003, 2000 s.
+        faults: sensor faults to inject (:class:`Fault`), applied after every other effect, in order; none by
+            default (a list is stored as a tuple).
     """
 
     rate_hz: float = 100.0
@@ -89,9 +172,16 @@ class SensorConfig:
     accel_bias_drift: float = 0.04
     gyro_bias_drift: float = 0.003
     bias_drift_time: float = 2000.0
+    faults: tuple[Fault, ...] = ()
 
     def __post_init__(self):
+        if isinstance(self.faults, list):
+            object.__setattr__(self, "faults", tuple(self.faults))
+        if not isinstance(self.faults, tuple) or not all(isinstance(f, Fault) for f in self.faults):
+            raise InvalidParameterError(f"sensor faults must be a tuple of Fault, got {self.faults!r}")
         for name, value in vars(self).items():
+            if name in NOT_NUMBERS:
+                continue
             if not math.isfinite(value) or (value < 0 and name not in SIGNED):
                 raise InvalidParameterError(f"sensor {name} must be finite and >= 0, got {value}")
         if max(abs(self.imu_x), abs(self.imu_y), abs(self.imu_z)) > 3.0:
@@ -106,13 +196,14 @@ class SensorConfig:
     @classmethod
     def ideal(cls, rate_hz: float = 100.0) -> SensorConfig:
         """Noise-free sensors: the exact physical values, for tests and for ground-truth studies."""
-        zero = {name: 0.0 for name in vars(cls()) if name not in KEPT_IN_IDEAL}
+        zero = {name: 0.0 for name in vars(cls()) if name not in KEPT_IN_IDEAL | NOT_NUMBERS}
         return cls(rate_hz=rate_hz, **zero)
 
     @property
     def is_ideal(self) -> bool:
-        """True when no effect is enabled (the IMU at the CG, aligned, without bias or noise)."""
-        return all(value == 0.0 for name, value in vars(self).items() if name not in KEPT_IN_IDEAL)
+        """True when no effect is enabled (the IMU at the CG, aligned, without bias, noise or faults)."""
+        numbers = (value == 0.0 for name, value in vars(self).items() if name not in KEPT_IN_IDEAL | NOT_NUMBERS)
+        return all(numbers) and not self.faults
 
 
 def _per_channel(groups: list[tuple[slice, float]]) -> np.ndarray:
@@ -203,9 +294,74 @@ class Quantize:
         x[self.mask] = np.round(x[self.mask] / self.lsb) * self.lsb
 
 
+def _derived_generator(rng: np.random.Generator) -> np.random.Generator:
+    """A generator seeded from ``rng``'s current state, without drawing from ``rng`` (so that its stream, and
+    every reading made from it, stays as it would be without this one)."""
+    state = json.dumps(
+        rng.bit_generator.state, sort_keys=True, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)
+    )
+    digest = hashlib.sha256(b"vvenv.faults:" + state.encode()).digest()
+    return np.random.default_rng(int.from_bytes(digest[:16], "little"))
+
+
+class Faults:
+    """The :class:`Fault` s of a config, applied after every other effect. Sample n of the episode (the n-th
+    ``apply`` since ``reset``) has time n / sample rate. ``wheel_dropout`` writes 0, the stuck kinds write the
+    channel's last reading before the fault (its first reading if the fault starts with the episode), and
+    ``spike_burst`` adds +-magnitude with the per-sample probability of its rate, from a generator derived from
+    the episode's (drawn at every sample of the fault, so the spikes depend on the seed and the fault only)."""
+
+    def __init__(self, faults: tuple[Fault, ...], sample_rate_hz: float):
+        self.faults = faults
+        self.index = [f.channel_index for f in faults]
+        # First and one-past-last sample of each fault (1e-9: times that are multiples of the period in decimal
+        # land on their sample despite float rounding).
+        self.window = [
+            (
+                math.ceil(f.start_s * sample_rate_hz - 1e-9),
+                math.inf if math.isinf(f.duration_s) else math.ceil((f.start_s + f.duration_s) * sample_rate_hz - 1e-9),
+            )
+            for f in faults
+        ]
+        self.probability = [1.0 - math.exp(-f.rate_hz / sample_rate_hz) for f in faults]
+        self.n = 0
+        self.last: dict[int, float] = {}
+        self.held: list[float | None] = [None] * len(faults)
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.rng = _derived_generator(rng)
+        self.n = 0
+        self.last, self.held = {}, [None] * len(self.faults)
+
+    def active(self, n: int) -> list[bool]:
+        """Which faults are on at sample ``n``."""
+        return [lo <= n < hi for lo, hi in self.window]
+
+    def apply(self, x: np.ndarray, rng: np.random.Generator) -> None:
+        for j, (fault, i, on) in enumerate(zip(self.faults, self.index, self.active(self.n), strict=True)):
+            if not on:
+                self.held[j] = None
+                continue
+            if fault.kind == "wheel_dropout":
+                x[i] = 0.0
+            elif fault.kind == "spike_burst":
+                draw = self.rng.random(2)
+                if draw[0] < self.probability[j]:
+                    x[i] += fault.magnitude if draw[1] < 0.5 else -fault.magnitude
+            else:  # wheel_stuck, yaw_rate_stuck
+                if self.held[j] is None:
+                    self.held[j] = self.last.get(i, float(x[i]))
+                x[i] = self.held[j]
+        for i in self.index:
+            self.last[i] = float(x[i])
+        self.n += 1
+
+
 class SensorModel:
     """The chain of effects of a :class:`SensorConfig`, applied in place to one sample vector:
-    bias, white noise, wheel-speed spikes, quantisation (effects that are off are left out)."""
+    bias, bias drift, white noise, wheel-speed spikes, quantisation, faults (effects that are off are left
+    out)."""
 
     def __init__(self, config: SensorConfig):
         c = config
@@ -234,6 +390,8 @@ class SensorModel:
             self.effects.append(Spikes(WHEEL_SPEED, c.wheel_spike_rate, c.wheel_spike_size, c.rate_hz))
         if lsb.any():
             self.effects.append(Quantize(lsb))
+        if c.faults:
+            self.effects.append(Faults(c.faults, c.rate_hz))
         self.gnss_position_noise, self.gnss_heading_noise = c.gnss_position_noise, c.gnss_heading_noise
         self.lever = (c.imu_x, c.imu_y, c.imu_z)
         self.misalignment_std = c.imu_misalignment
