@@ -387,3 +387,21 @@ def test_bias_compensation_removes_the_steady_vy_offset_of_a_biased_imu():
     assert abs(on1 - on0) <= abs(off1 - off0) / 5
     assert learnt["yaw_rate"] == pytest.approx(biased.bias["yaw_rate"], abs=0.002)
     assert learnt["samples"]["straight"] > 0 and learnt["samples"]["standstill"] == 0
+
+
+def test_gym_make_forwards_the_monitor_flags():
+    """gym.make(id, estimator=..., estimator_monitor=True) is the wrapper with its monitor on (info carries what it
+    saw, empty on a clean run); the flags without an estimator are refused with the fix in the message."""
+    import gymnasium as gym
+
+    from vvenv.errors import InvalidParameterError
+
+    env = gym.make("vvenv/StepSteer-v0", estimator="default", estimator_monitor=True)
+    try:
+        _, info = env.reset(seed=0)
+        _, _, _, _, info = env.step(env.action_space.sample() * 0)
+        assert info["estimator_faults"] == {}
+    finally:
+        env.close()
+    with pytest.raises(InvalidParameterError, match="need estimator"):
+        gym.make("vvenv/StepSteer-v0", estimator_monitor=True)

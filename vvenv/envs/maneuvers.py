@@ -6,6 +6,7 @@ import numpy as np
 
 from vvenv.envs.base import EnvConfig, VehicleEnv
 from vvenv.envs.wrappers import VelocityEstimates
+from vvenv.errors import InvalidParameterError
 from vvenv.scenarios.courses import Course, iso_double_lane_change, iso_obstacle_avoidance, open_pad, slalom
 from vvenv.scenarios.drivers import (
     PathFollower,
@@ -249,11 +250,18 @@ class LoopRoadEnv(_RoadEnv):
 
 def _creator(cls: type[VehicleEnv]):
     """The registered entry point of ``cls``: ``gym.make(id, estimator=...)`` wraps the env in
-    ``VelocityEstimates`` (the one implementation of the online estimates in the observation)."""
+    ``VelocityEstimates`` (the one implementation of the online estimates in the observation), with its
+    sensor monitor and bias compensation when ``estimator_monitor`` / ``estimator_bias_compensation``."""
 
-    def create(estimator=None, **kwargs):
+    def create(estimator=None, estimator_monitor=False, estimator_bias_compensation=False, **kwargs):
         env = cls(**kwargs)
-        return env if estimator is None else VelocityEstimates(env, estimator)
+        if estimator is None:
+            if estimator_monitor or estimator_bias_compensation:
+                raise InvalidParameterError("estimator_monitor / estimator_bias_compensation need estimator=...")
+            return env
+        return VelocityEstimates(
+            env, estimator, monitor=estimator_monitor, bias_compensation=estimator_bias_compensation
+        )
 
     create.metadata = cls.metadata  # gym.make checks render modes against the creator's metadata
     create.__doc__ = cls.__doc__
