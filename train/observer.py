@@ -56,6 +56,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from train.features import SIDE, WHEELS, EpisodeSignals
+from vvenv.simulator.analysis import effective_axle_stiffness
+from vvenv.simulator.vehicles import vehicle_from_dict
 
 G = 9.81  # [m/s^2]
 MIN_LATERAL_SPEED = 2.0  # [m/s]: below it the single-track pseudo-measurement is skipped (slip angles undefined)
@@ -216,9 +218,6 @@ def run_ekf(
 def true_stiffness(vehicle: dict) -> tuple[float, float]:
     """The car's real dry effective axle cornering stiffness C_f', C_r' [N/rad] (compliance steer included):
     the upper-bound variant of the observer, which still never knows the road surface."""
-    from vvenv.simulator.analysis import effective_axle_stiffness
-    from vvenv.simulator.vehicles import vehicle_from_dict
-
     c_f, c_r = effective_axle_stiffness(vehicle_from_dict(vehicle), "dry")
     return float(c_f), float(c_r)
 

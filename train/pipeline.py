@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
 import time
 import zlib
 from dataclasses import asdict, dataclass, field, replace
@@ -35,6 +36,7 @@ from train.observer import ObserverTuning, identify_stiffness, run_ekf, true_sti
 from vvenv.estimation import EstimatorArtifact
 from vvenv.estimation.features import AXLE_STIFFNESS, mirror_map, wheel_velocity
 from vvenv.estimation.metrics import nrms, score_episode, summarise
+from vvenv.simulator.vehicles import UNSEEN_VEHICLES
 
 # naive: vx = mean R_eff w_i, vy = 0 (the bar); obs: the EKF given the car's true dry axle stiffness (an upper
 # bound); obs_id: the EKF with the stiffness identified from the car's own dry step / sine steer tests.
@@ -113,8 +115,6 @@ class TrainArgs:
 
 def source_commit() -> str:
     """The git commit of the code that runs (``+dirty`` when tracked files have changes), or ``unknown``."""
-    import subprocess
-
     here = Path(__file__).resolve().parent
     try:
         run = dict(capture_output=True, text=True, check=True, cwd=here)
@@ -382,7 +382,7 @@ def train(args: TrainArgs) -> dict:
     y_vx, y_vx_val = np.concatenate([s.vx for s in signals]), np.concatenate([s.vx for s in val_signals])
     x_vx, x_vx_val = vx_scaler(np.concatenate(fx)), vx_scaler(np.concatenate(fx_val))
     # A residual vx network learns vx - mean(R_eff w_i) (the wheel velocity is added back at inference).
-    prior = (lambda f: wheel_velocity(f)) if args.residual else (lambda f: 0.0)
+    prior = wheel_velocity if args.residual else (lambda f: 0.0)
     target, target_val = y_vx - prior(np.concatenate(fx)), y_vx_val - prior(np.concatenate(fx_val))
     vx_model, vx_log = _fit_fnn(x_vx, target, x_vx_val, target_val, args, args.seed, "vx", mirror_x)
     vx_net = numpy_fnn(vx_model, args.slope, mirror_x)
@@ -514,8 +514,6 @@ SURFACE_GROUP = {"dry": "dry", "wet": "wet", "snow": "snow", "ice": "icy"}
 
 def _groups(episode, kind: str) -> list[str]:
     """The report groups of an episode; ``kind``: heldout, unseen (the paper's protocol) or extended."""
-    from vvenv.simulator.vehicles import UNSEEN_VEHICLES
-
     m = episode.metadata
     surface = SURFACE_GROUP.get(m.get("surface"), str(m.get("surface")))
     if kind == "unseen":

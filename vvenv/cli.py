@@ -526,7 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--vehicle",
         required=True,
         help="catalog vehicle name, or a params.json with mass [kg], yaw_inertia [kg m^2], track_front, "
-        "track_rear [m], tire_radius [m], steering_ratio [-]",
+        "track_rear [m], tire_radius [m], steering_ratio [-], lf, lr [m] (CG to front / rear axle)",
     )
     est.add_argument("--out", required=True, help="CSV file to write (time, vx_hat, vy_hat)")
     est.add_argument("--model", default="default", help="'default' (shipped estimator) or a trained estimator.npz")

@@ -4,9 +4,15 @@ because it drives the scenarios."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+
+from vvenv.estimation import OnlineEstimator, load_estimator
+from vvenv.estimation.metrics import nrms, rmse
+from vvenv.scenarios.campaigns import TestSpec
+from vvenv.scenarios.episode import run_test
+from vvenv.simulator.sensors import CHANNEL_INDEX, Bias, Fault, SensorConfig
 
 
 @dataclass
@@ -27,11 +33,6 @@ def record(spec, sensors=None, faults=()) -> Recording:
     """Drive ``spec`` (``vvenv.scenarios.episode.run_test``) with ``sensors`` (a ``SensorConfig``; the default
     one if None) and ``faults`` added to it, and keep what the estimator needs. The driver steers on the truth,
     so the estimator's settings do not change the run: one recording serves every setting (``replay``)."""
-    from dataclasses import replace
-
-    from vvenv.scenarios.episode import run_test
-    from vvenv.simulator.sensors import CHANNEL_INDEX, Bias, SensorConfig
-
     config = replace(sensors if sensors is not None else SensorConfig(), faults=tuple(faults))
     rows, vx, vy, time, vehicle, bias = [], [], [], [], [], {}
 
@@ -60,8 +61,6 @@ def record(spec, sensors=None, faults=()) -> Recording:
 def replay(recording: Recording, model="default", **estimator_kwargs):
     """(estimates (samples, 2) [m/s], the estimator) of ``OnlineEstimator(model, vehicle, **estimator_kwargs)``
     fed the recording sample by sample, as ``VelocityEstimates`` feeds it."""
-    from vvenv.estimation import OnlineEstimator, load_estimator
-
     est = OnlineEstimator(load_estimator(model), recording.vehicle, **estimator_kwargs)
     out = np.array([est.step(x[0], x[1], x[2], x[3], x[4:8]) for x in recording.inputs])
     return out, est
@@ -81,9 +80,6 @@ def fault_nrms_table(specs=None, cases=None, model="default", sensors=None) -> l
     ``Fault``'s (kind, start_s, duration_s, channel, magnitude), or ``()`` for none), with the monitor off and
     on; each row also has what the monitor reported (``detected``: channel -> kind, and the first detection
     time [s]). Default: the pickup truck's double lane change and step steer at 50 km/h on dry."""
-    from vvenv.estimation.metrics import nrms, rmse
-    from vvenv.simulator.sensors import Fault
-
     specs = specs if specs is not None else default_fault_tests()
     cases = cases if cases is not None else FAULT_CASES
     rows = []
@@ -111,8 +107,6 @@ def fault_nrms_table(specs=None, cases=None, model="default", sensors=None) -> l
 
 def default_fault_tests() -> list:
     """The tests of ``fault_nrms_table``: the pickup truck's ISO double lane change and step steer, 50 km/h, dry."""
-    from vvenv.scenarios.campaigns import TestSpec
-
     return [
         TestSpec(
             "faults/pickup_truck_dlc_50", "faults", "vvenv/DoubleLaneChange-v0", "pickup_truck", "dry", 0.0, 50.0, 0

@@ -37,7 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
+import vvenv
 from vvenv.errors import InvalidParameterError, VvenvError
+from vvenv.estimation import load_estimator, resolve_estimator
 from vvenv.estimation.features import (
     AXLE_STIFFNESS,
     INPUT_SIGNALS,
@@ -85,8 +87,6 @@ def _artifact_and_name(artifact, model_name: str | None) -> tuple[EstimatorArtif
     """(artifact, its provenance: the file's name, sha256 and the vvenv version that wrote it where known)."""
     if isinstance(artifact, EstimatorArtifact):
         return artifact, model_name or "an EstimatorArtifact object", None
-    from vvenv.estimation import resolve_estimator
-
     path = resolve_estimator(artifact)
     loaded = EstimatorArtifact.load(path)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
@@ -169,9 +169,6 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
     s = FeatureScales.of(params, spec.normalized, spec.axle_stiffness)
     b, a = butterworth2(spec.cutoff_hz, spec.rate_hz)
     L = lambda x: _literal(x, real)  # noqa: E731
-
-    import vvenv
-
     vehicle_name = getattr(vehicle, "name", None) or (vehicle.get("name") if isinstance(vehicle, dict) else None)
     car = f" ({vehicle_name})" if vehicle_name else ""
     spec_text = json.dumps({k: v for k, v in artifact.spec.items() if not k.endswith("_features")}, sort_keys=True)
@@ -598,8 +595,6 @@ def onnx_model(artifact, dtype: str = "float32", model_name: str | None = None):
         [helper.make_tensor_value_info(f"{t}_hat", elem, ["N"]) for t in ("vx", "vy")],
         inits,
     )
-    import vvenv
-
     model = helper.make_model(
         graph,
         opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
@@ -709,8 +704,6 @@ class CompiledEstimator:
 
     def __init__(self, artifact, vehicle, cache_dir=None, compiler: str | None = None):
         if isinstance(artifact, str | Path):
-            from vvenv.estimation import load_estimator
-
             artifact = load_estimator(artifact)
         self.artifact = artifact
         self.spec = FeatureSpec.from_dict(artifact.spec)
