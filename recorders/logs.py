@@ -52,6 +52,7 @@ CSV_COLUMNS: dict[str, tuple[str, str]] = {
 }
 SIGNALS = INPUT_SIGNALS  # the columns after time, in the estimator's order (a test checks CSV_COLUMNS follows it)
 OUTPUT_COLUMNS = ("time", "vx_hat", "vy_hat")
+SIGMA_COLUMNS = ("vx_std", "vy_std")  # with an ensemble: the standard deviations of vx_hat, vy_hat [m/s]
 
 MIN_RATE_HZ = 20.0  # slower logs are refused
 MAX_STEP_RATIO = 1.5  # largest / smallest time step of a log that is resampled
@@ -277,9 +278,12 @@ def estimate_log(in_path, vehicle, out_path, model="default", info: dict | None 
         in_path: a ``.mcap`` recording or a ``.csv`` log (:data:`CSV_COLUMNS`).
         vehicle: catalog name, params.json path, dict or VehicleParams (:func:`vehicle_params`).
         out_path: the CSV to write: header ``time,vx_hat,vy_hat``; time [s] with 6 decimals, vx_hat and
-            vy_hat [m/s] (body frame, centre of gravity) with 5.
-        model: ``"default"`` (the shipped estimator) or the path of a trained ``estimator.npz``.
-        info: if given, filled with ``rate_hz`` (the log's), ``estimator_rate_hz`` and ``resampled``.
+            vy_hat [m/s] (body frame, centre of gravity) with 5; with an ensemble also ``vx_std,vy_std``, the
+            estimates' standard deviations [m/s] with 5.
+        model: ``"default"`` (the shipped estimator), ``"ensemble"`` (the shipped ensemble) or the path of a
+            trained ``estimator.npz`` / ``ensemble.npz``.
+        info: if given, filled with ``rate_hz`` (the log's), ``estimator_rate_hz``, ``resampled`` and ``sigma``
+            (whether the CSV has the std columns).
 
     Returns:
         the number of rows written (without the header).
@@ -297,11 +301,16 @@ def estimate_log(in_path, vehicle, out_path, model="default", info: dict | None 
     if info is not None:
         info.update(rate_hz=source_rate, estimator_rate_hz=rate_hz, resampled=resampled)
     estimator = OnlineEstimator(artifact, params)
+    if info is not None:
+        info["sigma"] = estimator.ensemble
     inputs = np.stack([signals[c] for c in SIGNALS], axis=1)
-    lines = [",".join(OUTPUT_COLUMNS)]
+    lines = [",".join(OUTPUT_COLUMNS + (SIGMA_COLUMNS if estimator.ensemble else ()))]
     for t, u in zip(time, inputs, strict=True):
         vx, vy = estimator.step(u[0], u[1], u[2], u[3], u[4:8])
-        lines.append(f"{t:.6f},{vx:.5f},{vy:.5f}")
+        row = f"{t:.6f},{vx:.5f},{vy:.5f}"
+        if estimator.ensemble:
+            row += ",{:.5f},{:.5f}".format(*estimator.sigma)
+        lines.append(row)
     out_path = Path(out_path)
     try:
         out_path.parent.mkdir(parents=True, exist_ok=True)

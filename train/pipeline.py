@@ -351,8 +351,9 @@ def _stiffness_sources(episodes) -> dict[str, list]:
     return out
 
 
-def train(args: TrainArgs) -> dict:
-    """Train everything; returns the training summary (also written to ``out/training.json``)."""
+def train(args: TrainArgs, episodes: list | None = None) -> dict:
+    """Train everything; returns the training summary (also written to ``out/training.json``). ``episodes``:
+    the recordings of ``args.data`` already loaded (``load_episodes``), to train several models on one load."""
     import torch
 
     # One thread: these networks are too small to gain from more, and the bits then do not depend on the machine.
@@ -361,7 +362,10 @@ def train(args: TrainArgs) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     spec = spec_of(args)
-    episodes, excluded = load_episodes(args.data, args.exclude_vehicles)
+    if episodes is None:
+        episodes, excluded = load_episodes(args.data, args.exclude_vehicles)
+    else:
+        episodes, excluded = [e for e in episodes if e.metadata.get("vehicle") not in args.exclude_vehicles], []
     fit_eps, test_eps = split_groups(episodes, args.test_share, args.seed)
     train_eps, val_eps = split_groups(fit_eps, args.validation_share, args.seed + 1)
     if not val_eps:

@@ -325,7 +325,8 @@ def _estimate(args: argparse.Namespace) -> int:
         if info["resampled"]
         else f"at {info['estimator_rate_hz']:g} Hz"
     )
-    print(f"wrote {rows} rows (time [s], vx_hat, vy_hat [m/s]; {how}) to {args.out}")
+    columns = "vx_hat, vy_hat, vx_std, vy_std" if info.get("sigma") else "vx_hat, vy_hat"
+    print(f"wrote {rows} rows (time [s], {columns} [m/s]; {how}) to {args.out}")
     return 0
 
 
@@ -367,6 +368,12 @@ def _export(args: argparse.Namespace) -> int:
     else:
         print("float32 ONNX graph of both networks: unscaled features in, vx_hat, vy_hat [m/s] out")
     return 0
+
+
+def _ensemble(args: argparse.Namespace) -> int:
+    from train.ensemble import run
+
+    return run(args)
 
 
 def _env_id(text: str) -> str:
@@ -518,7 +525,8 @@ def build_parser() -> argparse.ArgumentParser:
             "angle positive turning left. Logs not at the estimator's rate (100 Hz) are linearly interpolated\n"
             "onto a 100 Hz grid from their first time; irregular logs (step ratio > 1.5, gaps > 0.1 s) and logs\n"
             "slower than 20 Hz are refused.\n\n"
-            "Output CSV: header time,vx_hat,vy_hat; time [s] (6 decimals), vx_hat, vy_hat [m/s] (5 decimals)."
+            "Output CSV: header time,vx_hat,vy_hat; time [s] (6 decimals), vx_hat, vy_hat [m/s] (5 decimals);\n"
+            "with --model ensemble (or an ensemble.npz) also vx_std,vy_std: their standard deviations [m/s]."
         ),
     )
     est.add_argument("--in", dest="input", required=True, help="log: a .mcap recording or a .csv file")
@@ -529,7 +537,12 @@ def build_parser() -> argparse.ArgumentParser:
         "track_rear [m], tire_radius [m], steering_ratio [-], lf, lr [m] (CG to front / rear axle)",
     )
     est.add_argument("--out", required=True, help="CSV file to write (time, vx_hat, vy_hat)")
-    est.add_argument("--model", default="default", help="'default' (shipped estimator) or a trained estimator.npz")
+    est.add_argument(
+        "--model",
+        default="default",
+        help="'default' (shipped estimator), 'ensemble' (shipped ensemble: adds vx_std, vy_std) or a trained "
+        "estimator.npz / ensemble.npz",
+    )
     est.set_defaults(func=_estimate)
 
     exp = sub.add_parser(
@@ -541,11 +554,32 @@ def build_parser() -> argparse.ArgumentParser:
             "(scaling, clip, mirror symmetry, residual inside) as one float32 graph, unscaled features in."
         ),
     )
-    exp.add_argument("--model", default="default", help="'default' (shipped estimator) or a trained estimator.npz")
+    exp.add_argument(
+        "--model", default="default", help="'default' (shipped estimator) or a trained estimator.npz (not an ensemble)"
+    )
     exp.add_argument("--vehicle", required=True, help="catalog vehicle name, or a params.json (as for vvenv estimate)")
     exp.add_argument("--format", required=True, choices=("c", "onnx"), help="what to write")
     exp.add_argument("--out", required=True, help="folder to write into")
     exp.set_defaults(func=_export)
+
+    ens = sub.add_parser(
+        "ensemble",
+        help="train the estimator ensemble, calibrate its sigma and measure the calibration on unseen cars",
+        description=(
+            "Train the estimator ensemble (members bagged by vehicle), calibrate sigma = sqrt(a^2 + (c spread)^2) on "
+            "fleet cars no member saw, and measure on the unseen-vehicle campaigns the share of samples within 1 "
+            "and 2 sigma (table, uncertainty.json / .md / .png). See train/ensemble.py."
+        ),
+    )
+    ens.add_argument("--data", nargs="+", required=True, help="training recordings: Table 2 and the fleet")
+    ens.add_argument("--unseen", nargs="*", default=[], help="recordings of the paper's unseen protocol")
+    ens.add_argument("--extended", nargs="*", default=[], help="recordings of the extended campaign")
+    ens.add_argument("--out", default="ensemble_out", help="folder for ensemble.npz, the members and the report")
+    ens.add_argument("--members", type=int, default=5, help="number of members")
+    ens.add_argument("--seed", type=int, default=0, help="seeds the draw of the cars and the members")
+    ens.add_argument("--reuse", action="store_true", help="measure the existing OUT/ensemble.npz, do not train")
+    ens.add_argument("--no-progress", action="store_true", help="no progress bars")
+    ens.set_defaults(func=_ensemble)
 
     card = sub.add_parser(
         "physics-card",

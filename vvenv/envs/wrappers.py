@@ -6,10 +6,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from vvenv.estimation import OnlineEstimator, load_estimator
+from vvenv.estimation import EnsembleArtifact, OnlineEstimator, load_estimator
 
 ESTIMATE_SPACE = spaces.Box(-100.0, 100.0, (1,), np.float32)
 ESTIMATE_KEYS = ("vx_hat", "vy_hat")
+SIGMA_SPACE = spaces.Box(0.0, 100.0, (1,), np.float32)
+SIGMA_KEYS = ("vx_std", "vy_std")  # with an ensemble (``model="ensemble"``): the estimates' standard deviations
 
 
 def estimated_velocity(obs: dict, info: dict) -> tuple[float, float]:
@@ -19,12 +21,13 @@ def estimated_velocity(obs: dict, info: dict) -> tuple[float, float]:
 
 class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Adds ``vx_hat`` and ``vy_hat`` [m/s] (the trained FNNs, run causally from the observation alone)
-    to the observation of a vvenv env; ground truth stays in ``info``. ``gym.make(id, estimator=model)``
-    applies this wrapper.
+    to the observation of a vvenv env, and with an ensemble their standard deviations ``vx_std`` and ``vy_std``
+    [m/s]; ground truth stays in ``info``. ``gym.make(id, estimator=model)`` applies this wrapper.
 
     Args:
         env: a vvenv env (its ``unwrapped.vehicle`` gives the parameters the features use).
-        model: ``"default"`` or the path of an ``estimator.npz`` (``vvenv train``).
+        model: ``"default"``, ``"ensemble"`` (the shipped ensemble: estimates with sigma), or the path of an
+            ``estimator.npz`` (``vvenv train``) or ``ensemble.npz`` (``vvenv ensemble``).
         monitor: detect and mask sensor faults (``OnlineEstimator(..., monitor=True)``); then every step's
             ``info["estimator_faults"]`` is the channels reported faulty at that step (channel -> kind, e.g.
             ``{"omega_fl": "dropout"}``; empty when all are healthy), and ``estimator.status`` the whole record.
@@ -40,9 +43,11 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         gym.ObservationWrapper.__init__(self, env)
         self.artifact = load_estimator(model)
         self.monitor, self.bias_compensation = bool(monitor), bool(bias_compensation)
-        self.observation_space = spaces.Dict(
-            {**env.observation_space.spaces, **dict.fromkeys(ESTIMATE_KEYS, ESTIMATE_SPACE)}
+        self.uncertainty = isinstance(self.artifact, EnsembleArtifact)
+        added = dict.fromkeys(ESTIMATE_KEYS, ESTIMATE_SPACE) | (
+            dict.fromkeys(SIGMA_KEYS, SIGMA_SPACE) if self.uncertainty else {}
         )
+        self.observation_space = spaces.Dict({**env.observation_space.spaces, **added})
         self.estimator: OnlineEstimator | None = None
 
     def reset(self, *, seed=None, options=None):
@@ -70,4 +75,8 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
             float(observation["steering_wheel_angle"][0]),
             observation["wheel_speed"],
         )
-        return {**observation, "vx_hat": np.array([vx_hat], np.float32), "vy_hat": np.array([vy_hat], np.float32)}
+        out = {**observation, "vx_hat": np.array([vx_hat], np.float32), "vy_hat": np.array([vy_hat], np.float32)}
+        if self.uncertainty:
+            vx_std, vy_std = self.estimator.sigma
+            out["vx_std"], out["vy_std"] = np.array([vx_std], np.float32), np.array([vy_std], np.float32)
+        return out

@@ -112,6 +112,16 @@ class EstimatorArtifact:
 
     def save(self, path) -> None:
         """Write the artifact (one ``.npz``: arrays plus a JSON header)."""
+        Path(path).write_bytes(self.to_bytes())
+
+    def to_bytes(self) -> bytes:
+        """The artifact's ``.npz`` file as bytes (what ``save`` writes)."""
+        buffer = io.BytesIO()
+        np.savez(buffer, **self.to_arrays())
+        return buffer.getvalue()
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays of the ``.npz`` file, its JSON header as ``"header"`` (bytes as uint8)."""
         import vvenv
 
         header = {
@@ -132,23 +142,37 @@ class EstimatorArtifact:
             if net.mirror is not None:
                 arrays[f"{name}_mirror_perm"], arrays[f"{name}_mirror_sign"] = net.mirror[0], net.mirror[1]
         arrays["vx_maxima"], arrays["vy_maxima"] = self.vx_maxima, self.vy_maxima
-        buffer = io.BytesIO()
-        np.savez(buffer, **arrays)
-        Path(path).write_bytes(buffer.getvalue())
+        return arrays
 
     @classmethod
     def load(cls, path) -> EstimatorArtifact:
         """Read an artifact (numpy only); ``ArtifactError`` if it is corrupt, foreign or incompatible."""
+        return cls.from_bytes(Path(path).read_bytes(), path)
+
+    @classmethod
+    def from_bytes(cls, data: bytes, path="<bytes>") -> EstimatorArtifact:
+        """An artifact from its ``.npz`` bytes (``path`` names it in errors)."""
         try:
-            with np.load(path, allow_pickle=False) as z:
-                header = json.loads(bytes(z["header"]).decode())
+            with np.load(io.BytesIO(data), allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise
-        except Exception as err:  # zipfile / numpy / json errors of a damaged file
+        except Exception as err:  # zipfile / numpy errors of a damaged file
+            raise ArtifactError(f"{path}: not a readable estimator file ({type(err).__name__}: {err})") from err
+        return cls.from_arrays(arrays, path)
+
+    @classmethod
+    def from_arrays(cls, arrays: dict, path="<arrays>") -> EstimatorArtifact:
+        """An artifact from the arrays of its ``.npz`` file (``to_arrays``)."""
+        try:
+            header = json.loads(bytes(arrays["header"]).decode())
+        except Exception as err:  # a missing or garbled header
             raise ArtifactError(f"{path}: not a readable estimator file ({type(err).__name__}: {err})") from err
         if not isinstance(header, dict):
             raise ArtifactError(f"{path}: the header is not a JSON object")
+        if header.get("format") == "vvenv-ensemble":
+            raise ArtifactError(
+                f"{path} is an estimator ensemble (vvenv ensemble): load it with vvenv.estimation.load_estimator; "
+                "the C / ONNX export and the compiled step take one estimator (an estimator.npz)"
+            )
         if header.get("format") != ARTIFACT_FORMAT:
             raise ArtifactError(f"{path}: format {header.get('format')!r} is not {ARTIFACT_FORMAT!r}")
         if header.get("version") != ARTIFACT_VERSION:

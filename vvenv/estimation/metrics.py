@@ -80,3 +80,10 @@ def summarise(scores: list[dict]) -> dict:
     out["beta_rms_deg"] = math.sqrt(sum(s["beta"]["sse"] for s in scores) / n_beta) if n_beta else None
     out["beta_samples"] = n_beta
     return out
+
+
+def coverage(error, sigma, k: float = 1.0) -> float:
+    """Share [-] of samples whose |error| is below ``k`` standard deviations ``sigma`` (same units): 0.683 for
+    k = 1 and 0.954 for k = 2 when the errors are Gaussian with that sigma."""
+    error, sigma = np.asarray(error, dtype=float), np.asarray(sigma, dtype=float)
+    return float(np.mean(np.abs(error) < k * sigma)) if error.size else math.nan

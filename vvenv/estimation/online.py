@@ -11,6 +11,10 @@ sensors and a stuck yaw rate, and replaces their readings by what the healthy se
 (``vvenv.estimation.monitor.SensorMonitor``); ``bias_compensation=True`` learns and subtracts the a_y and
 yaw-rate offsets at standstill and in straight driving (``BiasEstimator``; a_x too with ``flat_road=True``).
 Both act on the raw readings, in front of the filter and the features.
+
+With an ``EnsembleArtifact`` (``vvenv.estimation.ensemble``) the estimates are the members' mean and
+``sigma`` their calibrated standard deviations; while the monitor reports a fault, sigma is widened by
+``FAULT_SIGMA_FACTOR``.
 """
 
 from __future__ import annotations
@@ -20,9 +24,15 @@ from pathlib import Path
 import numpy as np
 
 from vvenv.errors import InvalidParameterError
+from vvenv.estimation.ensemble import EnsembleArtifact
 from vvenv.estimation.features import FeatureScales, FeatureSpec, butterworth2, vx_features, vy_features
-from vvenv.estimation.fnn import EstimatorArtifact
 from vvenv.estimation.monitor import BiasEstimator, MonitorThresholds, SensorMonitor
+
+# sigma's factor while the monitor reports a faulty channel. The calibration cars drove with healthy sensors,
+# so their sigma does not cover a masked channel's substitute (an axle partner's wheel, the yaw rate from the
+# wheel speeds), which is noisier; 2 is a stated safety margin, not a fit: with it the 2-sigma band of a masked
+# fault is as wide as the healthy 4-sigma band (the fault table's error growth is measured in vvenv.fault_costs).
+FAULT_SIGMA_FACTOR = 2.0
 
 
 class OnlineEstimator:
@@ -30,13 +40,16 @@ class OnlineEstimator:
     the four wheel speeds [rad/s].
 
     Args:
-        artifact: an ``EstimatorArtifact`` or the path of its ``.npz`` file.
+        artifact: an ``EstimatorArtifact`` or an ``EnsembleArtifact`` (then ``sigma`` is set at every step),
+            or the path of an estimator's ``.npz`` file.
         vehicle: the vehicle's parameters (a ``VehicleParams`` or a dict with the keys of
             ``vvenv.estimation.features.VEHICLE_PARAMS``).
         monitor: detect and mask sensor faults (``SensorMonitor``); ``thresholds`` its ``MonitorThresholds``.
         bias_compensation: learn and subtract the sensors' offsets (``BiasEstimator``); ``flat_road``: the road
             has no grade, so that a_x's offset is learnt too (on a grade it is indistinguishable from g sin(grade)).
 
+    ``sigma``: (vx_std, vy_std) [m/s] of the last step's estimates for an ensemble, None for one estimator;
+    ``spread``: the members' standard deviation (vx, vy) [m/s] it is calibrated from.
     ``status``: what the safeguards saw (``SensorMonitor.status`` under ``"monitor"``, the learnt offsets under
     ``"bias"``; ``active`` is the channels reported faulty now).
     """
@@ -51,8 +64,11 @@ class OnlineEstimator:
         flat_road: bool = False,
     ):
         if isinstance(artifact, str | Path):
-            artifact = EstimatorArtifact.load(artifact)
+            from vvenv.estimation import load_estimator  # the package's loader tells the two kinds of file apart
+
+            artifact = load_estimator(artifact)
         self.artifact = artifact
+        self.ensemble = isinstance(artifact, EnsembleArtifact)
         self.spec = spec = FeatureSpec.from_dict(artifact.spec)
         self.scales = FeatureScales.of(vehicle, spec.normalized, spec.axle_stiffness)
         self.dt = 1.0 / spec.rate_hz
@@ -69,6 +85,8 @@ class OnlineEstimator:
         self.past = np.zeros((self.spec.depth, 3))  # ring of filtered (a_x, a_y, r)
         self.prev_omega = None
         self.prev_r = None
+        self.sigma: tuple[float, float] | None = None
+        self.spread: tuple[float, float] | None = None
         if self.monitor is not None:
             self.monitor.reset()
         if self.bias is not None:
@@ -132,7 +150,11 @@ class OnlineEstimator:
         q = self.spec.q
         ax_q, _ay_q, r_q = self._delayed(q)
         x = vx_features(ax, ax_q, r, w, dw, dr, self.scales, self.dt)
-        vx_hat = float(self.artifact.estimate_vx(x))
+        if self.ensemble:
+            members_vx = self.artifact.members_vx(x)
+            vx_hat = float(members_vx.mean())
+        else:
+            vx_hat = float(self.artifact.estimate_vx(x))
         past = np.array([self._delayed(j * q) for j in range(2, self.spec.history + 2)]).reshape(-1, 3)
         y = vy_features(
             ax,
@@ -148,6 +170,16 @@ class OnlineEstimator:
             self.spec.kinematic,
             self.spec.axle_stiffness,
         )
-        vy_hat = float(self.artifact.estimate_vy(y))
+        if self.ensemble:
+            members_vy = self.artifact.members_vy(y)
+            vy_hat = float(members_vy.mean())
+            widen = FAULT_SIGMA_FACTOR if self.monitor is not None and self.monitor.active else 1.0
+            self.spread = (float(members_vx.std()), float(members_vy.std()))
+            self.sigma = (
+                widen * float(self.artifact.calibration["vx"].sigma(self.spread[0])),
+                widen * float(self.artifact.calibration["vy"].sigma(self.spread[1])),
+            )
+        else:
+            vy_hat = float(self.artifact.estimate_vy(y))
         self.k += 1
         return vx_hat, vy_hat
