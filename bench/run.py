@@ -628,7 +628,7 @@ def bench_estimator(args: argparse.Namespace) -> dict:
     import torch
 
     from train.models import make_fnn
-    from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, OnlineEstimator
+    from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, OnlineEstimator, load_estimator
     from vvenv.simulator.vehicles import get_vehicle
 
     artifact = EstimatorArtifact.load(DEFAULT_ESTIMATOR)
@@ -645,6 +645,14 @@ def bench_estimator(args: argparse.Namespace) -> dict:
     for row in inputs:
         online.step(*row)
     step_us = (time.perf_counter() - start) / n * 1e6
+    # The shipped ensemble (5 members and sigma) on the same inputs: what the uncertainty costs per step.
+    ensemble = OnlineEstimator(load_estimator("ensemble"), get_vehicle("e_class_suv"))
+    for row in inputs[:200]:
+        ensemble.step(*row)
+    start = time.perf_counter()
+    for row in inputs:
+        ensemble.step(*row)
+    ensemble_us = (time.perf_counter() - start) / n * 1e6
 
     torch.set_num_threads(1)
     nets = []
@@ -676,6 +684,7 @@ def bench_estimator(args: argparse.Namespace) -> dict:
     return {
         "estimator_step_us": step_us,
         "estimator_step_us_torch": torch_us,
+        "estimator_step_us_ensemble": ensemble_us,
         "estimator_step_us_compiled": compiled.get("step_us"),
         "estimator_step_us_c_loop": compiled.get("loop_us"),
         "estimator_c_code_bytes": export.get("code_bytes"),
@@ -700,6 +709,8 @@ def bench_estimator(args: argparse.Namespace) -> dict:
             "estimator": {
                 "estimator_step_us": "OnlineEstimator.step: causal filter, features, both FNNs (numpy)",
                 "estimator_step_us_torch": "both FNNs only, one sample at a time, torch eager, 1 thread",
+                "estimator_step_us_ensemble": "OnlineEstimator.step of the shipped ensemble (5 members stacked, "
+                "their mean and calibrated sigma), numpy, the same inputs",
                 "batch": "both FNNs (numpy float64) on 1e6 samples each",
                 "estimator_step_us_compiled": "CompiledEstimator.step from Python (the double C export via ctypes): "
                 "filter, features, both FNNs, the same inputs as estimator_step_us",
@@ -784,6 +795,7 @@ def print_summary(new: dict) -> None:
         print(f"\n{'estimator':<48}")
         print(f"{'estimator_step_us (online step, numpy)':<48}{new['estimator_step_us']:>10.1f}")
         print(f"{'estimator_step_us_torch (networks, eager)':<48}{new['estimator_step_us_torch']:>10.1f}")
+        print(f"{'estimator_step_us_ensemble (5 members + sigma)':<48}{new['estimator_step_us_ensemble']:>10.1f}")
         print(f"{'estimator_batch_samples_per_s':<48}{new['estimator_batch_samples_per_s']:>10.0f}")
         for key, label, fmt in (
             ("estimator_step_us_compiled", "estimator_step_us_compiled (C via ctypes)", ".2f"),

@@ -2,11 +2,12 @@
 
 The task (``LateralCornering``, a wrapper around ``vvenv/LoopRoad-v0`` on ``surface="snow"`` with the
 rear-wheel-drive ``e_class_sedan``): the loop's first 40 m half circle, counter-clockwise. A scripted lateral
-controller (``vvenv.scenarios.drivers.PathFollower`` fed by the online estimates ``vx_hat``/``vy_hat``, the same
-in every variant) steers at 100 Hz. Each episode it first drives the straight from the start at a handover
-speed v0 drawn uniformly from ``SPEED_RANGE`` (7-9 m/s) and hands the longitudinal command over to the agent
-``HANDOVER_DISTANCE`` (70 m) along the path, 5 m before the curve. The agent then has ``HORIZON`` (8 s) in the
-curve; it acts at 25 Hz (each action is held for ``ACTION_REPEAT`` = 4 simulator steps).
+controller (``vvenv.scenarios.drivers.PathFollower`` fed by the shipped ensemble's online estimates ``vx_hat``,
+``vy_hat`` and their sigma, the same in every variant) steers at 100 Hz. Each episode it first drives the
+straight from the start at a handover speed v0 drawn uniformly from ``SPEED_RANGE`` (7-9 m/s) and hands the
+longitudinal command over to the agent ``HANDOVER_DISTANCE`` (70 m) along the path, 5 m before the curve. The
+agent then has ``HORIZON`` (8 s) in the curve; it acts at 25 Hz (each action is held for ``ACTION_REPEAT`` = 4
+simulator steps).
 
 - Action: ``Box(-1, 1, (1,))``, the env's normalised longitudinal command (> 0 drive torque on the rear
   wheels, full throttle at 1; < 0 brake, full brake at -1).
@@ -24,8 +25,8 @@ curve; it acts at 25 Hz (each action is held for ``ACTION_REPEAT`` = 4 simulator
 
   * ``sensors``: the onboard sensors ``SENSOR_KEYS`` (IMU acceleration and angular rate, four wheel speeds,
     steering-wheel angle, drive and brake torques; no GNSS, no velocity).
-  * ``estimates``: the sensors plus ``vx_hat``, ``vy_hat`` of the shipped default estimator
-    (``vvenv.envs.wrappers.VelocityEstimates``; no uncertainty ``sigma`` yet).
+  * ``estimates``: the sensors plus ``vx_hat``, ``vy_hat`` and their standard deviations ``vx_std``,
+    ``vy_std`` [m/s] from the shipped ensemble (``vvenv.envs.wrappers.VelocityEstimates(env, "ensemble")``).
   * ``truth``: the sensors plus the ground truth ``vx``, ``vy`` [m/s] from ``info``.
 
 Going faster drives further, but on snow the rear axle of the RWD car saturates under throttle in the curve
@@ -64,7 +65,7 @@ import numpy as np
 
 import vvenv  # noqa: F401  (registers the vvenv/... env ids)
 from vvenv.envs.base import OBS_KEYS
-from vvenv.envs.wrappers import ESTIMATE_SPACE, VelocityEstimates, estimated_velocity
+from vvenv.envs.wrappers import ESTIMATE_SPACE, SIGMA_KEYS, VelocityEstimates, estimated_velocity_with_sigma
 from vvenv.scenarios.drivers import PathFollower, SpeedController
 from vvenv.simulator.surfaces import get_surface
 from vvenv.simulator.vehicles import G
@@ -73,10 +74,11 @@ ENV_ID = "vvenv/LoopRoad-v0"
 SURFACE = "snow"
 VEHICLE = "e_class_sedan"  # rear-wheel drive: throttle in a curve loads the rear tires (power oversteer)
 VARIANTS = ("sensors", "estimates", "truth")
+ESTIMATOR = "ensemble"  # the estimates (with sigma) the steering reads in every variant
 SENSOR_KEYS = tuple(k for k in OBS_KEYS if k not in ("position", "heading"))
 VARIANT_KEYS = {
     "sensors": SENSOR_KEYS,
-    "estimates": (*SENSOR_KEYS, "vx_hat", "vy_hat"),
+    "estimates": (*SENSOR_KEYS, "vx_hat", "vy_hat", *SIGMA_KEYS),
     "truth": (*SENSOR_KEYS, "vx", "vy"),
 }
 HANDOVER_DISTANCE = 70.0  # [m] along the path where the agent takes over (the curve starts at 75 m)
@@ -174,7 +176,9 @@ class LateralCornering(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, info = self.env.reset(seed=seed, options=options)
         u = self.env.unwrapped
         # The lateral controller (the speed part is used in the run-up only): constant target v0.
-        self.driver = PathFollower(u.vehicle, u.course.path, v0, estimated_velocity, surface=u.config.surface)
+        self.driver = PathFollower(
+            u.vehicle, u.course.path, v0, estimated_velocity_with_sigma, surface=u.config.surface
+        )
         self.driver.reset(obs, info)
         dt = u.sample_dt
         while info["distance"] < self.handover_distance:
@@ -216,7 +220,7 @@ def make_env(variant: str = "estimates", monitor=None, **kwargs) -> gym.Env:
     """LoopRoad (snow, RWD sedan) -> VelocityEstimates -> LateralCornering(variant) (-> ``Monitor`` writing
     the episode returns to the csv file ``monitor`` when given). ``kwargs`` go to ``LateralCornering``."""
     env = gym.make(ENV_ID, surface=SURFACE, vehicle=VEHICLE)
-    env = LateralCornering(VelocityEstimates(env), variant, **kwargs)
+    env = LateralCornering(VelocityEstimates(env, ESTIMATOR), variant, **kwargs)
     if monitor is not None:
         from stable_baselines3.common.monitor import Monitor
 
@@ -325,7 +329,7 @@ class SpeedHold:
         wrapper = _find(env, LateralCornering)
         full = wrapper.full_obs
         dt = core.sample_dt * wrapper.action_repeat
-        u = self.controller(float(full["vx_hat"][0]), self.speed, dt, full["wheel_speed"])
+        u = self.controller(float(full["vx_hat"][0]), self.speed, dt, full["wheel_speed"], float(full["vx_std"][0]))
         return np.array([u], np.float32)
 
 

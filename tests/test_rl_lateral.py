@@ -22,7 +22,7 @@ SENSORS = {
     "drive_torque",
     "brake_torque",
 }
-VELOCITY = {"vx", "vy", "vx_hat", "vy_hat"}
+VELOCITY = {"vx", "vy", "vx_hat", "vy_hat", "vx_std", "vy_std"}
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,8 @@ def example():
 
 
 @pytest.mark.parametrize(
-    "variant, velocity_keys", [("sensors", set()), ("estimates", {"vx_hat", "vy_hat"}), ("truth", {"vx", "vy"})]
+    "variant, velocity_keys",
+    [("sensors", set()), ("estimates", {"vx_hat", "vy_hat", "vx_std", "vy_std"}), ("truth", {"vx", "vy"})],
 )
 @pytest.mark.filterwarnings("ignore:.*different from the unwrapped version")
 def test_each_variant_passes_check_env_with_its_documented_keys(example, variant, velocity_keys):

@@ -20,9 +20,11 @@ from vvenv.estimation.ensemble import Calibration
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.metrics import coverage
 from vvenv.estimation.online import FAULT_SIGMA_FACTOR
-from vvenv.fault_costs import record, replay
+from vvenv.fault_costs import FAULT_CASES, default_fault_tests, fault_control_table, record, replay
 from vvenv.scenarios.campaigns import TestSpec
+from vvenv.scenarios.drivers import VY_PRIOR_STD, SpeedController, trusted_vy
 from vvenv.simulator.sensors import Fault
+from vvenv.simulator.vehicles import get_vehicle
 
 
 @pytest.fixture(scope="module")
@@ -189,3 +191,47 @@ def test_ensemble_file_round_trips_and_bad_files_are_typed_errors(ensemble, tmp_
         EnsembleArtifact((member,), ensemble.calibration, {})
     with pytest.raises(ArtifactError, match="finite and >= 0"):
         Calibration(-0.1, 1.0)
+
+
+# ------------------------------------------------------------------------------- controllers with sigma
+def test_trusted_vy_is_the_gaussian_posterior_mean():
+    # prior N(0, p^2), measurement vy with noise sigma: the posterior mean is vy p^2 / (p^2 + sigma^2)
+    p = VY_PRIOR_STD
+    assert trusted_vy(0.4, 0.0) == 0.4
+    assert trusted_vy(0.4, p) == pytest.approx(0.2, rel=1e-12)
+    assert trusted_vy(-0.4, 3 * p) == pytest.approx(-0.04, rel=1e-12)
+    sigmas = np.linspace(0, 2, 50)
+    assert np.all(np.diff([abs(trusted_vy(0.3, s)) for s in sigmas]) < 0)
+
+
+def test_traction_control_widens_its_threshold_by_the_speeds_two_sigma():
+    """A driven wheel at slip 0.07 against the speed estimate: a sure speed (sigma 0) cuts the drive (0.07 >
+    0.05); with sigma 1.5 % of the speed the threshold is 0.05 + 2 x 0.015 = 0.08 and the drive stays."""
+    car = get_vehicle("pickup_truck")
+    v = 20.0
+    wheels = np.full(4, v / car.tire_radius)
+    for i, share in enumerate(car.drive_shares()):
+        if share > 0:
+            wheels[i] *= 1.07
+    sure, unsure = SpeedController(car), SpeedController(car)
+    sure(v, v + 5, 0.01, wheels)
+    unsure(v, v + 5, 0.01, wheels, speed_std=0.015 * v)
+    assert sure.traction == pytest.approx(0.7) and unsure.traction == 1.0
+
+
+def test_a_dead_wheel_costs_the_speed_control_on_the_single_estimate_and_not_with_the_monitor():
+    """The pickup's double lane change with the front-left wheel sensor dead for 3 s (``fault_control_table``):
+    on the single estimator the speed controller holds the speed the dead wheel drags vx_hat to (speed error
+    0.24 m/s RMS measured, 0.03 without the fault); on the ensemble with its monitor the wheel is masked and
+    the speed error stays what it is without the fault (within 50 %); both complete the course."""
+    spec = default_fault_tests()[0]
+    cases = {"none": FAULT_CASES["none"], "dropout": FAULT_CASES["wheel_dropout fl 3-6 s"]}
+    rows = fault_control_table([spec], cases, progress=False)
+    got = {(r["fault"], r["source"]): r for r in rows}
+    assert all(r["completed"] for r in rows)
+    single = got[("dropout", "estimates")]["speed_error_rms"]
+    guarded = got[("dropout", "ensemble + sigma + monitor")]
+    assert single > 4 * got[("none", "estimates")]["speed_error_rms"]
+    assert guarded["speed_error_rms"] < 1.5 * got[("none", "ensemble + sigma + monitor")]["speed_error_rms"]
+    assert guarded["faults_reported"] == {"omega_fl": "dropout"}
+    assert 0 < guarded["mean_vx_std"] < 1.0 and 0 < guarded["mean_vy_std"] < 1.0

@@ -289,6 +289,8 @@ def _evaluate_online(args: argparse.Namespace) -> int:
     from vvenv.online import evaluate_online, print_table
     from vvenv.scenarios.campaigns import get_campaign
 
+    if args.faults:
+        return _fault_costs(args)
     try:
         specs = get_campaign(args.campaign)
         specs = specs[: args.limit] if args.limit else specs
@@ -307,6 +309,29 @@ def _evaluate_online(args: argparse.Namespace) -> int:
         return 2
     print_table(result)
     print(f"wrote {Path(args.out) / 'online.json'} and {Path(args.out) / 'online_trace.png'}")
+    return 0
+
+
+def _fault_costs(args: argparse.Namespace) -> int:
+    import json
+
+    from vvenv.errors import VvenvError
+    from vvenv.fault_costs import default_fault_tests, fault_control_table, format_control_table
+    from vvenv.scenarios.campaigns import on_surface
+
+    specs = default_fault_tests()
+    if args.surface:
+        specs = on_surface(specs, args.surface)
+    try:
+        rows = fault_control_table(specs)
+    except VvenvError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(format_control_table(rows))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "fault_costs.json").write_text(json.dumps(rows, indent=1))
+    print(f"wrote {out / 'fault_costs.json'}")
     return 0
 
 
@@ -499,7 +524,17 @@ def build_parser() -> argparse.ArgumentParser:
     online = sub.add_parser(
         "evaluate-online", help="drive a campaign with the controllers on the online estimates and on the truth"
     )
-    online.add_argument("--model", default="default", help="estimator: default or an estimator.npz")
+    online.add_argument(
+        "--model",
+        default="default",
+        help="estimator: default, ensemble (the drivers then also get sigma) or an estimator.npz / ensemble.npz",
+    )
+    online.add_argument(
+        "--faults",
+        action="store_true",
+        help="instead: what each sensor fault costs the drivers (the pickup's lane change and step steer, each "
+        "fault, on the truth, the estimates and the ensemble with sigma and monitor); --surface moves the tests",
+    )
     online.add_argument("--campaign", default="unseen", choices=sorted(CAMPAIGNS), help="campaign to drive")
     online.add_argument(
         "--surface",

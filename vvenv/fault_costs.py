@@ -1,6 +1,6 @@
-"""What sensor faults cost the online estimator, measured: one test recorded with each fault and replayed through
-``OnlineEstimator`` with its monitor off and on (``vvenv.estimation.monitor``); here, above the estimation layer,
-because it drives the scenarios."""
+"""What sensor faults cost, measured: the online estimator (one test recorded with each fault and replayed through
+``OnlineEstimator`` with its monitor off and on, ``fault_nrms_table``) and the controllers that drive on its
+estimates (``fault_control_table``); here, above the estimation layer, because it drives the scenarios."""
 
 from __future__ import annotations
 
@@ -134,5 +134,52 @@ def format_table(rows: list[dict]) -> str:
             + " ".join(f"{v:8.2f}" for v in values)
             + " ".join(f"{v:9.4f}" for v in rmses)
             + f"  {seen or '-'}"
+        )
+    return "\n".join(out)
+
+
+CONTROL_SOURCES = {  # what the drivers of ``fault_control_table`` read their velocity from
+    "truth": {"use_estimates": False},
+    "estimates": {"model": "default"},
+    "ensemble + sigma + monitor": {"model": "ensemble", "monitor": True},
+}
+
+
+def fault_control_table(specs=None, cases=None, sources=None, sensors=None, progress: bool = True) -> list[dict]:
+    """Each test of ``specs`` driven closed loop under each fault of ``cases`` (as ``fault_nrms_table``) with its
+    scripted driver reading the velocity from each of ``sources`` (name -> ``vvenv.online.drive`` arguments;
+    default ``CONTROL_SOURCES``: the truth, the single estimator without monitor, the ensemble with its sigma and
+    the monitor). The sensors are faulty in every run (the traction control and ABS read the wheel speeds), so
+    the truth row is what the fault costs a car that knows its velocity. Rows: completion, cone hits, path and
+    speed error, the estimates' NRMS, what the monitor reported."""
+    from tqdm import tqdm
+
+    from vvenv.online import drive
+
+    specs = specs if specs is not None else default_fault_tests()
+    cases = cases if cases is not None else FAULT_CASES
+    sources = sources if sources is not None else CONTROL_SOURCES
+    rows = []
+    runs = [(spec, name, case, source) for spec in specs for name, case in cases.items() for source in sources]
+    for spec, name, case, source in tqdm(runs, unit="run", desc="fault costs", disable=not progress):
+        faults = (Fault(*case[:4], magnitude=case[4]),) if case else ()
+        config = replace(sensors if sensors is not None else SensorConfig(), faults=faults)
+        run = drive(spec, sensors=config, **sources[source])
+        rows.append(
+            {"test": spec.test_id, "fault": name, "source": source} | {k: v for k, v in run.items() if k != "trace"}
+        )
+    return rows
+
+
+def format_control_table(rows: list[dict]) -> str:
+    """The rows of ``fault_control_table`` as a text table."""
+    head = f"{'test':28s} {'fault':30s} {'source':27s} {'done':>5s} {'cones':>5s} {'|e| rms':>8s} {'|e| max':>8s} "
+    out = [head + f"{'v err':>7s} {'NRMS vx':>8s} {'NRMS vy':>8s}  reported"]
+    for r in rows:
+        reported = ", ".join(f"{c}: {k}" for c, k in r["faults_reported"].items()) or "-"
+        out.append(
+            f"{r['test'][-28:]:28s} {r['fault']:30s} {r['source']:27s} {str(r['completed']):>5s} {r['cone_hits']:5d} "
+            f"{r['path_error_rms']:8.3f} {r['path_error_max']:8.3f} {r['speed_error_rms']:7.3f} "
+            f"{r['nrms_vx']:8.2f} {r['nrms_vy']:8.2f}  {reported}"
         )
     return "\n".join(out)

@@ -9,18 +9,33 @@ from pathlib import Path
 
 import numpy as np
 
-from vvenv.envs.wrappers import estimated_velocity
-from vvenv.estimation import nrms
+from vvenv.envs.wrappers import estimated_velocity, estimated_velocity_with_sigma
+from vvenv.estimation import EnsembleArtifact, load_estimator, nrms
 from vvenv.scenarios.drivers import truth_velocity
 from vvenv.scenarios.episode import run_test
 
 
-def drive(spec, model="default", use_estimates: bool = True) -> dict:
+def drive(spec, model="default", use_estimates: bool = True, sensors=None, monitor: bool = False) -> dict:
     """One run of ``spec`` with its scripted driver on the estimates (or on the truth); the estimates are
-    computed either way, so their online NRMS is known for both runs."""
-    rows, tracks_path = [], []
+    computed either way, so their online NRMS is known for both runs.
+
+    Args:
+        model: the estimator (``"default"``, ``"ensemble"``, a path); with an ensemble the driver also gets
+            the estimates' standard deviations (``estimated_velocity_with_sigma``).
+        sensors: a ``SensorConfig`` (e.g. with ``faults``); None: the env's default sensors.
+        monitor: run the estimator's fault monitor (``VelocityEstimates(..., monitor=True)``).
+
+    The result has ``faults_reported`` (every channel the monitor reported, with its kind) and, with an
+    ensemble, ``mean_vx_std``, ``mean_vy_std`` [m/s].
+    """
+    rows, tracks_path, sigmas, reported = [], [], [], {}
+    ensemble = isinstance(load_estimator(model), EnsembleArtifact)
+    source = estimated_velocity_with_sigma if ensemble else estimated_velocity
 
     def on_step(obs, action, reward, terminated, truncated, info):
+        reported.update(info.get("estimator_faults", {}))
+        if ensemble:
+            sigmas.append((obs["vx_std"][0], obs["vy_std"][0]))
         rows.append(
             (
                 info["time"],
@@ -37,11 +52,14 @@ def drive(spec, model="default", use_estimates: bool = True) -> dict:
         spec,
         on_step=on_step,
         on_reset=lambda env, obs, info: tracks_path.append(env.unwrapped.tracks_path),
-        velocity_source=estimated_velocity if use_estimates else truth_velocity,
+        velocity_source=source if use_estimates else truth_velocity,
         estimator=model,
+        **({"sensors": sensors} if sensors is not None else {}),
+        **({"estimator_monitor": True} if monitor else {}),
     )
     a = np.array(rows)
     info = result.info
+    mean_std = np.mean(sigmas, axis=0) if sigmas else None
     path = tracks_path[0]
     return {
         "completed": result.completed,
@@ -54,6 +72,8 @@ def drive(spec, model="default", use_estimates: bool = True) -> dict:
         "path_error_rms": float(np.sqrt(np.mean(a[:, 5] ** 2))) if path else math.nan,
         "path_error_max": float(np.abs(a[:, 5]).max()) if path else math.nan,
         "speed_error_rms": float(np.sqrt(np.mean(a[:, 6] ** 2))),
+        "faults_reported": reported,
+        **({} if mean_std is None else {"mean_vx_std": float(mean_std[0]), "mean_vy_std": float(mean_std[1])}),
         "trace": a,
     }
 
@@ -91,6 +111,7 @@ def evaluate_online(specs, model="default", out=None) -> dict:
             **{
                 k: _mean([r[k] for r in runs])
                 for k in ("nrms_vx", "nrms_vy", "rmse_vy", "path_error_rms", "path_error_max", "speed_error_rms")
+                + (("mean_vx_std", "mean_vy_std") if "mean_vx_std" in runs[0] else ())
             },
             "nrms_vy_defined": sum(math.isfinite(r["nrms_vy"]) for r in runs),
         }
@@ -161,6 +182,7 @@ def print_table(result: dict) -> None:
             f"({s.get('nrms_vy_defined', s['tests'])} of {s['tests']} runs with |vy| >= 0.05 m/s), "
             f"vy rmse {_fmt(s.get('rmse_vy'), 3)} m/s, path error rms {_fmt(s['path_error_rms'], 3)} m, "
             f"speed error rms {_fmt(s['speed_error_rms'], 3)} m/s"
+            + (f", mean sigma vx {s['mean_vx_std']:.3f}, vy {s['mean_vy_std']:.3f} m/s" if s.get("mean_vx_std") else "")
         )
     if "completed_both" in result:
         n = len(result["tests"])

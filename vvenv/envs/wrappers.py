@@ -19,6 +19,14 @@ def estimated_velocity(obs: dict, info: dict) -> tuple[float, float]:
     return float(obs["vx_hat"][0]), float(obs["vy_hat"][0])
 
 
+def estimated_velocity_with_sigma(obs: dict, info: dict) -> tuple[float, float, float, float]:
+    """A driver's velocity source that reads the online estimates and their standard deviations from the
+    observation (an ensemble's: ``estimator="ensemble"``): (vx, vy, vx_std, vy_std) [m/s]."""
+    if "vx_std" not in obs:
+        raise KeyError("the observation has no vx_std / vy_std: use an ensemble (estimator='ensemble')")
+    return float(obs["vx_hat"][0]), float(obs["vy_hat"][0]), float(obs["vx_std"][0]), float(obs["vy_std"][0])
+
+
 class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Adds ``vx_hat`` and ``vy_hat`` [m/s] (the trained FNNs, run causally from the observation alone)
     to the observation of a vvenv env, and with an ensemble their standard deviations ``vx_std`` and ``vy_std``

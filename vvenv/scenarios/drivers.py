@@ -2,9 +2,12 @@
 
 A driver sees what a controller in a real car sees: the observation (IMU, wheel speeds, steering, torques,
 GNSS position and heading), the reference path and speed, the vehicle's nominal parameters, and a
-*velocity source*: a callable ``(obs, info) -> (vx, vy)`` [m/s]. The default source reads the ground
-truth from ``info``; an online estimator can be plugged in instead. Drivers return the env's normalised
-action ``[steer, longitudinal]`` in [-1, 1] (see ``vvenv.envs.base.VehicleEnv``).
+*velocity source*: a callable ``(obs, info) -> (vx, vy)`` [m/s], or ``(vx, vy, vx_std, vy_std)`` when the
+estimates come with their standard deviations [m/s] (an ensemble). The default source reads the ground
+truth from ``info``; an online estimator can be plugged in instead. With sigma the controllers act on what
+they can trust: the path follower shrinks an uncertain sideslip toward zero (``trusted_vy``) and the traction
+control and ABS widen their slip thresholds by the speed's 2-sigma (``SpeedController``). Drivers return the
+env's normalised action ``[steer, longitudinal]`` in [-1, 1] (see ``vvenv.envs.base.VehicleEnv``).
 """
 
 from __future__ import annotations
@@ -18,7 +21,19 @@ from vvenv.scenarios.path import ReferencePath
 from vvenv.simulator.analysis import road_load, understeer_gradient
 from vvenv.simulator.vehicles import VehicleParams
 
-VelocitySource = Callable[[dict, dict], tuple[float, float]]
+VelocitySource = Callable[[dict, dict], tuple[float, ...]]
+
+# Prior spread of vy [m/s] the path follower shrinks an uncertain estimate with: the RMS of the true vy over
+# the held-out Table 2 tests (docs/report.md: the RMSE of vy = 0 there, 0.336 m/s).
+VY_PRIOR_STD = 0.336
+
+
+def trusted_vy(vy: float, vy_std: float, prior_std: float = VY_PRIOR_STD) -> float:
+    """The minimum-mean-square-error vy [m/s] from an estimate ``vy`` with standard deviation ``vy_std`` and a
+    zero-mean prior of ``prior_std`` (both Gaussian): vy p^2 / (p^2 + sigma^2). A confident estimate passes
+    almost unchanged (sigma = 0.03 m/s: 0.99 of it), an unsure one fades toward 0 (sigma = p: half)."""
+    p2 = prior_std * prior_std
+    return vy * p2 / (p2 + vy_std * vy_std)
 
 
 def truth_velocity(obs: dict, info: dict) -> tuple[float, float]:
@@ -64,24 +79,28 @@ class SpeedController:
         self.integral = grade_accel
         self.traction = self.antilock = 1.0
 
-    def __call__(self, speed: float, target: float, dt: float, wheel_speed=None) -> float:
+    def __call__(self, speed: float, target: float, dt: float, wheel_speed=None, speed_std: float = 0.0) -> float:
         """Normalised longitudinal command in [-1, 1] for the measured ``speed`` and ``target`` [m/s].
 
         With ``wheel_speed`` (the four measured wheel speeds [rad/s]) it also acts as traction control and
         ABS: while a driven wheel's slip ratio against ``speed`` exceeds +0.05 (a wheel's exceeds -0.08
         braking) the allowed share of the command drops by 30 % per step, and recovers by 4 % per step
-        otherwise (additive increase, multiplicative decrease, as simple TCS/ABS logic does).
+        otherwise (additive increase, multiplicative decrease, as simple TCS/ABS logic does). ``speed_std``
+        [m/s]: the speed's standard deviation; both thresholds move out by its 2-sigma slip, 2 speed_std /
+        speed, so that an unsure speed does not cut the drive or the brakes for a slip it cannot see.
         """
         u = self._command(speed, target, dt)
         if wheel_speed is None or speed < 1.0:
             return u
         radius = self.vehicle.tire_radius
         slips = [(w * radius - speed) / speed for w in wheel_speed]
+        margin = 2.0 * speed_std / speed
         if u > 0:
-            spinning = max(slips[i] for i, share in enumerate(self.vehicle.drive_shares()) if share > 0) > 0.05
+            driven = max(slips[i] for i, share in enumerate(self.vehicle.drive_shares()) if share > 0)
+            spinning = driven > 0.05 + margin
             self.traction = 0.7 * self.traction if spinning else min(1.0, self.traction + 0.04)
             return u * self.traction
-        locking = min(slips) < -0.08
+        locking = min(slips) < -0.08 - margin
         self.antilock = 0.7 * self.antilock if locking else min(1.0, self.antilock + 0.04)
         return u * self.antilock
 
@@ -137,7 +156,10 @@ class PathFollower:
         v = self.vehicle
         x, y = (float(c) for c in obs["position"])
         heading = float(obs["heading"][0])
-        vx, vy = self.velocity_source(obs, info)
+        vx, vy, *sigma = self.velocity_source(obs, info)
+        vx_std = sigma[0] if sigma else 0.0
+        if sigma:
+            vy = trusted_vy(vy, sigma[1])
         speed = max(vx, 0.0)
         self.s, lateral = self.path.project(x, y, self.s)
         i = self.path.index_at(self.s)
@@ -148,7 +170,7 @@ class PathFollower:
         kappa = float(self.path.curvature[self.path.index_at(self.s + speed * self.preview)])
         kappa += 2.0 * (-lateral - lookahead * math.sin(heading_error)) / (lookahead * lookahead)
         steer = (v.wheelbase + self.understeer * speed * speed) * kappa
-        longitudinal = self.speed(vx, float(self.target_speed[i]), dt, obs["wheel_speed"])
+        longitudinal = self.speed(vx, float(self.target_speed[i]), dt, obs["wheel_speed"], vx_std)
         return np.array([steer / v.max_road_wheel_angle, longitudinal], dtype=np.float32).clip(-1, 1)
 
 
@@ -171,10 +193,10 @@ class SteerProfileDriver:
         self.speed.reset(grade_accel=float(obs["acceleration"][0]))
 
     def __call__(self, obs: dict, info: dict, dt: float) -> np.ndarray:
-        vx, _vy = self.velocity_source(obs, info)
+        vx, _vy, *sigma = self.velocity_source(obs, info)
         steer = self.profile(self.time)
         self.time += dt
-        longitudinal = self.speed(vx, self.target, dt, obs["wheel_speed"])
+        longitudinal = self.speed(vx, self.target, dt, obs["wheel_speed"], sigma[0] if sigma else 0.0)
         return np.array([steer / self.vehicle.max_road_wheel_angle, longitudinal], dtype=np.float32).clip(-1, 1)
 
 
