@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from recorders import read_episode, record_test
-from train.ensemble import calibrate, ensemble_estimates
+from recorders import build_dataset, read_episode, record_test
+from train.ensemble import calibrate, choose_cars, ensemble_estimates, train_ensemble
+from train.features import DatasetError
 from vvenv import cli
 from vvenv.estimation import ArtifactError, EnsembleArtifact, EstimatorArtifact, OnlineEstimator, load_estimator
 from vvenv.estimation.ensemble import Calibration
@@ -21,7 +22,7 @@ from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.metrics import coverage
 from vvenv.estimation.online import FAULT_SIGMA_FACTOR
 from vvenv.fault_costs import FAULT_CASES, default_fault_tests, fault_control_table, record, replay
-from vvenv.scenarios.campaigns import TestSpec
+from vvenv.scenarios.campaigns import TestSpec, random_vehicles
 from vvenv.scenarios.drivers import VY_PRIOR_STD, SpeedController, trusted_vy
 from vvenv.simulator.sensors import Fault
 from vvenv.simulator.vehicles import get_vehicle
@@ -235,3 +236,36 @@ def test_a_dead_wheel_costs_the_speed_control_on_the_single_estimate_and_not_wit
     assert guarded["speed_error_rms"] < 1.5 * got[("none", "ensemble + sigma + monitor")]["speed_error_rms"]
     assert guarded["faults_reported"] == {"omega_fl": "dropout"}
     assert 0 < guarded["mean_vx_std"] < 1.0 and 0 < guarded["mean_vy_std"] < 1.0
+
+
+# ------------------------------------------------------------------------------------ the ensemble pipeline
+def test_train_ensemble_never_shows_a_member_its_calibration_cars(tmp_path):
+    """A small real run (3 simulation cars + 4 random cars, a step and a sine steer each; 2 members of a few
+    epochs): no member trains on a calibration car or on the cars it drops, the calibration is fitted, and the
+    same seed draws the same cars. The pipeline's accuracy is measured by ``vvenv ensemble``, not here."""
+    cars = ["c_class_sedan", "e_class_suv", "escalade", *random_vehicles(4, 99)]
+    specs = [
+        TestSpec(f"ens/{row}/{i}", row, env, car, "dry", 0.0, speed, i)
+        for i, car in enumerate(cars)
+        for row, env, speed in (("step", "vvenv/StepSteer-v0", 60.0), ("sine", "vvenv/SineSteer-v0", 50.0))
+    ]
+    build_dataset(specs, tmp_path / "data", workers=2, progress=False)
+    summary = train_ensemble(
+        [tmp_path / "data"], tmp_path / "ens", members=2, seed=3, progress=False, calibration_cars=1,
+        dropped_cars=1, epochs=3, samples_per_epoch=20_000, batch=256,
+    )  # fmt: skip
+    calibration = set(summary["calibration_cars"])
+    assert len(calibration) == 1 and not calibration & {"c_class_sedan", "e_class_suv", "escalade"}
+    for member, trained in zip(summary["members"], summary["member_training"], strict=True):
+        seen = set(trained["training_vehicles"])
+        assert not seen & calibration and not seen & set(member["left_out"])
+        assert {"c_class_sedan", "e_class_suv", "escalade"} <= seen
+    ensemble = load_estimator(tmp_path / "ens" / "ensemble.npz")
+    assert ensemble.info["calibration_cars"] == summary["calibration_cars"]
+    assert all(math.isfinite(c.a) and math.isfinite(c.c) for c in ensemble.calibration.values())
+    names = [c if isinstance(c, str) else c.name for c in cars]
+    assert choose_cars(names, 2, 3, 1, 1) == (summary["calibration_cars"], [m["left_out"] for m in summary["members"]])
+    with pytest.raises(DatasetError, match="at least 2 members"):
+        train_ensemble([tmp_path / "data"], tmp_path / "one", members=1)
+    with pytest.raises(DatasetError, match="fleet cars"):
+        choose_cars(names, 2, 3)  # 4 calibration + 4 dropped cars need 9 fleet cars

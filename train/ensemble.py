@@ -26,13 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-from train.features import episode_signals, vx_features, vy_features
+from train.features import DatasetError, episode_signals, vx_features, vy_features
 from train.pipeline import TrainArgs, _groups, load_episodes, source_commit, train
 from vvenv.estimation import EnsembleArtifact, EstimatorArtifact, load_estimator
 from vvenv.estimation.ensemble import Calibration
 from vvenv.estimation.features import FeatureSpec
 from vvenv.estimation.metrics import coverage, rmse
-from vvenv.simulator.vehicles import SIMULATION_FLEET
+from vvenv.simulator.vehicles import SIMULATION_FLEET, WHEELS
 
 MEMBERS = 5
 CALIBRATION_CARS = 4  # fleet cars no member trains on: the unseen cars the sigma is fitted on
@@ -40,19 +40,21 @@ DROPPED_CARS = 4  # further fleet cars each member leaves out (bagging by vehicl
 CALIBRATION_SAMPLES = 200_000  # samples of the calibration cars the likelihood is evaluated on
 
 
-def choose_cars(vehicles, members: int, seed: int) -> tuple[list[str], list[list[str]]]:
+def choose_cars(
+    vehicles, members: int, seed: int, calibration_cars: int = CALIBRATION_CARS, dropped_cars: int = DROPPED_CARS
+) -> tuple[list[str], list[list[str]]]:
     """(calibration cars, per member the cars it leaves out besides them), drawn among the fleet cars of
     ``vehicles`` (every car but the paper's three), reproducibly from ``seed``."""
     fleet = sorted(v for v in set(vehicles) if v not in SIMULATION_FLEET)
-    if len(fleet) < CALIBRATION_CARS + DROPPED_CARS + 1:
-        raise ValueError(
-            f"an ensemble needs at least {CALIBRATION_CARS + DROPPED_CARS + 1} fleet cars besides the paper's three "
+    if len(fleet) < calibration_cars + dropped_cars + 1:
+        raise DatasetError(
+            f"an ensemble needs at least {calibration_cars + dropped_cars + 1} fleet cars besides the paper's three "
             f"(found {len(fleet)}); record them with `vvenv record --campaign fleet`"
         )
     rng = np.random.default_rng([seed, 7])
-    calibration = sorted(rng.choice(fleet, CALIBRATION_CARS, replace=False).tolist())
+    calibration = sorted(rng.choice(fleet, calibration_cars, replace=False).tolist())
     rest = [v for v in fleet if v not in calibration]
-    dropped = [sorted(rng.choice(rest, DROPPED_CARS, replace=False).tolist()) for _ in range(members)]
+    dropped = [sorted(rng.choice(rest, dropped_cars, replace=False).tolist()) for _ in range(members)]
     return calibration, dropped
 
 
@@ -99,15 +101,28 @@ def calibrate(error: np.ndarray, spread: np.ndarray) -> Calibration:
     return Calibration(float(math.exp(best.x[0])), float(math.exp(best.x[1])))
 
 
-def train_ensemble(data, out, members: int = MEMBERS, seed: int = 0, progress: bool = True, **train_args) -> dict:
-    """Train ``members`` members on the recordings of ``data`` (Table 2 and the fleet), calibrate on the
-    calibration cars, write ``out/ensemble.npz`` and ``out/ensemble_training.json``; returns the summary.
-    ``train_args``: further ``TrainArgs`` fields for every member (e.g. ``epochs`` for a quick run)."""
+def train_ensemble(
+    data,
+    out,
+    members: int = MEMBERS,
+    seed: int = 0,
+    progress: bool = True,
+    calibration_cars: int = CALIBRATION_CARS,
+    dropped_cars: int = DROPPED_CARS,
+    **train_args,
+) -> dict:
+    """Train ``members`` members on the recordings of ``data`` (Table 2 and the fleet), calibrate on
+    ``calibration_cars`` fleet cars none of them saw (each member also leaves out ``dropped_cars``), write
+    ``out/ensemble.npz`` and ``out/ensemble_training.json``; returns the summary. ``train_args``: further
+    ``TrainArgs`` fields for every member (e.g. ``epochs`` for a quick run)."""
+    if members < 2:
+        raise DatasetError(f"an ensemble needs at least 2 members, got {members}")
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     episodes, excluded = load_episodes(data)
-    calibration_cars, dropped = choose_cars([e.metadata.get("vehicle") for e in episodes], members, seed)
+    names = [e.metadata.get("vehicle") for e in episodes]
+    calibration_cars, dropped = choose_cars(names, members, seed, calibration_cars, dropped_cars)
     summaries = []
     artifacts = []
     for i in range(members):
@@ -186,6 +201,7 @@ def measure(ensemble, unseen=(), extended=(), calibration_data=(), single="defau
                 bucket.setdefault(f"{sig}_std", []).append(p[f"{sig}_std"])
                 bucket.setdefault(f"{sig}_single", []).append(one[f"{sig}_hat"] - p[sig])
             bucket.setdefault("vy_zero", []).append(-p["vy"])
+            bucket.setdefault("vx_naive", []).append(naive_vx(episode) - p["vx"])
             bucket.setdefault("episodes", []).append(1)
         m = episode.metadata
         unseen_car = "unseen" in groups or "extended/unseen cars" in groups
@@ -207,7 +223,8 @@ def measure(ensemble, unseen=(), extended=(), calibration_data=(), single="defau
                 "rmse": rmse(np.zeros_like(err), err),
                 "rmse_single": rmse(np.zeros_like(err), np.concatenate(b[f"{sig}_single"])),
             }
-        row["vy"]["rmse_vy_zero"] = rmse(np.zeros(1), np.concatenate(b["vy_zero"])) if b["vy_zero"] else None
+        row["vy"]["rmse_vy_zero"] = rmse(np.zeros(1), np.concatenate(b["vy_zero"]))
+        row["vx"]["rmse_naive"] = rmse(np.zeros(1), np.concatenate(b["vx_naive"]))
         groups[g] = row
     reliability = {}
     for g in ("unseen", "extended"):
@@ -237,26 +254,49 @@ def reliability_bins(error: np.ndarray, sigma: np.ndarray, bins: int = 10) -> di
     }
 
 
+def naive_vx(episode) -> np.ndarray:
+    """The trivial vx [m/s] every table stands beside: the mean wheel speed times the catalog R_eff."""
+    return episode.select([f"omega_{w}" for w in WHEELS]).mean(axis=1) * episode.vehicle["tire_radius"]
+
+
+def observer_rmse(report_path) -> dict:
+    """{group: (vx, vy) RMSE [m/s] of the model-based observer OBS} from an evaluation's ``report.json``
+    (``vvenv evaluate``, the same campaigns: its groups are the same episodes); {} without one."""
+    if not report_path or not Path(report_path).exists():
+        return {}
+    scores = json.loads(Path(report_path).read_text())["scores"].get("obs", {})
+    return {g: (v["vx"]["rmse"], v["vy"]["rmse"]) for g, v in scores.items()}
+
+
 def episode_label(episode) -> str:
     m = episode.metadata
     return f"{m.get('vehicle')}, {m.get('maneuver')}, {m.get('speed_kph')} km/h, {m.get('surface')}"
 
 
-def markdown(result: dict) -> str:
-    """The calibration table of ``measure`` as Markdown."""
+def markdown(result: dict, observer: dict | None = None) -> str:
+    """The calibration table of ``measure`` as Markdown; ``observer``: ``observer_rmse`` of the same groups."""
+    observer = observer or {}
     lines = [
-        "| group | episodes | vx within 1σ / 2σ [%] | vx mean σ | vx RMSE (ensemble / single) | "
-        "vy within 1σ / 2σ [%] | vy mean σ | vy RMSE (ensemble / single / vy = 0) |",
+        "| group | episodes | vx within 1σ / 2σ [%] | vx RMS σ | vx RMSE: ensemble / single / wheels / OBS | "
+        "vy within 1σ / 2σ [%] | vy RMS σ | vy RMSE: ensemble / single / vy = 0 / OBS |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for g, r in result["groups"].items():
         x, y = r["vx"], r["vy"]
+        obs = observer.get(g)
+        ox, oy = (f"{obs[0]:.3f}", f"{obs[1]:.3f}") if obs else ("-", "-")
         lines.append(
             f"| {g} | {r['episodes']} | {100 * x['within_1_sigma']:.1f} / {100 * x['within_2_sigma']:.1f} | "
-            f"{x['mean_sigma']:.3f} | {x['rmse']:.3f} / {x['rmse_single']:.3f} | "
-            f"{100 * y['within_1_sigma']:.1f} / {100 * y['within_2_sigma']:.1f} | {y['mean_sigma']:.3f} | "
-            f"{y['rmse']:.3f} / {y['rmse_single']:.3f} / {y['rmse_vy_zero']:.3f} |"
+            f"{x['rms_sigma']:.3f} | {x['rmse']:.3f} / {x['rmse_single']:.3f} / {x['rmse_naive']:.3f} / {ox} | "
+            f"{100 * y['within_1_sigma']:.1f} / {100 * y['within_2_sigma']:.1f} | {y['rms_sigma']:.3f} | "
+            f"{y['rmse']:.3f} / {y['rmse_single']:.3f} / {y['rmse_vy_zero']:.3f} / {oy} |"
         )
+    lines.append("")
+    lines.append(
+        "RMSE [m/s] against the simulator's unfiltered truth. single: the shipped estimator (trained on every "
+        "training car, the calibration cars included); wheels: mean R_eff w_i; OBS: the EKF given the true axle "
+        "stiffness, from the evaluation's report.json (same episodes; '-': not in it)."
+    )
     cal = result["calibration"]
     lines.append("")
     lines.append(
@@ -342,9 +382,10 @@ def run(args) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     (out / "uncertainty.json").write_text(json.dumps(result, indent=1))
-    (out / "uncertainty.md").write_text(markdown(result))
+    table = markdown(result, observer_rmse(args.observer_report))
+    (out / "uncertainty.md").write_text(table)
     plot(result, traces, out / "uncertainty.png")
-    print(markdown(result))
+    print(table)
     print(f"wrote {out / 'ensemble.npz'}, uncertainty.json, uncertainty.md and uncertainty.png in {out}")
     return 0
 

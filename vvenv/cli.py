@@ -613,6 +613,11 @@ def build_parser() -> argparse.ArgumentParser:
     ens.add_argument("--members", type=int, default=5, help="number of members")
     ens.add_argument("--seed", type=int, default=0, help="seeds the draw of the cars and the members")
     ens.add_argument("--reuse", action="store_true", help="measure the existing OUT/ensemble.npz, do not train")
+    ens.add_argument(
+        "--observer-report",
+        default="docs/report.json",
+        help="report.json of vvenv evaluate on the same campaigns: its OBS column goes into the table",
+    )
     ens.add_argument("--no-progress", action="store_true", help="no progress bars")
     ens.set_defaults(func=_ensemble)
 
