@@ -5,6 +5,7 @@ its members saw, the widening under a reported fault, and the file's bad-input p
 
 from __future__ import annotations
 
+import json
 import math
 
 import gymnasium as gym
@@ -16,8 +17,16 @@ from recorders import build_dataset, read_episode, record_test
 from train.ensemble import calibrate, choose_cars, ensemble_estimates, train_ensemble
 from train.features import DatasetError
 from vvenv import cli
-from vvenv.estimation import ArtifactError, EnsembleArtifact, EstimatorArtifact, OnlineEstimator, load_estimator
+from vvenv.estimation import (
+    ArtifactError,
+    EnsembleArtifact,
+    EstimatorArtifact,
+    NumpyFNN,
+    OnlineEstimator,
+    load_estimator,
+)
 from vvenv.estimation.ensemble import Calibration
+from vvenv.estimation.export import c_source
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.metrics import coverage
 from vvenv.estimation.online import FAULT_SIGMA_FACTOR
@@ -105,10 +114,11 @@ def test_sigma_is_calibrated_on_unseen_cars_and_a_wrong_sigma_is_not(ensemble, u
     assert coverage(error[moving], flat[moving], 1.0) < coverage(error[moving], std[moving], 1.0)
 
 
+@pytest.mark.filterwarnings("ignore:.*different from the unwrapped version")
 def test_observation_carries_sigma_and_passes_the_env_checker(ensemble):
     env = gym.make("vvenv/StepSteer-v0", vehicle="pickup_truck", estimator="ensemble")
     try:
-        check_env(env.unwrapped)
+        check_env(env)  # the wrapped env: the observation space with vx_std, vy_std is what is checked
         obs, _ = env.reset(seed=0)
         assert {"vx_hat", "vy_hat", "vx_std", "vy_std"} <= set(obs)
         for _ in range(150):
@@ -150,7 +160,7 @@ def test_a_reported_fault_widens_sigma_and_the_band_still_holds_the_truth(ensemb
     for u in rec.inputs:
         out.append(est.step(*u[:4], u[4:]))
         sig.append(est.sigma)
-        unwidened.append(ensemble.calibration["vx"].sigma(est.spread[0]))
+        unwidened.append([ensemble.calibration[s].sigma(est.spread[i]) for i, s in enumerate(("vx", "vy"))])
         active.append(bool(est.monitor.active))
         plain.step(*u[:4], u[4:])
         plain_sig.append(plain.sigma)
@@ -161,8 +171,8 @@ def test_a_reported_fault_widens_sigma_and_the_band_still_holds_the_truth(ensemb
     assert coverage(error[window], sig[window, 0], 2.0) >= 0.95
     healthy = rec.time < 2.9
     unwidened = np.array(unwidened)
-    assert np.allclose(sig[window, 0], FAULT_SIGMA_FACTOR * unwidened[window], rtol=1e-12)
-    assert np.allclose(sig[healthy, 0], unwidened[healthy], rtol=1e-12)
+    assert np.allclose(sig[window], FAULT_SIGMA_FACTOR * unwidened[window], rtol=1e-12)  # vx and vy
+    assert np.allclose(sig[healthy], unwidened[healthy], rtol=1e-12)
     # Without the monitor the dead wheel drags vx_hat off by ~2 m/s, and the members, fed an input none of them
     # saw, disagree: sigma rises tenfold with the error (the ensemble sees the fault even unmasked).
     plain_out, _ = replay(rec, ensemble)
@@ -176,8 +186,14 @@ def test_ensemble_file_round_trips_and_bad_files_are_typed_errors(ensemble, tmp_
     ensemble.save(path)
     again = load_estimator(path)
     assert isinstance(again, EnsembleArtifact) and again.calibration == ensemble.calibration
-    x = np.random.default_rng(0).normal(size=(50, len(ensemble.spec["vx_features"])))
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(50, len(ensemble.spec["vx_features"])))
+    y = rng.normal(size=(50, len(ensemble.spec["vy_features"])))
     assert np.array_equal(again.members_vx(x), ensemble.members_vx(x))
+    # one sample runs the stacked path, a batch each member: the same arithmetic within rounding
+    for row_x, row_y, bx, by in zip(x, y, ensemble.members_vx(x).T, ensemble.members_vy(y).T, strict=True):
+        assert np.max(np.abs(ensemble.members_vx(row_x) - bx)) < 1e-12
+        assert np.max(np.abs(ensemble.members_vy(row_y) - by)) < 1e-12
     data = path.read_bytes()
     (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
     with pytest.raises(ArtifactError, match="not a readable"):
@@ -188,6 +204,18 @@ def test_ensemble_file_round_trips_and_bad_files_are_typed_errors(ensemble, tmp_
     other = EstimatorArtifact(member.vx, member.vy, member.vx_maxima, member.vy_maxima, {**member.spec, "q": 3}, {})
     with pytest.raises(ArtifactError, match="another feature spec"):
         EnsembleArtifact((member, other), ensemble.calibration, {})
+    # members of other shapes cannot be stacked: they run one by one, with the same results
+    narrow = NumpyFNN(
+        (rng.normal(size=(5, x.shape[1])), rng.normal(size=(1, 5))), (np.zeros(5), np.zeros(1)), 0.01, member.vx.mirror
+    )
+    mixed = EnsembleArtifact(
+        (member, EstimatorArtifact(narrow, member.vy, member.vx_maxima, member.vy_maxima, member.spec, {})),
+        ensemble.calibration,
+        {},
+    )
+    assert np.max(np.abs(mixed.members_vx(x[0]) - mixed.members_vx(x[:1])[:, 0])) < 1e-12
+    with pytest.raises(ArtifactError, match="not an ensemble"):
+        c_source(ensemble, get_vehicle("pickup_truck"))
     with pytest.raises(ArtifactError, match="at least 2 members"):
         EnsembleArtifact((member,), ensemble.calibration, {})
     with pytest.raises(ArtifactError, match="finite and >= 0"):
@@ -256,8 +284,11 @@ def test_train_ensemble_never_shows_a_member_its_calibration_cars(tmp_path):
     )  # fmt: skip
     calibration = set(summary["calibration_cars"])
     assert len(calibration) == 1 and not calibration & {"c_class_sedan", "e_class_suv", "escalade"}
-    for member, trained in zip(summary["members"], summary["member_training"], strict=True):
-        seen = set(trained["training_vehicles"])
+    for i, member in enumerate(summary["members"]):
+        training = json.loads((tmp_path / "ens" / f"member_{i}" / "training.json").read_text())
+        paths = training["train_episodes"] + training["validation_episodes"]  # early stopping sees cars too
+        seen = {read_episode(p).metadata["vehicle"] for p in paths}
+        assert set(summary["member_training"][i]["training_vehicles"]) <= seen
         assert not seen & calibration and not seen & set(member["left_out"])
         assert {"c_class_sedan", "e_class_suv", "escalade"} <= seen
     ensemble = load_estimator(tmp_path / "ens" / "ensemble.npz")

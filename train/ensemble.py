@@ -32,7 +32,7 @@ from vvenv.estimation import EnsembleArtifact, EstimatorArtifact, load_estimator
 from vvenv.estimation.ensemble import Calibration
 from vvenv.estimation.features import FeatureSpec
 from vvenv.estimation.metrics import coverage, rmse
-from vvenv.simulator.vehicles import SIMULATION_FLEET, WHEELS
+from vvenv.simulator.vehicles import SIMULATION_FLEET, UNSEEN_VEHICLES, WHEELS
 
 MEMBERS = 5
 CALIBRATION_CARS = 4  # fleet cars no member trains on: the unseen cars the sigma is fitted on
@@ -45,6 +45,12 @@ def choose_cars(
 ) -> tuple[list[str], list[list[str]]]:
     """(calibration cars, per member the cars it leaves out besides them), drawn among the fleet cars of
     ``vehicles`` (every car but the paper's three), reproducibly from ``seed``."""
+    unseen = sorted({v for v in vehicles if v in UNSEEN_VEHICLES})
+    if unseen or None in vehicles:
+        raise DatasetError(
+            f"the training data hold {'recordings without a vehicle name' if None in vehicles else unseen}: the "
+            "paper's unseen cars are what the ensemble is measured on; give --data the Table 2 and fleet recordings"
+        )
     fleet = sorted(v for v in set(vehicles) if v not in SIMULATION_FLEET)
     if len(fleet) < calibration_cars + dropped_cars + 1:
         raise DatasetError(

@@ -290,6 +290,12 @@ def _evaluate_online(args: argparse.Namespace) -> int:
     from vvenv.scenarios.campaigns import get_campaign
 
     if args.faults:
+        if args.limit or args.model != "default" or args.campaign != "unseen":
+            print(
+                "error: --faults drives its own tests and estimators (see --help); only --surface and --out apply",
+                file=sys.stderr,
+            )
+            return 2
         return _fault_costs(args)
     try:
         specs = get_campaign(args.campaign)
@@ -324,13 +330,13 @@ def _fault_costs(args: argparse.Namespace) -> int:
         specs = on_surface(specs, args.surface)
     try:
         rows = fault_control_table(specs)
-    except VvenvError as err:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "fault_costs.json").write_text(json.dumps(rows, indent=1))
+    except (VvenvError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(format_control_table(rows))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "fault_costs.json").write_text(json.dumps(rows, indent=1))
     print(f"wrote {out / 'fault_costs.json'}")
     return 0
 

@@ -154,7 +154,7 @@ class _Stacked:
         self.members = members
         nets = [getattr(m, name) for m in members]
         shapes = {tuple(w.shape for w in n.weights) for n in nets}
-        mirrors = {None if n.mirror is None else (n.mirror[0].tobytes(), n.mirror[1].tobytes()) for n in nets}
+        mirrors = {None if n.mirror is None else (n.mirror[0].tobytes(), n.mirror[1].tobytes(), n.parity) for n in nets}
         self.stackable = len(shapes) == 1 and len(mirrors) == 1 and len({n.slope for n in nets}) == 1
         if not self.stackable:
             return

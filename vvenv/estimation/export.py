@@ -39,7 +39,7 @@ import numpy as np
 
 import vvenv
 from vvenv.errors import InvalidParameterError, VvenvError
-from vvenv.estimation import load_estimator, resolve_estimator
+from vvenv.estimation import EnsembleArtifact, load_estimator, resolve_estimator
 from vvenv.estimation.features import (
     AXLE_STIFFNESS,
     INPUT_SIGNALS,
@@ -87,6 +87,11 @@ def _artifact_and_name(artifact, model_name: str | None) -> tuple[EstimatorArtif
     """(artifact, its provenance: the file's name, sha256 and the vvenv version that wrote it where known)."""
     if isinstance(artifact, EstimatorArtifact):
         return artifact, model_name or "an EstimatorArtifact object", None
+    if isinstance(artifact, EnsembleArtifact):
+        raise ArtifactError(
+            "the C / ONNX export and the compiled step take one estimator, not an ensemble: export one member "
+            "(EnsembleArtifact.members[i]) or the single shipped estimator ('default')"
+        )
     path = resolve_estimator(artifact)
     loaded = EstimatorArtifact.load(path)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
@@ -705,9 +710,9 @@ class CompiledEstimator:
     def __init__(self, artifact, vehicle, cache_dir=None, compiler: str | None = None):
         if isinstance(artifact, str | Path):
             artifact = load_estimator(artifact)
+        self.header, self.source = c_source(artifact, vehicle, real="double")  # refuses an ensemble
         self.artifact = artifact
         self.spec = FeatureSpec.from_dict(artifact.spec)
-        self.header, self.source = c_source(artifact, vehicle, real="double")
         self.library_path = compile_shared(self.header, self.source, cache_dir, compiler)
         lib = ctypes.CDLL(str(self.library_path))
         state_p, real_p = ctypes.c_void_p, ctypes.POINTER(ctypes.c_double)

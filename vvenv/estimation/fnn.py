@@ -147,7 +147,13 @@ class EstimatorArtifact:
     @classmethod
     def load(cls, path) -> EstimatorArtifact:
         """Read an artifact (numpy only); ``ArtifactError`` if it is corrupt, foreign or incompatible."""
-        return cls.from_bytes(Path(path).read_bytes(), path)
+        try:
+            data = Path(path).read_bytes()
+        except FileNotFoundError:
+            raise
+        except OSError as err:  # a folder, no permission, ...
+            raise ArtifactError(f"{path}: cannot read the estimator file ({err.strerror or err})") from err
+        return cls.from_bytes(data, path)
 
     @classmethod
     def from_bytes(cls, data: bytes, path="<bytes>") -> EstimatorArtifact:

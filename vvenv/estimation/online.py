@@ -41,7 +41,8 @@ class OnlineEstimator:
 
     Args:
         artifact: an ``EstimatorArtifact`` or an ``EnsembleArtifact`` (then ``sigma`` is set at every step),
-            or the path of an estimator's ``.npz`` file.
+            or what ``vvenv.estimation.load_estimator`` takes: ``"default"``, ``"ensemble"`` or the path of an
+            ``estimator.npz`` / ``ensemble.npz``.
         vehicle: the vehicle's parameters (a ``VehicleParams`` or a dict with the keys of
             ``vvenv.estimation.features.VEHICLE_PARAMS``).
         monitor: detect and mask sensor faults (``SensorMonitor``); ``thresholds`` its ``MonitorThresholds``.
