@@ -300,3 +300,10 @@ def test_train_ensemble_never_shows_a_member_its_calibration_cars(tmp_path):
         train_ensemble([tmp_path / "data"], tmp_path / "one", members=1)
     with pytest.raises(DatasetError, match="fleet cars"):
         choose_cars(names, 2, 3)  # 4 calibration + 4 dropped cars need 9 fleet cars
+
+
+def test_cli_refuses_options_the_fault_table_ignores_and_a_one_member_ensemble(capsys, tmp_path):
+    assert cli.main(["evaluate-online", "--faults", "--limit", "2", "--out", str(tmp_path)]) == 2
+    assert "only --surface and --out apply" in capsys.readouterr().err
+    assert cli.main(["ensemble", "--data", str(tmp_path), "--members", "1", "--out", str(tmp_path / "e")]) == 2
+    assert "at least 2 members" in capsys.readouterr().err
