@@ -46,7 +46,9 @@ references), ``results.json`` and per run a folder with ``monitor.csv`` and the 
 
 Usage::
 
-    python examples/ppo_lateral.py --timesteps 10240 --seeds 0 1 2 --out ppo_lateral_out   # docs/ppo_lateral.*
+    python examples/ppo_lateral.py --timesteps 10240 --seeds 0 1 2 --out runs_a
+    python examples/ppo_lateral.py --timesteps 10240 --seeds 3 4 5 --out runs_b
+    python examples/ppo_lateral.py --merge runs_a runs_b --out ppo_lateral_out   # docs/ppo_lateral.*
 """
 
 from __future__ import annotations
@@ -444,7 +446,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--eval-episodes", type=int, default=len(EVAL_SEEDS), help="evaluation episodes (max 4)")
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel, one process each (default 2)")
     parser.add_argument("--progress-every", type=int, default=5000, help="progress line every N steps (0: off)")
+    parser.add_argument(
+        "--merge", nargs="+", type=Path, help="instead of training: one table and plot of these earlier --out folders"
+    )
     args = parser.parse_args(argv)
+    if args.merge:
+        return merge(args.out, args.merge)
 
     t0 = time.time()
     machine = _machine()
@@ -475,16 +482,32 @@ def main(argv=None) -> dict:
     else:
         refs = [_run_reference(j) for j in ref_jobs]
         runs = [_run(j) for j in jobs]
-    references = {r["name"]: r["mean_return"] for r in refs}
-    curves = learning_curves(args.out, runs, args.timesteps)
-    title = (
-        f"PPO throttle through a snow curve, |beta| <= {BETA_MAX:g} deg ({len(args.seeds)} seeds, "
-        f"{args.timesteps} steps each)"
+    return write_results(
+        args.out,
+        runs,
+        refs,
+        args.variants,
+        args.seeds,
+        args.timesteps,
+        eval_seeds,
+        machine,
+        args.jobs,
+        time.time() - t0,
     )
-    curve = plot(args.out, curves, references, title)
+
+
+def write_results(out: Path, runs, refs, variants, seeds, timesteps, eval_seeds, machine, jobs, wall) -> dict:
+    """The learning curves (PNG), the final-return table and ``results.json`` of ``runs`` (each run's folder
+    ``<variant>_seed<seed>`` with its ``monitor.csv`` under ``out``)."""
+    references = {r["name"]: r["mean_return"] for r in refs}
+    curves = learning_curves(out, runs, timesteps)
+    title = (
+        f"PPO throttle through a snow curve, |beta| <= {BETA_MAX:g} deg ({len(seeds)} seeds, {timesteps} steps each)"
+    )
+    curve = plot(out, curves, references, title)
 
     summary = {}
-    for v in args.variants:
+    for v in variants:
         finals = [r["mean_return"] for r in runs if r["variant"] == v]
         fails = sum(e["failure"] != "" for r in runs if r["variant"] == v for e in r["episodes"])
         summary[v] = {
@@ -493,7 +516,6 @@ def main(argv=None) -> dict:
             "per_seed": finals,
             "eval_failures": f"{fails}/{len(finals) * len(eval_seeds)}",
         }
-    wall = time.time() - t0
     results = {
         "task": {
             "env": ENV_ID,
@@ -509,9 +531,9 @@ def main(argv=None) -> dict:
             "observation_keys": {v: list(VARIANT_KEYS[v]) for v in VARIANTS},
         },
         "budget": {
-            "timesteps_per_run": args.timesteps,
-            "simulator_steps_per_run_approx": args.timesteps * ACTION_REPEAT,
-            "seeds": args.seeds,
+            "timesteps_per_run": timesteps,
+            "simulator_steps_per_run_approx": timesteps * ACTION_REPEAT,
+            "seeds": seeds,
             "eval_seeds": eval_seeds,
         },
         "ppo": {"policy": "MultiInputPolicy", **PPO_KWARGS, **POLICY_KWARGS, "vecnormalize": "obs and reward"},
@@ -522,16 +544,42 @@ def main(argv=None) -> dict:
             v: {k: np.asarray(c[k]).tolist() for k in ("steps", "mean", "std")} for v, c in curves.items()
         },
         "machine": machine,
-        "jobs": args.jobs,
+        "jobs": jobs,
         "wall_time_s": wall,
     }
-    (args.out / RESULTS_FILE).write_text(json.dumps(results, indent=1))
+    (out / RESULTS_FILE).write_text(json.dumps(results, indent=1))
     for v, s in summary.items():
         print(f"{v:9s} final eval return {s['mean']:7.1f} +- {s['std']:5.1f}  failures {s['eval_failures']}")
     for name, value in references.items():
         print(f"{name}: {value:.1f}")
-    print(f"wall time {wall:.0f} s\ncurves: {curve}\nresults: {args.out / RESULTS_FILE}")
-    return {"results": results, "curve": curve, "json": args.out / RESULTS_FILE}
+    print(f"wall time {wall:.0f} s\ncurves: {curve}\nresults: {out / RESULTS_FILE}")
+    return {"results": results, "curve": curve, "json": out / RESULTS_FILE}
+
+
+def merge(out: Path, folders) -> dict:
+    """One table and plot of several runs of this script on the same budget (e.g. seeds 0-2 and 3-5 run apart):
+    their run folders are copied under ``out`` and the results recomputed as if they had run together."""
+    import shutil
+
+    parts = [json.loads((Path(f) / RESULTS_FILE).read_text()) for f in folders]
+    budgets = {(p["budget"]["timesteps_per_run"], tuple(p["budget"]["eval_seeds"])) for p in parts}
+    if len(budgets) != 1:
+        raise ValueError(f"the runs of {list(folders)} have different budgets or evaluation seeds: {budgets}")
+    ((timesteps, eval_seeds),) = budgets
+    out.mkdir(parents=True, exist_ok=True)
+    runs = [r for p in parts for r in p["runs"]]
+    for folder, p in zip(folders, parts, strict=True):
+        for r in p["runs"]:
+            name = f"{r['variant']}_seed{r['seed']}"
+            if Path(folder).resolve() != out.resolve():
+                shutil.copytree(Path(folder) / name, out / name, dirs_exist_ok=True)
+    seeds = sorted({r["seed"] for r in runs})
+    variants = [v for v in VARIANTS if any(r["variant"] == v for r in runs)]
+    wall = sum(p["wall_time_s"] for p in parts)
+    return write_results(
+        out, runs, parts[0]["references"], variants, seeds, timesteps, list(eval_seeds), parts[0]["machine"],
+        parts[0]["jobs"], wall,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":
