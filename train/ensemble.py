@@ -283,6 +283,13 @@ def markdown(result: dict, observer: dict | None = None) -> str:
     """The calibration table of ``measure`` as Markdown; ``observer``: ``observer_rmse`` of the same groups."""
     observer = observer or {}
     lines = [
+        f"# Uncertainty of the estimator ensemble (measured at {result['commit'][:7]}, "
+        f"{len(result['ensemble'].get('members', []))} members, calibration cars "
+        f"{', '.join(result['ensemble'].get('calibration_cars', []))})",
+        "",
+        "Share of samples with |error| below 1 and 2 sigma per group (targets 68 ± 10 % and 95 ± 5 %), RMS sigma, "
+        "and the RMSE of the ensemble's mean beside the single estimator, the trivial estimates and the observer.",
+        "",
         "| group | episodes | vx within 1σ / 2σ [%] | vx RMS σ | vx RMSE: ensemble / single / wheels / OBS | "
         "vy within 1σ / 2σ [%] | vy RMS σ | vy RMSE: ensemble / single / vy = 0 / OBS |",
         "|---|---|---|---|---|---|---|---|",
