@@ -681,39 +681,45 @@ def bench_estimator(args: argparse.Namespace) -> dict:
     batch = big / (time.perf_counter() - start)
     compiled = measure_compiled_estimator(artifact, get_vehicle("e_class_suv"), inputs, args.repeats)
     export = measure_c_export(artifact, get_vehicle("e_class_suv"))
+    # The step the envs run by default (VelocityEstimates' "auto" backend): the fused compiled step where a C
+    # compiler is found, else the numpy reference.
+    default_us = compiled.get("step_us", step_us)
     return {
-        "estimator_step_us": step_us,
+        "estimator_step_us": default_us,
+        "estimator_step_us_numpy": step_us,
         "estimator_step_us_torch": torch_us,
         "estimator_step_us_ensemble": ensemble_us,
-        "estimator_step_us_compiled": compiled.get("step_us"),
         "estimator_step_us_c_loop": compiled.get("loop_us"),
         "estimator_c_code_bytes": export.get("code_bytes"),
         "estimator_c_const_bytes": export.get("const_bytes"),
         "estimator_c_state_bytes": export.get("state_bytes"),
         "estimator_batch_samples_per_s": batch,
-        # The fused step against torch in the same run (issue 12: at most 1/20), and under 10 us.
-        "estimator_compiled_over_torch": (compiled["step_us"] / torch_us) if "step_us" in compiled else None,
+        # The online step against torch in the same run (issue 12: at most 1/20), and under 10 us.
+        "estimator_step_us_over_torch": default_us / torch_us,
         "targets": {
-            "estimator_step_us_max": 20.0,
+            "estimator_step_us_max": 10.0,
+            "estimator_step_us_over_torch_max": 1 / 20,
             "estimator_batch_samples_per_s": 1e6,
-            "estimator_compiled_over_torch_max": 1 / 20,
-            "estimator_step_us_compiled_max": 10.0,
         },
         "pass": {
-            "estimator_step_us_max": step_us < 20.0,
+            "estimator_step_us_max": default_us < 10.0,
+            "estimator_step_us_over_torch_max": default_us <= torch_us / 20,
             "estimator_batch_samples_per_s": batch >= 1e6,
-            "estimator_compiled_over_torch_max": "step_us" in compiled and compiled["step_us"] <= torch_us / 20,
-            "estimator_step_us_compiled_max": "step_us" in compiled and compiled["step_us"] < 10.0,
         },
         "details": {
             "estimator": {
-                "estimator_step_us": "OnlineEstimator.step: causal filter, features, both FNNs (numpy)",
+                "estimator_step_us": "the online step the envs run by default: "
+                + (
+                    "CompiledEstimator.step from Python (the double C export via ctypes): filter, features, both FNNs"
+                    if "step_us" in compiled
+                    else "no C compiler: the numpy OnlineEstimator.step"
+                ),
+                "estimator_step_us_numpy": "OnlineEstimator.step, the numpy reference: causal filter, features, both "
+                "FNNs, the same inputs",
                 "estimator_step_us_torch": "both FNNs only, one sample at a time, torch eager, 1 thread",
                 "estimator_step_us_ensemble": "OnlineEstimator.step of the shipped ensemble (5 members stacked, "
                 "their mean and calibrated sigma), numpy, the same inputs",
                 "batch": "both FNNs (numpy float64) on 1e6 samples each",
-                "estimator_step_us_compiled": "CompiledEstimator.step from Python (the double C export via ctypes): "
-                "filter, features, both FNNs, the same inputs as estimator_step_us",
                 "estimator_step_us_c_loop": f"CompiledEstimator.run over {C_LOOP_SAMPLES} samples in one C call, per "
                 "sample (best of the repeats)",
                 "estimator_c_code_bytes": "float32 C export (e_class_suv) compiled with cc -c -O2: .text of the object",
@@ -793,12 +799,12 @@ def print_summary(new: dict) -> None:
         print(f"{'train_fnn_wall_s (both FNNs, Table 2)':<48}{new['train_fnn_wall_s']:>10.1f}")
     if "estimator_step_us" in new:
         print(f"\n{'estimator':<48}")
-        print(f"{'estimator_step_us (online step, numpy)':<48}{new['estimator_step_us']:>10.1f}")
+        print(f"{'estimator_step_us (online step, as the envs run it)':<48}{new['estimator_step_us']:>10.2f}")
+        print(f"{'estimator_step_us_numpy (the reference)':<48}{new['estimator_step_us_numpy']:>10.1f}")
         print(f"{'estimator_step_us_torch (networks, eager)':<48}{new['estimator_step_us_torch']:>10.1f}")
         print(f"{'estimator_step_us_ensemble (5 members + sigma)':<48}{new['estimator_step_us_ensemble']:>10.1f}")
         print(f"{'estimator_batch_samples_per_s':<48}{new['estimator_batch_samples_per_s']:>10.0f}")
         for key, label, fmt in (
-            ("estimator_step_us_compiled", "estimator_step_us_compiled (C via ctypes)", ".2f"),
             ("estimator_step_us_c_loop", "estimator_step_us_c_loop (run(), per sample)", ".3f"),
             ("estimator_c_code_bytes", "estimator_c_code_bytes (float32, .text)", ".0f"),
             ("estimator_c_const_bytes", "estimator_c_const_bytes (weights, .rodata)", ".0f"),

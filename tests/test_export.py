@@ -350,3 +350,55 @@ def test_cli_export_refuses_an_unknown_format_and_vehicle(tmp_path, capsys):
     assert "onnx" in capsys.readouterr().err
     assert cli.main(["export", "--vehicle", "no_such_car", "--format", "c", "--out", str(tmp_path)]) == 2
     assert "no_such_car" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------- the envs' backend
+def _drive(env, steps=600):
+    obs, _ = env.reset(seed=1)
+    rows = []
+    for k in range(steps):
+        obs, *_ = env.step(np.array([0.2 * math.sin(k / 40), 0.3], np.float32))
+        rows.append((obs["vx_hat"][0], obs["vy_hat"][0]))
+    return np.array(rows)
+
+
+@needs_cc
+def test_envs_run_the_compiled_step_by_default_and_it_observes_what_numpy_does():
+    """``gym.make(id, estimator="default")`` runs the fused step; its float32 observations equal the numpy
+    reference's within one float32 step at 20 m/s (2e-6 m/s: the two agree within ~1e-15 in double)."""
+    import gymnasium as gym
+
+    fast = gym.make("vvenv/DoubleLaneChange-v0", vehicle="compact_suv", estimator="default")
+    slow = gym.make("vvenv/DoubleLaneChange-v0", vehicle="compact_suv", estimator="default", estimator_backend="numpy")
+    try:
+        a, b = _drive(fast), _drive(slow)
+        assert fast.get_wrapper_attr("backend_used") == "compiled"
+        assert slow.get_wrapper_attr("backend_used") == "numpy"
+        assert np.max(np.abs(a - b)) <= 2e-6
+        assert np.array_equal(_drive(fast), a)  # same seed, same bits, on a reused compiled step
+    finally:
+        fast.close()
+        slow.close()
+
+
+def test_backend_choice_errors_and_the_fallback_without_a_compiler(tmp_path, monkeypatch):
+    import gymnasium as gym
+
+    with pytest.raises(InvalidParameterError, match="valid: auto, numpy, compiled"):
+        gym.make("vvenv/StepSteer-v0", estimator="default", estimator_backend="jit")
+    with pytest.raises(InvalidParameterError, match="backend='numpy'"):
+        gym.make("vvenv/StepSteer-v0", estimator="ensemble", estimator_backend="compiled")
+    with pytest.raises(InvalidParameterError, match="need estimator"):
+        gym.make("vvenv/StepSteer-v0", estimator_backend="numpy")
+    # No compiler and nothing cached: "auto" runs the numpy reference, "compiled" says why it cannot.
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setenv("VVENV_CACHE_DIR", str(tmp_path / "cache"))
+    env = gym.make("vvenv/StepSteer-v0", estimator="default")
+    env.reset(seed=0)
+    assert env.get_wrapper_attr("backend_used") == "numpy"
+    env.close()
+    env = gym.make("vvenv/StepSteer-v0", estimator="default", estimator_backend="compiled")
+    with pytest.raises(CompilerNotFoundError):
+        env.reset(seed=0)
+    env.close()

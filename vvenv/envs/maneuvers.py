@@ -251,16 +251,25 @@ class LoopRoadEnv(_RoadEnv):
 def _creator(cls: type[VehicleEnv]):
     """The registered entry point of ``cls``: ``gym.make(id, estimator=...)`` wraps the env in
     ``VelocityEstimates`` (the one implementation of the online estimates in the observation), with its
-    sensor monitor and bias compensation when ``estimator_monitor`` / ``estimator_bias_compensation``."""
+    sensor monitor and bias compensation when ``estimator_monitor`` / ``estimator_bias_compensation``, and the
+    estimator's ``estimator_backend`` (``VelocityEstimates(backend=...)``)."""
 
-    def create(estimator=None, estimator_monitor=False, estimator_bias_compensation=False, **kwargs):
+    def create(
+        estimator=None, estimator_monitor=False, estimator_bias_compensation=False, estimator_backend="auto", **kwargs
+    ):
         env = cls(**kwargs)
         if estimator is None:
-            if estimator_monitor or estimator_bias_compensation:
-                raise InvalidParameterError("estimator_monitor / estimator_bias_compensation need estimator=...")
+            if estimator_monitor or estimator_bias_compensation or estimator_backend != "auto":
+                raise InvalidParameterError(
+                    "estimator_monitor / estimator_bias_compensation / estimator_backend need estimator=..."
+                )
             return env
         return VelocityEstimates(
-            env, estimator, monitor=estimator_monitor, bias_compensation=estimator_bias_compensation
+            env,
+            estimator,
+            monitor=estimator_monitor,
+            bias_compensation=estimator_bias_compensation,
+            backend=estimator_backend,
         )
 
     create.metadata = cls.metadata  # gym.make checks render modes against the creator's metadata

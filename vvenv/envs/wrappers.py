@@ -6,7 +6,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from vvenv.errors import InvalidParameterError
 from vvenv.estimation import EnsembleArtifact, OnlineEstimator, load_estimator
+from vvenv.estimation.export import CompiledEstimator, ExportError
 
 ESTIMATE_SPACE = spaces.Box(-100.0, 100.0, (1,), np.float32)
 ESTIMATE_KEYS = ("vx_hat", "vy_hat")
@@ -41,12 +43,30 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
             ``{"omega_fl": "dropout"}``; empty when all are healthy), and ``estimator.status`` the whole record.
         bias_compensation: learn and subtract the sensors' offsets (``OnlineEstimator(...,
             bias_compensation=True)``).
+        backend: ``"auto"`` (default): the fused compiled step (``vvenv.estimation.export.CompiledEstimator``,
+            equal to the numpy step within ~1e-15 m/s, ~40x faster) where it applies (one estimator, no monitor,
+            no bias compensation) and a C compiler is found, else the numpy ``OnlineEstimator``; ``"numpy"``:
+            always the reference; ``"compiled"``: the fused step or an error (``CompilerNotFoundError``, or
+            ``InvalidParameterError`` where it does not apply). ``backend_used`` says which one runs.
     """
 
-    def __init__(self, env: gym.Env, model="default", monitor: bool = False, bias_compensation: bool = False):
+    BACKENDS = ("auto", "numpy", "compiled")
+
+    def __init__(
+        self,
+        env: gym.Env,
+        model="default",
+        monitor: bool = False,
+        bias_compensation: bool = False,
+        backend: str = "auto",
+    ):
+        if backend not in self.BACKENDS:
+            raise InvalidParameterError(f"unknown estimator backend {backend!r}; valid: {', '.join(self.BACKENDS)}")
         extra = {"monitor": True} if monitor else {}
         if bias_compensation:
             extra["bias_compensation"] = True
+        if backend != "auto":
+            extra["backend"] = backend
         gym.utils.RecordConstructorArgs.__init__(self, model=str(model), **extra)
         gym.ObservationWrapper.__init__(self, env)
         self.artifact = load_estimator(model)
@@ -56,14 +76,38 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
             dict.fromkeys(SIGMA_KEYS, SIGMA_SPACE) if self.uncertainty else {}
         )
         self.observation_space = spaces.Dict({**env.observation_space.spaces, **added})
-        self.estimator: OnlineEstimator | None = None
+        fusable = not (self.uncertainty or self.monitor or self.bias_compensation)
+        if backend == "compiled" and not fusable:
+            raise InvalidParameterError(
+                "the compiled step covers one estimator without monitor or bias compensation; use backend='numpy'"
+            )
+        self.requested_backend = backend
+        self.backend = backend if backend != "auto" else ("compiled" if fusable else "numpy")
+        self.backend_used: str | None = None  # set at the reset: "compiled" or "numpy"
+        self.estimator: OnlineEstimator | CompiledEstimator | None = None
+        self._compiled: dict[str, CompiledEstimator] = {}  # per car: built (and compiled) once
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self.estimator = OnlineEstimator(  # the episode's vehicle
-            self.artifact, self.env.unwrapped.vehicle, monitor=self.monitor, bias_compensation=self.bias_compensation
-        )
+        self.estimator = self._make_estimator(self.env.unwrapped.vehicle)  # the episode's vehicle
         return self.observation(obs), self._with_faults(info)
+
+    def _make_estimator(self, vehicle):
+        if self.backend == "compiled":
+            key = repr(vehicle)
+            try:
+                if key not in self._compiled:
+                    self._compiled[key] = CompiledEstimator(self.artifact, vehicle)
+                estimator = self._compiled[key]
+                estimator.reset()
+                self.backend_used = "compiled"
+                return estimator
+            except (ExportError, OSError):  # no compiler, it failed, no cache folder: numpy, unless asked for by name
+                if self.requested_backend == "compiled":
+                    raise
+                self.backend = "numpy"
+        self.backend_used = "numpy"
+        return OnlineEstimator(self.artifact, vehicle, monitor=self.monitor, bias_compensation=self.bias_compensation)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
