@@ -622,6 +622,16 @@ def measure_c_export(artifact, vehicle) -> dict:
     }
 
 
+def _step_us(estimator, inputs) -> float:
+    """Mean wall time [us] of ``estimator.step`` over ``inputs``, after 200 warm-up steps."""
+    for row in inputs[:200]:
+        estimator.step(*row)
+    start = time.perf_counter()
+    for row in inputs:
+        estimator.step(*row)
+    return (time.perf_counter() - start) / len(inputs) * 1e6
+
+
 def bench_estimator(args: argparse.Namespace) -> dict:
     """The shipped estimator: one online step (features and both FNNs, numpy) beside the same networks run
     one sample at a time in torch eager, and batch inference of both networks on a million samples."""
@@ -639,20 +649,9 @@ def bench_estimator(args: argparse.Namespace) -> dict:
         (0.5 * rng.normal(), 2 * rng.normal(), 0.2 * rng.normal(), 0.3 * rng.normal(), 40 + rng.normal(size=4))
         for _ in range(n)
     ]
-    for row in inputs[:200]:
-        online.step(*row)
-    start = time.perf_counter()
-    for row in inputs:
-        online.step(*row)
-    step_us = (time.perf_counter() - start) / n * 1e6
+    step_us = _step_us(online, inputs)
     # The shipped ensemble (5 members and sigma) on the same inputs: what the uncertainty costs per step.
-    ensemble = OnlineEstimator(load_estimator("ensemble"), get_vehicle("e_class_suv"))
-    for row in inputs[:200]:
-        ensemble.step(*row)
-    start = time.perf_counter()
-    for row in inputs:
-        ensemble.step(*row)
-    ensemble_us = (time.perf_counter() - start) / n * 1e6
+    ensemble_us = _step_us(OnlineEstimator(load_estimator("ensemble"), get_vehicle("e_class_suv")), inputs)
 
     torch.set_num_threads(1)
     nets = []
