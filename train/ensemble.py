@@ -27,12 +27,12 @@ from pathlib import Path
 import numpy as np
 
 from train.features import DatasetError, episode_signals, vx_features, vy_features
-from train.pipeline import TrainArgs, _groups, load_episodes, source_commit, train
+from train.pipeline import TrainArgs, _groups, load_episodes, naive_vx, source_commit, train
 from vvenv.estimation import EnsembleArtifact, EstimatorArtifact, load_estimator
 from vvenv.estimation.ensemble import Calibration
 from vvenv.estimation.features import FeatureSpec
 from vvenv.estimation.metrics import coverage, rmse
-from vvenv.simulator.vehicles import SIMULATION_FLEET, UNSEEN_VEHICLES, WHEELS
+from vvenv.simulator.vehicles import SIMULATION_FLEET, UNSEEN_VEHICLES
 
 MEMBERS = 5
 CALIBRATION_CARS = 4  # fleet cars no member trains on: the unseen cars the sigma is fitted on
@@ -258,11 +258,6 @@ def reliability_bins(error: np.ndarray, sigma: np.ndarray, bins: int = 10) -> di
         "rms_sigma": [float(np.sqrt(np.mean(sigma[i] ** 2))) for i in parts],
         "rms_error": [float(np.sqrt(np.mean(error[i] ** 2))) for i in parts],
     }
-
-
-def naive_vx(episode) -> np.ndarray:
-    """The trivial vx [m/s] every table stands beside: the mean wheel speed times the catalog R_eff."""
-    return episode.select([f"omega_{w}" for w in WHEELS]).mean(axis=1) * episode.vehicle["tire_radius"]
 
 
 def observer_rmse(report_path) -> dict:

@@ -494,9 +494,7 @@ def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, obse
     vx_hat = artifact.estimate_vx(fx)
     fy = vy_features(s, vx_hat, spec)
     out = {"fnn": (vx_hat, artifact.estimate_vy(fy))}
-    # The trivial estimates every table stands beside: the wheel speeds' mean times the catalog R_eff, vy = 0.
-    wheels = episode.select([f"omega_{w}" for w in WHEELS]).mean(axis=1) * s.vehicle["tire_radius"]
-    out["naive"] = (wheels, np.zeros_like(s.vy))
+    out["naive"] = (naive_vx(episode), np.zeros_like(s.vy))
     prior = wheel_velocity(fx) if artifact.spec.get("residual") else 0.0  # the baselines learn what the FNN does
     fx, fy = artifact.scale_vx(fx), artifact.scale_vy(fy)
     for kind, (mx, my) in baselines.items():
@@ -511,6 +509,12 @@ def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, obse
                 s_id = replace(s, vehicle={**s.vehicle, AXLE_STIFFNESS: identified[1]})
                 out["fnn_id"] = (vx_hat, artifact.estimate_vy(vy_features(s_id, vx_hat, spec)))
     return out, s
+
+
+def naive_vx(episode) -> np.ndarray:
+    """The trivial vx [m/s] every table stands beside (with vy = 0): the wheel speeds' mean times the catalog
+    R_eff."""
+    return episode.select([f"omega_{w}" for w in WHEELS]).mean(axis=1) * episode.vehicle["tire_radius"]
 
 
 SURFACE_GROUP = {"dry": "dry", "wet": "wet", "snow": "snow", "ice": "icy"}

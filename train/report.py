@@ -10,18 +10,23 @@ main training), drives the online loop on ice and snow at the near-limit speeds,
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import platform
 import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from recorders import build_dataset
+from train.pipeline import TrainArgs, evaluate, run_ablations, source_commit, train
+from vvenv.online import evaluate_online
+from vvenv.scenarios.campaigns import get_campaign, on_surface, unseen_vehicles
+
 CAMPAIGNS = ("table2", "unseen", "extended", "fleet")
 
 
 def machine() -> str:
-    import os
-
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -34,9 +39,6 @@ def machine() -> str:
 
 
 def record(work: Path, workers: int) -> dict[str, str]:
-    from recorders import build_dataset
-    from vvenv.scenarios.campaigns import get_campaign
-
     folders = {}
     for name in CAMPAIGNS:
         folders[name] = str(work / "data" / name)
@@ -45,8 +47,6 @@ def record(work: Path, workers: int) -> dict[str, str]:
 
 
 def _main_model(work: str, folders: dict, base_args: dict, reuse: bool = False) -> str:
-    from train.pipeline import TrainArgs, evaluate, train
-
     args = TrainArgs(data=[folders["table2"], folders["fleet"]], out=str(Path(work) / "model"), **base_args)
     if not (reuse and (Path(args.out) / "training.json").exists()):
         train(args)
@@ -55,8 +55,6 @@ def _main_model(work: str, folders: dict, base_args: dict, reuse: bool = False) 
 
 
 def _ablations(work: str, folders: dict, base_args: dict, reuse: bool = False) -> str:
-    from train.pipeline import TrainArgs, run_ablations
-
     if reuse and (Path(work) / "ablations.json").exists():
         return str(Path(work) / "ablations.json")
     base = TrainArgs(data=[folders["table2"]], out=str(Path(work) / "ablations"), progress=False, **base_args)
@@ -65,9 +63,6 @@ def _ablations(work: str, folders: dict, base_args: dict, reuse: bool = False) -
 
 
 def online(work: Path) -> dict:
-    from vvenv.online import evaluate_online
-    from vvenv.scenarios.campaigns import on_surface, unseen_vehicles
-
     model = str(work / "model" / "estimator.npz")
     out = {}
     for surface in ("ice", "snow"):
@@ -77,10 +72,6 @@ def online(work: Path) -> dict:
 
 
 def write_docs(work: Path, docs: Path, online_results: dict, started: float) -> None:
-    import json
-
-    from train.pipeline import source_commit
-
     docs.mkdir(parents=True, exist_ok=True)
     model = work / "model"
     trained_at = json.loads((model / "training.json").read_text()).get("commit", "unknown")

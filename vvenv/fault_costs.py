@@ -10,6 +10,7 @@ import numpy as np
 
 from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.metrics import nrms, rmse
+from vvenv.online import drive
 from vvenv.scenarios.campaigns import TestSpec
 from vvenv.scenarios.episode import run_test
 from vvenv.simulator.sensors import CHANNEL_INDEX, Bias, Fault, SensorConfig
@@ -153,8 +154,6 @@ def fault_control_table(specs=None, cases=None, sources=None, sensors=None, prog
     the truth row is what the fault costs a car that knows its velocity. Rows: completion, cone hits, path and
     speed error, the estimates' NRMS, what the monitor reported."""
     from tqdm import tqdm
-
-    from vvenv.online import drive
 
     specs = specs if specs is not None else default_fault_tests()
     cases = cases if cases is not None else FAULT_CASES

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from vvenv.envs.wrappers import estimated_velocity, estimated_velocity_with_sigma
-from vvenv.estimation import EnsembleArtifact, load_estimator, nrms
+from vvenv.estimation import nrms
 from vvenv.scenarios.drivers import truth_velocity
 from vvenv.scenarios.episode import run_test
 
@@ -29,12 +29,13 @@ def drive(spec, model="default", use_estimates: bool = True, sensors=None, monit
     ensemble, ``mean_vx_std``, ``mean_vy_std`` [m/s].
     """
     rows, tracks_path, sigmas, reported = [], [], [], {}
-    ensemble = isinstance(load_estimator(model), EnsembleArtifact)
-    source = estimated_velocity_with_sigma if ensemble else estimated_velocity
+
+    def source(obs: dict, info: dict) -> tuple[float, ...]:  # with sigma where the estimator gives it
+        return estimated_velocity_with_sigma(obs, info) if "vx_std" in obs else estimated_velocity(obs, info)
 
     def on_step(obs, action, reward, terminated, truncated, info):
         reported.update(info.get("estimator_faults", {}))
-        if ensemble:
+        if "vx_std" in obs:
             sigmas.append((obs["vx_std"][0], obs["vy_std"][0]))
         rows.append(
             (

@@ -81,8 +81,8 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
             raise InvalidParameterError(
                 "the compiled step covers one estimator without monitor or bias compensation; use backend='numpy'"
             )
-        self.requested_backend = backend
-        self.backend = backend if backend != "auto" else ("compiled" if fusable else "numpy")
+        self.backend = backend
+        self._fused = fusable and backend != "numpy"  # try the compiled step (auto: until it cannot be built)
         self.backend_used: str | None = None  # set at the reset: "compiled" or "numpy"
         self.estimator: OnlineEstimator | CompiledEstimator | None = None
         self._compiled: dict[str, CompiledEstimator] = {}  # per car: built (and compiled) once
@@ -93,7 +93,7 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         return self.observation(obs), self._with_faults(info)
 
     def _make_estimator(self, vehicle):
-        if self.backend == "compiled":
+        if self._fused:
             key = repr(vehicle)
             try:
                 if key not in self._compiled:
@@ -103,9 +103,9 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
                 self.backend_used = "compiled"
                 return estimator
             except (ExportError, OSError):  # no compiler, it failed, no cache folder: numpy, unless asked for by name
-                if self.requested_backend == "compiled":
+                if self.backend == "compiled":
                     raise
-                self.backend = "numpy"
+                self._fused = False
         self.backend_used = "numpy"
         return OnlineEstimator(self.artifact, vehicle, monitor=self.monitor, bias_compensation=self.bias_compensation)
 

@@ -17,15 +17,13 @@ Section 2.3). numpy only, as the rest of ``vvenv.estimation``.
 
 from __future__ import annotations
 
-import io
 import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from vvenv.estimation.features import wheel_velocity
-from vvenv.estimation.fnn import ARTIFACT_FORMAT, ArtifactError, EstimatorArtifact
+from vvenv.estimation.fnn import ArtifactError, EstimatorArtifact, read_header, read_npz, write_npz
 
 ENSEMBLE_FORMAT = "vvenv-ensemble"
 ENSEMBLE_VERSION = 1
@@ -95,7 +93,8 @@ class EnsembleArtifact:
         """Calibrated standard deviation [m/s] of output ``name`` ("vx" or "vy") from its members' estimates."""
         return self.calibration[name].sigma(members.std(axis=0))
 
-    def to_bytes(self) -> bytes:
+    def save(self, path) -> None:
+        """Write the ensemble (one ``.npz``: each member's arrays under its prefix, plus a JSON header)."""
         import vvenv
 
         header = {
@@ -109,18 +108,17 @@ class EnsembleArtifact:
         arrays = {"header": np.frombuffer(json.dumps(header, sort_keys=True).encode(), dtype=np.uint8)}
         for i, m in enumerate(self.members):  # flat, not nested .npz files: a cut file then fails to open
             arrays |= {f"{MEMBER_PREFIX.format(i)}{k}": v for k, v in m.to_arrays().items()}
-        buffer = io.BytesIO()
-        np.savez(buffer, **arrays)
-        return buffer.getvalue()
-
-    def save(self, path) -> None:
-        """Write the ensemble (one ``.npz``: each member's arrays under its prefix, plus a JSON header)."""
-        Path(path).write_bytes(self.to_bytes())
+        write_npz(path, arrays)
 
     @classmethod
     def load(cls, path) -> EnsembleArtifact:
         """Read an ensemble (numpy only); ``ArtifactError`` if it is corrupt, foreign or incompatible."""
-        header, arrays = _read(path)
+        return cls.from_arrays(read_npz(path), path)
+
+    @classmethod
+    def from_arrays(cls, arrays: dict, path="<arrays>") -> EnsembleArtifact:
+        """An ensemble from the arrays of its ``.npz`` file (``path`` names it in errors)."""
+        header = read_header(arrays, path)
         if header.get("format") != ENSEMBLE_FORMAT:
             raise ArtifactError(f"{path}: format {header.get('format')!r} is not {ENSEMBLE_FORMAT!r}")
         if header.get("version") != ENSEMBLE_VERSION:
@@ -166,8 +164,8 @@ class _Stacked:
         self.residual = name == "vx" and bool(members[0].spec.get("residual"))
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
-        estimate = getattr(EstimatorArtifact, f"estimate_{self.name}")
         if not self.stackable:
+            estimate = getattr(EstimatorArtifact, f"estimate_{self.name}")
             return np.array([estimate(m, features) for m in self.members])
         x = np.clip(features / self.maxima, -self.clip, self.clip)  # Eq. (7) per member: (members, inputs)
         h = x[:, None, :] if self.mirror is None else np.stack([x, self.mirror[1] * x[:, self.mirror[0]]], axis=1)
@@ -180,27 +178,3 @@ class _Stacked:
         out = h[:, :, 0]
         y = out[:, 0] if self.mirror is None else 0.5 * (out[:, 0] + self.mirror[2] * out[:, 1])
         return y + wheel_velocity(features) if self.residual else y
-
-
-def _read(path) -> tuple[dict, dict]:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            header = json.loads(bytes(z["header"]).decode())
-            arrays = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise
-    except Exception as err:  # zipfile / numpy / json errors of a damaged file
-        raise ArtifactError(f"{path}: not a readable estimator file ({type(err).__name__}: {err})") from err
-    if not isinstance(header, dict):
-        raise ArtifactError(f"{path}: the header is not a JSON object")
-    return header, arrays
-
-
-def file_format(path) -> str:
-    """The format named in an estimator file's header (``vvenv-estimator`` or ``vvenv-ensemble``);
-    ``ArtifactError`` for a file that is neither."""
-    header, _ = _read(path)
-    found = header.get("format")
-    if found not in (ARTIFACT_FORMAT, ENSEMBLE_FORMAT):
-        raise ArtifactError(f"{path}: format {found!r} is neither {ARTIFACT_FORMAT!r} nor {ENSEMBLE_FORMAT!r}")
-    return found

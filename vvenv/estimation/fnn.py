@@ -22,6 +22,36 @@ class ArtifactError(VvenvError, ValueError):
     """An estimator file is corrupt, of another format or of an incompatible version."""
 
 
+def write_npz(path, arrays: dict[str, np.ndarray]) -> None:
+    """Write an estimator file: ``arrays`` (its JSON header as ``"header"``) as one ``.npz``."""
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    Path(path).write_bytes(buffer.getvalue())
+
+
+def read_npz(path) -> dict[str, np.ndarray]:
+    """Every array of an estimator file (numpy only); a missing file is ``FileNotFoundError``, one that cannot
+    be read or is not an ``.npz`` an ``ArtifactError``."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise
+    except Exception as err:  # a folder, no permission, zipfile / numpy errors of a damaged file
+        raise ArtifactError(f"{path}: not a readable estimator file ({type(err).__name__}: {err})") from err
+
+
+def read_header(arrays: dict, path) -> dict:
+    """The JSON header of an estimator file's arrays (``read_npz``); ``ArtifactError`` if missing or garbled."""
+    try:
+        header = json.loads(bytes(arrays["header"]).decode())
+    except Exception as err:  # a missing or garbled header
+        raise ArtifactError(f"{path}: not a readable estimator file ({type(err).__name__}: {err})") from err
+    if not isinstance(header, dict):
+        raise ArtifactError(f"{path}: the header is not a JSON object")
+    return header
+
+
 @dataclass(frozen=True)
 class NumpyFNN:
     """An FNN as weight matrices for numpy inference: y = W_n f(... f(W_1 x + b_1) ...) + b_n; with ``mirror``
@@ -112,13 +142,7 @@ class EstimatorArtifact:
 
     def save(self, path) -> None:
         """Write the artifact (one ``.npz``: arrays plus a JSON header)."""
-        Path(path).write_bytes(self.to_bytes())
-
-    def to_bytes(self) -> bytes:
-        """The artifact's ``.npz`` file as bytes (what ``save`` writes)."""
-        buffer = io.BytesIO()
-        np.savez(buffer, **self.to_arrays())
-        return buffer.getvalue()
+        write_npz(path, self.to_arrays())
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The arrays of the ``.npz`` file, its JSON header as ``"header"`` (bytes as uint8)."""
@@ -147,33 +171,12 @@ class EstimatorArtifact:
     @classmethod
     def load(cls, path) -> EstimatorArtifact:
         """Read an artifact (numpy only); ``ArtifactError`` if it is corrupt, foreign or incompatible."""
-        try:
-            data = Path(path).read_bytes()
-        except FileNotFoundError:
-            raise
-        except OSError as err:  # a folder, no permission, ...
-            raise ArtifactError(f"{path}: cannot read the estimator file ({err.strerror or err})") from err
-        return cls.from_bytes(data, path)
-
-    @classmethod
-    def from_bytes(cls, data: bytes, path="<bytes>") -> EstimatorArtifact:
-        """An artifact from its ``.npz`` bytes (``path`` names it in errors)."""
-        try:
-            with np.load(io.BytesIO(data), allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-        except Exception as err:  # zipfile / numpy errors of a damaged file
-            raise ArtifactError(f"{path}: not a readable estimator file ({type(err).__name__}: {err})") from err
-        return cls.from_arrays(arrays, path)
+        return cls.from_arrays(read_npz(path), path)
 
     @classmethod
     def from_arrays(cls, arrays: dict, path="<arrays>") -> EstimatorArtifact:
-        """An artifact from the arrays of its ``.npz`` file (``to_arrays``)."""
-        try:
-            header = json.loads(bytes(arrays["header"]).decode())
-        except Exception as err:  # a missing or garbled header
-            raise ArtifactError(f"{path}: not a readable estimator file ({type(err).__name__}: {err})") from err
-        if not isinstance(header, dict):
-            raise ArtifactError(f"{path}: the header is not a JSON object")
+        """An artifact from the arrays of its ``.npz`` file (``to_arrays``; ``path`` names it in errors)."""
+        header = read_header(arrays, path)
         if header.get("format") == "vvenv-ensemble":
             raise ArtifactError(
                 f"{path} is an estimator ensemble (vvenv ensemble): load it with vvenv.estimation.load_estimator; "

@@ -26,6 +26,7 @@ import numpy as np
 from vvenv.errors import InvalidParameterError
 from vvenv.estimation.ensemble import EnsembleArtifact
 from vvenv.estimation.features import FeatureScales, FeatureSpec, butterworth2, vx_features, vy_features
+from vvenv.estimation.loading import load_estimator
 from vvenv.estimation.monitor import BiasEstimator, MonitorThresholds, SensorMonitor
 
 # sigma's factor while the monitor reports a faulty channel. The calibration cars drove with healthy sensors,
@@ -65,8 +66,6 @@ class OnlineEstimator:
         flat_road: bool = False,
     ):
         if isinstance(artifact, str | Path):
-            from vvenv.estimation import load_estimator  # the package's loader tells the two kinds of file apart
-
             artifact = load_estimator(artifact)
         self.artifact = artifact
         self.ensemble = isinstance(artifact, EnsembleArtifact)
