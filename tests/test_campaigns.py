@@ -11,13 +11,16 @@ import pytest
 from vvenv.errors import UnknownNameError
 from vvenv.scenarios.campaigns import (
     EXTENDED_FLEET_SEED,
+    FAR_ROWS,
     FLEET_ROWS,
     MIRRORED_ROWS,
     TABLE2_ROWS,
     TRAINING_FLEET_SEED,
     enclave,
     extended_unseen,
+    far_unseen,
     get_campaign,
+    outside_range,
     randomized_fleet,
     table2,
     unseen_vehicles,
@@ -118,12 +121,32 @@ def test_further_campaigns():
     fleet = randomized_fleet(n_vehicles=2, seed=1)
     assert len({s.vehicle_name for s in fleet}) == 2
     # every row once per vehicle, vehicle j at the row's speed j mod n, direction alternated over the vehicles
-    assert len(fleet) == 2 * len(FLEET_ROWS) and {s.surface for s in fleet} == {"dry", "wet", "snow", "ice"}
+    assert len(fleet) == 2 * len(FAR_ROWS) and {s.surface for s in fleet} == {"dry", "wet", "snow", "ice"}
     for s in fleet:
-        row = next(r for r in FLEET_ROWS if r.name == s.row)
+        row = next(r for r in FAR_ROWS if r.name == s.row)
         j = int(s.vehicle_name.rsplit("_", 1)[1])
         assert s.speed_kph == row.speeds[j % len(row.speeds)] and s.mirror == (s.row in MIRRORED_ROWS and j == 1)
     assert len({s.test_id for s in fleet}) == len(fleet)
+
+
+def test_far_and_outside_campaigns_span_the_stiffness_and_stay_apart_from_training():
+    """Issue 17: the training fleet's effective rear-axle stiffness per unit load spans soft to UHP tires (below
+    10 and above 20 /rad); ``far`` (own seed, every row, >= 200 tests) shares no car with it; ``outside`` lies
+    beyond the training range at both ends (so extrapolation is measured), and every surface is driven."""
+    from vvenv.simulator.analysis import effective_axle_stiffness
+
+    def per_load(specs):
+        cars = {s.vehicle_name: s.vehicle for s in specs}
+        return {n: effective_axle_stiffness(v)[1] / (2 * v.static_axle_load()[1]) for n, v in cars.items()}
+
+    training, far, outside = per_load(randomized_fleet()), per_load(far_unseen()), per_load(outside_range())
+    assert min(training.values()) < 10 and max(training.values()) > 20
+    assert len(far_unseen()) >= 200 and not set(far) & set(training)
+    assert {s.row for s in far_unseen()} == {r.name for r in FAR_ROWS}
+    assert {s.surface for s in far_unseen()} == {"dry", "wet", "snow", "ice"}
+    below = [v for v in outside.values() if v < min(training.values())]
+    above = [v for v in outside.values() if v > max(training.values())]
+    assert below and above and len(below) + len(above) == len(outside)
 
 
 def test_extended_campaign_keeps_its_cars_apart_from_training():

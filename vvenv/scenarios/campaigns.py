@@ -37,7 +37,18 @@ import numpy as np
 
 from vvenv.errors import UnknownNameError
 from vvenv.simulator.surfaces import get_surface
-from vvenv.simulator.vehicles import SIMULATION_FLEET, UNSEEN_VEHICLES, G, VehicleParams, sample_vehicle
+from vvenv.simulator.vehicles import (
+    OUTSIDE_SOFT,
+    OUTSIDE_STIFF,
+    PASSENGER,
+    SIMULATION_FLEET,
+    UNSEEN_VEHICLES,
+    WIDE,
+    G,
+    Population,
+    VehicleParams,
+    sample_vehicle,
+)
 
 FEASIBLE_SHARE_OF_MU = 0.9  # share of mu g a course may ask for and still count as drivable
 MARGINAL_CLEARANCE = 0.05  # [m]: predicted cone clearances within this of 0 are marginal (driver's scatter)
@@ -274,14 +285,40 @@ SNOW_ROWS = (  # snow is not in Table 2; these cover it in the fleets (2 m/s^2 o
     Row("loop_road_snow", "vvenv/LoopRoad-v0", 3, (10, 20, 30), "snow"),
 )
 FLEET_ROWS = TABLE2_ROWS + SNOW_ROWS
+_STEP, _SINE = "vvenv/StepSteer-v0", "vvenv/SineSteer-v0"
+# What real test driving has beyond Table 2 (issue 17). Tight low-speed turns, the kinematic regime: radius
+# v^2 / a_y = 7-19 m on dry (15-25 km/h at 2.5 m/s^2) and 12-20 m on snow (15-20 km/h at 1.5 m/s^2).
+TIGHT_TURN_ROWS = (
+    Row("tight_turn_dry", _STEP, 3, (15, 20, 25), env_kwargs=(("lateral_acceleration", 2.5),)),
+    Row("tight_turn_snow", _STEP, 2, (15, 20), "snow", env_kwargs=(("lateral_acceleration", 1.5),)),
+)
+# At and past the limit: open-loop steer sized for 1.3 mu g of the surface in the linear model (dry 12.7, wet
+# 10.5, snow 3.8, ice 1.3 m/s^2), held (step) or reversed at 0.7 Hz (the FMVSS 126 sine-with-dwell frequency,
+# which provokes the rear to break away): the tires saturate and the car slides.
+LIMIT_ROWS = tuple(
+    Row(f"limit_{kind}_{surface}", env_id, 1, speeds, surface, env_kwargs=(("lateral_acceleration", a), *extra))
+    for surface, a, speeds in (
+        ("dry", 12.7, (60, 80, 100)),
+        ("wet", 10.5, (50, 70, 90)),
+        ("snow", 3.8, (30, 45, 60)),
+        ("ice", 1.3, (20, 30, 40)),
+    )
+    for kind, env_id, extra in (("step", _STEP, ()), ("sine", _SINE, (("frequency", 0.7),)))
+)
+FAR_ROWS = FLEET_ROWS + TIGHT_TURN_ROWS + LIMIT_ROWS
 TRAINING_FLEET_SEED = 0  # random vehicles that may be trained on (``fleet``)
 EXTENDED_FLEET_SEED = 7001  # random vehicles kept apart from training (``extended``), never drawn by ``fleet``
+FAR_FLEET_SEED = 9001  # the ``far`` campaign's cars: the wide population, never drawn by ``fleet``
+OUTSIDE_FLEET_SEED = 9501  # the ``outside`` group: stiffness beyond the training range at both ends
 
 
-def random_vehicles(n_vehicles: int, seed: int) -> list[VehicleParams]:
-    """``n_vehicles`` draws of ``sample_vehicle`` from ``seed``, named ``fleet<seed>_<i>`` (unique per seed)."""
+def random_vehicles(
+    n_vehicles: int, seed: int, population: Population = PASSENGER, prefix: str = "fleet"
+) -> list[VehicleParams]:
+    """``n_vehicles`` draws of ``sample_vehicle`` from ``population`` and ``seed``, named ``<prefix><seed>_<i>``
+    (unique per seed)."""
     rng = np.random.default_rng(seed)
-    return [sample_vehicle(rng, name=f"fleet{seed}_{i:03d}") for i in range(n_vehicles)]
+    return [sample_vehicle(rng, name=f"{prefix}{seed}_{i:03d}", population=population) for i in range(n_vehicles)]
 
 
 def _each_row_once(campaign: str, vehicles, seed: int, rows: tuple[Row, ...]) -> list[TestSpec]:
@@ -301,11 +338,28 @@ def _each_row_once(campaign: str, vehicles, seed: int, rows: tuple[Row, ...]) ->
 
 
 def randomized_fleet(
-    n_vehicles: int = 20, seed: int = TRAINING_FLEET_SEED, rows: tuple[Row, ...] = FLEET_ROWS
+    n_vehicles: int = 20, seed: int = TRAINING_FLEET_SEED, rows: tuple[Row, ...] = FAR_ROWS, population=WIDE
 ) -> list[TestSpec]:
-    """Domain randomisation for training: ``n_vehicles`` random vehicles (``sample_vehicle``) driving every
-    row of Table 2 and the snow rows once (speeds cycled over the vehicles)."""
-    return _each_row_once(f"fleet{seed}", random_vehicles(n_vehicles, seed), seed, rows)
+    """Domain randomisation for training: ``n_vehicles`` random vehicles of the ``WIDE`` population (real cars
+    and tires, ``vvenv.simulator.vehicles.WIDE``) driving every row of Table 2, the snow rows, the tight turns
+    and the limit rows once (speeds cycled over the vehicles)."""
+    return _each_row_once(f"fleet{seed}", random_vehicles(n_vehicles, seed, population), seed, rows)
+
+
+def far_unseen(n_vehicles: int = 10, seed: int = FAR_FLEET_SEED) -> list[TestSpec]:
+    """The ``far`` unseen campaign: ``n_vehicles`` cars of the wide population from a seed of its own (never
+    trained on), each driving every row of ``FAR_ROWS`` once (every surface, both grades, tight turns, the limit)."""
+    return _each_row_once("far", random_vehicles(n_vehicles, seed, WIDE, prefix="far"), seed, FAR_ROWS)
+
+
+def outside_range(n_per_end: int = 2, seed: int = OUTSIDE_FLEET_SEED) -> list[TestSpec]:
+    """The ``outside`` group: ``n_per_end`` cars with tires softer than any training car and as many stiffer
+    (``OUTSIDE_SOFT``, ``OUTSIDE_STIFF``), every row of ``FAR_ROWS`` once: extrapolation measured."""
+    vehicles = [
+        *random_vehicles(n_per_end, seed, OUTSIDE_SOFT, prefix="soft"),
+        *random_vehicles(n_per_end, seed + 1, OUTSIDE_STIFF, prefix="stiff"),
+    ]
+    return _each_row_once("outside", vehicles, seed, FAR_ROWS)
 
 
 def extended_unseen(n_random: int = 10, seed: int = EXTENDED_FLEET_SEED) -> list[TestSpec]:
@@ -322,11 +376,13 @@ CAMPAIGNS = {
     "extended": extended_unseen,
     "enclave": enclave,
     "fleet": randomized_fleet,
+    "far": far_unseen,
+    "outside": outside_range,
 }
 
 
 def get_campaign(name: str, **kwargs) -> list[TestSpec]:
-    """The campaign ``name`` (table2, unseen, extended, enclave, fleet)."""
+    """The campaign ``name`` (table2, unseen, extended, enclave, fleet, far, outside)."""
     if name not in CAMPAIGNS:
         raise UnknownNameError("campaign", name, list(CAMPAIGNS))
     return CAMPAIGNS[name](**kwargs)

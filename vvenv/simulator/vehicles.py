@@ -550,30 +550,92 @@ def get_vehicle(name: str | VehicleParams) -> VehicleParams:
     return CATALOG[name]
 
 
-def sample_vehicle(rng: np.random.Generator, name: str = "random") -> VehicleParams:
-    """Draw a random, physically consistent passenger car or light truck.
+@dataclass(frozen=True)
+class Population:
+    """The ranges ``sample_vehicle`` draws from (uniform unless stated; closed intervals).
 
-    Independent draws: mass 1200-2800 kg, wheelbase 2.5-3.7 m, front weight share 0.48-0.62, track 1.5-1.75 m,
-    CG height 0.5-0.8 m, R_eff 0.30-0.42 m, drivetrain; the class (passenger, suv, pickup) and, within the
-    published ranges, the tires' cornering stiffness per load (0.11-0.30 /deg: Gillespie's radial range up to
-    his low-profile tires), lateral relaxation length (0.3-0.8 m, DESIGN.md section 5) and the steering
-    compliance (0.5-1.5 deg/kN m). The rest is derived as for the catalog cars (yaw inertia from a dynamic
-    index 0.85-1.1), so every draw satisfies the same construction checks.
+    Attributes:
+        mass [kg], wheelbase [m], front_share: the front axle's share of the weight l_r / L [-], track [m],
+        cg_height [m], radius: R_eff [m], cornering_stiffness: the tires' K_y / F_z at nominal load on dry in
+        units of ``stiffness_unit`` [1/rad] (drawn uniformly in its logarithm when ``log_stiffness``),
+        relaxation_length [m].
     """
-    mass = rng.uniform(1200, 2800)
-    wheelbase = rng.uniform(2.5, 3.7)
-    front_share = rng.uniform(0.48, 0.62)
+
+    mass: tuple[float, float]
+    wheelbase: tuple[float, float]
+    front_share: tuple[float, float]
+    track: tuple[float, float]
+    cg_height: tuple[float, float]
+    radius: tuple[float, float]
+    cornering_stiffness: tuple[float, float]
+    relaxation_length: tuple[float, float] = (0.3, 0.8)
+    log_stiffness: bool = False
+    stiffness_unit: float = 1.0
+
+
+# The fleet of the paper's passenger cars and light trucks (the ``extended`` campaign): Gillespie's radial range up
+# to his low-profile tires, 0.11-0.30 /deg (Fundamentals of Vehicle Dynamics, SAE 1992, pp. 347-355).
+PASSENGER = Population(
+    mass=(1200, 2800),
+    wheelbase=(2.5, 3.7),
+    front_share=(0.48, 0.62),
+    track=(1.5, 1.75),
+    cg_height=(0.5, 0.8),
+    radius=(0.30, 0.42),
+    cornering_stiffness=(0.11, 0.30),
+    stiffness_unit=_DEG,  # drawn per degree, as published
+)
+# The fleet that spans real cars and tires (the ``fleet`` training campaign and ``far``): 900-3000 kg, the CG at
+# 35-65 % of the wheelbase from the front, tracks down to the 1.35 m of a 1960s race car (the Ferrari 250 LM of
+# shared/real), and tire K_y / F_z from soft LT / all-season tires, 7 /rad (Gillespie's 0.11-0.19 /deg radial
+# range is 6.3-10.9 /rad), to ultra-high-performance and race tires, 24 /rad (identified effective rear-axle
+# stiffness of a UHP-tired hatchback ~21.7 /rad, CommonRoad's Pacejka multi-body model 21.9 /rad, issue 17). The
+# compliance steer takes the front axle's effective value below the tire's and the rear one above it: the
+# effective axle stiffness per load of the fleet's 20 cars spans 6.1-17.4 /rad (front) and 8.3-25.6 /rad (rear).
+# Drawn in log: as many soft as stiff cars.
+WIDE = Population(
+    mass=(900, 3000),
+    wheelbase=(2.3, 3.7),
+    front_share=(0.35, 0.65),
+    track=(1.35, 1.75),
+    cg_height=(0.45, 0.8),
+    radius=(0.28, 0.42),
+    cornering_stiffness=(7.0, 24.0),
+    log_stiffness=True,
+)
+# Beyond the training range at both ends (the ``outside`` group, extrapolation measured): softer than any tire
+# WIDE draws (4.5-6 /rad: worn winter tires) and stiffer (29-34 /rad: slicks).
+OUTSIDE_SOFT = replace(WIDE, cornering_stiffness=(4.5, 6.0))
+OUTSIDE_STIFF = replace(WIDE, cornering_stiffness=(29.0, 34.0))
+POPULATIONS = {"passenger": PASSENGER, "wide": WIDE, "outside_soft": OUTSIDE_SOFT, "outside_stiff": OUTSIDE_STIFF}
+
+
+def sample_vehicle(rng: np.random.Generator, name: str = "random", population: Population = PASSENGER) -> VehicleParams:
+    """Draw a random, physically consistent passenger car or light truck from ``population``'s ranges.
+
+    Independent draws (``PASSENGER``'s ranges): mass 1200-2800 kg, wheelbase 2.5-3.7 m, front weight share
+    0.48-0.62, track 1.5-1.75 m, CG height 0.5-0.8 m, R_eff 0.30-0.42 m, drivetrain; the class (passenger, suv,
+    pickup) and, within the published ranges, the tires' cornering stiffness per load (0.11-0.30 /deg:
+    Gillespie's radial range up to his low-profile tires), lateral relaxation length (0.3-0.8 m, DESIGN.md
+    section 5) and the steering compliance (0.5-1.5 deg/kN m). The rest is derived as for the catalog cars (yaw
+    inertia from a dynamic index 0.85-1.1), so every draw satisfies the same construction checks. ``WIDE``
+    spans real cars and tires (its docstring), with the same sequence of draws.
+    """
+    p = population
+    mass = rng.uniform(*p.mass)
+    wheelbase = rng.uniform(*p.wheelbase)
+    front_share = rng.uniform(*p.front_share)
     lf = wheelbase * (1 - front_share)
     lr = wheelbase - lf
-    track = rng.uniform(1.5, 1.75)
-    cg_height = rng.uniform(0.5, 0.8)
-    radius = rng.uniform(0.30, 0.42)
+    track = rng.uniform(*p.track)
+    cg_height = rng.uniform(*p.cg_height)
+    radius = rng.uniform(*p.radius)
     drivetrain = (Drivetrain.FWD, Drivetrain.RWD, Drivetrain.AWD)[rng.integers(3)]
     vehicle_class = ("passenger", "suv", "pickup")[rng.integers(3)]
-    tire = {
-        "cornering_stiffness": rng.uniform(0.11, 0.30) * _DEG,
-        "relaxation_length": rng.uniform(0.3, 0.8),
-    }
+    lo, hi = p.cornering_stiffness
+    stiffness = math.exp(rng.uniform(math.log(lo), math.log(hi))) if p.log_stiffness else rng.uniform(lo, hi)
+    stiffness *= p.stiffness_unit
+    tire = {"cornering_stiffness": stiffness, "relaxation_length": rng.uniform(*p.relaxation_length)}
     return _car(
         name,
         mass,
@@ -591,8 +653,12 @@ def sample_vehicle(rng: np.random.Generator, name: str = "random") -> VehiclePar
         vehicle_class=vehicle_class,
         tire=tire,
         steering_compliance=math.radians(rng.uniform(0.5, 1.5)) / 1000.0,
-        source="sample_vehicle (random draw)",
+        source="sample_vehicle (random draw)" if p is PASSENGER else f"sample_vehicle ({_population_name(p)} draw)",
     )
+
+
+def _population_name(population: Population) -> str:
+    return next((k for k, v in POPULATIONS.items() if v == population), "custom")
 
 
 def with_overrides(vehicle: VehicleParams, **changes) -> VehicleParams:
