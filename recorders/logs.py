@@ -36,6 +36,7 @@ from recorders.mcap_io import read_episode
 from vvenv.errors import VvenvError
 from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
+from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
 from vvenv.simulator.vehicles import CATALOG, get_vehicle
 
 # name -> (unit, meaning); the order of the signals given to the estimator.
@@ -50,9 +51,12 @@ CSV_COLUMNS: dict[str, tuple[str, str]] = {
     "omega_rl": ("rad/s", "wheel speed, rear left"),
     "omega_rr": ("rad/s", "wheel speed, rear right"),
 }
+STIFFNESS_KEYS = (FRONT_KEY, REAR_KEY, FRONT_KEY + "_std", REAR_KEY + "_std")  # optional, [N/rad]
 SIGNALS = INPUT_SIGNALS  # the columns after time, in the estimator's order (a test checks CSV_COLUMNS follows it)
 OUTPUT_COLUMNS = ("time", "vx_hat", "vy_hat")
 SIGMA_COLUMNS = ("vx_std", "vy_std")  # with an ensemble: the standard deviations of vx_hat, vy_hat [m/s]
+# with a physics model: the axle cornering stiffness in use (given or identified so far) and its std [N/rad]
+STIFFNESS_COLUMNS = ("c_front", "c_rear", "c_front_std", "c_rear_std")
 
 MIN_RATE_HZ = 20.0  # slower logs are refused
 MAX_STEP_RATIO = 1.5  # largest / smallest time step of a log that is resampled
@@ -176,10 +180,13 @@ def vehicle_params(arg) -> dict[str, float]:
 
     A params.json holds one object with at least mass [kg], yaw_inertia [kg m^2], track_front, track_rear [m],
     tire_radius [m], steering_ratio [-] and the CG position lf, lr [m] (CG to front / rear axle; the
-    kinematic inputs need them); other keys are ignored.
+    kinematic inputs need them); optionally the axle cornering stiffness ``front_axle_stiffness``,
+    ``rear_axle_stiffness`` [N/rad] (compliance included, e.g. from a skidpad or step-steer test or from
+    ``vvenv identify``) and their ``_std``: a physics estimator then uses them instead of identifying them
+    while it drives. Other keys are ignored.
 
     Returns:
-        those eight parameters, as floats.
+        those eight parameters, as floats, and the stiffness keys present.
 
     Raises:
         LogError: unknown catalog name (with the valid ones), unreadable JSON, missing parameters (named) or
@@ -221,6 +228,12 @@ def vehicle_params(arg) -> dict[str, float]:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
             raise LogError(f"{where}: vehicle parameter {k} must be a positive number [{VEHICLE_PARAMS[k]}], got {v!r}")
         out[k] = float(v)
+    for k in STIFFNESS_KEYS:
+        if k in params:
+            v = params[k]
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+                raise LogError(f"{where}: {k} must be a positive number [N/rad], got {v!r}")
+            out[k] = float(v)
     return out
 
 
@@ -279,9 +292,11 @@ def estimate_log(in_path, vehicle, out_path, model="default", info: dict | None 
         vehicle: catalog name, params.json path, dict or VehicleParams (:func:`vehicle_params`).
         out_path: the CSV to write: header ``time,vx_hat,vy_hat``; time [s] with 6 decimals, vx_hat and
             vy_hat [m/s] (body frame, centre of gravity) with 5; with an ensemble also ``vx_std,vy_std``, the
-            estimates' standard deviations [m/s] with 5.
-        model: ``"default"`` (the shipped estimator), ``"ensemble"`` (the shipped ensemble) or the path of a
-            trained ``estimator.npz`` / ``ensemble.npz``.
+            estimates' standard deviations [m/s] with 5; with a physics model also ``c_front,c_rear,
+            c_front_std,c_rear_std``, the axle stiffness in use (given, or identified so far) [N/rad] with 1.
+            Written to a temporary file and renamed when complete.
+        model: ``"default"`` (the shipped estimator), ``"ensemble"`` (the shipped ensemble), ``"physics"`` (the
+            shipped hybrid) or the path of a trained ``estimator.npz`` / ``ensemble.npz``.
         info: if given, filled with ``rate_hz`` (the log's), ``estimator_rate_hz``, ``resampled`` and ``sigma``
             (whether the CSV has the std columns).
 
@@ -304,17 +319,97 @@ def estimate_log(in_path, vehicle, out_path, model="default", info: dict | None 
     if info is not None:
         info["sigma"] = estimator.ensemble
     inputs = np.stack([signals[c] for c in SIGNALS], axis=1)
-    lines = [",".join(OUTPUT_COLUMNS + (SIGMA_COLUMNS if estimator.ensemble else ()))]
+    physics = estimator.stiffness is not None
+    header = OUTPUT_COLUMNS + (SIGMA_COLUMNS if estimator.ensemble else ()) + (STIFFNESS_COLUMNS if physics else ())
+    lines = [",".join(header)]
     for t, u in zip(time, inputs, strict=True):
         vx, vy = estimator.step(u[0], u[1], u[2], u[3], u[4:8])
         row = f"{t:.6f},{vx:.5f},{vy:.5f}"
         if estimator.ensemble:
             row += ",{:.5f},{:.5f}".format(*estimator.sigma)
+        if physics:
+            c = estimator.stiffness
+            row += f",{c.front:.1f},{c.rear:.1f},{c.front_std:.1f},{c.rear_std:.1f}"
         lines.append(row)
-    out_path = Path(out_path)
-    try:
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        out_path.write_text("\n".join(lines) + "\n")
-    except OSError as err:
-        raise LogError(f"cannot write {out_path}: {err.strerror or err}") from err
+    write_atomic(out_path, "\n".join(lines) + "\n")
     return len(lines) - 1
+
+
+def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | None = None) -> dict:
+    """Identify a car's axle cornering stiffness from its ordinary logs (``vvenv identify``): the online
+    identifier of a physics estimator (``vvenv.estimation.identify.StiffnessIdentifier``: IMU, steering and the
+    vx estimate, never vy) run over the logs in the order given, warm from one to the next; writes the vehicle's
+    parameters with ``front_axle_stiffness``, ``rear_axle_stiffness`` [N/rad] and their ``_std`` added.
+
+    Args:
+        in_paths: ``.mcap`` recordings or ``.csv`` logs (:data:`CSV_COLUMNS`) of the car.
+        vehicle: params.json path, catalog name, dict or VehicleParams (:func:`vehicle_params`).
+        out_path: the params.json to write (may be the input params.json: it is replaced once complete).
+        model: a physics estimator (``"physics"``, the shipped one, or the path of one trained with --physics).
+        info: if given, filled with ``seconds`` (of driving), ``updates`` (identification updates), ``logs``.
+
+    Returns:
+        the parameters written.
+
+    Raises:
+        LogError: bad logs or vehicle, too little lateral excitation to identify anything, or the output cannot
+            be written; other ``VvenvError`` for a missing or non-physics model.
+    """
+    from vvenv.estimation.identify import MIN_UPDATES
+
+    params = vehicle_params(vehicle)
+    artifact = load_estimator(model)
+    if not artifact.spec.get("physics"):
+        raise LogError(f"vvenv identify needs a physics estimator (trained with --physics), not {model!r}")
+    for k in STIFFNESS_KEYS:  # identify afresh, never from a given value
+        params.pop(k, None)
+    estimator = OnlineEstimator(artifact, params)
+    rate_hz = float(artifact.spec["rate_hz"])
+    seconds = 0.0
+    for i, path in enumerate(in_paths):
+        time, signals = read_log(path)
+        time, signals, _ = resample(time, signals, rate_hz, path=path)
+        estimator.reset(keep_stiffness=i > 0)
+        for u in np.stack([signals[c] for c in SIGNALS], axis=1):
+            estimator.step(u[0], u[1], u[2], u[3], u[4:8])
+        seconds += len(time) / rate_hz
+    found = estimator.stiffness
+    if found.updates < MIN_UPDATES:
+        raise LogError(
+            f"{len(in_paths)} log(s), {seconds:.0f} s: only {found.updates} identification updates (at least "
+            f"{MIN_UPDATES} needed); the logs do not excite the lateral dynamics: give logs with curves, lane changes "
+            "or steering above 5 m/s"
+        )
+    source = {}
+    if not (hasattr(vehicle, "to_dict") or isinstance(vehicle, dict)) and str(vehicle).lower().endswith(".json"):
+        source = json.loads(Path(str(vehicle)).read_text())  # keep every key of the user's file
+    out = {**source, **params}
+    out.update(
+        {
+            FRONT_KEY: found.front,
+            REAR_KEY: found.rear,
+            FRONT_KEY + "_std": found.front_std,
+            REAR_KEY + "_std": found.rear_std,
+            "stiffness_source": f"vvenv identify: {len(in_paths)} log(s), {seconds:.0f} s, {found.updates} updates",
+        }
+    )
+    write_atomic(out_path, json.dumps(out, indent=1) + "\n")
+    if info is not None:
+        info.update(seconds=seconds, updates=found.updates, logs=len(in_paths))
+    return out
+
+
+def write_atomic(path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder, renamed when complete: a
+    failed write never leaves a partial file (nor touches an existing one). ``LogError`` naming the file."""
+    import os
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise LogError(f"cannot write {path}: {err.strerror or err}") from err

@@ -931,7 +931,9 @@ def test_evaluate_report_contract(trained, unseen, extended):
     assert sorted(report["groups"]) == sorted(counts) and report["groups"][0] == "heldout"
     first = [g.split("/")[0] == "heldout" for g in report["groups"]]  # the Table 2 groups come first
     assert first == sorted(first, reverse=True)
-    assert ESTIMATORS == ("fnn", "fnn_id", "naive", "obs", "obs_id", "rnn", "gru", "cnn")
+    assert ESTIMATORS == (
+        "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "obs", "obs_id", "rnn", "gru", "cnn"
+    )  # fmt: skip
     assert set(report["scores"]) == RUN
     identified = _identifiable(trained)
     assert set(report["observer"]["identified_stiffness"]) == identified

@@ -19,11 +19,13 @@ from vvenv.estimation.features import (
     FeatureSpec,
     Scaler,
     butterworth2,
+    rear_axle_stiffness,
     vx_feature_names,
     vy_feature_names,
 )
 from vvenv.estimation.features import vx_features as _vx_features
 from vvenv.estimation.features import vy_features as _vy_features
+from vvenv.estimation.identify import StiffnessIdentifier, identify_signals, physics_signals
 from vvenv.simulator.vehicles import WHEELS
 
 __all__ = [
@@ -37,6 +39,8 @@ __all__ = [
     "Scaler",
     "check_episode",
     "episode_signals",
+    "identified_rear_stiffness",
+    "physics_vy",
     "vx_feature_names",
     "vx_features",
     "vy_feature_names",
@@ -140,9 +144,37 @@ def vx_features(s: EpisodeSignals, spec: FeatureSpec) -> np.ndarray:
     )
 
 
-def vy_features(s: EpisodeSignals, vx_hat: np.ndarray, spec: FeatureSpec) -> np.ndarray:
+def physics_vy(s: EpisodeSignals, vx_hat: np.ndarray, c_rear=None) -> np.ndarray:
+    """vy_phys [m/s] of every sample (``vvenv.estimation.identify.PhysicsVy``, the online code) with the rear axle
+    stiffness ``c_rear`` [N/rad] (scalar or per sample; None: the vehicle's given or true dry effective one)."""
+    c_rear = rear_axle_stiffness(s.vehicle) if c_rear is None else c_rear
+    return np.array(physics_signals(s.ay, s.r, vx_hat, c_rear, s.vehicle))
+
+
+def identified_rear_stiffness(
+    signals: list[EpisodeSignals], vx_hats: list[np.ndarray], cars: list[str], keys: list[str]
+) -> list[np.ndarray]:
+    """C_r(k) [N/rad] of every sample of every episode as the online identifier
+    (``vvenv.estimation.identify.StiffnessIdentifier``) has it: per car (``cars[i]`` names episode i's car),
+    from a cold start at its first episode and warm over its episodes in the order of ``keys`` (test ids), as in
+    a car's life. Uses sensor signals and the vx estimate only, never vy. Returned in the order given."""
+    identifiers: dict[str, StiffnessIdentifier] = {}
+    out: list = [None] * len(signals)
+    for i in sorted(range(len(signals)), key=lambda i: (cars[i], keys[i])):
+        s = signals[i]
+        _c_f, c_r, identifiers[cars[i]] = identify_signals(
+            s.ay, s.r, s.swa, vx_hats[i], s.vehicle, identifiers.get(cars[i])
+        )
+        out[i] = np.array(c_r)
+    return out
+
+
+def vy_features(s: EpisodeSignals, vx_hat: np.ndarray, spec: FeatureSpec, vy_phys=None) -> np.ndarray:
     """Eq. (4) plus the history for every sample: (samples, 10 + 2 history); ``vx_hat``: the vx network's
-    estimate."""
+    estimate; ``vy_phys`` (a physics spec): the prior per sample (None: ``physics_vy`` with the vehicle's given
+    or true stiffness)."""
+    if spec.physics and vy_phys is None:
+        vy_phys = physics_vy(s, vx_hat)
     scales = FeatureScales.of(s.vehicle, spec.normalized, spec.axle_stiffness)
     lags = [j * spec.q for j in range(2, spec.history + 2)]
     r_past = np.stack([_delayed(s.r, d) for d in lags], axis=-1) if lags else np.zeros((len(s.r), 0))
@@ -160,4 +192,5 @@ def vy_features(s: EpisodeSignals, vx_hat: np.ndarray, spec: FeatureSpec) -> np.
         scales,
         spec.kinematic,
         spec.axle_stiffness,
+        vy_phys if spec.physics else None,
     )

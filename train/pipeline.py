@@ -26,6 +26,8 @@ from train.features import (
     FeatureSpec,
     Scaler,
     episode_signals,
+    identified_rear_stiffness,
+    physics_vy,
     vx_feature_names,
     vx_features,
     vy_feature_names,
@@ -34,14 +36,18 @@ from train.features import (
 from train.models import make_fnn, make_sequence_model, numpy_fnn, parameter_count, symmetrised
 from train.observer import ObserverTuning, identify_stiffness, run_ekf, true_stiffness, tune_ekf
 from vvenv.estimation import EstimatorArtifact
-from vvenv.estimation.features import AXLE_STIFFNESS, mirror_map, wheel_velocity
+from vvenv.estimation.features import AXLE_STIFFNESS, mirror_map, physics_prior, wheel_velocity
 from vvenv.estimation.metrics import nrms, score_episode, summarise
-from vvenv.simulator.vehicles import UNSEEN_VEHICLES
+from vvenv.simulator.analysis import effective_axle_stiffness
+from vvenv.simulator.vehicles import UNSEEN_VEHICLES, vehicle_from_dict
 
 # naive: vx = mean R_eff w_i, vy = 0 (the bar); obs: the EKF given the car's true dry axle stiffness (an upper
 # bound); obs_id: the EKF with the stiffness identified from the car's own dry step / sine steer tests.
 # fnn_id: an FNN with the rear-axle stiffness input given the identified stiffness instead of the true one.
-ESTIMATORS = ("fnn", "fnn_id", "naive", "obs", "obs_id", "rnn", "gru", "cnn")
+# A physics model (``FeatureSpec.physics``): fnn runs with the stiffness identified online (what a new car gets),
+# fnn_given with the car's true dry effective axle stiffness given; phys and phys_given are its prior alone
+# (``vvenv.estimation.identify.PhysicsVy``), the physics without the network.
+ESTIMATORS = ("fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "obs", "obs_id", "rnn", "gru", "cnn")
 
 
 ROBUST_PERCENTILE = 99.9  # robust scaling: the 99.9th percentile of |x| replaces the maximum of Eq. (7) ...
@@ -70,7 +76,10 @@ class TrainArgs:
             (and zero-phase on the labels); kinematic: the kinematic lateral-velocity inputs
             (``FeatureSpec.kinematic``); residual: the vx network corrects the wheel velocity
             (``FeatureSpec.residual``); axle_stiffness: the rear-axle lateral velocity input, from the car's
-            true dry rear-axle stiffness in training (``FeatureSpec.axle_stiffness``); symmetric: both FNNs
+            true dry rear-axle stiffness in training (``FeatureSpec.axle_stiffness``); physics: the hybrid, the vy
+            network corrects the physics lateral velocity computed with the rear-axle stiffness identified online
+            (warm over each car's training tests, never its truth: it learns to live with the identification's
+            error; ``FeatureSpec.physics``); symmetric: both FNNs
             built mirror symmetric (vx even, vy odd under a left-right mirror image of the features; False: the
             paper's).
         robust_scaling: Eq. (7) with the ROBUST_PERCENTILE of |x| and clipping at ROBUST_CLIP (False: maxima).
@@ -102,6 +111,7 @@ class TrainArgs:
     kinematic: bool = True
     residual: bool = True
     axle_stiffness: bool = False
+    physics: bool = False
     symmetric: bool = True
     robust_scaling: bool = True
     augment: int = 0
@@ -123,6 +133,10 @@ def source_commit() -> str:
         return sha + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def _car(episode) -> str:
+    return str(episode.metadata.get("vehicle") or episode.vehicle.get("name"))
 
 
 def episode_id(episode) -> str:
@@ -331,6 +345,7 @@ def spec_of(args: TrainArgs) -> FeatureSpec:
         kinematic=args.kinematic,
         residual=args.residual,
         axle_stiffness=args.axle_stiffness,
+        physics=args.physics,
     )
 
 
@@ -395,11 +410,24 @@ def train(args: TrainArgs, episodes: list | None = None) -> dict:
         return vx_net(vx_scaler(f)) + prior(f)
 
     # vy network, Eq. (4), on the vx network's estimate (Section 2.3).
-    fy = [vy_features(s, vx_estimate(f), spec) for s, f in zip(signals, fx, strict=True)]
-    fy_val = [vy_features(s, vx_estimate(f), spec) for s, f in zip(val_signals, fx_val, strict=True)]
+    vx_hats, vx_hats_val = [vx_estimate(f) for f in fx], [vx_estimate(f) for f in fx_val]
+    phys, phys_val = [None] * len(signals), [None] * len(val_signals)
+    if spec.physics:  # the prior with the stiffness identified online per car (augmented copies: cars of their own)
+        names = [_car(e) for e in train_eps] + [f"{_car(e)}#{j}" for j in range(args.augment) for e in train_eps]
+        keys = [episode_id(e) for e in train_eps] * (1 + args.augment)
+        c_rear = identified_rear_stiffness(signals, vx_hats, names, keys)
+        c_rear_val = identified_rear_stiffness(
+            val_signals, vx_hats_val, [_car(e) for e in val_eps], [episode_id(e) for e in val_eps]
+        )
+        phys = [physics_vy(s, v, c) for s, v, c in zip(signals, vx_hats, c_rear, strict=True)]
+        phys_val = [physics_vy(s, v, c) for s, v, c in zip(val_signals, vx_hats_val, c_rear_val, strict=True)]
+    fy = [vy_features(s, v, spec, p) for s, v, p in zip(signals, vx_hats, phys, strict=True)]
+    fy_val = [vy_features(s, v, spec, p) for s, v, p in zip(val_signals, vx_hats_val, phys_val, strict=True)]
     vy_scaler = _scaler(np.concatenate(fy), mirror_y, args)
     y_vy, y_vy_val = np.concatenate([s.vy for s in signals]), np.concatenate([s.vy for s in val_signals])
     x_vy, x_vy_val = vy_scaler(np.concatenate(fy)), vy_scaler(np.concatenate(fy_val))
+    if spec.physics:  # a physics network learns vy - vy_phys (the prior is added back at inference)
+        y_vy, y_vy_val = y_vy - np.concatenate(phys), y_vy_val - np.concatenate(phys_val)
     vy_model, vy_log = _fit_fnn(x_vy, y_vy, x_vy_val, y_vy_val, args, args.seed + 1, "vy", mirror_y)
     vy_net = numpy_fnn(vy_model, args.slope, mirror_y)
     vehicles = sorted({e.metadata.get("vehicle") for e in train_eps})
@@ -483,22 +511,30 @@ def train(args: TrainArgs, episodes: list | None = None) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
-def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, observer: dict, window: int):
+def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, observer: dict, window: int, c_rear=None):
     """Estimates of every estimator for one episode, {name: (vx_hat, vy_hat)} [m/s], and its signals.
     ``observer``: {"tuning": ObserverTuning, "identified": {vehicle: (C_f, C_r)}, "left_out": {episode id:
     (C_f, C_r) or None}} (or empty: no OBS); an episode of a vehicle without identified stiffness gets no
-    OBS_ID estimate (it is counted, not guessed)."""
+    OBS_ID estimate (it is counted, not guessed). ``c_rear``: for a physics model, the rear axle stiffness
+    identified online per sample [N/rad] (``identified_rear_stiffness``; None: the true one)."""
     spec = FeatureSpec.from_dict(artifact.spec)
     s = episode_signals(episode, spec)
     fx = vx_features(s, spec)
     vx_hat = artifact.estimate_vx(fx)
-    fy = vy_features(s, vx_hat, spec)
-    out = {"fnn": (vx_hat, artifact.estimate_vy(fy))}
+    out = {}
+    if spec.physics:
+        phys, phys_given = physics_vy(s, vx_hat, c_rear), physics_vy(s, vx_hat)
+        out["fnn_given"] = (vx_hat, artifact.estimate_vy(vy_features(s, vx_hat, spec, phys_given)))
+        out["phys"], out["phys_given"] = (vx_hat, phys), (vx_hat, phys_given)
+    fy = vy_features(s, vx_hat, spec, phys if spec.physics else None)
+    out["fnn"] = (vx_hat, artifact.estimate_vy(fy))
     out["naive"] = (naive_vx(episode), np.zeros_like(s.vy))
-    prior = wheel_velocity(fx) if artifact.spec.get("residual") else 0.0  # the baselines learn what the FNN does
+    # the baselines learn what the FNN does: the same residuals
+    prior = wheel_velocity(fx) if artifact.spec.get("residual") else 0.0
+    prior_y = physics_prior(fy) if spec.physics else 0.0
     fx, fy = artifact.scale_vx(fx), artifact.scale_vy(fy)
     for kind, (mx, my) in baselines.items():
-        out[kind] = (_predict_sequence(mx, fx, window) + prior, _predict_sequence(my, fy, window))
+        out[kind] = (_predict_sequence(mx, fx, window) + prior, _predict_sequence(my, fy, window) + prior_y)
     if observer:
         out["obs"] = run_ekf(s, true_stiffness(s.vehicle), observer["tuning"])
         identified = observer["identified"].get(episode.metadata.get("vehicle"))
@@ -529,6 +565,11 @@ def _groups(episode, kind: str) -> list[str]:
     if kind == "extended":
         cars = "extended/unseen cars" if m.get("vehicle") in UNSEEN_VEHICLES else "extended/random cars"
         return ["extended", f"extended/{surface}", cars]
+    if kind == "far":
+        return ["far", f"far/{surface}", f"far/rear {stiffness_band(episode.vehicle)}"]
+    if kind == "outside":
+        end = "soft" if str(m.get("vehicle", "")).startswith("soft") else "stiff"
+        return ["outside", f"outside/{surface}", f"outside/{end} ({stiffness_band(episode.vehicle)})"]
     if not str(m.get("test_id", "")).startswith("table2/"):
         return ["heldout (fleet)"]
     maneuver = m.get("maneuver", "")
@@ -540,6 +581,21 @@ def _groups(episode, kind: str) -> list[str]:
     if m.get("grade"):
         groups.append("heldout/grade")
     return groups
+
+
+STIFFNESS_BANDS = (10.0, 15.0, 20.0)  # [1/rad]: edges of the report's bands of effective rear stiffness per load
+
+
+def stiffness_band(vehicle: dict) -> str:
+    """The band of a recorded car's effective dry rear-axle cornering stiffness per unit of static axle load
+    (compliance included; ``vvenv.simulator.analysis.effective_axle_stiffness``), e.g. ``"10-15 /rad"``."""
+    v = vehicle_from_dict(vehicle)
+    per_load = effective_axle_stiffness(v, "dry")[1] / (2.0 * v.static_axle_load()[1])
+    edges = (0.0, *STIFFNESS_BANDS, math.inf)
+    for lo, hi in zip(edges, edges[1:], strict=False):
+        if per_load < hi:
+            return f"< {hi:g} /rad" if lo == 0 else (f">= {lo:g} /rad" if math.isinf(hi) else f"{lo:g}-{hi:g} /rad")
+    return "?"
 
 
 def _load_baselines(model_dir: Path, artifact: EstimatorArtifact, args: dict) -> dict:
@@ -559,6 +615,19 @@ def _load_baselines(model_dir: Path, artifact: EstimatorArtifact, args: dict) ->
         mx.output_scale, my.output_scale = (float(v) for v in parts["scale"])
         models[kind] = (mx.eval(), my.eval())
     return models
+
+
+def online_stiffness(artifact: EstimatorArtifact, episodes) -> dict[str, np.ndarray]:
+    """For a physics model, {episode id: C_r(k) [N/rad]} as the online identifier has it, per car warm over
+    that car's evaluated episodes in test-id order from a cold start (``identified_rear_stiffness``); {} else."""
+    spec = FeatureSpec.from_dict(artifact.spec)
+    if not spec.physics:
+        return {}
+    signals = [episode_signals(e, spec) for e in episodes]
+    vx_hats = [artifact.estimate_vx(vx_features(s, spec)) for s in signals]
+    ids = [episode_id(e) for e in episodes]
+    traces = identified_rear_stiffness(signals, vx_hats, [_car(e) for e in episodes], ids)
+    return dict(zip(ids, traces, strict=True))
 
 
 def _identify(episodes, spec: FeatureSpec, scored) -> tuple[dict, dict]:
@@ -589,10 +658,14 @@ def evaluate(
     extended_data: list[str] = (),
     plots: bool = True,
     progress: bool = True,
+    far_data: list[str] = (),
+    outside_data: list[str] = (),
 ) -> dict:
     """Evaluate every estimator of ``model_dir`` on the held-out test groups of ``data`` (the split saved with
-    the model), on all episodes of ``unseen_data`` (the paper's unseen-vehicle protocol) and of
-    ``extended_data`` (the extended unseen campaign); writes report.json, report.md and PNG plots."""
+    the model), on all episodes of ``unseen_data`` (the paper's unseen-vehicle protocol), of ``extended_data``
+    (the extended unseen campaign), of ``far_data`` (the ``far`` campaign of the wide population: groups per
+    surface and band of rear stiffness) and of ``outside_data`` (stiffness beyond the training range); writes
+    report.json, report.md and PNG plots."""
     model_dir = Path(model_dir)
     training = json.loads((model_dir / "training.json").read_text())
     artifact = EstimatorArtifact.load(model_dir / "estimator.npz")
@@ -604,7 +677,12 @@ def evaluate(
     if len(episodes) != len(test_ids):
         raise DatasetError(f"{len(test_ids) - len(episodes)} held-out episodes of {model_dir} are not in {list(data)}")
     every = list(found)
-    for kind, folders in (("unseen", unseen_data), ("extended", extended_data)):
+    for kind, folders in (
+        ("unseen", unseen_data),
+        ("extended", extended_data),
+        ("far", far_data),
+        ("outside", outside_data),
+    ):
         if folders:
             more, _ = load_episodes(folders)
             episodes += [(e, kind) for e in more]
@@ -625,8 +703,11 @@ def evaluate(
     per_episode, traces = [], {}
     from tqdm import tqdm
 
+    c_rear = online_stiffness(artifact, [e for e, _ in episodes])
     for episode, kind in tqdm(episodes, desc="evaluate", unit="episode", disable=not progress):
-        estimates, s = estimate_episode(episode, artifact, baselines, observer, args["window"])
+        estimates, s = estimate_episode(
+            episode, artifact, baselines, observer, args["window"], c_rear.get(episode_id(episode))
+        )
         vx, vy = s.truth
         groups = _groups(episode, kind)
         row = {"file": str(episode.path), "test_id": episode_id(episode), "groups": groups}
@@ -647,6 +728,7 @@ def evaluate(
     # The estimators this evaluation runs; any episode one of them could not score is reported.
     applicable = {"fnn", "naive", *baselines} | ({"obs", "obs_id"} if observer else set())
     applicable |= {"fnn_id"} if observer and artifact.spec.get("axle_stiffness") else set()
+    applicable |= {"fnn_given", "phys", "phys_given"} if artifact.spec.get("physics") else set()
     order = {g: i for i, g in enumerate(dict.fromkeys(g for r in per_episode for g in r["groups"]))}
     groups = sorted(order, key=lambda g: (g.split("/")[0] != "heldout", g.split("/")[0], "/" in g, order[g]))
     report = {
@@ -790,6 +872,13 @@ def _write_markdown(model_dir: Path, report: dict) -> None:
         "rate and steering only). FNN/NAIVE and FNN/OBS: ratios of the pooled RMSE; below 1 the FNN is better.",
         "",
     ]
+    if "phys" in present:
+        lines += [
+            "A physics model: FNN runs with the rear-axle stiffness identified online (IMU, steering and its own vx",
+            "estimate; per car from a cold start, warm over its tests in order); FNN_GIVEN with the car's true dry",
+            "effective stiffness given; PHYS and PHYS_GIVEN are its physics prior alone (vvenv.estimation.identify).",
+            "",
+        ]
     header = "| group | episodes | " + " | ".join(e.upper() for e in present) + " | FNN/NAIVE | FNN/OBS | FNN/OBS_ID |"
     rule = "|---" * (len(present) + 5) + "|"
     for sig in ("vx", "vy"):
@@ -813,6 +902,23 @@ def _write_markdown(model_dir: Path, report: dict) -> None:
     for g in groups:
         cells = [_num(report["scores"][e][g]["beta_rms_deg"], 2) if g in report["scores"][e] else "-" for e in present]
         lines.append(f"| {g} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "At the limit (true |sideslip| > 3 deg, vx > 5 m/s): sideslip error RMS [deg] / share of samples with the",
+        "right sign [%] (samples):",
+        "",
+        "| group | samples | " + " | ".join(e.upper() for e in present) + " |",
+        "|---" * (len(present) + 2) + "|",
+    ]
+    for g in groups:
+        limit = report["scores"]["naive"].get(g, {}).get("limit", {})
+        if not limit.get("samples"):
+            continue
+        cells = []
+        for e in present:
+            at = report["scores"][e].get(g, {}).get("limit", {})
+            cells.append(f"{at['beta_rms_deg']:.2f} / {100 * at['sign_share']:.1f}" if at.get("samples") else "-")
+        lines.append(f"| {g} | {limit['samples']} | " + " | ".join(cells) + " |")
     if report["not_scored"]:
         lines += ["", "Episodes an estimator could not score (no identification tests of that car):", ""]
         for est, by in report["not_scored"].items():

@@ -239,6 +239,7 @@ def _train(args: argparse.Namespace) -> int:
                 kinematic=not args.no_kinematic,
                 residual=not args.no_residual,
                 axle_stiffness=args.axle_stiffness,
+                physics=args.physics,
                 robust_scaling=not args.max_scaling,
                 augment=args.augment,
                 baselines=tuple(args.baselines),
@@ -358,6 +359,42 @@ def _estimate(args: argparse.Namespace) -> int:
     )
     columns = "vx_hat, vy_hat, vx_std, vy_std" if info.get("sigma") else "vx_hat, vy_hat"
     print(f"wrote {rows} rows (time [s], {columns} [m/s]; {how}) to {args.out}")
+    return 0
+
+
+def _identify(args: argparse.Namespace) -> int:
+    from recorders.logs import identify_logs
+    from vvenv.errors import VvenvError
+
+    info: dict = {}
+    try:
+        out = identify_logs(args.inputs, args.vehicle, args.out, model=args.model, info=info)
+    except VvenvError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(
+        f"identified from {info['logs']} log(s), {info['seconds']:.0f} s of driving, {info['updates']} updates: "
+        f"C_f = {out['front_axle_stiffness']:.0f} +- {out['front_axle_stiffness_std']:.0f} N/rad, "
+        f"C_r = {out['rear_axle_stiffness']:.0f} +- {out['rear_axle_stiffness_std']:.0f} N/rad; wrote {args.out}"
+    )
+    return 0
+
+
+def _evaluate_real(args: argparse.Namespace) -> int:
+    import json
+
+    from train.features import DatasetError
+    from train.real_logs import DEFAULT_REAL, evaluate_real, real_markdown
+    from vvenv.errors import VvenvError
+
+    try:
+        result = evaluate_real(args.model, args.logs or DEFAULT_REAL)
+    except (VvenvError, DatasetError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print("\n".join(real_markdown(result)))
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=1))
     return 0
 
 
@@ -507,6 +544,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument(
         "--axle-stiffness", action="store_true", help="add the rear-axle vy input (needs C_r: rear_axle_stiffness)"
     )
+    tr.add_argument(
+        "--physics",
+        action="store_true",
+        help="the hybrid: the vy network corrects the physics vy of the rear-axle stiffness identified online",
+    )
     tr.add_argument("--max-scaling", action="store_true", help="Eq. (7) by the maxima (not the 99.9th percentile)")
     tr.add_argument("--augment", type=int, default=0, help="copies of each test with a drawn IMU bias and noise")
     tr.add_argument("--baselines", nargs="*", default=["obs", "rnn", "gru", "cnn"], help="baselines to train too")
@@ -567,7 +609,10 @@ def build_parser() -> argparse.ArgumentParser:
             "onto a 100 Hz grid from their first time; irregular logs (step ratio > 1.5, gaps > 0.1 s) and logs\n"
             "slower than 20 Hz are refused.\n\n"
             "Output CSV: header time,vx_hat,vy_hat; time [s] (6 decimals), vx_hat, vy_hat [m/s] (5 decimals);\n"
-            "with --model ensemble (or an ensemble.npz) also vx_std,vy_std: their standard deviations [m/s]."
+            "with --model ensemble (or an ensemble.npz) also vx_std,vy_std: their standard deviations [m/s];\n"
+            "with --model physics also c_front,c_rear,c_front_std,c_rear_std: the axle cornering stiffness in\n"
+            "use [N/rad], from the params.json (front_axle_stiffness, rear_axle_stiffness) or identified while\n"
+            "the log runs."
         ),
     )
     est.add_argument("--in", dest="input", required=True, help="log: a .mcap recording or a .csv file")
@@ -581,10 +626,44 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument(
         "--model",
         default="default",
-        help="'default' (shipped estimator), 'ensemble' (shipped ensemble: adds vx_std, vy_std) or a trained "
+        help="'default' (shipped estimator), 'ensemble' (shipped ensemble: adds vx_std, vy_std), 'physics' (shipped "
+        "hybrid that knows the car's axle stiffness: adds c_front, c_rear and their std) or a trained "
         "estimator.npz / ensemble.npz",
     )
     est.set_defaults(func=_estimate)
+
+    ide = sub.add_parser(
+        "identify",
+        help="identify a car's axle cornering stiffness from its ordinary logs and write it into its params.json",
+        description=(
+            "Runs the physics estimator's online identification (recursive least squares on the single-track "
+            "model: IMU, steering and the vx estimate, never vy) over the logs in the order given and writes the "
+            "vehicle's parameters with front_axle_stiffness, rear_axle_stiffness [N/rad] and their _std added; "
+            "vvenv estimate --model physics then uses them instead of identifying them again. Logs as for vvenv "
+            "estimate; they need curves, lane changes or steering above 5 m/s."
+        ),
+    )
+    ide.add_argument("--in", dest="inputs", nargs="+", required=True, help="logs of the car: .mcap or .csv")
+    ide.add_argument("--vehicle", required=True, help="catalog vehicle name, or the car's params.json")
+    ide.add_argument("--out", required=True, help="params.json to write (may be the --vehicle file itself)")
+    ide.add_argument("--model", default="physics", help="a physics estimator ('physics' or one trained with --physics)")
+    ide.set_defaults(func=_identify)
+
+    real = sub.add_parser(
+        "evaluate-real",
+        help="score an estimator on real-car logs with GNSS-INS truth, beside vy = 0 and the EKF observer",
+        description=(
+            "A folder of *.csv(.gz) pieces (t or time, the estimate columns, vx, vy truth) and one vehicle .json "
+            "(optional stiffness.json: the published axle stiffness). Prints pooled vy RMSE, per-piece NRMS, "
+            "sideslip error and vx RMSE of the model, vy = 0 (NAIVE), the EKF with the published (OBS) and the "
+            "identified (OBS_ID) stiffness; a physics model also with the stiffness given (FNN_GIVEN) and its "
+            "physics alone (PHYS). Default folder: the Ferrari 250 LM log of tests/fixtures/real."
+        ),
+    )
+    real.add_argument("--model", default="physics", help="'default', 'physics' or a trained estimator.npz")
+    real.add_argument("--logs", default=None, help="the real-log folder (default: the shipped Ferrari 250 LM log)")
+    real.add_argument("--out", default=None, help="also write the scores as JSON here")
+    real.set_defaults(func=_evaluate_real)
 
     exp = sub.add_parser(
         "export",

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vvenv.estimation.features import wheel_velocity
+from vvenv.estimation.features import physics_prior, wheel_velocity
 from vvenv.estimation.fnn import ArtifactError, EstimatorArtifact, read_header, read_npz, write_npz
 
 ENSEMBLE_FORMAT = "vvenv-ensemble"
@@ -162,6 +162,7 @@ class _Stacked:
         self.maxima = np.stack([getattr(m, f"{name}_maxima") for m in members])
         self.clip = members[0].clip
         self.residual = name == "vx" and bool(members[0].spec.get("residual"))
+        self.physics = name == "vy" and bool(members[0].spec.get("physics"))
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         if not self.stackable:
@@ -177,4 +178,6 @@ class _Stacked:
                 np.maximum(h, self.slope * h, out=h)  # Leaky ReLU (Eq. 5)
         out = h[:, :, 0]
         y = out[:, 0] if self.mirror is None else 0.5 * (out[:, 0] + self.mirror[2] * out[:, 1])
+        if self.physics:
+            return y + physics_prior(features)
         return y + wheel_velocity(features) if self.residual else y

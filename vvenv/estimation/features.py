@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vvenv.errors import InvalidParameterError
+from vvenv.estimation.identify import REAR_KEY
 from vvenv.simulator.analysis import effective_axle_stiffness
 from vvenv.simulator.vehicles import WHEEL_SIDE, WHEELS, vehicle_from_dict
 
@@ -76,6 +77,10 @@ class FeatureSpec:
         axle_stiffness: add the rear axle's quasi-static lateral velocity l_r r - vx_hat m a_y l_f / (L C_r)
             [m/s] to the vy inputs (not in the paper; it needs the car's rear-axle cornering stiffness C_r,
             ``rear_axle_stiffness``).
+        physics: the hybrid (not in the paper): the physics lateral velocity vy_phys [m/s] of
+            ``vvenv.estimation.identify.PhysicsVy`` (Eq. (7) there: the rear axle's velocity with the car's C_r,
+            given in the vehicle parameters or identified online, fused with the body kinematics) is the vy
+            network's last input and its prior: the network learns vy - vy_phys.
     """
 
     q: int = 8
@@ -87,6 +92,7 @@ class FeatureSpec:
     kinematic: bool = False
     residual: bool = False
     axle_stiffness: bool = False
+    physics: bool = False
 
     def __post_init__(self):
         if not (0 <= self.history <= 20):
@@ -111,6 +117,7 @@ class FeatureSpec:
             kinematic=bool(spec.get("kinematic", False)),
             residual=bool(spec.get("residual", False)),
             axle_stiffness=bool(spec.get("axle_stiffness", False)),
+            physics=bool(spec.get("physics", False)),
         )
 
     @property
@@ -137,7 +144,17 @@ def vy_feature_names(spec: FeatureSpec) -> list[str]:
         + [name for pair in past for name in pair]
         + (["lr_r", "vy_kin"] if spec.kinematic else [])
         + (["vy_axle"] if spec.axle_stiffness else [])
+        + ([PHYSICS_FEATURE] if spec.physics else [])  # last: the prior of a physics network
     )
+
+
+PHYSICS_FEATURE = "vy_phys"
+
+
+def physics_prior(vy_inputs: np.ndarray) -> np.ndarray:
+    """vy_phys [m/s] of Eq. (4) feature rows of a ``physics`` spec (its last column): the prior the vy network
+    corrects."""
+    return vy_inputs[..., -1]
 
 
 MIRROR_WHEEL = {"fl": "fr", "fr": "fl", "rl": "rr", "rr": "rl"}
@@ -149,6 +166,8 @@ ODD_FEATURES = (
     "ay_corner",
     "lr_r",
     "vy_kin",
+    "vy_axle",
+    PHYSICS_FEATURE,
 )  # change sign when the car turns the other way
 
 
@@ -180,7 +199,7 @@ def check_vehicle(vehicle) -> dict:
     return params
 
 
-AXLE_STIFFNESS = "rear_axle_stiffness"  # [N/rad]: both rear tires, compliance included, on dry
+AXLE_STIFFNESS = REAR_KEY  # "rear_axle_stiffness" [N/rad]: both rear tires, compliance included, on dry
 
 
 def rear_axle_stiffness(params: dict) -> float:
@@ -262,10 +281,12 @@ def vy_features(
     scales: FeatureScales,
     kinematic: bool = False,
     axle_stiffness: bool = False,
+    vy_phys=None,
 ) -> np.ndarray:
     """Eq. (4) plus the history: (..., 10 + 2 history [+ 2 kinematic]) from a_x, a_y [m/s^2], r, r(k-q)
     [rad/s], the steering-wheel angle [rad], w_i [rad/s] (..., 4), the vx network's estimate [m/s], and r, a_y
-    at k - j q for j = 2..history+1 (..., history); ``kinematic`` appends l_r r and vx_hat delta l_r / L [m/s]."""
+    at k - j q for j = 2..history+1 (..., history); ``kinematic`` appends l_r r and vx_hat delta l_r / L [m/s];
+    ``vy_phys`` [m/s] (a physics spec's prior, ``vvenv.estimation.identify.PhysicsVy``), when given, comes last."""
     s = scales
     ax, ay, r = np.asarray(ax), np.asarray(ay), np.asarray(r)
     delta = swa / s.ratio
@@ -278,6 +299,8 @@ def vy_features(
     if axle_stiffness:  # rear slip angle from the rear axle's share m a_y l_f / L of the lateral force
         lf = s.wheelbase - s.lr
         parts.append(np.asarray(s.lr * r - vx_hat * s.mass * ay * lf / (s.wheelbase * s.c_rear))[..., None])
+    if vy_phys is not None:
+        parts.append(np.broadcast_to(np.asarray(vy_phys, dtype=float), np.shape(ay))[..., None])
     return np.concatenate(parts, axis=-1)
 
 

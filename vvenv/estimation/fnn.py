@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from vvenv.errors import VvenvError
-from vvenv.estimation.features import Scaler, wheel_velocity
+from vvenv.estimation.features import Scaler, physics_prior, wheel_velocity
 
 ARTIFACT_FORMAT = "vvenv-estimator"
 ARTIFACT_VERSION = 1
@@ -137,8 +137,10 @@ class EstimatorArtifact:
         return out + wheel_velocity(features) if self.spec.get("residual") else out
 
     def estimate_vy(self, features: np.ndarray) -> np.ndarray:
-        """vy_hat [m/s] from unscaled Eq. (4) features."""
-        return self.vy(self.scale_vy(features))
+        """vy_hat [m/s] from unscaled Eq. (4) features, plus the physics lateral velocity when the network was
+        trained as its residual (``FeatureSpec.physics``)."""
+        out = self.vy(self.scale_vy(features))
+        return out + physics_prior(features) if self.spec.get("physics") else out
 
     def save(self, path) -> None:
         """Write the artifact (one ``.npz``: arrays plus a JSON header)."""

@@ -12,16 +12,21 @@ from vvenv.estimation.fnn import EstimatorArtifact, read_header, read_npz
 DEFAULT_ESTIMATOR = Path(__file__).resolve().parent.parent / "data" / "default_estimator.npz"
 # The shipped ensemble (``train.ensemble``): estimates with a calibrated standard deviation.
 DEFAULT_ENSEMBLE = Path(__file__).resolve().parent.parent / "data" / "default_ensemble.npz"
-SHIPPED = {"default": DEFAULT_ESTIMATOR, "ensemble": DEFAULT_ENSEMBLE}
+# The shipped hybrid (``FeatureSpec.physics``): the vy network corrects the physics of the car's rear-axle
+# stiffness, given in the vehicle parameters or identified while it drives.
+PHYSICS_ESTIMATOR = Path(__file__).resolve().parent.parent / "data" / "physics_estimator.npz"
+SHIPPED = {"default": DEFAULT_ESTIMATOR, "ensemble": DEFAULT_ENSEMBLE, "physics": PHYSICS_ESTIMATOR}
 
 
 def resolve_estimator(model) -> Path:
     """``"default"`` (the estimator shipped in the package), ``"ensemble"`` (the shipped ensemble, with
-    uncertainty) or a path to an ``estimator.npz`` / ``ensemble.npz``."""
+    uncertainty), ``"physics"`` (the shipped hybrid that knows the car's axle stiffness) or a path to an
+    ``estimator.npz`` / ``ensemble.npz``."""
     path = SHIPPED.get(str(model), Path(model))
     if not path.exists():
         raise InvalidParameterError(
-            f"estimator file {path} does not exist; use 'default', 'ensemble' or a trained estimator.npz / ensemble.npz"
+            f"estimator file {path} does not exist; use 'default', 'ensemble', 'physics' or a trained estimator.npz "
+            "/ ensemble.npz"
         )
     return path
 

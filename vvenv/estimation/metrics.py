@@ -27,12 +27,14 @@ def nrms(y_true: np.ndarray, y_hat: np.ndarray) -> float:
 # online). Labels may be filtered for training; scores never use filtered truth.
 SIDESLIP_MIN_SPEED = 5.0  # [m/s]: the sideslip angle error is scored where vx > this (atan2 is noise below)
 DYNAMIC_PEAK = 0.3  # [m/s]: episodes with peak |vy| >= this are "dynamic" (a lateral estimate is needed)
+LIMIT_SIDESLIP_DEG = 3.0  # [deg]: samples with a true |sideslip| above this are "at the limit" (a slide)
 
 
 def score_episode(vx, vy, vx_hat, vy_hat) -> dict:
     """Everything the group summaries need from one episode, against the truth ``vx``, ``vy`` [m/s]: per
     signal its NRMS [%], RMSE [m/s], sum of squared errors, sample count and peak |y|; the squared sideslip
-    angle errors [deg^2] where vx > SIDESLIP_MIN_SPEED; whether peak |vy| >= DYNAMIC_PEAK."""
+    angle errors [deg^2] where vx > SIDESLIP_MIN_SPEED, and at the limit (true |sideslip| > LIMIT_SIDESLIP_DEG,
+    with the count of samples whose estimated sideslip has the right sign); whether peak |vy| >= DYNAMIC_PEAK."""
     out = {}
     for sig, truth, hat in (("vx", vx, vx_hat), ("vy", vy, vy_hat)):
         truth, hat = np.asarray(truth, dtype=float), np.asarray(hat, dtype=float)
@@ -48,6 +50,12 @@ def score_episode(vx, vy, vx_hat, vy_hat) -> dict:
     beta = np.degrees(np.arctan2(np.asarray(vy)[moving], np.asarray(vx)[moving]))
     beta_hat = np.degrees(np.arctan2(np.asarray(vy_hat)[moving], np.asarray(vx_hat)[moving]))
     out["beta"] = {"sse": float(np.sum((beta_hat - beta) ** 2)), "n": int(np.count_nonzero(moving))}
+    sliding = np.abs(beta) > LIMIT_SIDESLIP_DEG
+    out["limit"] = {
+        "sse": float(np.sum((beta_hat[sliding] - beta[sliding]) ** 2)),
+        "n": int(np.count_nonzero(sliding)),
+        "sign_ok": int(np.count_nonzero(np.sign(beta_hat[sliding]) == np.sign(beta[sliding]))),
+    }
     out["dynamic"] = out["vy"]["peak"] >= DYNAMIC_PEAK
     return out
 
@@ -63,7 +71,8 @@ def summarise(scores: list[dict]) -> dict:
     """A group of episodes (``score_episode`` results): per signal the paper's per-episode NRMS (mean, std and
     count of the episodes where it is defined), the pooled NRMS (RMSE over all samples / the group's peak |y|)
     [%], the pooled RMSE [m/s] and the per-episode NRMS over the dynamic episodes; the sideslip angle error RMS
-    [deg]; the episode count."""
+    [deg]; at the limit (true |sideslip| > LIMIT_SIDESLIP_DEG) its error RMS [deg], the share of samples with the
+    right sign and their count; the episode count."""
     out: dict = {"episodes": len(scores)}
     for sig in ("vx", "vy"):
         parts = [s[sig] for s in scores]
@@ -79,6 +88,14 @@ def summarise(scores: list[dict]) -> dict:
     n_beta = sum(s["beta"]["n"] for s in scores)
     out["beta_rms_deg"] = math.sqrt(sum(s["beta"]["sse"] for s in scores) / n_beta) if n_beta else None
     out["beta_samples"] = n_beta
+    n_limit = sum(s.get("limit", {}).get("n", 0) for s in scores)
+    out["limit"] = {
+        "samples": n_limit,
+        "beta_rms_deg": math.sqrt(sum(s["limit"]["sse"] for s in scores if "limit" in s) / n_limit)
+        if n_limit
+        else None,
+        "sign_share": sum(s["limit"]["sign_ok"] for s in scores if "limit" in s) / n_limit if n_limit else None,
+    }
     return out
 
 

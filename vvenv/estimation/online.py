@@ -26,6 +26,7 @@ import numpy as np
 from vvenv.errors import InvalidParameterError
 from vvenv.estimation.ensemble import EnsembleArtifact
 from vvenv.estimation.features import FeatureScales, FeatureSpec, butterworth2, vx_features, vy_features
+from vvenv.estimation.identify import PhysicsVy, Stiffness, StiffnessIdentifier, given_stiffness
 from vvenv.estimation.loading import load_estimator
 from vvenv.estimation.monitor import BiasEstimator, MonitorThresholds, SensorMonitor
 
@@ -54,6 +55,12 @@ class OnlineEstimator:
     ``spread``: the members' standard deviation (vx, vy) [m/s] it is calibrated from.
     ``status``: what the safeguards saw (``SensorMonitor.status`` under ``"monitor"``, the learnt offsets under
     ``"bias"``; ``active`` is the channels reported faulty now).
+
+    A physics model (``FeatureSpec.physics``) needs the car's rear-axle cornering stiffness: given in the vehicle
+    parameters (``rear_axle_stiffness`` [N/rad], ``front_axle_stiffness`` optional), else identified online from
+    the driving (``vvenv.estimation.identify.StiffnessIdentifier``; never from vy). ``stiffness`` is then the
+    ``Stiffness`` in use (``source`` "given" or "identified", with its std), None for other models.
+    ``reset(keep_stiffness=True)`` starts a new log of the same car with what was identified so far.
     """
 
     def __init__(
@@ -75,10 +82,29 @@ class OnlineEstimator:
         self.b, self.a = butterworth2(spec.cutoff_hz, spec.rate_hz)
         self.monitor = SensorMonitor(vehicle, spec.rate_hz, thresholds) if monitor else None
         self.bias = BiasEstimator(vehicle, spec.rate_hz, flat_road=flat_road) if bias_compensation else None
+        self.given = self.identifier = self.physics = None
+        if spec.physics:
+            params = vehicle.to_dict() if hasattr(vehicle, "to_dict") else dict(vehicle)
+            self.given = given_stiffness(params)
+            self.identifier = StiffnessIdentifier(params, spec.rate_hz) if self.given is None else None
+            self.physics = PhysicsVy(params, spec.rate_hz)
         self.reset()
 
-    def reset(self) -> None:
-        """Forget the past (a new episode)."""
+    @property
+    def stiffness(self) -> Stiffness | None:
+        """The axle stiffness a physics model uses now (given or identified so far); None for other models."""
+        return self.given if self.identifier is None else self.identifier.value
+
+    def reset(self, keep_stiffness: bool = False) -> None:
+        """Forget the past (a new episode); ``keep_stiffness``: keep the stiffness identified so far (the same
+        car), else start its identification again."""
+        if self.identifier is not None:
+            self.identifier.reset()
+            if not keep_stiffness:
+                self.identifier.front.reset()
+                self.identifier.rear.reset()
+        if self.physics is not None:
+            self.physics.reset()
         self.k = 0
         self.x0 = None
         self.z = np.zeros((2, 8))  # filter state per input channel (direct form II transposed)
@@ -156,6 +182,11 @@ class OnlineEstimator:
         else:
             vx_hat = float(self.artifact.estimate_vx(x))
         past = np.array([self._delayed(j * q) for j in range(2, self.spec.history + 2)]).reshape(-1, 3)
+        vy_phys = None
+        if self.physics is not None:
+            if self.identifier is not None:
+                self.identifier.step(float(ay), float(r), float(swa), vx_hat)
+            vy_phys = self.physics.step(float(ay), float(r), vx_hat, self.stiffness.rear)
         y = vy_features(
             ax,
             ay,
@@ -169,6 +200,7 @@ class OnlineEstimator:
             self.scales,
             self.spec.kinematic,
             self.spec.axle_stiffness,
+            vy_phys,
         )
         if self.ensemble:
             members_vy = self.artifact.members_vy(y)

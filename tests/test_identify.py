@@ -1,0 +1,150 @@
+"""The car's axle stiffness identified while it drives (``vvenv.estimation.identify``), the physics lateral
+velocity it gives, and ``vvenv identify``: against the linear single-track model (where the identification
+must find the model's own stiffness), the simulator's effective axle stiffness, and the batch least-squares
+solution that recursive least squares must equal."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from test_observer import STIFFNESS, VEHICLE, bicycle_episode, sine_steer
+
+from recorders.logs import LogError, identify_logs
+from vvenv.cli import main
+from vvenv.estimation.identify import (
+    FRONT_KEY,
+    REAR_KEY,
+    PhysicsVy,
+    StiffnessIdentifier,
+    _ScalarRLS,
+    given_stiffness,
+    identify_signals,
+    physics_signals,
+)
+
+
+def test_rls_without_forgetting_is_the_batch_least_squares_solution():
+    """RLS with forgetting 1 from a prior of variance P0 is the ridge solution (sum phi y + theta0 / P0) /
+    (sum phi^2 + 1 / P0) exactly (Ljung 2nd ed. 11.2); with a vague prior the ordinary least squares. Bound
+    1e-9 relative: float round-off over 2000 updates."""
+    rng = np.random.default_rng(3)
+    phi = rng.normal(size=2000)
+    y = 2.5e-5 * phi + 1e-5 * rng.normal(size=2000)
+    rls = _ScalarRLS(theta0=1e-5, std0=1e-5, noise_std=1e-5, forgetting=1.0)
+    for a, b in zip(y, phi, strict=True):
+        rls.update(a, b)
+    p0 = rls.p0
+    ridge = (phi @ y + rls.theta0 / p0) / (phi @ phi + 1.0 / p0)
+    assert rls.theta == pytest.approx(ridge, rel=1e-9)
+    assert rls.theta == pytest.approx((phi @ y) / (phi @ phi), rel=0.01)  # the prior is worth ~1 sample
+
+
+@pytest.fixture(scope="module")
+def bicycle_drive():
+    """60 s of the linear single-track model (no tire lag, no roll): sine steers of 1.5 deg at 0.3, 0.5 and 0.8
+    Hz at 15, 20 and 25 m/s, 20 s each."""
+    return [bicycle_episode(v, sine_steer(1.5, hz), 20.0) for v, hz in ((15.0, 0.3), (20.0, 0.5), (25.0, 0.8))]
+
+
+def test_identification_finds_the_single_track_models_own_stiffness(bicycle_drive):
+    """On the model's own signals (Eqs. (5) and (6) hold but for the backward difference of dr/dt and the Euler
+    leaky integrator), 60 s of sine steering identify C_r within 3 % and C_f within 5 % of the model's
+    (80 / 110 kN/rad; the start, 15 /rad of the static axle load, is 119 / 109 kN/rad: the front must move 49 %),
+    from a cold start and warm over the three logs; the reported std is below 10 % (measured 1.2 / 1.5 %)."""
+    ident, first = None, None
+    for s in bicycle_drive:
+        c_f, _c_r, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle, ident)
+        first = c_f[0] if first is None else first
+    value = ident.value
+    assert value.rear == pytest.approx(STIFFNESS[1], rel=0.03)
+    assert value.front == pytest.approx(STIFFNESS[0], rel=0.05)
+    assert value.rear_std < 0.1 * value.rear and value.front_std < 0.1 * value.front and value.updates > 300
+    # it moved there from the start: the first sample is the start value
+    assert first > 1.4 * STIFFNESS[0]
+
+
+def test_identification_freezes_without_excitation():
+    """Straight driving at 20 m/s (no steering) carries no information on C: no update, theta and its
+    variance held at the start (the freeze), however long it drives."""
+    s = bicycle_episode(20.0, lambda t: 0.0, 30.0)
+    _c_f, c_r, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle)
+    start = StiffnessIdentifier(s.vehicle).value
+    assert ident.value.updates == 0 and ident.value.rear == start.rear and ident.value.rear_std == start.rear_std
+
+
+def test_physics_vy_recovers_the_single_track_models_vy_with_its_stiffness(bicycle_drive):
+    """PhysicsVy (Eq. (7)) with the model's C_r is its vy within 2 % RMS of the peak (the quasi-static rear
+    slip is exact in the model; what remains is dr/dt's backward difference); with C_r 30 % off it errs 10x more,
+    so the test fails for a physics that ignores the stiffness; vy = 0 errs 50x more."""
+    s = bicycle_drive[1]
+    peak = np.max(np.abs(s.vy))
+    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
+    right = rms(np.array(physics_signals(s.ay, s.r, s.vx, STIFFNESS[1], s.vehicle)) - s.vy)
+    wrong = rms(np.array(physics_signals(s.ay, s.r, s.vx, 1.3 * STIFFNESS[1], s.vehicle)) - s.vy)
+    assert right < 0.02 * peak and wrong > 10 * right and rms(s.vy) > 50 * right
+
+
+def test_physics_vy_in_steady_cornering_is_the_closed_form():
+    """Constant a_y, r, vx (steady state): vy converges to l_r r - vx m a_y l_f / (L C_r) (Gillespie eq. 6-21
+    with a_y = r vx), exactly, since the kinematics a_y - r vx = 0 add nothing."""
+    v = VEHICLE
+    vx, r = 20.0, 0.2
+    ay = r * vx
+    phys = PhysicsVy(v)
+    for _ in range(2000):
+        vy = phys.step(ay, r, vx, 1e5)
+    closed = v["lr"] * r - vx * v["mass"] * ay * v["lf"] / ((v["lf"] + v["lr"]) * 1e5)
+    assert vy == pytest.approx(closed, rel=1e-9)
+
+
+def test_given_stiffness_reads_the_vehicle_parameters():
+    """A params.json with rear_axle_stiffness is "given"; without the front one, the front follows the start
+    ratio; without either, nothing is given (the estimator identifies)."""
+    assert given_stiffness(VEHICLE) is None
+    g = given_stiffness({**VEHICLE, REAR_KEY: 1.1e5, FRONT_KEY: 0.8e5})
+    assert (g.front, g.rear, g.source) == (0.8e5, 1.1e5, "given")
+    lf, lr = VEHICLE["lf"], VEHICLE["lr"]
+    assert given_stiffness({**VEHICLE, REAR_KEY: 1e5}).front == pytest.approx(1e5 * lr / lf)
+
+
+def _write_csv(path, s):
+    cols = ["time", "ax", "ay", "yaw_rate", "steering_wheel_angle", "omega_fl", "omega_fr", "omega_rl", "omega_rr"]
+    t = np.arange(len(s.ax)) / 100.0
+    rows = np.column_stack([t, s.ax, s.ay, s.r, s.swa, s.omega])
+    path.write_text(",".join(cols) + "\n" + "\n".join(",".join(f"{x:.9g}" for x in row) for row in rows) + "\n")
+
+
+def test_vvenv_identify_writes_the_stiffness_the_estimator_then_uses(tmp_path, bicycle_drive):
+    """``vvenv identify`` over the model's logs writes C_f, C_r (within 3 % / 5 % of the model's, as the online
+    identifier: the shipped physics estimator's vx is the model's speed within 1 %) and their std into the
+    params.json, keeping the user's keys; ``vvenv estimate --model physics`` then reports them as in use."""
+    logs = []
+    for i, s in enumerate(bicycle_drive):
+        logs.append(tmp_path / f"log{i}.csv")
+        _write_csv(logs[-1], s)
+    params = tmp_path / "car.json"
+    params.write_text(json.dumps({**VEHICLE, "note": "kept"}))
+    assert main(["identify", "--in", *map(str, logs), "--vehicle", str(params), "--out", str(params)]) == 0
+    out = json.loads(params.read_text())
+    assert out["note"] == "kept" and out[REAR_KEY] == pytest.approx(STIFFNESS[1], rel=0.03)
+    assert out[FRONT_KEY] == pytest.approx(STIFFNESS[0], rel=0.05) and out[REAR_KEY + "_std"] > 0
+    csv = tmp_path / "est.csv"
+    assert (
+        main(["estimate", "--in", str(logs[0]), "--vehicle", str(params), "--out", str(csv), "--model", "physics"]) == 0
+    )
+    header, first = csv.read_text().splitlines()[:2]
+    assert header == "time,vx_hat,vy_hat,c_front,c_rear,c_front_std,c_rear_std"
+    assert float(first.split(",")[4]) == pytest.approx(out[REAR_KEY], abs=0.1)
+
+
+def test_vvenv_identify_refuses_logs_without_excitation(tmp_path):
+    """A straight log identifies nothing: a typed LogError saying what driving is needed, no file written."""
+    log = tmp_path / "straight.csv"
+    _write_csv(log, bicycle_episode(20.0, lambda t: 0.0, 20.0))
+    with pytest.raises(LogError, match="do not excite"):
+        identify_logs([log], VEHICLE, tmp_path / "out.json")
+    assert not (tmp_path / "out.json").exists()
+    assert math.isfinite(StiffnessIdentifier(VEHICLE).value.rear)

@@ -1,0 +1,174 @@
+"""Real-car logs in the evaluation: the estimators on logs the project never simulated, beside vy = 0 and the
+EKF observer (OBS) with the stiffness given and identified.
+
+A real-log folder (``tests/fixtures/real/revs_ferrari_250lm``, its README: source, licence, what is
+synthesized) holds pieces ``*.csv.gz`` of one car with the columns ``t`` (or ``time``) [s], the estimator's
+inputs (``recorders.logs.SIGNALS``) and the GNSS-INS truth ``vx``, ``vy`` [m/s], and one ``*.json`` with the
+car's parameters (``recorders.logs.vehicle_params``); ``stiffness.json`` beside them, when present, holds the
+published axle stiffness {"front_axle_stiffness": ..., "rear_axle_stiffness": ...} [N/rad] (the "given" rows).
+
+Estimators (pooled over all samples, per-piece NRMS, sideslip error):
+- NAIVE: vx = mean of the four R_eff omega_i, vy = 0.
+- the model (FNN), run by the same code as the offline evaluation; a physics model (``FeatureSpec.physics``)
+  with the rear-axle stiffness identified online, from a cold start at the first piece and warm over the
+  pieces in order (they are consecutive parts of one session), and FNN_GIVEN with the published stiffness;
+  PHYS / PHYS_GIVEN its physics prior alone.
+- OBS: the EKF of ``train.observer`` with the published stiffness; OBS_ID with the stiffness identified from
+  the other pieces by ``train.observer.identify_stiffness`` (leave-one-out: a piece is never scored with a fit
+  that saw it). Default ``ObserverTuning`` unless a tuning is given (the trained model's).
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from recorders.logs import SIGNALS, vehicle_params
+from recorders.mcap_io import Episode
+from train.features import DatasetError
+from train.observer import ObserverTuning, identify_stiffness, run_ekf
+from train.pipeline import ESTIMATORS, estimate_episode, online_stiffness
+from vvenv.estimation import EstimatorArtifact, load_estimator
+from vvenv.estimation.features import FeatureSpec
+from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
+from vvenv.estimation.metrics import DYNAMIC_PEAK, SIDESLIP_MIN_SPEED, nrms
+
+DEFAULT_REAL = Path(__file__).resolve().parent.parent / "tests" / "fixtures" / "real" / "revs_ferrari_250lm"
+
+
+def _read_piece(path: Path) -> dict[str, np.ndarray]:
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt") as f:
+        header = f.readline().strip().split(",")
+        data = np.loadtxt(f, delimiter=",", ndmin=2)
+    if data.shape[1] != len(header):
+        raise DatasetError(f"{path}: {data.shape[1]} values per row for {len(header)} columns")
+    columns = {("time" if c == "t" else c): data[:, i] for i, c in enumerate(header)}
+    missing = [c for c in ("time", *SIGNALS, "vx", "vy") if c not in columns]
+    if missing:
+        raise DatasetError(f"{path}: missing columns {missing}")
+    return columns
+
+
+def load_real_logs(folder=DEFAULT_REAL) -> tuple[list[Episode], dict | None]:
+    """The pieces of a real-log folder as ``Episode`` objects (in file-name order) and the published stiffness
+    (or None)."""
+    folder = Path(folder)
+    params = sorted(p for p in folder.glob("*.json") if p.name != "stiffness.json")
+    pieces = sorted(folder.glob("*.csv.gz")) + sorted(folder.glob("*.csv"))
+    if len(params) != 1 or not pieces:
+        raise DatasetError(
+            f"{folder}: expected one vehicle .json and *.csv(.gz) pieces, found {len(params)} and {len(pieces)}"
+        )
+    vehicle = vehicle_params(params[0])
+    vehicle["name"] = params[0].stem
+    stiffness_file = folder / "stiffness.json"
+    stiffness = json.loads(stiffness_file.read_text()) if stiffness_file.exists() else None
+    columns = ("time", *SIGNALS, "vx", "vy")
+    episodes = []
+    for path in pieces:
+        c = _read_piece(path)
+        meta = {"test_id": f"real/{path.name.split('.')[0]}", "vehicle": vehicle["name"], "surface": "dry"}
+        data = np.stack([c[k] for k in columns], axis=1)
+        episodes.append(Episode(path, meta, dict(vehicle), {}, columns, ("",) * len(columns), data))
+    return episodes, stiffness
+
+
+def evaluate_real(model="default", folder=DEFAULT_REAL, tuning: ObserverTuning | None = None, obs_id: bool = True):
+    """Scores of every estimator on a real-log folder: {estimator: {"vy_rmse", "vx_rmse" [m/s], "vy_nrms" [%]
+    (per-piece mean), "vy_nrms_pieces", "beta_rms_deg", "pieces"}} plus "identified" (the physics model's rear
+    stiffness after each piece [N/rad]) and "obs_id_stiffness"."""
+    episodes, published = load_real_logs(folder)
+    artifact = load_estimator(model)
+    if not isinstance(artifact, EstimatorArtifact):
+        raise DatasetError("evaluate_real takes one estimator (an estimator.npz), not an ensemble")
+    spec = FeatureSpec.from_dict(artifact.spec)
+    tuning = tuning or ObserverTuning()
+    given = {REAR_KEY: published[REAR_KEY]} if published else None
+    c_rear = {}
+    if spec.physics:
+        c_rear = online_stiffness(artifact, episodes)
+    estimates, signals = [], []
+    for episode in episodes:
+        if given:  # the "given" rows read the published value from the vehicle parameters
+            episode = Episode(
+                episode.path,
+                episode.metadata,
+                {**episode.vehicle, **given},
+                {},
+                episode.columns,
+                episode.units,
+                episode.data,
+            )
+        out, s = estimate_episode(episode, artifact, {}, {}, 1, c_rear.get(episode.metadata["test_id"]))
+        if not given:
+            out.pop("fnn_given", None)
+            out.pop("phys_given", None)
+        if published:
+            out["obs"] = run_ekf(s, (published[FRONT_KEY], published[REAR_KEY]), tuning)
+        estimates.append(out)
+        signals.append(s)
+    obs_id_stiffness = []
+    if obs_id and len(signals) > 1:
+        for i, out in enumerate(estimates):
+            fitted = identify_stiffness([s for j, s in enumerate(signals) if j != i])
+            obs_id_stiffness.append(fitted)
+            out["obs_id"] = run_ekf(signals[i], fitted, tuning)
+    result = {}
+    for est in ESTIMATORS:
+        if not all(est in out for out in estimates):
+            continue
+        result[est] = _scores([s.truth for s in signals], [out[est] for out in estimates])
+    result["identified"] = [float(c[-1]) for c in c_rear.values()] if c_rear else []
+    result["obs_id_stiffness"] = [list(map(float, c)) for c in obs_id_stiffness]
+    result["published"] = published
+    result["pieces"] = [e.metadata["test_id"] for e in episodes]
+    result["vehicle"] = episodes[0].vehicle["name"]
+    return result
+
+
+def _scores(truths, estimates) -> dict:
+    err_vx, err_vy, beta, per_piece = [], [], [], []
+    for (vx, vy), (vx_hat, vy_hat) in zip(truths, estimates, strict=True):
+        err_vx.append(np.asarray(vx_hat) - vx)
+        err_vy.append(np.asarray(vy_hat) - vy)
+        per_piece.append(nrms(vy, vy_hat))
+        moving = vx > SIDESLIP_MIN_SPEED
+        beta.append(
+            np.degrees(
+                np.arctan2(np.asarray(vy_hat)[moving], np.asarray(vx_hat)[moving]) - np.arctan2(vy[moving], vx[moving])
+            )
+        )
+    rms = lambda parts: float(np.sqrt(np.mean(np.concatenate(parts) ** 2)))  # noqa: E731
+    finite = [v for v in per_piece if math.isfinite(v)]
+    return {
+        "vy_rmse": rms(err_vy),
+        "vx_rmse": rms(err_vx),
+        "vy_nrms": float(np.mean(finite)) if finite else None,
+        "vy_nrms_max": float(np.max(finite)) if finite else None,
+        "vy_nrms_pieces": per_piece,
+        "beta_rms_deg": rms(beta),
+        "pieces": len(truths),
+        "dynamic_pieces": int(sum(np.max(np.abs(vy)) >= DYNAMIC_PEAK for _vx, vy in truths)),
+    }
+
+
+def real_markdown(result: dict) -> list[str]:
+    """The real-log table (Markdown lines), estimators as rows."""
+    names = [e for e in ESTIMATORS if e in result]
+    lines = [
+        f"| estimator ({result['vehicle']}, {len(result['pieces'])} pieces) | vy RMSE [m/s] | vy NRMS per piece "
+        "mean / max [%] | sideslip error RMS [deg] | vx RMSE [m/s] |",
+        "|---|---|---|---|---|",
+    ]
+    for e in names:
+        r = result[e]
+        lines.append(
+            f"| {e.upper()} | {r['vy_rmse']:.3f} | {r['vy_nrms']:.1f} / {r['vy_nrms_max']:.1f} | "
+            f"{r['beta_rms_deg']:.2f} | {r['vx_rmse']:.3f} |"
+        )
+    return lines
