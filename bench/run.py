@@ -680,6 +680,11 @@ def bench_estimator(args: argparse.Namespace) -> dict:
     batch = big / (time.perf_counter() - start)
     compiled = measure_compiled_estimator(artifact, get_vehicle("e_class_suv"), inputs, args.repeats)
     export = measure_c_export(artifact, get_vehicle("e_class_suv"))
+    # The shipped physics hybrid with the stiffness identification inside (issue 17: still < 10 us compiled).
+    physics = load_estimator("physics")
+    physics_numpy_us = _step_us(OnlineEstimator(physics, get_vehicle("e_class_suv")), inputs)
+    physics_compiled = measure_compiled_estimator(physics, get_vehicle("e_class_suv"), inputs, args.repeats)
+    physics_us = physics_compiled.get("step_us", physics_numpy_us)
     # The step the envs run by default (VelocityEstimates' "auto" backend): the fused compiled step where a C
     # compiler is found, else the numpy reference.
     default_us = compiled.get("step_us", step_us)
@@ -689,6 +694,8 @@ def bench_estimator(args: argparse.Namespace) -> dict:
         "estimator_step_us_torch": torch_us,
         "estimator_step_us_ensemble": ensemble_us,
         "estimator_step_us_c_loop": compiled.get("loop_us"),
+        "estimator_step_us_physics": physics_us,
+        "estimator_step_us_physics_numpy": physics_numpy_us,
         "estimator_c_code_bytes": export.get("code_bytes"),
         "estimator_c_const_bytes": export.get("const_bytes"),
         "estimator_c_state_bytes": export.get("state_bytes"),
@@ -699,11 +706,13 @@ def bench_estimator(args: argparse.Namespace) -> dict:
             "estimator_step_us_max": 10.0,
             "estimator_step_us_over_torch_max": 1 / 20,
             "estimator_batch_samples_per_s": 1e6,
+            "estimator_step_us_physics_max": 10.0,
         },
         "pass": {
             "estimator_step_us_max": default_us < 10.0,
             "estimator_step_us_over_torch_max": default_us <= torch_us / 20,
             "estimator_batch_samples_per_s": batch >= 1e6,
+            "estimator_step_us_physics_max": physics_us < 10.0,
         },
         "details": {
             "estimator": {
@@ -718,6 +727,9 @@ def bench_estimator(args: argparse.Namespace) -> dict:
                 "estimator_step_us_torch": "both FNNs only, one sample at a time, torch eager, 1 thread",
                 "estimator_step_us_ensemble": "OnlineEstimator.step of the shipped ensemble (5 members stacked, "
                 "their mean and calibrated sigma), numpy, the same inputs",
+                "estimator_step_us_physics": "the shipped physics hybrid's step with the online stiffness "
+                "identification and the physics prior in it: CompiledEstimator.step where a C compiler is found",
+                "estimator_step_us_physics_numpy": "the same, OnlineEstimator.step (numpy), the same inputs",
                 "batch": "both FNNs (numpy float64) on 1e6 samples each",
                 "estimator_step_us_c_loop": f"CompiledEstimator.run over {C_LOOP_SAMPLES} samples in one C call, per "
                 "sample (best of the repeats)",

@@ -189,6 +189,21 @@ def test_score_episode_closed_form():
     assert math.isnan(score_episode([1.0, 1.0], [0.049, 0.0], [1.0, 1.0], [0.0, 0.0])["vy"]["nrms"])
 
 
+def test_limit_sideslip_score_closed_form():
+    """At the limit (true |sideslip| > 3 deg, vx > 5 m/s): the sideslip error over those samples only and the
+    share with the right sign. vx 10 m/s; vy 1.0 (5.7 deg), -0.7 (-4.0 deg), 0.1 (0.6 deg: not at the limit);
+    estimates 0.8, 0.1, 0.0: two samples, one with the right sign. vy = 0 gets no sign right."""
+    from vvenv.estimation.metrics import score_episode, summarise
+
+    vx, vy = np.full(3, 10.0), np.array([1.0, -0.7, 0.1])
+    one = score_episode(vx, vy, vx, np.array([0.8, 0.1, 0.0]))
+    sse = (_beta_deg(0.8, 10.0) - _beta_deg(1.0, 10.0)) ** 2 + (_beta_deg(0.1, 10.0) - _beta_deg(-0.7, 10.0)) ** 2
+    assert one["limit"] == {"sse": pytest.approx(sse, rel=1e-12), "n": 2, "sign_ok": 1}
+    s = summarise([one, one])
+    assert s["limit"] == {"samples": 4, "beta_rms_deg": pytest.approx(math.sqrt(sse / 2)), "sign_share": 0.5}
+    assert summarise([score_episode(vx, vy, vx, np.zeros(3))])["limit"]["sign_share"] == 0.0
+
+
 def test_summarise_closed_form():
     """summarise of the hand-made group: per-episode NRMS mean / std / count of the episodes where it is
     defined; pooled RMSE over all samples (sqrt of the summed squared errors over the summed samples) and pooled
@@ -199,7 +214,7 @@ def test_summarise_closed_form():
 
     scores = [score_episode(*e) for e in _hand_made()]
     s = summarise(scores)
-    assert set(s) == {"episodes", "vx", "vy", "beta_rms_deg", "beta_samples"} and s["episodes"] == 3
+    assert set(s) == {"episodes", "vx", "vy", "beta_rms_deg", "beta_samples", "limit"} and s["episodes"] == 3
     nrms_vx = [100 * math.sqrt(0.5) / 10, 100 * math.sqrt(2.0) / 6, 0.0]
     assert s["vx"]["nrms"] == {"mean": pytest.approx(np.mean(nrms_vx)), "std": pytest.approx(np.std(nrms_vx)), "n": 3}
     assert s["vx"]["rmse"] == pytest.approx(math.sqrt((2.0 + 4.0 + 0.0) / 9))

@@ -17,6 +17,7 @@ from vvenv import cli
 from vvenv.errors import InvalidParameterError, VvenvError
 from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, NumpyFNN, OnlineEstimator, load_estimator
 from vvenv.estimation.export import CompiledEstimator, CompilerNotFoundError, c_source, onnx_model
+from vvenv.estimation.identify import REAR_KEY
 from vvenv.estimation.features import (
     INPUT_SIGNALS,
     VEHICLE_PARAMS,
@@ -263,6 +264,8 @@ def _variant(spec_changes: dict, mirror: bool, seed: int) -> EstimatorArtifact:
 
 VARIANTS = {
     "axle_stiffness_no_mirror": ({"axle_stiffness": True}, False),
+    "physics_identified": ({"physics": True, "kinematic": True, "residual": True}, True),
+    "physics_given_no_mirror": ({"physics": True, "given": 1.05e5}, False),
     "raw_inputs_not_normalized_clip": ({"filter_inputs": False, "normalized": False, "clip": 2.5}, True),
     "kinematic_residual_no_history": ({"kinematic": True, "residual": True, "history": 0, "q": 3}, True),
 }
@@ -271,11 +274,13 @@ VARIANTS = {
 @needs_cc
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_compiled_estimator_covers_other_specs(variant, tmp_path):
-    """The generator's branches (no mirror, axle stiffness, raw inputs, no normalisation, clip, no history) on
-    random networks and random inputs: CompiledEstimator == OnlineEstimator within 1e-9 m/s."""
-    changes, mirror = VARIANTS[variant]
+    """The generator's branches (no mirror, axle stiffness, raw inputs, no normalisation, clip, no history, the
+    physics prior with the stiffness identified online or given) on random networks and random inputs:
+    CompiledEstimator == OnlineEstimator within 1e-9 m/s."""
+    changes, mirror = dict(VARIANTS[variant][0]), VARIANTS[variant][1]
+    given = changes.pop("given", None)
     art = _variant(changes, mirror, seed=len(variant))
-    vehicle = get_vehicle("midsize_sedan")
+    vehicle = get_vehicle("midsize_sedan").to_dict() | ({REAR_KEY: given} if given else {})
     rng = np.random.default_rng(1)
     n = 400
     inputs = np.column_stack(
@@ -285,6 +290,25 @@ def test_compiled_estimator_covers_other_specs(variant, tmp_path):
     ref = _online(art, vehicle, inputs)
     est = CompiledEstimator(art, vehicle, cache_dir=tmp_path)
     np.testing.assert_allclose(est.run(inputs), ref, rtol=0, atol=1e-9)
+
+
+@needs_cc
+def test_float_c_export_of_the_physics_model_identifies_as_python_does(episode, tmp_path):
+    """The shipped physics hybrid in float32 C99 (strict flags), with the online stiffness identification and the
+    physics prior inside, on the recorded lane change: within 1e-3 m/s of OnlineEstimator (float64) on every
+    sample (the identification's sums in float32 carry ~1e-7 relative rounding into C_r)."""
+    inputs, vehicle = episode
+    physics = load_estimator("physics")
+    header, source = c_source(physics, vehicle, real="float")
+    exe = _build_driver(tmp_path, header, source)
+    np.ascontiguousarray(inputs, dtype="<f8").tofile(tmp_path / "in.bin")
+    done = subprocess.run(
+        [exe, str(tmp_path / "in.bin"), str(tmp_path / "out.bin")], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    got = np.fromfile(tmp_path / "out.bin", dtype="<f4").reshape(-1, 2)
+    err = np.abs(got - _online(physics, vehicle, inputs)).max(axis=0)
+    assert err.max() < 1e-3, err
 
 
 @needs_cc

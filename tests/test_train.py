@@ -52,7 +52,7 @@ from vvenv.simulator.sensors import SensorConfig
 from vvenv.simulator.vehicles import UNSEEN_VEHICLES
 
 # The estimators a model without the rear-axle stiffness input is evaluated with (FNN_ID needs that input).
-RUN = set(ESTIMATORS) - {"fnn_id"}
+RUN = set(ESTIMATORS) - {"fnn_id", "fnn_given", "phys", "phys_given"}  # a non-physics model
 DT = 0.01
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 VEHICLE = {  # the parameters the features use (c-class-like numbers); equal tracks: one T_w
@@ -89,7 +89,7 @@ EXTENDED = (  # the extended campaign: an unseen car on snow, a catalog car on w
     ("x/ss2", "x", STEP, "c_class_sedan", "wet", 0.0, 40.0),
 )
 SURFACE_GROUP = {"dry": "dry", "wet": "wet", "snow": "snow", "ice": "icy"}
-SUMMARY_KEYS = {"episodes", "vx", "vy", "beta_rms_deg", "beta_samples"}  # of metrics.summarise
+SUMMARY_KEYS = {"episodes", "vx", "vy", "beta_rms_deg", "beta_samples", "limit"}  # of metrics.summarise
 
 
 # ---------------------------------------------------------------------------------------------- fixtures

@@ -14,6 +14,9 @@ ESTIMATE_SPACE = spaces.Box(-100.0, 100.0, (1,), np.float32)
 ESTIMATE_KEYS = ("vx_hat", "vy_hat")
 SIGMA_SPACE = spaces.Box(0.0, 100.0, (1,), np.float32)
 SIGMA_KEYS = ("vx_std", "vy_std")  # with an ensemble (``model="ensemble"``): the estimates' standard deviations
+# with a physics model (``model="physics"``): (front, rear) axle cornering stiffness in use and its std [N/rad]
+STIFFNESS_SPACE = spaces.Box(0.0, 1e7, (2,), np.float32)
+STIFFNESS_KEYS = ("axle_stiffness", "axle_stiffness_std")
 
 
 def estimated_velocity(obs: dict, info: dict) -> tuple[float, float]:
@@ -32,11 +35,14 @@ def estimated_velocity_with_sigma(obs: dict, info: dict) -> tuple[float, float, 
 class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Adds ``vx_hat`` and ``vy_hat`` [m/s] (the trained FNNs, run causally from the observation alone)
     to the observation of a vvenv env, and with an ensemble their standard deviations ``vx_std`` and ``vy_std``
-    [m/s]; ground truth stays in ``info``. ``gym.make(id, estimator=model)`` applies this wrapper.
+    [m/s]; with a physics model (``"physics"``) the (front, rear) axle cornering stiffness identified so far and
+    its std, ``axle_stiffness`` and ``axle_stiffness_std`` [N/rad]; ground truth stays in ``info``.
+    ``gym.make(id, estimator=model)`` applies this wrapper.
 
     Args:
         env: a vvenv env (its ``unwrapped.vehicle`` gives the parameters the features use).
-        model: ``"default"``, ``"ensemble"`` (the shipped ensemble: estimates with sigma), or the path of an
+        model: ``"default"``, ``"ensemble"`` (the shipped ensemble: estimates with sigma), ``"physics"`` (the
+            shipped hybrid, identifying the car's axle stiffness while it drives), or the path of an
             ``estimator.npz`` (``vvenv train``) or ``ensemble.npz`` (``vvenv ensemble``).
         monitor: detect and mask sensor faults (``OnlineEstimator(..., monitor=True)``); then every step's
             ``info["estimator_faults"]`` is the channels reported faulty at that step (channel -> kind, e.g.
@@ -44,9 +50,10 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         bias_compensation: learn and subtract the sensors' offsets (``OnlineEstimator(...,
             bias_compensation=True)``).
         backend: ``"auto"`` (default): the fused compiled step (``vvenv.estimation.export.CompiledEstimator``,
-            equal to the numpy step within ~1e-15 m/s, ~40x faster) where it applies (one estimator, no monitor,
-            no bias compensation) and a C compiler is found, else the numpy ``OnlineEstimator``; ``"numpy"``:
-            always the reference; ``"compiled"``: the fused step or an error (``CompilerNotFoundError``, or
+            equal to the numpy step within ~1e-15 m/s, ~40x faster) where it applies (one estimator, not a
+            physics one: its observation carries the identified stiffness, which the compiled step keeps inside;
+            no monitor, no bias compensation) and a C compiler is found, else the numpy ``OnlineEstimator``;
+            ``"numpy"``: always the reference; ``"compiled"``: the fused step or an error (``CompilerNotFoundError``, or
             ``InvalidParameterError`` where it does not apply). ``backend_used`` says which one runs.
     """
 
@@ -72,14 +79,18 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         self.artifact = load_estimator(model)
         self.monitor, self.bias_compensation = bool(monitor), bool(bias_compensation)
         self.uncertainty = isinstance(self.artifact, EnsembleArtifact)
-        added = dict.fromkeys(ESTIMATE_KEYS, ESTIMATE_SPACE) | (
-            dict.fromkeys(SIGMA_KEYS, SIGMA_SPACE) if self.uncertainty else {}
+        self.physics = bool(self.artifact.spec.get("physics"))
+        added = (
+            dict.fromkeys(ESTIMATE_KEYS, ESTIMATE_SPACE)
+            | (dict.fromkeys(SIGMA_KEYS, SIGMA_SPACE) if self.uncertainty else {})
+            | (dict.fromkeys(STIFFNESS_KEYS, STIFFNESS_SPACE) if self.physics else {})
         )
         self.observation_space = spaces.Dict({**env.observation_space.spaces, **added})
-        fusable = not (self.uncertainty or self.monitor or self.bias_compensation)
+        fusable = not (self.uncertainty or self.physics or self.monitor or self.bias_compensation)
         if backend == "compiled" and not fusable:
             raise InvalidParameterError(
-                "the compiled step covers one estimator without monitor or bias compensation; use backend='numpy'"
+                "the compiled step covers one estimator (not a physics one) without monitor or bias compensation; "
+                "use backend='numpy'"
             )
         self.backend = backend
         self._fused = fusable and backend != "numpy"  # try the compiled step (auto: until it cannot be built)
@@ -131,4 +142,8 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         if self.uncertainty:
             vx_std, vy_std = self.estimator.sigma
             out["vx_std"], out["vy_std"] = np.array([vx_std], np.float32), np.array([vy_std], np.float32)
+        if self.physics:
+            c = self.estimator.stiffness
+            out["axle_stiffness"] = np.array([c.front, c.rear], np.float32)
+            out["axle_stiffness_std"] = np.array([c.front_std, c.rear_std], np.float32)
         return out

@@ -39,7 +39,7 @@ import numpy as np
 
 import vvenv
 from vvenv.errors import InvalidParameterError, VvenvError
-from vvenv.estimation import EnsembleArtifact, load_estimator, resolve_estimator
+from vvenv.estimation import EnsembleArtifact, identify, load_estimator, resolve_estimator
 from vvenv.estimation.features import (
     AXLE_STIFFNESS,
     INPUT_SIGNALS,
@@ -53,6 +53,7 @@ from vvenv.estimation.features import (
     vy_feature_names,
 )
 from vvenv.estimation.fnn import ArtifactError, EstimatorArtifact, NumpyFNN
+from vvenv.estimation.identify import given_stiffness
 from vvenv.simulator.vehicles import WHEEL_SIDE, WHEELS
 
 __all__ = [
@@ -207,6 +208,7 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
         ]
     )
     depth = spec.depth
+    physics_state = _physics_state(spec, params)
     header = f"""{header_comment}
 #ifndef VVENV_ESTIMATOR_H
 #define VVENV_ESTIMATOR_H
@@ -230,7 +232,7 @@ typedef struct {{
     vvenv_real prev_r;               /* filtered yaw rate of the previous sample */
     unsigned int head;               /* where the current sample goes in past */
     unsigned int count;              /* samples seen, saturating at VVENV_DEPTH (0: a new episode) */
-}} vvenv_state;
+{physics_state}}} vvenv_state;
 
 /* Forget the past: the next sample starts an episode. */
 void vvenv_reset(vvenv_state *s);
@@ -287,6 +289,7 @@ unsigned long vvenv_state_size(void);
         lf = s.wheelbase - s.lr
         parts.append(f"static const vvenv_real LF = {L(lf)};          /* CG to front axle [m] */")
         parts.append(f"static const vvenv_real AXLE_DEN = {L(s.wheelbase * s.c_rear)}; /* L C_r [m N/rad] */")
+    parts += _physics_constants(spec, params, L)
     parts.append("")
     for tag, net, maxima in (("VX", artifact.vx, artifact.vx_maxima), ("VY", artifact.vy, artifact.vy_maxima)):
         parts.append(f"/* {tag.lower()} network: Eq. (7) maxima, layers (row-major out x in), mirror map */")
@@ -387,10 +390,18 @@ static vvenv_real net_{tag.lower()}(const vvenv_real x[{n}])
         tail += 2
     if spec.axle_stiffness:
         extra += f"    y[{tail}] = LR * r - vx * MASS * ay * LF / AXLE_DEN; /* rear-axle quasi-static vy */\n"
+        tail += 1
+    if spec.physics:
+        extra += f"    y[{tail}] = physics_vy(s, ay, r, swa, vx); /* the physics prior (vvenv.estimation.identify) */\n"
     residual = (
         "    vx += (((x[3] + x[4]) + x[5]) + x[6]) / 4; /* residual: plus mean(R_eff w_i) */\n"
         if artifact.spec.get("residual")
         else ""
+    )
+    inputs_comment = "".join(
+        f", {name}"
+        for name, on in (("kinematic", spec.kinematic), ("axle", spec.axle_stiffness), ("physics", spec.physics))
+        if on
     )
     parts.append(
         f"""/* Filtered (a_x, a_y, r) of sample k - d (the first sample's while there were not d yet). */
@@ -399,7 +410,7 @@ static const vvenv_real *delayed(const vvenv_state *s, unsigned int d)
     return s->past[s->count < d ? 0 : (s->head + VVENV_DEPTH - d) % VVENV_DEPTH];
 }}
 
-static int is_finite(vvenv_real v)
+{_physics_code(spec, params)}static int is_finite(vvenv_real v)
 {{
     vvenv_real d = v - v; /* NaN for NaN and +-inf */
     return d == d;
@@ -448,14 +459,14 @@ int vvenv_step(vvenv_state *s, const vvenv_real in[8], vvenv_real out[2])
     }}
 {mismatch}    vx = net_vx(x);
 {residual}
-    /* Eq. (4), history{", kinematic" if spec.kinematic else ""}{", axle" if spec.axle_stiffness else ""} */
+    /* Eq. (4), history{inputs_comment} */
     delta = swa / RATIO;
     y[0] = MASS * ax; y[1] = MASS * ay; y[2] = INERTIA * r; y[3] = INERTIA * p[2]; y[4] = delta;
     for (i = 0; i < 4; i++) y[5 + i] = RADIUS * w[i];
     y[9] = ay - r * vx;
 {history}{extra}
     out[0] = vx;
-    out[1] = net_vy(y);
+    out[1] = net_vy(y){" + y[NY - 1]; /* physics: the network learnt vy - vy_phys */" if spec.physics else ";"}
     s->head = (s->head + 1) % VVENV_DEPTH;
     if (s->count < VVENV_DEPTH) s->count++;
     return 0;
@@ -471,6 +482,118 @@ long vvenv_run(vvenv_state *s, long n, const vvenv_real *in, vvenv_real *out)
 """
     )
     return header, "\n".join(parts)
+
+
+def _physics_state(spec: FeatureSpec, params: dict) -> str:
+    """The state a physics model adds: the online identification (unless the stiffness is given) and PhysicsVy."""
+    if not spec.physics:
+        return ""
+    lines = []
+    if given_stiffness(params) is None:
+        lines += [
+            "    vvenv_real id_prev[5];           /* identification: r, l_r r, vx delta - l_f r, vx F_yr, vx F_yf */",
+            "    vvenv_real id_int, id_hp[4];     /* LI[a_y - r vx] and the high-passed id_prev[1..4] */",
+            "    vvenv_real theta[2], p[2];       /* RLS of 1 / C_r, 1 / C_f [rad/N] and their P */",
+            "    unsigned long id_k;              /* samples the identification saw */",
+        ]
+    lines.append("    vvenv_real phys_vy, phys_r;      /* the physics vy [m/s] and the previous r [rad/s] */")
+    return "\n".join(lines) + "\n"
+
+
+def _physics_constants(spec: FeatureSpec, params: dict, literal) -> list[str]:
+    """The constants of ``vvenv.estimation.identify`` for this car (raw parameters, whatever the scaling)."""
+    if not spec.physics:
+        return []
+    L = literal
+    m, iz, lf, lr = (float(params[k]) for k in ("mass", "yaw_inertia", "lf", "lr"))
+    lines = [
+        "/* the physics prior (vvenv.estimation.identify): the car's raw parameters and the filters' constants */",
+        f"static const vvenv_real PHYS_M = {L(m)}, PHYS_IZ = {L(iz)}; /* [kg], [kg m^2] */",
+        f"static const vvenv_real PHYS_LF = {L(lf)}, PHYS_LR = {L(lr)}, PHYS_L = {L(lf + lr)}; /* [m] */",
+        f"static const vvenv_real PHYS_RATIO = {L(float(params['steering_ratio']))};",
+        f"static const vvenv_real PHYS_DECAY = {L(identify.PhysicsVy(params, spec.rate_hz).decay)};",
+    ]
+    given = given_stiffness(params)
+    if given is not None:
+        return lines + [f"static const vvenv_real C_REAR = {L(given.rear)}; /* given [N/rad] */"]
+    ident = identify.StiffnessIdentifier(params, spec.rate_hz)  # its constants, so that they are the same bits
+    theta0, p0 = (ident.rear.theta0, ident.front.theta0), (ident.rear.p0, ident.front.p0)
+    return lines + [
+        f"static const vvenv_real ID_DECAY = {L(ident.decay)};",
+        f"static const vvenv_real ID_THETA0[2] = {{{L(theta0[0])}, {L(theta0[1])}}}; /* rear, front start [rad/N] */",
+        f"static const vvenv_real ID_P0[2] = {{{L(p0[0])}, {L(p0[1])}}};",
+        f"static const vvenv_real ID_LAMBDA = {L(identify.FORGETTING)};",
+        f"static const vvenv_real ID_MIN_SPEED = {L(identify.IDENTIFY_MIN_SPEED)}; /* [m/s] */",
+        f"static const vvenv_real ID_MIN_EXCITATION = {L(identify.MIN_EXCITATION)}; /* [m/s] */",
+        f"#define ID_DECIMATION {identify.DECIMATION}",
+    ]
+
+
+def _physics_code(spec: FeatureSpec, params: dict) -> str:
+    """C of ``StiffnessIdentifier.step`` and ``PhysicsVy.step``, operation for operation (the same bits in double)."""
+    if not spec.physics:
+        return ""
+    identified = given_stiffness(params) is None
+    rls = """/* One RLS update of theta[j] (identify._ScalarRLS.update), frozen without excitation. */
+static void rls_update(vvenv_state *s, int j, vvenv_real y, vvenv_real phi)
+{
+    vvenv_real p, res, gain, a = phi < 0 ? -phi : phi;
+    if (!(a * ID_THETA0[j] >= ID_MIN_EXCITATION)) return;
+    p = s->p[j] / ID_LAMBDA;
+    if (p > ID_P0[j]) p = ID_P0[j];
+    res = y - phi * s->theta[j];
+    gain = p * phi / (phi * phi * p + 1);
+    s->theta[j] += gain * res;
+    s->p[j] = (1 - gain * phi) * p;
+}
+
+/* StiffnessIdentifier.step: Eqs. (5) and (6) of vvenv.estimation.identify; returns C_r [N/rad]. */
+static vvenv_real identify_rear(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_real swa, vvenv_real vx)
+{
+    vvenv_real now[5], rp, rdot, ff, fr, delta, theta;
+    int i;
+    if (s->count == 0) {
+        for (i = 0; i < 2; i++) { s->theta[i] = ID_THETA0[i]; s->p[i] = ID_P0[i]; }
+        s->id_int = 0; for (i = 0; i < 4; i++) s->id_hp[i] = 0;
+        s->id_k = 0;
+    }
+    rp = s->count ? s->id_prev[0] : r;
+    rdot = (r - rp) / DT;
+    ff = (PHYS_LR * PHYS_M * ay + PHYS_IZ * rdot) / PHYS_L;
+    fr = (PHYS_LF * PHYS_M * ay - PHYS_IZ * rdot) / PHYS_L;
+    delta = swa / PHYS_RATIO;
+    now[0] = r; now[1] = PHYS_LR * r; now[2] = vx * delta - PHYS_LF * r; now[3] = vx * fr; now[4] = vx * ff;
+    if (s->count == 0) for (i = 0; i < 5; i++) s->id_prev[i] = now[i];
+    s->id_int = ID_DECAY * s->id_int + DT * (ay - r * vx);
+    for (i = 0; i < 4; i++) s->id_hp[i] = ID_DECAY * s->id_hp[i] + (now[i + 1] - s->id_prev[i + 1]);
+    for (i = 0; i < 5; i++) s->id_prev[i] = now[i];
+    s->id_k++;
+    if (s->id_k % ID_DECIMATION == 0 && !(vx < ID_MIN_SPEED)) {
+        rls_update(s, 0, s->id_int - s->id_hp[0], -s->id_hp[2]); /* rear */
+        rls_update(s, 1, s->id_int - s->id_hp[1], -s->id_hp[3]); /* front */
+    }
+    theta = s->theta[0] > 0.05 * ID_THETA0[0] ? s->theta[0] : 0.05 * ID_THETA0[0];
+    return 1 / theta;
+}
+
+"""
+    rear = "identify_rear(s, ay, r, swa, vx)" if identified else "C_REAR"
+    unused = "" if identified else "    (void)swa;\n"
+    return (rls if identified else "") + (
+        "/* PhysicsVy.step: Eq. (7) of vvenv.estimation.identify, the rear axle's velocity and the kinematics. */\n"
+        "static vvenv_real physics_vy(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_real swa, vvenv_real vx)\n"
+        "{\n"
+        f"    vvenv_real c_rear = {rear}, rp, fr, qs;\n"
+        f"{unused}"
+        "    rp = s->count ? s->phys_r : r;\n"
+        "    fr = (PHYS_LF * PHYS_M * ay - PHYS_IZ * (r - rp) / DT) / PHYS_L;\n"
+        "    qs = PHYS_LR * r - vx * fr / c_rear;\n"
+        "    s->phys_r = r;\n"
+        "    if (s->count == 0) s->phys_vy = qs;\n"
+        "    else s->phys_vy = PHYS_DECAY * (s->phys_vy + DT * (ay - r * vx)) + (1 - PHYS_DECAY) * qs;\n"
+        "    return s->phys_vy;\n"
+        "}\n\n"
+    )
 
 
 def _forward(tag: str, net: NumpyFNN) -> str:
@@ -591,6 +714,12 @@ def onnx_model(artifact, dtype: str = "float32", model_name: str | None = None):
             )
             prior = node("ReduceMean", [wheels], "vx_wheel_velocity", axes=[1], keepdims=0)
             y = node("Add", [y, prior], "vx_residual")
+        if net_tag == "vy" and artifact.spec.get("physics"):  # plus vy_phys, the last input column
+            n = len(artifact.vy_maxima)
+            ends = [const("p_start", [n - 1], np.int64), const("p_end", [n], np.int64), const("p_axis", [1], np.int64)]
+            prior = node("Slice", [x, *ends], "vy_physics_column")
+            prior = node("Reshape", [prior, const("p_flat", [-1], np.int64)], "vy_physics")
+            y = node("Add", [y, prior], "vy_residual")
         node("Identity", [y], f"{net_tag}_hat")
     names = {"vx": vx_feature_names(spec), "vy": vy_feature_names(spec)}
     graph = helper.make_graph(

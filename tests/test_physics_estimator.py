@@ -1,0 +1,128 @@
+"""The physics hybrid (``FeatureSpec.physics``): online equals offline with the stiffness identified while it
+drives; the stiffness input changes vy as the single-track physics says; the shipped model on the real race car
+beside vy = 0 and the observer; the env hosts it with the stiffness in the observation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from recorders import read_episode, record_test
+from train.features import (
+    FeatureSpec,
+    Scaler,
+    episode_signals,
+    identified_rear_stiffness,
+    physics_vy,
+    vx_features,
+    vy_features,
+)
+from train.models import make_fnn, numpy_fnn
+from train.real_logs import evaluate_real
+from vvenv.estimation import EstimatorArtifact, OnlineEstimator
+from vvenv.estimation.identify import REAR_KEY
+from vvenv.scenarios.campaigns import TestSpec
+from vvenv.scenarios.episode import run_test
+from vvenv.simulator.analysis import effective_axle_stiffness
+from vvenv.simulator.vehicles import get_vehicle, with_overrides
+
+INPUTS = ["ax", "ay", "yaw_rate", "steering_wheel_angle", "omega_fl", "omega_fr", "omega_rl", "omega_rr"]
+
+
+@pytest.fixture(scope="module")
+def sine(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec")
+    spec = TestSpec("phys/sine", "sine", "vvenv/SineSteer-v0", "c_class_sedan", "dry", 0.0, 70.0, seed=5)
+    return read_episode(record_test(spec, out)["file"])
+
+
+def test_online_physics_estimates_equal_offline_with_the_stiffness_identified_online(sine):
+    """A physics artifact (random networks, real scaling: the plumbing) gives online, sample by sample, the
+    offline pipeline's estimates with the offline identification's C_r(k) (1e-9 m/s), and ends with the same
+    identified stiffness (1e-6 relative); the car's parameters carry no stiffness, so it is identified."""
+    import torch
+
+    torch.manual_seed(0)
+    spec = FeatureSpec(kinematic=True, residual=True, physics=True)
+    s = episode_signals(sine, spec)
+    fx = vx_features(s, spec)
+    fy = vy_features(s, s.vx, spec)
+    art = EstimatorArtifact(
+        numpy_fnn(make_fnn(fx.shape[1], 3, 8, 0.01), 0.01),
+        numpy_fnn(make_fnn(fy.shape[1], 3, 8, 0.01), 0.01),
+        Scaler.fit(fx).maxima,
+        Scaler.fit(fy).maxima,
+        dict(spec.__dict__),
+        {},
+    )
+    vx_off = art.estimate_vx(fx)
+    (c_rear,) = identified_rear_stiffness([s], [vx_off], ["car"], ["a"])
+    vy_off = art.estimate_vy(vy_features(s, vx_off, spec, physics_vy(s, vx_off, c_rear)))
+    assert REAR_KEY not in sine.vehicle
+    online = OnlineEstimator(art, sine.vehicle)
+    est = np.array([online.step(*row[:4], row[4:]) for row in sine.select(INPUTS)])
+    assert np.abs(est[:, 0] - vx_off).max() < 1e-9 and np.abs(est[:, 1] - vy_off).max() < 1e-9
+    assert online.stiffness.source == "identified" and online.stiffness.rear == pytest.approx(c_rear[-1], rel=1e-6)
+    online.reset()  # a new episode forgets the identification: the same bits again
+    assert np.array_equal(np.array([online.step(*row[:4], row[4:]) for row in sine.select(INPUTS)[:80]]), est[:80])
+    given = OnlineEstimator(art, {**sine.vehicle, REAR_KEY: 9.9e4})
+    assert given.stiffness.source == "given" and given.stiffness.rear == 9.9e4
+
+
+STEP_SPEED_KPH = 80.0
+
+
+def _steady_vy(vehicle, c_rear, model="physics"):
+    """A 4 m/s^2 step steer at 80 km/h on dry: the truth's and the physics model's mean vy over the last 2 s
+    of the hold [m/s], the model given ``c_rear``; and both RMSEs (model, vy = 0) over the run."""
+    rows, truth = [], []
+    spec = TestSpec("phys/step", "step", "vvenv/StepSteer-v0", vehicle, "dry", 0.0, STEP_SPEED_KPH, seed=2)
+
+    def on_step(obs, action, reward, terminated, truncated, info):
+        rows.append(
+            (*obs["acceleration"][:2], obs["angular_rate"][2], obs["steering_wheel_angle"][0], *obs["wheel_speed"])
+        )
+        truth.append((info["time"], info["vy"]))
+
+    run_test(spec, on_step=on_step)
+    params = {**vehicle.to_dict(), REAR_KEY: c_rear}
+    est = OnlineEstimator(model, params)
+    vy_hat = np.array([est.step(*r[:4], r[4:]) for r in np.array(rows, dtype=float)])[:, 1]
+    t, vy = np.array(truth).T
+    hold = (t > 3.2) & (t < 5.1)
+    rmse = float(np.sqrt(np.mean((vy_hat - vy) ** 2)))
+    return float(vy[hold].mean()), float(vy_hat[hold].mean()), rmse, float(np.sqrt(np.mean(vy**2)))
+
+
+def test_the_stiffness_input_changes_vy_as_the_physics_says():
+    """Two cars that differ only in rear-axle stiffness (rear compliance steer 0 against 0.03 rad per F_y/F_z:
+    effective C_r x1.5), the same steady step steer: the truth's steady vy differs by Delta (the rear slip
+    vx F_yr / C_r; measured ~0.2 m/s); the shipped physics model, each car's effective C_r given, reproduces
+    Delta within 25 % (tire saturation and roll make the simulator's Delta differ from the linear formula's)
+    and each steady vy within 0.05 m/s. Given the other car's stiffness it gets Delta's sign wrong (the test
+    fails for an estimator that ignores the input), and its RMSE is below 0.5 x vy = 0's (fails for vy = 0)."""
+    base = with_overrides(get_vehicle("c_class_sedan"), compliance_steer_rear=0.0)
+    stiff = with_overrides(base, name="c_class_sedan_stiff_rear", compliance_steer_rear=0.03)
+    c_base, c_stiff = effective_axle_stiffness(base)[1], effective_axle_stiffness(stiff)[1]
+    assert c_stiff > 1.3 * c_base
+    true_a, hat_a, rmse_a, zero_a = _steady_vy(base, c_base)
+    true_b, hat_b, rmse_b, zero_b = _steady_vy(stiff, c_stiff)
+    delta_true, delta_hat = true_b - true_a, hat_b - hat_a
+    assert abs(delta_true) > 0.1
+    assert delta_hat == pytest.approx(delta_true, rel=0.25)
+    assert hat_a == pytest.approx(true_a, abs=0.05) and hat_b == pytest.approx(true_b, abs=0.05)
+    _, swapped_a, _, _ = _steady_vy(base, c_stiff)
+    _, swapped_b, _, _ = _steady_vy(stiff, c_base)
+    assert np.sign(swapped_b - swapped_a) != np.sign(delta_true)
+    assert rmse_a < 0.5 * zero_a and rmse_b < 0.5 * zero_b
+
+
+def test_shipped_physics_model_on_the_real_race_car():
+    """The Ferrari 250 LM log (tests/fixtures/real, 11 x 50 s, GNSS-INS truth), stiffness identified online:
+    pooled vy RMSE <= 0.24 m/s (issue 17's target: 0.7 x the 0.345 m/s of the published linear Kalman filter),
+    below 0.4 x vy = 0's and below the EKF with the published stiffness; a constant or zero vy fails this."""
+    result = evaluate_real("physics", obs_id=False)
+    fnn, naive, obs = result["fnn"], result["naive"], result["obs"]
+    assert fnn["vy_rmse"] <= 0.24
+    assert fnn["vy_rmse"] < 0.4 * naive["vy_rmse"] and fnn["vy_rmse"] < obs["vy_rmse"]
+    assert naive["vy_rmse"] > 0.6  # vy = 0 (NAIVE) is far from the bar

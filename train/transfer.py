@@ -1,0 +1,138 @@
+"""Does the estimator transfer to cars it never saw? The paper's FNN, the shipped configuration and the physics
+hybrid (``FeatureSpec.physics``), trained on the same data (Table 2 and the wide training fleet), scored side by
+side on the held-out tests, the paper's unseen-vehicle protocol, the extended campaign, ``far`` (the wide
+population's unseen cars, by surface and band of rear stiffness), ``outside`` (stiffness beyond the training
+range) and the real race-car log, each beside vy = 0 and the EKF observer with the stiffness given (OBS) and
+identified (OBS_ID). ``python -m train.transfer --help``.
+
+Writes ``<out>/transfer.json`` and ``<out>/transfer.md`` (and each model's own report in ``<out>/<variant>/``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from train.observer import ObserverTuning
+from train.pipeline import TrainArgs, evaluate, load_episodes, source_commit, train
+from train.real_logs import DEFAULT_REAL, evaluate_real, real_markdown
+from train.report import machine
+
+# (name, TrainArgs changes): the paper's first row, the shipped configuration, the physics hybrid
+VARIANTS = (
+    ("paper", {"kinematic": False, "residual": False, "robust_scaling": False}),
+    ("shipped", {}),
+    ("physics", {"physics": True}),
+)
+GROUPS = ("heldout", "unseen", "extended", "far", "outside")
+
+
+def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=None, reuse=False, **train_kwargs):
+    """Train (unless ``reuse`` and the model exists) and evaluate each variant; returns the summary."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    episodes, _ = load_episodes(data)
+    summary = {"commit": source_commit(), "machine": machine(), "variants": {}}
+    for name, changes in VARIANTS:
+        if variants and name not in variants:
+            continue
+        started = time.time()
+        args = replace(TrainArgs(data=list(data), out=str(out / name), baselines=("obs",), progress=False), **changes)
+        args = replace(args, **train_kwargs)
+        if not (reuse and (out / name / "training.json").exists()):
+            train(args, episodes)
+        report = evaluate(args.out, args.data, unseen, extended, plots=False, progress=False, far_data=far,
+                          outside_data=outside)  # fmt: skip
+        tuning = json.loads((out / name / "training.json").read_text())["observer"]["tuning"]
+        summary["variants"][name] = {
+            "scores": report["scores"],
+            "groups": report["groups"],
+            "real": evaluate_real(str(out / name / "estimator.npz"), real, ObserverTuning(**tuning)),
+            "wall_s": time.time() - started,
+        }
+    (out / "transfer.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
+    (out / "transfer.md").write_text("\n".join(markdown(summary)) + "\n")
+    return summary
+
+
+def _cell(scores: dict, est: str, group: str, key=("vy", "rmse")) -> str:
+    entry = scores.get(est, {}).get(group)
+    if entry is None:
+        return "-"
+    value = entry[key[0]][key[1]] if len(key) == 2 else entry[key[0]]
+    return "-" if value is None else f"{value:.3f}"
+
+
+def markdown(summary: dict) -> list[str]:
+    """The transfer tables: pooled vy RMSE [m/s] per group for each variant's FNN beside the trivial estimates
+    and the observer, then the real log."""
+    lines = [
+        "# Transfer: the estimators on cars they never saw",
+        "",
+        f"Commit `{summary['commit']}`, {summary['machine']}. Pooled vy RMSE [m/s] over all samples of the group "
+        "(vx: pooled RMSE in the second table). FNN: each variant's network; a physics variant runs with the rear "
+        "axle stiffness identified online (per car from a cold start, warm over its tests) and FNN_GIVEN with the "
+        "true one; PHYS: its physics prior alone; NAIVE: vy = 0 (vx: wheel-speed mean); OBS / OBS_ID: the EKF with "
+        "the true / the identified (yaw-rate fit on the car's dry step and sine steers) axle stiffness.",
+        "",
+    ]
+    variants = summary["variants"]
+    first = next(iter(variants.values()))
+    groups = [g for g in first["groups"] if g.split("/")[0] in GROUPS]
+    ests = ("fnn", "fnn_given", "phys", "naive", "obs", "obs_id")
+    for sig in ("vy", "vx"):
+        header = ["group"] + [f"{v} FNN" for v in variants]
+        extra = [e for e in ests[1:] if any(e in v["scores"] for v in variants.values())]
+        header += [e.upper() for e in extra]
+        lines += [f"## {sig} RMSE [m/s]", "", "| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+        for g in groups:
+            cells = [_cell(v["scores"], "fnn", g, (sig, "rmse")) for v in variants.values()]
+            for e in extra:
+                owner = next((v for v in variants.values() if e in v["scores"]), first)
+                cells.append(_cell(owner["scores"], e, g, (sig, "rmse")))
+            lines.append(f"| {g} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["## At the limit (true |sideslip| > 3 deg): sideslip error RMS [deg] / right sign [%]", ""]
+    header = ["group", "samples"] + [f"{v} FNN" for v in variants] + ["NAIVE", "OBS", "OBS_ID"]
+    lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    for g in groups:
+        limit = first["scores"]["naive"].get(g, {}).get("limit", {})
+        if not limit.get("samples"):
+            continue
+        cells = []
+        for v, est in [(v, "fnn") for v in variants.values()] + [(first, e) for e in ("naive", "obs", "obs_id")]:
+            at = v["scores"].get(est, {}).get(g, {}).get("limit", {})
+            cells.append(f"{at['beta_rms_deg']:.2f} / {100 * at['sign_share']:.1f}" if at.get("samples") else "-")
+        lines.append(f"| {g} | {limit['samples']} | " + " | ".join(cells) + " |")
+    lines.append("")
+    for name, v in variants.items():
+        lines += [f"## Real log, {name} variant", ""] + real_markdown(v["real"]) + [""]
+        if v["real"].get("identified"):
+            ident = ", ".join(f"{c / 1e3:.1f}" for c in v["real"]["identified"])
+            lines += [f"Rear-axle stiffness identified online after each piece [kN/rad]: {ident}.", ""]
+    return lines
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m train.transfer", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", nargs="+", required=True, help="training recordings (table2 and the fleet)")
+    parser.add_argument("--unseen", nargs="*", default=[], help="the paper's unseen-vehicle recordings")
+    parser.add_argument("--extended", nargs="*", default=[], help="the extended campaign's recordings")
+    parser.add_argument("--far", nargs="*", default=[], help="the far campaign's recordings")
+    parser.add_argument("--outside", nargs="*", default=[], help="the outside group's recordings")
+    parser.add_argument("--real", default=str(DEFAULT_REAL), help="a real-log folder (train.real_logs)")
+    parser.add_argument("--out", required=True, help="folder of the models and transfer.md / .json")
+    parser.add_argument("--variants", nargs="*", choices=[v for v, _ in VARIANTS], help="only these variants")
+    parser.add_argument("--reuse", action="store_true", help="evaluate models already trained in --out")
+    args = parser.parse_args(argv)
+    summary = run(args.data, args.unseen, args.extended, args.far, args.outside, args.out, args.real, args.variants,
+                  args.reuse)  # fmt: skip
+    print("\n".join(markdown(summary)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
