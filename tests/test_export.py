@@ -17,7 +17,6 @@ from vvenv import cli
 from vvenv.errors import InvalidParameterError, VvenvError
 from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, NumpyFNN, OnlineEstimator, load_estimator
 from vvenv.estimation.export import CompiledEstimator, CompilerNotFoundError, c_source, onnx_model
-from vvenv.estimation.identify import REAR_KEY
 from vvenv.estimation.features import (
     INPUT_SIGNALS,
     VEHICLE_PARAMS,
@@ -26,6 +25,7 @@ from vvenv.estimation.features import (
     vx_feature_names,
     vy_feature_names,
 )
+from vvenv.estimation.identify import REAR_KEY
 from vvenv.scenarios.campaigns import TestSpec
 from vvenv.simulator.vehicles import get_vehicle
 
