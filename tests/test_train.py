@@ -932,7 +932,8 @@ def test_evaluate_report_contract(trained, unseen, extended):
     first = [g.split("/")[0] == "heldout" for g in report["groups"]]  # the Table 2 groups come first
     assert first == sorted(first, reverse=True)
     assert ESTIMATORS == (
-        "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "obs", "obs_id", "rnn", "gru", "cnn"
+        "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "naive_undriven", "obs", "obs_id", "rnn", "gru",
+        "cnn",
     )  # fmt: skip
     assert set(report["scores"]) == RUN
     identified = _identifiable(trained)
@@ -1079,6 +1080,13 @@ def test_report_recomputed_from_predictions(trained, recorded, unseen, extended)
         np.testing.assert_array_equal(estimates["fnn"][0], vx_fnn)
         np.testing.assert_array_equal(estimates["fnn"][1], _fnn_vy(art, vy_features(s, vx_fnn, spec)))
         np.testing.assert_array_equal(estimates["naive"][1], 0.0)
+        # the undriven axle: the rear pair of a front-drive car, the front pair of a rear-drive one, else all four
+        pairs = {"fwd": ["omega_rl", "omega_rr"], "rwd": ["omega_fl", "omega_fr"]}
+        drive = episode.vehicle["drivetrain"]
+        cols = pairs.get(drive, ["omega_fl", "omega_fr", "omega_rl", "omega_rr"])
+        undriven = episode.select(cols).mean(axis=1) * episode.vehicle["tire_radius"]
+        np.testing.assert_allclose(estimates["naive_undriven"][0], undriven, rtol=1e-15)
+        np.testing.assert_array_equal(estimates["naive_undriven"][1], 0.0)
         own = left_out.get(episode.metadata["test_id"], identified.get(vehicle))  # never a fit to this episode
         for est, stiffness in (("obs", true_stiffness(episode.vehicle)), ("obs_id", own)):
             if stiffness is not None:

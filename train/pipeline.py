@@ -47,7 +47,11 @@ from vvenv.simulator.vehicles import UNSEEN_VEHICLES, vehicle_from_dict
 # A physics model (``FeatureSpec.physics``): fnn runs with the stiffness identified online (what a new car gets),
 # fnn_given with the car's true dry effective axle stiffness given; phys and phys_given are its prior alone
 # (``vvenv.estimation.identify.PhysicsVy``), the physics without the network.
-ESTIMATORS = ("fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "obs", "obs_id", "rnn", "gru", "cnn")
+# naive_undriven: vx from the undriven axle's wheels (the rear of a front-drive car, the front of a rear-drive
+# one; all four of an all-wheel drive), vy = 0: the trivial vx a vehicle team would try first.
+ESTIMATORS = (
+    "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "naive_undriven", "obs", "obs_id", "rnn", "gru", "cnn"
+)  # fmt: skip
 
 
 ROBUST_PERCENTILE = 99.9  # robust scaling: the 99.9th percentile of |x| replaces the maximum of Eq. (7) ...
@@ -135,7 +139,8 @@ def source_commit() -> str:
         return "unknown"
 
 
-def _car(episode) -> str:
+def car_of(episode) -> str:
+    """The name of an episode's car (what the online stiffness identification is kept per)."""
     return str(episode.metadata.get("vehicle") or episode.vehicle.get("name"))
 
 
@@ -413,11 +418,11 @@ def train(args: TrainArgs, episodes: list | None = None) -> dict:
     vx_hats, vx_hats_val = [vx_estimate(f) for f in fx], [vx_estimate(f) for f in fx_val]
     phys, phys_val = [None] * len(signals), [None] * len(val_signals)
     if spec.physics:  # the prior with the stiffness identified online per car (augmented copies: cars of their own)
-        names = [_car(e) for e in train_eps] + [f"{_car(e)}#{j}" for j in range(args.augment) for e in train_eps]
+        names = [car_of(e) for e in train_eps] + [f"{car_of(e)}#{j}" for j in range(args.augment) for e in train_eps]
         keys = [episode_id(e) for e in train_eps] * (1 + args.augment)
         c_rear = identified_rear_stiffness(signals, vx_hats, names, keys)
         c_rear_val = identified_rear_stiffness(
-            val_signals, vx_hats_val, [_car(e) for e in val_eps], [episode_id(e) for e in val_eps]
+            val_signals, vx_hats_val, [car_of(e) for e in val_eps], [episode_id(e) for e in val_eps]
         )
         phys = [physics_vy(s, v, c) for s, v, c in zip(signals, vx_hats, c_rear, strict=True)]
         phys_val = [physics_vy(s, v, c) for s, v, c in zip(val_signals, vx_hats_val, c_rear_val, strict=True)]
@@ -529,6 +534,7 @@ def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, obse
     fy = vy_features(s, vx_hat, spec, phys if spec.physics else None)
     out["fnn"] = (vx_hat, artifact.estimate_vy(fy))
     out["naive"] = (naive_vx(episode), np.zeros_like(s.vy))
+    out["naive_undriven"] = (undriven_vx(episode), np.zeros_like(s.vy))
     # the baselines learn what the FNN does: the same residuals
     prior = wheel_velocity(fx) if artifact.spec.get("residual") else 0.0
     prior_y = physics_prior(fy) if spec.physics else 0.0
@@ -553,6 +559,15 @@ def naive_vx(episode) -> np.ndarray:
     return episode.select([f"omega_{w}" for w in WHEELS]).mean(axis=1) * episode.vehicle["tire_radius"]
 
 
+UNDRIVEN_WHEELS = {"fwd": ("rl", "rr"), "rwd": ("fl", "fr")}  # other drivetrains: all four
+
+
+def undriven_vx(episode) -> np.ndarray:
+    """vx [m/s] from the undriven axle's wheel speeds times the catalog R_eff (all four without one)."""
+    wheels = UNDRIVEN_WHEELS.get(str(episode.vehicle.get("drivetrain")), WHEELS)
+    return episode.select([f"omega_{w}" for w in wheels]).mean(axis=1) * episode.vehicle["tire_radius"]
+
+
 SURFACE_GROUP = {"dry": "dry", "wet": "wet", "snow": "snow", "ice": "icy"}
 
 
@@ -566,7 +581,8 @@ def _groups(episode, kind: str) -> list[str]:
         cars = "extended/unseen cars" if m.get("vehicle") in UNSEEN_VEHICLES else "extended/random cars"
         return ["extended", f"extended/{surface}", cars]
     if kind == "far":
-        return ["far", f"far/{surface}", f"far/rear {stiffness_band(episode.vehicle)}"]
+        drive = str(episode.vehicle.get("drivetrain", "?")).upper()
+        return ["far", f"far/{surface}", f"far/rear {stiffness_band(episode.vehicle)}", f"far/{drive}"]
     if kind == "outside":
         end = "soft" if str(m.get("vehicle", "")).startswith("soft") else "stiff"
         return ["outside", f"outside/{surface}", f"outside/{end} ({stiffness_band(episode.vehicle)})"]
@@ -626,7 +642,7 @@ def online_stiffness(artifact: EstimatorArtifact, episodes) -> dict[str, np.ndar
     signals = [episode_signals(e, spec) for e in episodes]
     vx_hats = [artifact.estimate_vx(vx_features(s, spec)) for s in signals]
     ids = [episode_id(e) for e in episodes]
-    traces = identified_rear_stiffness(signals, vx_hats, [_car(e) for e in episodes], ids)
+    traces = identified_rear_stiffness(signals, vx_hats, [car_of(e) for e in episodes], ids)
     return dict(zip(ids, traces, strict=True))
 
 
@@ -726,7 +742,7 @@ def evaluate(
         if key not in traces:
             traces[key] = (episode, s, estimates)
     # The estimators this evaluation runs; any episode one of them could not score is reported.
-    applicable = {"fnn", "naive", *baselines} | ({"obs", "obs_id"} if observer else set())
+    applicable = {"fnn", "naive", "naive_undriven", *baselines} | ({"obs", "obs_id"} if observer else set())
     applicable |= {"fnn_id"} if observer and artifact.spec.get("axle_stiffness") else set()
     applicable |= {"fnn_given", "phys", "phys_given"} if artifact.spec.get("physics") else set()
     order = {g: i for i, g in enumerate(dict.fromkeys(g for r in per_episode for g in r["groups"]))}

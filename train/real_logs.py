@@ -11,8 +11,9 @@ Estimators (pooled over all samples, per-piece NRMS, sideslip error):
 - NAIVE: vx = mean of the four R_eff omega_i, vy = 0.
 - the model (FNN), run by the same code as the offline evaluation; a physics model (``FeatureSpec.physics``)
   with the rear-axle stiffness identified online, from a cold start at the first piece and warm over the
-  pieces in order (they are consecutive parts of one session), and FNN_GIVEN with the published stiffness;
-  PHYS / PHYS_GIVEN its physics prior alone.
+  pieces in order (they are consecutive parts of one session); FNN_ID given the stiffness identified from the
+  other pieces (what ``vvenv identify`` on the car's earlier logs gives; a piece never sees its own fit);
+  FNN_GIVEN with the published stiffness; PHYS / PHYS_GIVEN its physics prior alone.
 - OBS: the EKF of ``train.observer`` with the published stiffness; OBS_ID with the stiffness identified from
   the other pieces by ``train.observer.identify_stiffness`` (leave-one-out: a piece is never scored with a fit
   that saw it). Default ``ObserverTuning`` unless a tuning is given (the trained model's).
@@ -29,7 +30,7 @@ import numpy as np
 
 from recorders.logs import SIGNALS, vehicle_params
 from recorders.mcap_io import Episode
-from train.features import DatasetError
+from train.features import DatasetError, identified_rear_stiffness, physics_vy, vy_features
 from train.observer import ObserverTuning, identify_stiffness, run_ekf
 from train.pipeline import ESTIMATORS, estimate_episode, online_stiffness
 from vvenv.estimation import EstimatorArtifact, load_estimator
@@ -112,6 +113,18 @@ def evaluate_real(model="default", folder=DEFAULT_REAL, tuning: ObserverTuning |
             out["obs"] = run_ekf(s, (published[FRONT_KEY], published[REAR_KEY]), tuning)
         estimates.append(out)
         signals.append(s)
+    loo_stiffness = []
+    if spec.physics and len(signals) > 1:  # FNN_ID: given the C_r identified from the other pieces (vvenv identify)
+        vx_hats = [out["fnn"][0] for out in estimates]
+        for i, (s, out) in enumerate(zip(signals, estimates, strict=True)):
+            others = [j for j in range(len(signals)) if j != i]
+            traces = identified_rear_stiffness(
+                [signals[j] for j in others], [vx_hats[j] for j in others], ["car"] * len(others),
+                [episodes[j].metadata["test_id"] for j in others],
+            )  # fmt: skip
+            loo_stiffness.append(float(traces[-1][-1]))
+            fy = vy_features(s, out["fnn"][0], spec, physics_vy(s, out["fnn"][0], loo_stiffness[-1]))
+            out["fnn_id"] = (out["fnn"][0], artifact.estimate_vy(fy))
     obs_id_stiffness = []
     if obs_id and len(signals) > 1:
         for i, out in enumerate(estimates):
@@ -125,6 +138,7 @@ def evaluate_real(model="default", folder=DEFAULT_REAL, tuning: ObserverTuning |
         result[est] = _scores([s.truth for s in signals], [out[est] for out in estimates])
     result["identified"] = [float(c[-1]) for c in c_rear.values()] if c_rear else []
     result["obs_id_stiffness"] = [list(map(float, c)) for c in obs_id_stiffness]
+    result["left_out_stiffness"] = loo_stiffness
     result["published"] = published
     result["pieces"] = [e.metadata["test_id"] for e in episodes]
     result["vehicle"] = episodes[0].vehicle["name"]

@@ -16,10 +16,17 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
+from train.features import episode_signals, identified_rear_stiffness, vx_features
 from train.observer import ObserverTuning
-from train.pipeline import TrainArgs, evaluate, load_episodes, source_commit, train
+from train.pipeline import TrainArgs, car_of, episode_id, evaluate, load_episodes, source_commit, train
 from train.real_logs import DEFAULT_REAL, evaluate_real, real_markdown
 from train.report import machine
+from vvenv.estimation import load_estimator
+from vvenv.estimation.features import FeatureSpec
+from vvenv.simulator.analysis import effective_axle_stiffness
+from vvenv.simulator.vehicles import vehicle_from_dict
 
 # (name, TrainArgs changes): the paper's first row, the shipped configuration, the physics hybrid
 VARIANTS = (
@@ -34,7 +41,7 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
     """Train (unless ``reuse`` and the model exists) and evaluate each variant; returns the summary."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    episodes, _ = load_episodes(data)
+    episodes = None  # loaded once, when a variant is trained
     summary = {"commit": source_commit(), "machine": machine(), "variants": {}}
     for name, changes in VARIANTS:
         if variants and name not in variants:
@@ -43,19 +50,91 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
         args = replace(TrainArgs(data=list(data), out=str(out / name), baselines=("obs",), progress=False), **changes)
         args = replace(args, **train_kwargs)
         if not (reuse and (out / name / "training.json").exists()):
+            episodes = episodes or load_episodes(data)[0]
             train(args, episodes)
         report = evaluate(args.out, args.data, unseen, extended, plots=False, progress=False, far_data=far,
                           outside_data=outside)  # fmt: skip
         tuning = json.loads((out / name / "training.json").read_text())["observer"]["tuning"]
-        summary["variants"][name] = {
+        result = {
             "scores": report["scores"],
             "groups": report["groups"],
             "real": evaluate_real(str(out / name / "estimator.npz"), real, ObserverTuning(**tuning)),
             "wall_s": time.time() - started,
         }
+        (out / name / "variant.json").write_text(json.dumps(result, allow_nan=False))
+    # every variant evaluated in this folder (runs of single variants, in parallel, merge here)
+    for name, _ in VARIANTS:
+        if (out / name / "variant.json").exists():
+            summary["variants"][name] = json.loads((out / name / "variant.json").read_text())
+    if "physics" in summary["variants"] and (not variants or "physics" in variants):
+        model = str(out / "physics" / "estimator.npz")
+        curves = {
+            kind: identification_curve(model, folders, out / f"identification_{kind}.png")
+            for kind, folders in (("far", far), ("outside", outside))
+            if folders
+        }
+        (out / "identification.json").write_text(json.dumps(curves, allow_nan=False))
+    if (out / "identification.json").exists():
+        summary["identification"] = json.loads((out / "identification.json").read_text())
     (out / "transfer.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     (out / "transfer.md").write_text("\n".join(markdown(summary)) + "\n")
     return summary
+
+
+CURVE_TIMES = (15.0, 30.0, 60.0, 120.0, 300.0)  # [s] of driving where the identification curve is read
+
+
+def identification_curve(model, folders, out_png=None) -> dict:
+    """The online identification against driving time on unseen cars: per car (its tests in test-id order, the
+    identifier warm from one to the next from a cold start, as in ``evaluate``), C_r(t) / C_r,true (the
+    simulator's effective dry value) over the car's cumulative driving time; the median and the quartiles over
+    the cars at ``CURVE_TIMES``; a PNG of every car's curve with the median."""
+    artifact = load_estimator(model)
+    spec = FeatureSpec.from_dict(artifact.spec)
+    episodes, _ = load_episodes(folders)
+    episodes.sort(key=lambda e: (car_of(e), episode_id(e)))
+    signals = [episode_signals(e, spec) for e in episodes]
+    vx_hats = [artifact.estimate_vx(vx_features(s, spec)) for s in signals]
+    cars = [car_of(e) for e in episodes]
+    traces = identified_rear_stiffness(signals, vx_hats, cars, [episode_id(e) for e in episodes])
+    curves: dict[str, list] = {}
+    for e, c_r, car in zip(episodes, traces, cars, strict=True):
+        truth = effective_axle_stiffness(vehicle_from_dict(e.vehicle), "dry")[1]
+        t0 = curves[car][-1][0][-1] + 0.01 if car in curves else 0.0
+        t = t0 + np.arange(len(c_r)) / spec.rate_hz
+        curves.setdefault(car, []).append((t, c_r / truth))
+    joined = {
+        car: (np.concatenate([t for t, _ in parts]), np.concatenate([r for _, r in parts]))
+        for car, parts in curves.items()
+    }
+    at = {}
+    for when in CURVE_TIMES:
+        ratios = [float(np.interp(when, t, r)) for t, r in joined.values() if t[-1] >= when]
+        if ratios:
+            q = np.percentile(ratios, [25, 50, 75])
+            at[f"{when:g}"] = {"median": float(q[1]), "q25": float(q[0]), "q75": float(q[2]), "cars": len(ratios)}
+    final = [float(r[-1]) for _t, r in joined.values()]
+    result = {"at_s": at, "final_median": float(np.median(final)), "final": final, "cars": len(joined)}
+    if out_png:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        for t, r in joined.values():
+            ax.plot(t, r, lw=0.8, alpha=0.6)
+        grid = np.linspace(0, min(t[-1] for t, _ in joined.values()), 400)
+        ax.plot(grid, np.median([np.interp(grid, t, r) for t, r in joined.values()], axis=0), "k", lw=2.5,
+                label="median over cars")  # fmt: skip
+        ax.axhspan(0.9, 1.1, color="g", alpha=0.1, label="within 10 %")
+        ax.set(xlabel="driving time [s] (the car's tests in order)", ylabel="identified / true effective C_r [-]")
+        ax.set(ylim=(0, 2.5), title=f"Online identification of the rear axle stiffness, {len(joined)} unseen cars")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out_png, dpi=110)
+        plt.close(fig)
+    return result
 
 
 def _cell(scores: dict, est: str, group: str, key=("vy", "rmse")) -> str:
@@ -82,7 +161,7 @@ def markdown(summary: dict) -> list[str]:
     variants = summary["variants"]
     first = next(iter(variants.values()))
     groups = [g for g in first["groups"] if g.split("/")[0] in GROUPS]
-    ests = ("fnn", "fnn_given", "phys", "naive", "obs", "obs_id")
+    ests = ("fnn", "fnn_given", "phys", "naive", "naive_undriven", "obs", "obs_id")
     for sig in ("vy", "vx"):
         header = ["group"] + [f"{v} FNN" for v in variants]
         extra = [e for e in ests[1:] if any(e in v["scores"] for v in variants.values())]
@@ -108,6 +187,17 @@ def markdown(summary: dict) -> list[str]:
             cells.append(f"{at['beta_rms_deg']:.2f} / {100 * at['sign_share']:.1f}" if at.get("samples") else "-")
         lines.append(f"| {g} | {limit['samples']} | " + " | ".join(cells) + " |")
     lines.append("")
+    for kind, curve in summary.get("identification", {}).items():
+        lines += [
+            f"## Online identification on {kind} ({curve['cars']} cars): identified / true effective C_r",
+            "",
+            "| driving time [s] | median | quartiles | cars |",
+            "|---|---|---|---|",
+        ]
+        for when, q in curve["at_s"].items():
+            lines.append(f"| {when} | {q['median']:.3f} | {q['q25']:.3f}-{q['q75']:.3f} | {q['cars']} |")
+        lines += ["", f"After all the tests of each car: median {curve['final_median']:.3f} "
+                  f"(`identification_{kind}.png`).", ""]  # fmt: skip
     for name, v in variants.items():
         lines += [f"## Real log, {name} variant", ""] + real_markdown(v["real"]) + [""]
         if v["real"].get("identified"):
@@ -127,8 +217,14 @@ def main(argv=None) -> int:
     parser.add_argument("--out", required=True, help="folder of the models and transfer.md / .json")
     parser.add_argument("--variants", nargs="*", choices=[v for v, _ in VARIANTS], help="only these variants")
     parser.add_argument("--reuse", action="store_true", help="evaluate models already trained in --out")
+    parser.add_argument(
+        "--merge", action="store_true", help="only merge the variants already evaluated in --out into transfer.md"
+    )
     args = parser.parse_args(argv)
-    summary = run(args.data, args.unseen, args.extended, args.far, args.outside, args.out, args.real, args.variants,
+    variants = [] if args.merge else args.variants
+    if args.merge:
+        variants = ["none"]  # evaluate nothing: the summary of what --out holds
+    summary = run(args.data, args.unseen, args.extended, args.far, args.outside, args.out, args.real, variants,
                   args.reuse)  # fmt: skip
     print("\n".join(markdown(summary)))
     return 0
