@@ -36,7 +36,7 @@ from recorders.mcap_io import read_episode
 from vvenv.errors import VvenvError
 from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
-from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
+from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, ROLL_KEY
 from vvenv.simulator.vehicles import CATALOG, get_vehicle
 
 # name -> (unit, meaning); the order of the signals given to the estimator.
@@ -51,7 +51,9 @@ CSV_COLUMNS: dict[str, tuple[str, str]] = {
     "omega_rl": ("rad/s", "wheel speed, rear left"),
     "omega_rr": ("rad/s", "wheel speed, rear right"),
 }
-STIFFNESS_KEYS = (FRONT_KEY, REAR_KEY, FRONT_KEY + "_std", REAR_KEY + "_std")  # optional, [N/rad]
+# optional: the axle stiffness [N/rad] and its std, the roll gradient [deg/g] (vvenv.estimation.identify)
+STIFFNESS_KEYS = (FRONT_KEY, REAR_KEY, FRONT_KEY + "_std", REAR_KEY + "_std")
+OPTIONAL_KEYS = (*STIFFNESS_KEYS, ROLL_KEY)
 SIGNALS = INPUT_SIGNALS  # the columns after time, in the estimator's order (a test checks CSV_COLUMNS follows it)
 OUTPUT_COLUMNS = ("time", "vx_hat", "vy_hat")
 SIGMA_COLUMNS = ("vx_std", "vy_std")  # with an ensemble: the standard deviations of vx_hat, vy_hat [m/s]
@@ -183,7 +185,8 @@ def vehicle_params(arg) -> dict[str, float]:
     kinematic inputs need them); optionally the axle cornering stiffness ``front_axle_stiffness``,
     ``rear_axle_stiffness`` [N/rad] (compliance included, e.g. from a skidpad or step-steer test or from
     ``vvenv identify``) and their ``_std``: a physics estimator then uses them instead of identifying them
-    while it drives. Other keys are ignored.
+    while it drives; and ``roll_gradient_deg_per_g`` (body roll per lateral acceleration [deg/g]; 5 when absent).
+    Other keys are ignored.
 
     Returns:
         those eight parameters, as floats, and the stiffness keys present.
@@ -228,11 +231,12 @@ def vehicle_params(arg) -> dict[str, float]:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
             raise LogError(f"{where}: vehicle parameter {k} must be a positive number [{VEHICLE_PARAMS[k]}], got {v!r}")
         out[k] = float(v)
-    for k in STIFFNESS_KEYS:
+    for k in OPTIONAL_KEYS:
         if k in params:
             v = params[k]
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
-                raise LogError(f"{where}: {k} must be a positive number [N/rad], got {v!r}")
+                unit = "deg/g" if k == ROLL_KEY else "N/rad"
+                raise LogError(f"{where}: {k} must be a positive number [{unit}], got {v!r}")
             out[k] = float(v)
     return out
 

@@ -19,7 +19,7 @@ from vvenv.estimation.identify import (
     REAR_KEY,
     PhysicsVy,
     StiffnessIdentifier,
-    _ScalarRLS,
+    _JointRLS,
     given_stiffness,
     identify_signals,
     physics_signals,
@@ -27,19 +27,25 @@ from vvenv.estimation.identify import (
 
 
 def test_rls_without_forgetting_is_the_batch_least_squares_solution():
-    """RLS with forgetting 1 from a prior of variance P0 is the ridge solution (sum phi y + theta0 / P0) /
-    (sum phi^2 + 1 / P0) exactly (Ljung 2nd ed. 11.2); with a vague prior the ordinary least squares. Bound
-    1e-9 relative: float round-off over 2000 updates."""
+    """The joint RLS with forgetting 1 from a diagonal prior P0 is the ridge solution
+    theta = (H'H + P0^-1)^-1 (H'y + P0^-1 theta0) exactly (Ljung 2nd ed. 11.2), whatever the order of the rows;
+    a parameter with prior std 0 is held at its prior. Bound 1e-9 relative: round-off over 2000 updates."""
     rng = np.random.default_rng(3)
-    phi = rng.normal(size=2000)
-    y = 2.5e-5 * phi + 1e-5 * rng.normal(size=2000)
-    rls = _ScalarRLS(theta0=1e-5, std0=1e-5, noise_std=1e-5, forgetting=1.0)
-    for a, b in zip(y, phi, strict=True):
-        rls.update(a, b)
-    p0 = rls.p0
-    ridge = (phi @ y + rls.theta0 / p0) / (phi @ phi + 1.0 / p0)
-    assert rls.theta == pytest.approx(ridge, rel=1e-9)
-    assert rls.theta == pytest.approx((phi @ y) / (phi @ phi), rel=0.01)  # the prior is worth ~1 sample
+    h = rng.normal(size=(2000, 3)) * [1.0, 2.0, 0.5]
+    truth = np.array([2.5e-5, 1.5e-5, 0.08])
+    y = h @ truth + 1e-5 * rng.normal(size=2000)
+    theta0, std0 = (1e-5, 1e-5, 0.05), (1e-5, 1e-5, 0.05)
+    rls = _JointRLS(theta0, std0, noise_std=1e-5, forgetting=1.0)
+    for row, value in zip(h, y, strict=True):
+        rls.update(value, tuple(row))
+    p0_inv = np.diag([1.0 / p for p in rls.p0])
+    ridge = np.linalg.solve(h.T @ h + p0_inv, h.T @ y + p0_inv @ np.array(theta0))
+    np.testing.assert_allclose(rls.theta, ridge, rtol=1e-9)
+    np.testing.assert_allclose(rls.theta, truth, rtol=0.01)
+    held = _JointRLS(theta0, (1e-5, 0.0, 0.05), noise_std=1e-5, forgetting=0.999)
+    for row, value in zip(h, y, strict=True):
+        held.update(value, tuple(row))
+    assert held.theta[1] == theta0[1] and held.var(1) == 0.0
 
 
 @pytest.fixture(scope="module")
@@ -53,24 +59,24 @@ def test_identification_finds_the_single_track_models_own_stiffness(bicycle_driv
     """On the model's own signals (Eqs. (5) and (6) hold but for the backward difference of dr/dt and the Euler
     leaky integrator), 60 s of sine steering identify C_r within 3 % and C_f within 5 % of the model's
     (80 / 110 kN/rad; the start, 15 /rad of the static axle load, is 119 / 109 kN/rad: the front must move 49 %),
-    from a cold start and warm over the three logs; the reported std is below 10 % (measured 1.2 / 1.5 %)."""
+    from a cold start and warm over the three logs, the roll term with them; the reported std is below 10 %."""
     ident, first = None, None
     for s in bicycle_drive:
-        c_f, _c_r, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle, ident)
-        first = c_f[0] if first is None else first
+        _c_r, _roll, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle, ident)
+        first = ident.value.front if first is None else first
     value = ident.value
     assert value.rear == pytest.approx(STIFFNESS[1], rel=0.03)
     assert value.front == pytest.approx(STIFFNESS[0], rel=0.05)
     assert value.rear_std < 0.1 * value.rear and value.front_std < 0.1 * value.front and value.updates > 300
-    # it moved there from the start: the first sample is the start value
-    assert first > 1.4 * STIFFNESS[0]
+    # the model has no roll: the roll term goes from its 5 deg/g prior (g k = 0.087) to 0
+    assert abs(value.roll) < 0.02
 
 
 def test_identification_freezes_without_excitation():
     """Straight driving at 20 m/s (no steering) carries no information on C: no update, theta and its
     variance held at the start (the freeze), however long it drives."""
     s = bicycle_episode(20.0, lambda t: 0.0, 30.0)
-    _c_f, c_r, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle)
+    _c_r, _roll, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle)
     start = StiffnessIdentifier(s.vehicle).value
     assert ident.value.updates == 0 and ident.value.rear == start.rear and ident.value.rear_std == start.rear_std
 
@@ -82,32 +88,41 @@ def test_physics_vy_recovers_the_single_track_models_vy_with_its_stiffness(bicyc
     s = bicycle_drive[1]
     peak = np.max(np.abs(s.vy))
     rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
-    right = rms(np.array(physics_signals(s.ay, s.r, s.vx, STIFFNESS[1], s.vehicle)) - s.vy)
-    wrong = rms(np.array(physics_signals(s.ay, s.r, s.vx, 1.3 * STIFFNESS[1], s.vehicle)) - s.vy)
+    n = len(s.vy)
+    no_roll = np.zeros(n)  # the model does not roll
+    right = rms(np.array(physics_signals(s.ay, s.r, s.vx, np.full(n, STIFFNESS[1]), no_roll, s.vehicle)) - s.vy)
+    wrong = rms(np.array(physics_signals(s.ay, s.r, s.vx, np.full(n, 1.3 * STIFFNESS[1]), no_roll, s.vehicle)) - s.vy)
     assert right < 0.02 * peak and wrong > 10 * right and rms(s.vy) > 50 * right
 
 
 def test_physics_vy_in_steady_cornering_is_the_closed_form():
-    """Constant a_y, r, vx (steady state): vy converges to l_r r - vx m a_y l_f / (L C_r) (Gillespie eq. 6-21
-    with a_y = r vx), exactly, since the kinematics a_y - r vx = 0 add nothing."""
+    """Constant a_y, r, vx (steady state, no roll): vy converges to l_r r - vx m a_y l_f / (L C_r) (Gillespie
+    eq. 6-21 with a_y = r vx), exactly, since the kinematics a_y - r vx = 0 add nothing."""
     v = VEHICLE
     vx, r = 20.0, 0.2
     ay = r * vx
     phys = PhysicsVy(v)
     for _ in range(2000):
-        vy = phys.step(ay, r, vx, 1e5)
+        vy = phys.step(ay, r, vx, 1e5, 0.0)
     closed = v["lr"] * r - vx * v["mass"] * ay * v["lf"] / ((v["lf"] + v["lr"]) * 1e5)
     assert vy == pytest.approx(closed, rel=1e-9)
 
 
 def test_given_stiffness_reads_the_vehicle_parameters():
     """A params.json with rear_axle_stiffness is "given"; without the front one, the front follows the start
-    ratio; without either, nothing is given (the estimator identifies)."""
+    ratio; without either, nothing is given (the estimator identifies). Given without a std, the identifier
+    holds it through 60 s of exciting driving; with a std it adapts from there toward the model's own."""
     assert given_stiffness(VEHICLE) is None
     g = given_stiffness({**VEHICLE, REAR_KEY: 1.1e5, FRONT_KEY: 0.8e5})
     assert (g.front, g.rear, g.source) == (0.8e5, 1.1e5, "given")
     lf, lr = VEHICLE["lf"], VEHICLE["lr"]
     assert given_stiffness({**VEHICLE, REAR_KEY: 1e5}).front == pytest.approx(1e5 * lr / lf)
+    drive = [bicycle_episode(v, sine_steer(1.5, hz), 20.0) for v, hz in ((15.0, 0.3), (20.0, 0.5), (25.0, 0.8))]
+    for params, expected in (({REAR_KEY: 1.5e5}, 1.5e5), ({REAR_KEY: 1.5e5, REAR_KEY + "_std": 3e4}, STIFFNESS[1])):
+        ident = StiffnessIdentifier({**VEHICLE, **params})
+        for s in drive:
+            _c_r, _roll, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle, ident)
+        assert ident.value.source == "given" and ident.value.rear == pytest.approx(expected, rel=0.05)
 
 
 def _write_csv(path, s):

@@ -12,7 +12,7 @@ from train.features import (
     FeatureSpec,
     Scaler,
     episode_signals,
-    identified_rear_stiffness,
+    online_identification,
     physics_vy,
     vx_features,
     vy_features,
@@ -56,8 +56,8 @@ def test_online_physics_estimates_equal_offline_with_the_stiffness_identified_on
         {},
     )
     vx_off = art.estimate_vx(fx)
-    (c_rear,) = identified_rear_stiffness([s], [vx_off], ["car"], ["a"])
-    vy_off = art.estimate_vy(vy_features(s, vx_off, spec, physics_vy(s, vx_off, c_rear)))
+    ((c_rear, roll),) = online_identification([s], [vx_off], ["car"], ["a"])
+    vy_off = art.estimate_vy(vy_features(s, vx_off, spec, physics_vy(s, vx_off, (c_rear, roll))))
     assert REAR_KEY not in sine.vehicle
     online = OnlineEstimator(art, sine.vehicle)
     est = np.array([online.step(*row[:4], row[4:]) for row in sine.select(INPUTS)])

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from train.features import DatasetError, episode_signals, vx_features, vy_features
-from train.pipeline import TrainArgs, _groups, load_episodes, naive_vx, source_commit, train
+from train.pipeline import TrainArgs, load_episodes, naive_vx, report_groups, source_commit, train
 from vvenv.estimation import EnsembleArtifact, EstimatorArtifact, load_estimator
 from vvenv.estimation.ensemble import Calibration
 from vvenv.estimation.features import FeatureSpec
@@ -194,7 +194,7 @@ def measure(ensemble, unseen=(), extended=(), calibration_data=(), single="defau
     for kind, folders in (("unseen", unseen), ("extended", extended)):
         if folders:
             found, _ = load_episodes(folders)
-            sources += [(e, _groups(e, kind)) for e in found]
+            sources += [(e, report_groups(e, kind)) for e in found]
     pooled: dict[str, dict[str, list]] = {}
     traces = {}
     for episode, groups in tqdm(sources, desc="ensemble", unit="episode", disable=not progress):

@@ -5,7 +5,7 @@ labels, and the Eq. (3) / (4) feature matrices of whole episodes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.signal import filtfilt, lfilter
@@ -19,14 +19,14 @@ from vvenv.estimation.features import (
     FeatureSpec,
     Scaler,
     butterworth2,
-    rear_axle_stiffness,
     vx_feature_names,
     vy_feature_names,
 )
 from vvenv.estimation.features import vx_features as _vx_features
 from vvenv.estimation.features import vy_features as _vy_features
-from vvenv.estimation.identify import StiffnessIdentifier, identify_signals, physics_signals
-from vvenv.simulator.vehicles import WHEELS
+from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, StiffnessIdentifier, identify_signals, physics_signals
+from vvenv.simulator.analysis import effective_axle_stiffness
+from vvenv.simulator.vehicles import WHEELS, vehicle_from_dict
 
 __all__ = [
     "REQUIRED_COLUMNS",
@@ -39,8 +39,9 @@ __all__ = [
     "Scaler",
     "check_episode",
     "episode_signals",
-    "identified_rear_stiffness",
+    "online_identification",
     "physics_vy",
+    "with_true_stiffness",
     "vx_feature_names",
     "vx_features",
     "vy_feature_names",
@@ -144,35 +145,46 @@ def vx_features(s: EpisodeSignals, spec: FeatureSpec) -> np.ndarray:
     )
 
 
-def physics_vy(s: EpisodeSignals, vx_hat: np.ndarray, c_rear=None) -> np.ndarray:
-    """vy_phys [m/s] of every sample (``vvenv.estimation.identify.PhysicsVy``, the online code) with the rear axle
-    stiffness ``c_rear`` [N/rad] (scalar or per sample; None: the vehicle's given or true dry effective one)."""
-    c_rear = rear_axle_stiffness(s.vehicle) if c_rear is None else c_rear
-    return np.array(physics_signals(s.ay, s.r, vx_hat, c_rear, s.vehicle))
+def physics_vy(s: EpisodeSignals, vx_hat: np.ndarray, identification=None) -> np.ndarray:
+    """vy_phys [m/s] of every sample (``vvenv.estimation.identify.PhysicsVy``, the online code) with
+    ``identification`` = (C_r [N/rad], g k [-]) per sample (``online_identification``; None: the online
+    identification on this episode alone, from the vehicle's parameters: their stiffness held if given)."""
+    if identification is None:
+        (identification,) = online_identification([s], [vx_hat], ["car"], ["0"])
+    c_rear, roll = identification
+    return np.array(physics_signals(s.ay, s.r, vx_hat, c_rear, roll, s.vehicle))
 
 
-def identified_rear_stiffness(
+def online_identification(
     signals: list[EpisodeSignals], vx_hats: list[np.ndarray], cars: list[str], keys: list[str]
-) -> list[np.ndarray]:
-    """C_r(k) [N/rad] of every sample of every episode as the online identifier
-    (``vvenv.estimation.identify.StiffnessIdentifier``) has it: per car (``cars[i]`` names episode i's car),
-    from a cold start at its first episode and warm over its episodes in the order of ``keys`` (test ids), as in
-    a car's life. Uses sensor signals and the vx estimate only, never vy. Returned in the order given."""
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(C_r(k) [N/rad], g k(k) [-]) of every sample of every episode as the online identifier
+    (``vvenv.estimation.identify.StiffnessIdentifier``) has them: per car (``cars[i]`` names episode i's car),
+    from a cold start at its first episode (its vehicle parameters: a stiffness given there is held) and warm
+    over its episodes in the order of ``keys`` (test ids), as in a car's life. Sensor signals and the vx
+    estimate only, never vy. Returned in the order given."""
     identifiers: dict[str, StiffnessIdentifier] = {}
     out: list = [None] * len(signals)
     for i in sorted(range(len(signals)), key=lambda i: (cars[i], keys[i])):
         s = signals[i]
-        _c_f, c_r, identifiers[cars[i]] = identify_signals(
+        c_r, roll, identifiers[cars[i]] = identify_signals(
             s.ay, s.r, s.swa, vx_hats[i], s.vehicle, identifiers.get(cars[i])
         )
-        out[i] = np.array(c_r)
+        out[i] = (np.array(c_r), np.array(roll))
     return out
+
+
+def with_true_stiffness(s: EpisodeSignals) -> EpisodeSignals:
+    """The episode's signals with its car's true dry effective axle stiffness given in the vehicle parameters
+    (``front_axle_stiffness``, ``rear_axle_stiffness``; compliance steer included): the "given" variant."""
+    c_f, c_r = effective_axle_stiffness(vehicle_from_dict(s.vehicle), "dry")
+    return replace(s, vehicle={**s.vehicle, FRONT_KEY: float(c_f), REAR_KEY: float(c_r)})
 
 
 def vy_features(s: EpisodeSignals, vx_hat: np.ndarray, spec: FeatureSpec, vy_phys=None) -> np.ndarray:
     """Eq. (4) plus the history for every sample: (samples, 10 + 2 history); ``vx_hat``: the vx network's
-    estimate; ``vy_phys`` (a physics spec): the prior per sample (None: ``physics_vy`` with the vehicle's given
-    or true stiffness)."""
+    estimate; ``vy_phys`` (a physics spec): the prior per sample (None: ``physics_vy`` identified on this
+    episode alone)."""
     if spec.physics and vy_phys is None:
         vy_phys = physics_vy(s, vx_hat)
     scales = FeatureScales.of(s.vehicle, spec.normalized, spec.axle_stiffness)

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import platform
 import subprocess
 import time
 import zlib
@@ -26,17 +28,19 @@ from train.features import (
     FeatureSpec,
     Scaler,
     episode_signals,
-    identified_rear_stiffness,
+    online_identification,
     physics_vy,
     vx_feature_names,
     vx_features,
     vy_feature_names,
     vy_features,
+    with_true_stiffness,
 )
 from train.models import make_fnn, make_sequence_model, numpy_fnn, parameter_count, symmetrised
 from train.observer import ObserverTuning, identify_stiffness, run_ekf, true_stiffness, tune_ekf
 from vvenv.estimation import EstimatorArtifact
 from vvenv.estimation.features import AXLE_STIFFNESS, mirror_map, physics_prior, wheel_velocity
+from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
 from vvenv.estimation.metrics import nrms, score_episode, summarise
 from vvenv.simulator.analysis import effective_axle_stiffness
 from vvenv.simulator.vehicles import UNSEEN_VEHICLES, vehicle_from_dict
@@ -137,6 +141,19 @@ def source_commit() -> str:
         return sha + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def machine() -> str:
+    """The CPU model, its core count and the Python version: what every report names."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def car_of(episode) -> str:
@@ -420,12 +437,12 @@ def train(args: TrainArgs, episodes: list | None = None) -> dict:
     if spec.physics:  # the prior with the stiffness identified online per car (augmented copies: cars of their own)
         names = [car_of(e) for e in train_eps] + [f"{car_of(e)}#{j}" for j in range(args.augment) for e in train_eps]
         keys = [episode_id(e) for e in train_eps] * (1 + args.augment)
-        c_rear = identified_rear_stiffness(signals, vx_hats, names, keys)
-        c_rear_val = identified_rear_stiffness(
+        ident = online_identification(signals, vx_hats, names, keys)
+        ident_val = online_identification(
             val_signals, vx_hats_val, [car_of(e) for e in val_eps], [episode_id(e) for e in val_eps]
         )
-        phys = [physics_vy(s, v, c) for s, v, c in zip(signals, vx_hats, c_rear, strict=True)]
-        phys_val = [physics_vy(s, v, c) for s, v, c in zip(val_signals, vx_hats_val, c_rear_val, strict=True)]
+        phys = [physics_vy(s, v, c) for s, v, c in zip(signals, vx_hats, ident, strict=True)]
+        phys_val = [physics_vy(s, v, c) for s, v, c in zip(val_signals, vx_hats_val, ident_val, strict=True)]
     fy = [vy_features(s, v, spec, p) for s, v, p in zip(signals, vx_hats, phys, strict=True)]
     fy_val = [vy_features(s, v, spec, p) for s, v, p in zip(val_signals, vx_hats_val, phys_val, strict=True)]
     vy_scaler = _scaler(np.concatenate(fy), mirror_y, args)
@@ -516,21 +533,30 @@ def train(args: TrainArgs, episodes: list | None = None) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
-def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, observer: dict, window: int, c_rear=None):
+def estimate_episode(
+    episode, artifact: EstimatorArtifact, baselines: dict, observer: dict, window: int, identification=None
+):
     """Estimates of every estimator for one episode, {name: (vx_hat, vy_hat)} [m/s], and its signals.
     ``observer``: {"tuning": ObserverTuning, "identified": {vehicle: (C_f, C_r)}, "left_out": {episode id:
     (C_f, C_r) or None}} (or empty: no OBS); an episode of a vehicle without identified stiffness gets no
-    OBS_ID estimate (it is counted, not guessed). ``c_rear``: for a physics model, the rear axle stiffness
-    identified online per sample [N/rad] (``identified_rear_stiffness``; None: the true one)."""
+    OBS_ID estimate (it is counted, not guessed). ``identification``: for a physics model, {"identified",
+    "given"}: (C_r, g k) per sample of the online identification (``online_stiffness``) without and with the
+    car's stiffness given (None, or a key missing: identified on this episode alone); "given" is the car's true
+    dry effective stiffness for a recording, the vehicle parameters' for a car that carries it."""
     spec = FeatureSpec.from_dict(artifact.spec)
     s = episode_signals(episode, spec)
     fx = vx_features(s, spec)
     vx_hat = artifact.estimate_vx(fx)
     out = {}
     if spec.physics:
-        phys, phys_given = physics_vy(s, vx_hat, c_rear), physics_vy(s, vx_hat)
-        out["fnn_given"] = (vx_hat, artifact.estimate_vy(vy_features(s, vx_hat, spec, phys_given)))
-        out["phys"], out["phys_given"] = (vx_hat, phys), (vx_hat, phys_given)
+        ident = identification or {}
+        phys = physics_vy(without_stiffness(s), vx_hat, ident.get("identified"))
+        given = given_signals(s)
+        if given is not None:
+            phys_given = physics_vy(given, vx_hat, ident.get("given"))
+            out["fnn_given"] = (vx_hat, artifact.estimate_vy(vy_features(s, vx_hat, spec, phys_given)))
+            out["phys_given"] = (vx_hat, phys_given)
+        out["phys"] = (vx_hat, phys)
     fy = vy_features(s, vx_hat, spec, phys if spec.physics else None)
     out["fnn"] = (vx_hat, artifact.estimate_vy(fy))
     out["naive"] = (naive_vx(episode), np.zeros_like(s.vy))
@@ -571,7 +597,7 @@ def undriven_vx(episode) -> np.ndarray:
 SURFACE_GROUP = {"dry": "dry", "wet": "wet", "snow": "snow", "ice": "icy"}
 
 
-def _groups(episode, kind: str) -> list[str]:
+def report_groups(episode, kind: str) -> list[str]:
     """The report groups of an episode; ``kind``: heldout, unseen (the paper's protocol) or extended."""
     m = episode.metadata
     surface = SURFACE_GROUP.get(m.get("surface"), str(m.get("surface")))
@@ -633,17 +659,44 @@ def _load_baselines(model_dir: Path, artifact: EstimatorArtifact, args: dict) ->
     return models
 
 
-def online_stiffness(artifact: EstimatorArtifact, episodes) -> dict[str, np.ndarray]:
-    """For a physics model, {episode id: C_r(k) [N/rad]} as the online identifier has it, per car warm over
-    that car's evaluated episodes in test-id order from a cold start (``identified_rear_stiffness``); {} else."""
+def without_stiffness(s):
+    """The signals with the vehicle parameters' stiffness keys taken out: the identification starts cold."""
+    return replace(s, vehicle={k: v for k, v in s.vehicle.items() if k not in (FRONT_KEY, REAR_KEY)})
+
+
+def given_signals(s):
+    """The signals with the stiffness a vehicle team would give: the vehicle parameters' own (a real car's
+    published values), else a recording's true dry effective axle stiffness; None without either."""
+    if REAR_KEY in s.vehicle:
+        return s
+    return with_true_stiffness(s) if "tire" in s.vehicle else None
+
+
+def online_stiffness(artifact: EstimatorArtifact, episodes) -> dict[str, dict]:
+    """For a physics model, {episode id: {"identified": (C_r, g k), "given": (C_r, g k)}} per sample as the
+    online identifier has them, per car warm over that car's evaluated episodes in test-id order from a cold
+    start (``online_identification``), without and with the stiffness given (``given_signals``); {} else."""
     spec = FeatureSpec.from_dict(artifact.spec)
     if not spec.physics:
         return {}
     signals = [episode_signals(e, spec) for e in episodes]
     vx_hats = [artifact.estimate_vx(vx_features(s, spec)) for s in signals]
-    ids = [episode_id(e) for e in episodes]
-    traces = identified_rear_stiffness(signals, vx_hats, [car_of(e) for e in episodes], ids)
-    return dict(zip(ids, traces, strict=True))
+    ids, cars = [episode_id(e) for e in episodes], [car_of(e) for e in episodes]
+    out = {i: {} for i in ids}
+    cold = online_identification([without_stiffness(s) for s in signals], vx_hats, cars, ids)
+    for i, trace in zip(ids, cold, strict=True):
+        out[i]["identified"] = trace
+    given = [
+        (i, g, v, c)
+        for i, g, v, c in zip(ids, map(given_signals, signals), vx_hats, cars, strict=True)
+        if g is not None
+    ]
+    if given:
+        traces = online_identification([g for _, g, _, _ in given], [v for *_, v, _ in given], [c for *_, c in given],
+                                       [i for i, *_ in given])  # fmt: skip
+        for (i, *_), trace in zip(given, traces, strict=True):
+            out[i]["given"] = trace
+    return out
 
 
 def _identify(episodes, spec: FeatureSpec, scored) -> tuple[dict, dict]:
@@ -676,12 +729,14 @@ def evaluate(
     progress: bool = True,
     far_data: list[str] = (),
     outside_data: list[str] = (),
+    observer: bool = True,
 ) -> dict:
     """Evaluate every estimator of ``model_dir`` on the held-out test groups of ``data`` (the split saved with
     the model), on all episodes of ``unseen_data`` (the paper's unseen-vehicle protocol), of ``extended_data``
     (the extended unseen campaign), of ``far_data`` (the ``far`` campaign of the wide population: groups per
     surface and band of rear stiffness) and of ``outside_data`` (stiffness beyond the training range); writes
-    report.json, report.md and PNG plots."""
+    report.json, report.md and PNG plots. ``observer=False`` leaves OBS and OBS_ID out (they do not depend on
+    the networks: a comparison of several models runs them once)."""
     model_dir = Path(model_dir)
     training = json.loads((model_dir / "training.json").read_text())
     artifact = EstimatorArtifact.load(model_dir / "estimator.npz")
@@ -703,8 +758,8 @@ def evaluate(
             more, _ = load_episodes(folders)
             episodes += [(e, kind) for e in more]
             every += more
-    observer = {}
-    if training.get("observer"):
+    use_observer, observer = observer, {}
+    if use_observer and training.get("observer"):
         # Identification may use any car's own dry step / sine tests: a vehicle team drives them on every
         # new car. Held-out Table 2 tests are not used, and no episode is scored with a fit to itself.
         sources = [e for e in every if episode_id(e) not in test_ids]
@@ -725,7 +780,7 @@ def evaluate(
             episode, artifact, baselines, observer, args["window"], c_rear.get(episode_id(episode))
         )
         vx, vy = s.truth
-        groups = _groups(episode, kind)
+        groups = report_groups(episode, kind)
         row = {"file": str(episode.path), "test_id": episode_id(episode), "groups": groups}
         row["maneuver"], row["vehicle"] = episode.metadata.get("maneuver"), episode.metadata.get("vehicle")
         for est in ESTIMATORS:

@@ -24,18 +24,19 @@ from __future__ import annotations
 import gzip
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from recorders.logs import SIGNALS, vehicle_params
 from recorders.mcap_io import Episode
-from train.features import DatasetError, identified_rear_stiffness, physics_vy, vy_features
+from train.features import DatasetError, online_identification, physics_vy, vy_features
 from train.observer import ObserverTuning, identify_stiffness, run_ekf
-from train.pipeline import ESTIMATORS, estimate_episode, online_stiffness
+from train.pipeline import ESTIMATORS, estimate_episode, online_stiffness, without_stiffness
 from vvenv.estimation import EstimatorArtifact, load_estimator
 from vvenv.estimation.features import FeatureSpec
-from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
+from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, ROLL_KEY
 from vvenv.estimation.metrics import DYNAMIC_PEAK, SIDESLIP_MIN_SPEED, nrms
 
 DEFAULT_REAL = Path(__file__).resolve().parent.parent / "tests" / "fixtures" / "real" / "revs_ferrari_250lm"
@@ -89,41 +90,34 @@ def evaluate_real(model="default", folder=DEFAULT_REAL, tuning: ObserverTuning |
         raise DatasetError("evaluate_real takes one estimator (an estimator.npz), not an ensemble")
     spec = FeatureSpec.from_dict(artifact.spec)
     tuning = tuning or ObserverTuning()
-    given = {REAR_KEY: published[REAR_KEY]} if published else None
-    c_rear = {}
-    if spec.physics:
-        c_rear = online_stiffness(artifact, episodes)
+    if published:  # the "given" rows read the published values from the vehicle parameters
+        given = {FRONT_KEY: float(published[FRONT_KEY]), REAR_KEY: float(published[REAR_KEY])}
+        episodes = [
+            Episode(e.path, e.metadata, {**e.vehicle, **given}, {}, e.columns, e.units, e.data) for e in episodes
+        ]
+    identification = online_stiffness(artifact, episodes)  # {} for a model without physics
     estimates, signals = [], []
     for episode in episodes:
-        if given:  # the "given" rows read the published value from the vehicle parameters
-            episode = Episode(
-                episode.path,
-                episode.metadata,
-                {**episode.vehicle, **given},
-                {},
-                episode.columns,
-                episode.units,
-                episode.data,
-            )
-        out, s = estimate_episode(episode, artifact, {}, {}, 1, c_rear.get(episode.metadata["test_id"]))
-        if not given:
-            out.pop("fnn_given", None)
-            out.pop("phys_given", None)
+        ident = identification.get(episode.metadata["test_id"])
+        out, s = estimate_episode(episode, artifact, {}, {}, 1, ident)
         if published:
             out["obs"] = run_ekf(s, (published[FRONT_KEY], published[REAR_KEY]), tuning)
         estimates.append(out)
         signals.append(s)
     loo_stiffness = []
-    if spec.physics and len(signals) > 1:  # FNN_ID: given the C_r identified from the other pieces (vvenv identify)
+    if spec.physics and len(signals) > 1:  # FNN_ID: held at what the other pieces identify (vvenv identify)
+        cold = [without_stiffness(s) for s in signals]
         vx_hats = [out["fnn"][0] for out in estimates]
-        for i, (s, out) in enumerate(zip(signals, estimates, strict=True)):
+        for i, (s, out) in enumerate(zip(cold, estimates, strict=True)):
             others = [j for j in range(len(signals)) if j != i]
-            traces = identified_rear_stiffness(
-                [signals[j] for j in others], [vx_hats[j] for j in others], ["car"] * len(others),
+            traces = online_identification(
+                [cold[j] for j in others], [vx_hats[j] for j in others], ["car"] * len(others),
                 [episodes[j].metadata["test_id"] for j in others],
             )  # fmt: skip
-            loo_stiffness.append(float(traces[-1][-1]))
-            fy = vy_features(s, out["fnn"][0], spec, physics_vy(s, out["fnn"][0], loo_stiffness[-1]))
+            c_rear, roll = float(traces[-1][0][-1]), float(traces[-1][1][-1])  # after the last of the others
+            loo_stiffness.append(c_rear)
+            held = replace(s, vehicle={**s.vehicle, REAR_KEY: c_rear, ROLL_KEY: math.degrees(roll)})
+            fy = vy_features(s, out["fnn"][0], spec, physics_vy(held, out["fnn"][0]))
             out["fnn_id"] = (out["fnn"][0], artifact.estimate_vy(fy))
     obs_id_stiffness = []
     if obs_id and len(signals) > 1:
@@ -136,7 +130,7 @@ def evaluate_real(model="default", folder=DEFAULT_REAL, tuning: ObserverTuning |
         if not all(est in out for out in estimates):
             continue
         result[est] = _scores([s.truth for s in signals], [out[est] for out in estimates])
-    result["identified"] = [float(c[-1]) for c in c_rear.values()] if c_rear else []
+    result["identified"] = [float(i["identified"][0][-1]) for i in identification.values()]
     result["obs_id_stiffness"] = [list(map(float, c)) for c in obs_id_stiffness]
     result["left_out_stiffness"] = loo_stiffness
     result["published"] = published

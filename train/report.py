@@ -3,39 +3,30 @@
 Records the campaigns (resumably: a finished recording is kept), trains the shipped configuration with every
 baseline on Table 2 plus the random training fleet, evaluates it on the held-out test groups, the paper's
 unseen-vehicle protocol and the extended unseen campaign, runs the ablations (in a second process, beside the
-main training), drives the online loop on ice and snow at the near-limit speeds, and writes ``docs/report.md``
-(headed by the commit and the machine), ``docs/report.json``, ``docs/ablations.json`` and the trace PNGs.
+main training), compares the paper's FNN, the shipped configuration and the physics hybrid on every campaign
+(``far``, ``outside`` too) and the real race-car log (``train.transfer``), drives the online loop on ice and
+snow at the near-limit speeds, and writes ``docs/report.md`` (headed by the commit and the machine, with the
+real-log table), ``docs/report.json``, ``docs/ablations.json``, ``docs/transfer.md`` / ``.json``, the
+identification and trace PNGs.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from recorders import build_dataset
-from train.pipeline import TrainArgs, evaluate, run_ablations, source_commit, train
+from train import transfer
+from train.pipeline import TrainArgs, evaluate, machine, run_ablations, source_commit, train
+from train.real_logs import evaluate_real, real_markdown
 from vvenv.online import evaluate_online
 from vvenv.scenarios.campaigns import get_campaign, on_surface, unseen_vehicles
 
-CAMPAIGNS = ("table2", "unseen", "extended", "fleet")
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+CAMPAIGNS = ("table2", "unseen", "extended", "fleet", "far", "outside")
 
 
 def record(work: Path, workers: int) -> dict[str, str]:
@@ -71,6 +62,14 @@ def online(work: Path) -> dict:
     return out
 
 
+def _transfer(work: str, folders: dict, reuse: bool = False) -> dict:
+    """The paper's FNN, the shipped configuration and the physics hybrid on every campaign and the real log
+    (``train.transfer``), and the estimator shipped before it."""
+    data = [folders["table2"], folders["fleet"]]
+    return transfer.run(data, [folders["unseen"]], [folders["extended"]], [folders["far"]], [folders["outside"]],
+                        Path(work) / "transfer", reuse=reuse)  # fmt: skip
+
+
 def write_docs(work: Path, docs: Path, online_results: dict, started: float) -> None:
     docs.mkdir(parents=True, exist_ok=True)
     model = work / "model"
@@ -96,7 +95,14 @@ def write_docs(work: Path, docs: Path, online_results: dict, started: float) -> 
                 f"| {surface} | {source} | {s['completed']}/{s['tests']} | {s['cone_hits']} | "
                 f"{_num(s.get('nrms_vy'))} | {_num(s.get('rmse_vy'), 3)} | {_num(s.get('path_error_rms'), 3)} |"
             )
+    real = evaluate_real(str(model / "estimator.npz"))
+    lines += ["", "## The real race car (tests/fixtures/real: Ferrari 250 LM, GNSS-INS truth), the main model", ""]
+    lines += real_markdown(real)
+    lines += ["", "The physics hybrid and the other variants on every campaign and this log: `transfer.md`.", ""]
     (docs / "report.md").write_text("\n".join(lines) + "\n")
+    for name in ("transfer.md", "transfer.json", *(p.name for p in (work / "transfer").glob("identification*.png"))):
+        if (work / "transfer" / name).exists():
+            shutil.copy(work / "transfer" / name, docs / name)
     shutil.copy(model / "report.json", docs / "report.json")
     shutil.copy(work / "ablations.json", docs / "ablations.json")
     for png in model.glob("trace_*.png"):
@@ -123,6 +129,7 @@ def main(argv=None) -> int:
         main_job = pool.submit(_main_model, str(work), folders, {"progress": False}, args.reuse_models)  # defaults
         ablation_job = pool.submit(_ablations, str(work), folders, {}, args.reuse_models)
         main_job.result(), ablation_job.result()
+    _transfer(str(work), folders, args.reuse_models)
     write_docs(work, Path(args.docs), online(work), started)
     print(f"wrote {Path(args.docs) / 'report.md'}")
     return 0

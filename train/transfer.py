@@ -18,13 +18,25 @@ from pathlib import Path
 
 import numpy as np
 
-from train.features import episode_signals, identified_rear_stiffness, vx_features
+from train.features import episode_signals, online_identification, vx_features
 from train.observer import ObserverTuning
-from train.pipeline import TrainArgs, car_of, episode_id, evaluate, load_episodes, source_commit, train
+from train.pipeline import (
+    TrainArgs,
+    car_of,
+    episode_id,
+    estimate_episode,
+    evaluate,
+    load_episodes,
+    machine,
+    online_stiffness,
+    report_groups,
+    source_commit,
+    train,
+)
 from train.real_logs import DEFAULT_REAL, evaluate_real, real_markdown
-from train.report import machine
 from vvenv.estimation import load_estimator
 from vvenv.estimation.features import FeatureSpec
+from vvenv.estimation.metrics import score_episode, summarise
 from vvenv.simulator.analysis import effective_axle_stiffness
 from vvenv.simulator.vehicles import vehicle_from_dict
 
@@ -52,8 +64,9 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
         if not (reuse and (out / name / "training.json").exists()):
             episodes = episodes or load_episodes(data)[0]
             train(args, episodes)
+        # OBS and OBS_ID do not depend on the variant: run once, with the physics variant (the tables take them there)
         report = evaluate(args.out, args.data, unseen, extended, plots=False, progress=False, far_data=far,
-                          outside_data=outside)  # fmt: skip
+                          outside_data=outside, observer=name == "physics")  # fmt: skip
         tuning = json.loads((out / name / "training.json").read_text())["observer"]["tuning"]
         result = {
             "scores": report["scores"],
@@ -66,11 +79,20 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
     for name, _ in VARIANTS:
         if (out / name / "variant.json").exists():
             summary["variants"][name] = json.loads((out / name / "variant.json").read_text())
+    if not variants or "previous" in variants:  # the estimator shipped before this work, as it was
+        previous = {
+            "scores": score_model("default", {"unseen": unseen, "extended": extended, "far": far, "outside": outside}),
+            "real": evaluate_real("default", real, obs_id=False),
+        }
+        (out / "previous.json").write_text(json.dumps(previous, allow_nan=False))
+    if (out / "previous.json").exists():
+        summary["previous"] = json.loads((out / "previous.json").read_text())
     if "physics" in summary["variants"] and (not variants or "physics" in variants):
         model = str(out / "physics" / "estimator.npz")
         curves = {
-            kind: identification_curve(model, folders, out / f"identification_{kind}.png")
+            kind + suffix: identification_curve(model, folders, out / f"identification_{kind}{suffix}.png", surfaces)
             for kind, folders in (("far", far), ("outside", outside))
+            for suffix, surfaces in (("", None), ("_dry", ("dry",)))
             if folders
         }
         (out / "identification.json").write_text(json.dumps(curves, allow_nan=False))
@@ -84,21 +106,25 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
 CURVE_TIMES = (15.0, 30.0, 60.0, 120.0, 300.0)  # [s] of driving where the identification curve is read
 
 
-def identification_curve(model, folders, out_png=None) -> dict:
+def identification_curve(model, folders, out_png=None, surfaces=None) -> dict:
     """The online identification against driving time on unseen cars: per car (its tests in test-id order, the
-    identifier warm from one to the next from a cold start, as in ``evaluate``), C_r(t) / C_r,true (the
-    simulator's effective dry value) over the car's cumulative driving time; the median and the quartiles over
-    the cars at ``CURVE_TIMES``; a PNG of every car's curve with the median."""
+    identifier warm from one to the next from a cold start, as in ``evaluate``; only the tests on ``surfaces``
+    when given), C_r(t) / C_r,true (the simulator's effective dry value) over the car's cumulative driving time;
+    the median and the quartiles over the cars at ``CURVE_TIMES``; a PNG of every car's curve with the median.
+    On every surface the identification follows the secant stiffness of the surface and of the slides (lower
+    than the dry small-slip value it is compared with), by design: what the physics prior needs."""
     artifact = load_estimator(model)
     spec = FeatureSpec.from_dict(artifact.spec)
     episodes, _ = load_episodes(folders)
+    if surfaces:
+        episodes = [e for e in episodes if e.metadata.get("surface") in surfaces]
     episodes.sort(key=lambda e: (car_of(e), episode_id(e)))
     signals = [episode_signals(e, spec) for e in episodes]
     vx_hats = [artifact.estimate_vx(vx_features(s, spec)) for s in signals]
     cars = [car_of(e) for e in episodes]
-    traces = identified_rear_stiffness(signals, vx_hats, cars, [episode_id(e) for e in episodes])
+    traces = online_identification(signals, vx_hats, cars, [episode_id(e) for e in episodes])
     curves: dict[str, list] = {}
-    for e, c_r, car in zip(episodes, traces, cars, strict=True):
+    for e, (c_r, _roll), car in zip(episodes, traces, cars, strict=True):
         truth = effective_axle_stiffness(vehicle_from_dict(e.vehicle), "dry")[1]
         t0 = curves[car][-1][0][-1] + 0.01 if car in curves else 0.0
         t = t0 + np.arange(len(c_r)) / spec.rate_hz
@@ -137,6 +163,26 @@ def identification_curve(model, folders, out_png=None) -> dict:
     return result
 
 
+def score_model(model, folders_by_kind: dict) -> dict:
+    """The scores of a model file that was not trained here (e.g. the previously shipped default, whose split is
+    not known: no held-out group) on whole campaigns, {estimator: {group: summary}} for its FNN and vy = 0, by
+    the evaluation's own code (``estimate_episode``, ``report_groups``, ``summarise``)."""
+    artifact = load_estimator(model)
+    scores: dict = {"fnn": {}, "naive": {}}
+    for kind, folders in folders_by_kind.items():
+        if not folders:
+            continue
+        episodes, _ = load_episodes(folders)
+        c_rear = online_stiffness(artifact, episodes)
+        for e in episodes:
+            estimates, s = estimate_episode(e, artifact, {}, {}, 1, c_rear.get(episode_id(e)))
+            for est in scores:
+                score = score_episode(*s.truth, *estimates[est])
+                for g in report_groups(e, kind):
+                    scores[est].setdefault(g, []).append(score)
+    return {est: {g: summarise(v) for g, v in by.items()} for est, by in scores.items()}
+
+
 def _cell(scores: dict, est: str, group: str, key=("vy", "rmse")) -> str:
     entry = scores.get(est, {}).get(group)
     if entry is None:
@@ -162,13 +208,15 @@ def markdown(summary: dict) -> list[str]:
     first = next(iter(variants.values()))
     groups = [g for g in first["groups"] if g.split("/")[0] in GROUPS]
     ests = ("fnn", "fnn_given", "phys", "naive", "naive_undriven", "obs", "obs_id")
+    previous = summary.get("previous", {}).get("scores", {}).get("fnn", {})
     for sig in ("vy", "vx"):
-        header = ["group"] + [f"{v} FNN" for v in variants]
+        header = ["group"] + (["previous default FNN"] if previous else []) + [f"{v} FNN" for v in variants]
         extra = [e for e in ests[1:] if any(e in v["scores"] for v in variants.values())]
         header += [e.upper() for e in extra]
         lines += [f"## {sig} RMSE [m/s]", "", "| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
         for g in groups:
-            cells = [_cell(v["scores"], "fnn", g, (sig, "rmse")) for v in variants.values()]
+            cells = [_cell({"fnn": previous}, "fnn", g, (sig, "rmse"))] if previous else []
+            cells += [_cell(v["scores"], "fnn", g, (sig, "rmse")) for v in variants.values()]
             for e in extra:
                 owner = next((v for v in variants.values() if e in v["scores"]), first)
                 cells.append(_cell(owner["scores"], e, g, (sig, "rmse")))
@@ -198,6 +246,8 @@ def markdown(summary: dict) -> list[str]:
             lines.append(f"| {when} | {q['median']:.3f} | {q['q25']:.3f}-{q['q75']:.3f} | {q['cars']} |")
         lines += ["", f"After all the tests of each car: median {curve['final_median']:.3f} "
                   f"(`identification_{kind}.png`).", ""]  # fmt: skip
+    if "previous" in summary:
+        lines += ["## Real log, the previous default estimator", ""] + real_markdown(summary["previous"]["real"]) + [""]
     for name, v in variants.items():
         lines += [f"## Real log, {name} variant", ""] + real_markdown(v["real"]) + [""]
         if v["real"].get("identified"):
@@ -215,7 +265,12 @@ def main(argv=None) -> int:
     parser.add_argument("--outside", nargs="*", default=[], help="the outside group's recordings")
     parser.add_argument("--real", default=str(DEFAULT_REAL), help="a real-log folder (train.real_logs)")
     parser.add_argument("--out", required=True, help="folder of the models and transfer.md / .json")
-    parser.add_argument("--variants", nargs="*", choices=[v for v, _ in VARIANTS], help="only these variants")
+    parser.add_argument(
+        "--variants",
+        nargs="*",
+        choices=[v for v, _ in VARIANTS] + ["previous"],
+        help="only these variants ('previous': the estimator shipped as default, scored as it is)",
+    )
     parser.add_argument("--reuse", action="store_true", help="evaluate models already trained in --out")
     parser.add_argument(
         "--merge", action="store_true", help="only merge the variants already evaluated in --out into transfer.md"

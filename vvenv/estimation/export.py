@@ -53,7 +53,6 @@ from vvenv.estimation.features import (
     vy_feature_names,
 )
 from vvenv.estimation.fnn import ArtifactError, EstimatorArtifact, NumpyFNN
-from vvenv.estimation.identify import given_stiffness
 from vvenv.simulator.vehicles import WHEEL_SIDE, WHEELS
 
 __all__ = [
@@ -485,44 +484,44 @@ long vvenv_run(vvenv_state *s, long n, const vvenv_real *in, vvenv_real *out)
 
 
 def _physics_state(spec: FeatureSpec, params: dict) -> str:
-    """The state a physics model adds: the online identification (unless the stiffness is given) and PhysicsVy."""
+    """The state a physics model adds: the online identification and PhysicsVy."""
     if not spec.physics:
         return ""
-    lines = []
-    if given_stiffness(params) is None:
-        lines += [
-            "    vvenv_real id_prev[5];           /* identification: r, l_r r, vx delta - l_f r, vx F_yr, vx F_yf */",
-            "    vvenv_real id_int, id_hp[4];     /* LI[a_y - r vx] and the high-passed id_prev[1..4] */",
-            "    vvenv_real theta[2], p[2];       /* RLS of 1 / C_r, 1 / C_f [rad/N] and their P */",
-            "    unsigned long id_k;              /* samples the identification saw */",
-        ]
-    lines.append("    vvenv_real phys_vy, phys_r;      /* the physics vy [m/s] and the previous r [rad/s] */")
-    return "\n".join(lines) + "\n"
+    return (
+        "\n".join(
+            [
+                "    vvenv_real id_prev[5];           /* r, l_r r, vx delta - l_f r, vx F_yr, vx F_yf before */",
+                "    vvenv_real id_int, id_roll;      /* LI[a_y - r vx], LI[a_y] */",
+                "    vvenv_real id_hp[4];             /* the high-passed id_prev[1..4] */",
+                "    vvenv_real theta[3], p[3][3];    /* RLS of 1 / C_r, 1 / C_f [rad/N], g k [-]; its P */",
+                "    unsigned long id_k;              /* samples the identification saw */",
+                "    vvenv_real phys_vy, phys_r;      /* the physics vy [m/s] and the previous r [rad/s] */",
+            ]
+        )
+        + "\n"
+    )
 
 
 def _physics_constants(spec: FeatureSpec, params: dict, literal) -> list[str]:
-    """The constants of ``vvenv.estimation.identify`` for this car (raw parameters, whatever the scaling)."""
+    """The constants of ``vvenv.estimation.identify`` for this car, read off its own objects (the same bits)."""
     if not spec.physics:
         return []
     L = literal
     m, iz, lf, lr = (float(params[k]) for k in ("mass", "yaw_inertia", "lf", "lr"))
-    lines = [
-        "/* the physics prior (vvenv.estimation.identify): the car's raw parameters and the filters' constants */",
+    ident = identify.StiffnessIdentifier(params, spec.rate_hz)
+    rls = ident.rls
+    held = "" if ident.given is None else " (given)"
+    return [
+        "/* the physics prior and the online identification (vvenv.estimation.identify) for this car */",
         f"static const vvenv_real PHYS_M = {L(m)}, PHYS_IZ = {L(iz)}; /* [kg], [kg m^2] */",
         f"static const vvenv_real PHYS_LF = {L(lf)}, PHYS_LR = {L(lr)}, PHYS_L = {L(lf + lr)}; /* [m] */",
         f"static const vvenv_real PHYS_RATIO = {L(float(params['steering_ratio']))};",
         f"static const vvenv_real PHYS_DECAY = {L(identify.PhysicsVy(params, spec.rate_hz).decay)};",
-    ]
-    given = given_stiffness(params)
-    if given is not None:
-        return lines + [f"static const vvenv_real C_REAR = {L(given.rear)}; /* given [N/rad] */"]
-    ident = identify.StiffnessIdentifier(params, spec.rate_hz)  # its constants, so that they are the same bits
-    theta0, p0 = (ident.rear.theta0, ident.front.theta0), (ident.rear.p0, ident.front.p0)
-    return lines + [
         f"static const vvenv_real ID_DECAY = {L(ident.decay)};",
-        f"static const vvenv_real ID_THETA0[2] = {{{L(theta0[0])}, {L(theta0[1])}}}; /* rear, front start [rad/N] */",
-        f"static const vvenv_real ID_P0[2] = {{{L(p0[0])}, {L(p0[1])}}};",
-        f"static const vvenv_real ID_LAMBDA = {L(identify.FORGETTING)};",
+        f"static const vvenv_real ID_THETA0[3] = {{{', '.join(L(t) for t in rls.theta0)}}};"
+        f" /* 1/C_r, 1/C_f{held}, g k */",
+        f"static const vvenv_real ID_P0[3] = {{{', '.join(L(x) for x in rls.p0)}}};",
+        f"static const vvenv_real ID_LAMBDA = {L(rls.forgetting)}, ID_GROW = {L(rls.grow)}; /* 1 / sqrt(lambda) */",
         f"static const vvenv_real ID_MIN_SPEED = {L(identify.IDENTIFY_MIN_SPEED)}; /* [m/s] */",
         f"static const vvenv_real ID_MIN_EXCITATION = {L(identify.MIN_EXCITATION)}; /* [m/s] */",
         f"#define ID_DECIMATION {identify.DECIMATION}",
@@ -533,28 +532,44 @@ def _physics_code(spec: FeatureSpec, params: dict) -> str:
     """C of ``StiffnessIdentifier.step`` and ``PhysicsVy.step``, operation for operation (the same bits in double)."""
     if not spec.physics:
         return ""
-    identified = given_stiffness(params) is None
-    rls = """/* One RLS update of theta[j] (identify._ScalarRLS.update), frozen without excitation. */
-static void rls_update(vvenv_state *s, int j, vvenv_real y, vvenv_real phi)
+    return """/* One RLS update (identify._JointRLS.update): y = h . theta. */
+static void rls_update(vvenv_state *s, vvenv_real y, const vvenv_real h[3])
 {
-    vvenv_real p, res, gain, a = phi < 0 ? -phi : phi;
-    if (!(a * ID_THETA0[j] >= ID_MIN_EXCITATION)) return;
-    p = s->p[j] / ID_LAMBDA;
-    if (p > ID_P0[j]) p = ID_P0[j];
-    res = y - phi * s->theta[j];
-    gain = p * phi / (phi * phi * p + 1);
-    s->theta[j] += gain * res;
-    s->p[j] = (1 - gain * phi) * p;
+    vvenv_real d[3], ph[3], den, res;
+    int i, j;
+    for (i = 0; i < 3; i++) d[i] = s->p[i][i] / ID_LAMBDA <= ID_P0[i] ? ID_GROW : 1;
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) s->p[i][j] = s->p[i][j] * d[i] * d[j];
+    for (i = 0; i < 3; i++) {
+        ph[i] = 0;
+        for (j = 0; j < 3; j++) ph[i] += s->p[i][j] * h[j];
+    }
+    den = 0;
+    for (i = 0; i < 3; i++) den += h[i] * ph[i];
+    den += 1;
+    res = y;
+    {
+        vvenv_real fit = 0;
+        for (i = 0; i < 3; i++) fit += h[i] * s->theta[i];
+        res = y - fit;
+    }
+    for (i = 0; i < 3; i++) s->theta[i] += ph[i] / den * res;
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) s->p[i][j] -= ph[i] * ph[j] / den;
 }
 
-/* StiffnessIdentifier.step: Eqs. (5) and (6) of vvenv.estimation.identify; returns C_r [N/rad]. */
-static vvenv_real identify_rear(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_real swa, vvenv_real vx)
+/* StiffnessIdentifier.step: Eqs. (5) and (6) of vvenv.estimation.identify with the roll term. */
+static void identify_step(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_real swa, vvenv_real vx)
 {
-    vvenv_real now[5], rp, rdot, ff, fr, delta, theta;
-    int i;
+    vvenv_real now[5], h[3], rp, rdot, ff, fr, delta, phi;
+    int i, j;
     if (s->count == 0) {
-        for (i = 0; i < 2; i++) { s->theta[i] = ID_THETA0[i]; s->p[i] = ID_P0[i]; }
-        s->id_int = 0; for (i = 0; i < 4; i++) s->id_hp[i] = 0;
+        for (i = 0; i < 3; i++) {
+            s->theta[i] = ID_THETA0[i];
+            for (j = 0; j < 3; j++) s->p[i][j] = i == j ? ID_P0[i] : 0;
+        }
+        s->id_int = 0; s->id_roll = 0;
+        for (i = 0; i < 4; i++) s->id_hp[i] = 0;
         s->id_k = 0;
     }
     rp = s->count ? s->id_prev[0] : r;
@@ -565,35 +580,40 @@ static vvenv_real identify_rear(vvenv_state *s, vvenv_real ay, vvenv_real r, vve
     now[0] = r; now[1] = PHYS_LR * r; now[2] = vx * delta - PHYS_LF * r; now[3] = vx * fr; now[4] = vx * ff;
     if (s->count == 0) for (i = 0; i < 5; i++) s->id_prev[i] = now[i];
     s->id_int = ID_DECAY * s->id_int + DT * (ay - r * vx);
+    s->id_roll = ID_DECAY * s->id_roll + DT * ay;
     for (i = 0; i < 4; i++) s->id_hp[i] = ID_DECAY * s->id_hp[i] + (now[i + 1] - s->id_prev[i + 1]);
     for (i = 0; i < 5; i++) s->id_prev[i] = now[i];
     s->id_k++;
-    if (s->id_k % ID_DECIMATION == 0 && !(vx < ID_MIN_SPEED)) {
-        rls_update(s, 0, s->id_int - s->id_hp[0], -s->id_hp[2]); /* rear */
-        rls_update(s, 1, s->id_int - s->id_hp[1], -s->id_hp[3]); /* front */
+    if (s->id_k % ID_DECIMATION || vx < ID_MIN_SPEED) return;
+    phi = -s->id_hp[2]; /* rear */
+    if ((phi < 0 ? -phi : phi) * ID_THETA0[0] >= ID_MIN_EXCITATION) {
+        h[0] = phi; h[1] = 0; h[2] = s->id_roll;
+        rls_update(s, s->id_int - s->id_hp[0], h);
     }
-    theta = s->theta[0] > 0.05 * ID_THETA0[0] ? s->theta[0] : 0.05 * ID_THETA0[0];
-    return 1 / theta;
+    phi = -s->id_hp[3]; /* front */
+    if ((phi < 0 ? -phi : phi) * ID_THETA0[1] >= ID_MIN_EXCITATION) {
+        h[0] = 0; h[1] = phi; h[2] = s->id_roll;
+        rls_update(s, s->id_int - s->id_hp[1], h);
+    }
+}
+
+/* PhysicsVy.step: Eq. (7) of vvenv.estimation.identify, with C_r and the roll term identified so far. */
+static vvenv_real physics_vy(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_real swa, vvenv_real vx)
+{
+    vvenv_real c_rear, roll, rp, fr, qs;
+    identify_step(s, ay, r, swa, vx);
+    c_rear = 1 / (s->theta[0] > 0.05 * ID_THETA0[0] ? s->theta[0] : 0.05 * ID_THETA0[0]);
+    roll = s->theta[2];
+    rp = s->count ? s->phys_r : r;
+    fr = (PHYS_LF * PHYS_M * ay - PHYS_IZ * (r - rp) / DT) / PHYS_L;
+    qs = PHYS_LR * r - vx * fr / c_rear;
+    s->phys_r = r;
+    if (s->count == 0) s->phys_vy = qs;
+    else s->phys_vy = PHYS_DECAY * (s->phys_vy + DT * (ay * (1 - roll) - r * vx)) + (1 - PHYS_DECAY) * qs;
+    return s->phys_vy;
 }
 
 """
-    rear = "identify_rear(s, ay, r, swa, vx)" if identified else "C_REAR"
-    unused = "" if identified else "    (void)swa;\n"
-    return (rls if identified else "") + (
-        "/* PhysicsVy.step: Eq. (7) of vvenv.estimation.identify, the rear axle's velocity and the kinematics. */\n"
-        "static vvenv_real physics_vy(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_real swa, vvenv_real vx)\n"
-        "{\n"
-        f"    vvenv_real c_rear = {rear}, rp, fr, qs;\n"
-        f"{unused}"
-        "    rp = s->count ? s->phys_r : r;\n"
-        "    fr = (PHYS_LF * PHYS_M * ay - PHYS_IZ * (r - rp) / DT) / PHYS_L;\n"
-        "    qs = PHYS_LR * r - vx * fr / c_rear;\n"
-        "    s->phys_r = r;\n"
-        "    if (s->count == 0) s->phys_vy = qs;\n"
-        "    else s->phys_vy = PHYS_DECAY * (s->phys_vy + DT * (ay - r * vx)) + (1 - PHYS_DECAY) * qs;\n"
-        "    return s->phys_vy;\n"
-        "}\n\n"
-    )
 
 
 def _forward(tag: str, net: NumpyFNN) -> str:

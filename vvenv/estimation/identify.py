@@ -35,10 +35,19 @@ What is identified is the stiffness the single-track formula (2) needs to explai
 compliance steer included (the effective axle stiffness, ``vvenv.simulator.analysis.effective_axle_stiffness``)
 and, in hard driving, the secant stiffness of the saturating tires (lower than the small-slip value).
 
+The accelerometer rolls with the body, outward in a turn, so it reads g sin(phi) more than the body's lateral
+acceleration, phi = k a_y with k the roll gradient: (4) integrates g k a_y too. Uncorrected, this 6-10 % of
+a_y biased the identified C_r 15-25 % high on the training fleet's dry tests. So the regressions carry a third
+parameter, the roll term g k, with the regressor LI[a_y] (y = theta phi + g k LI[a_y]): identified with the
+stiffness (its prior 5 deg/g +- 0.05 g k, Gillespie's 3-7 deg/g of passenger cars inside), or held at the
+vehicle parameters' ``roll_gradient_deg_per_g``. Measured by batch least squares on the training fleet's dry
+tests: g k within 0.01-0.03 of the simulator's (0.07-0.12); on the Ferrari 250 LM of tests/fixtures/real
+0.011 (about 0.6 deg/g: a stiff race car, or an accelerometer the INS already levels).
+
 The lateral velocity from it (``PhysicsVy``): a first-order complementary filter of (2) (right at low
 frequency, but a quasi-static tire) and (4) (right in transients, drifts with the accelerometer's bias):
 
-    vy_k = a (vy_{k-1} + dt (a_y - r vx)) + (1 - a) (l_r r - vx F_yr / C_r),   a = exp(-2 pi f_c dt)  (7)
+    vy_k = a (vy_{k-1} + dt (a_y (1 - g k) - r vx)) + (1 - a) (l_r r - vx F_yr / C_r),   a = exp(-2 pi f_c dt)  (7)
 
 numpy-free scalar maths: one sample costs a few microseconds in Python.
 """
@@ -65,6 +74,8 @@ REGRESSION_STD = 0.1
 FORGETTING = 0.999  # per update at 10 Hz: a memory of ~1000 updates = 100 s of exciting driving
 DECIMATION = 10  # one update per 10 samples (10 Hz at 100 Hz)
 MIN_UPDATES = 100  # ``vvenv identify`` refuses fewer updates (10 s of exciting driving): nothing identified
+ROLL_GRADIENT = math.radians(5.0) / G  # [rad per m/s^2]: 5 deg/g, a typical passenger car's body roll
+ROLL_KEY = "roll_gradient_deg_per_g"  # [deg/g], optional in the vehicle parameters
 FRONT_KEY = "front_axle_stiffness"  # [N/rad], both front tires, compliance included
 REAR_KEY = "rear_axle_stiffness"  # [N/rad], both rear tires, compliance included
 PHYSICS_CUTOFF_HZ = 0.5  # [Hz]: f_c of (7); of 0.2-5 Hz the least vy RMSE on Table 2 (the training campaign)
@@ -72,8 +83,10 @@ PHYSICS_CUTOFF_HZ = 0.5  # [Hz]: f_c of (7); of 0.2-5 Hz the least vy RMSE on Ta
 
 @dataclass(frozen=True)
 class Stiffness:
-    """Axle cornering stiffness estimates [N/rad] with their standard deviations [N/rad] and the share of
-    samples that updated them (``updates``: count; ``source``: "given" or "identified")."""
+    """Axle cornering stiffness estimates [N/rad] with their standard deviations [N/rad], the roll term
+    ``roll`` = g k [-] (k the roll gradient, module docstring) with its std, the number of identification
+    updates and the ``source``: "given" (the vehicle parameters' values, held or, with a std given, adapted
+    from there) or "identified"."""
 
     front: float
     rear: float
@@ -81,6 +94,13 @@ class Stiffness:
     rear_std: float
     updates: int = 0
     source: str = "identified"
+    roll: float = G * ROLL_GRADIENT
+    roll_std: float = 0.0
+
+    @property
+    def roll_gradient_deg_per_g(self) -> float:
+        """The roll gradient the roll term means [deg/g]."""
+        return math.degrees(self.roll / G) * G
 
 
 def start_stiffness(vehicle: dict) -> tuple[float, float]:
@@ -90,45 +110,66 @@ def start_stiffness(vehicle: dict) -> tuple[float, float]:
     return START_PER_LOAD * weight * vehicle["lr"] / wheelbase, START_PER_LOAD * weight * vehicle["lf"] / wheelbase
 
 
-class _ScalarRLS:
-    """theta of y = theta phi by RLS with forgetting (module docstring), with the textbook parameter variance
-    var(theta) = P s^2 (Ljung 2nd ed., eq. 11.50): P = 1 / (sum of forgotten phi^2 + prior), s^2 the forgotten
-    mean of the squared residuals y - theta phi (starting at ``noise_std``^2)."""
+class _JointRLS:
+    """theta = (1/C_r, 1/C_f, g k) of the two regressions y = h . theta (Eqs. (5), (6) with the roll term) by
+    recursive least squares with forgetting (Ljung, *System Identification*, 2nd ed., section 11.2), in the
+    covariance form: P in units of the regression's noise variance, whose forgotten mean of squared residuals
+    s^2 (from ``noise_std``^2) gives var(theta_i) = P_ii s^2 (Ljung eq. 11.50). Forgetting never loosens a
+    parameter beyond its prior; a parameter with prior std 0 is held (given)."""
 
-    def __init__(self, theta0: float, std0: float, noise_std: float, forgetting: float):
-        self.theta0, self.noise0 = theta0, noise_std * noise_std
-        self.p0 = (std0 * std0) / self.noise0  # the prior as P (in units of the noise variance)
+    def __init__(self, theta0: tuple, std0: tuple, noise_std: float, forgetting: float):
+        self.theta0, self.noise0 = tuple(theta0), noise_std * noise_std
+        self.p0 = tuple(sd * sd / self.noise0 for sd in std0)  # the prior (diagonal) as P
         self.forgetting = forgetting
+        self.grow = 1.0 / math.sqrt(forgetting)
         self.reset()
 
     def reset(self) -> None:
-        self.theta, self.p, self.noise, self.updates = self.theta0, self.p0, self.noise0, 0
+        n = len(self.theta0)
+        self.theta = list(self.theta0)
+        self.p = [[self.p0[i] if i == j else 0.0 for j in range(n)] for i in range(n)]
+        self.noise, self.updates = self.noise0, 0
 
-    @property
-    def var(self) -> float:
-        """var(theta) [(rad/N)^2]."""
-        return self.p * self.noise
+    def var(self, i: int) -> float:
+        """var(theta_i)."""
+        return self.p[i][i] * self.noise
 
-    def update(self, y: float, phi: float) -> None:
-        lam = self.forgetting
-        p = min(self.p / lam, self.p0)  # forgetting, never looser than the prior
-        residual = y - phi * self.theta
-        gain = p * phi / (phi * phi * p + 1.0)
-        self.theta += gain * residual
-        self.p = (1.0 - gain * phi) * p
+    def update(self, y: float, h: tuple) -> None:
+        lam, n, p = self.forgetting, len(self.theta), self.p
+        # forgetting, P / lambda, parameter by parameter as D P D (D diagonal: P stays positive semi-definite);
+        # a parameter whose variance would grow beyond its prior is not forgotten (d = 1)
+        d = [self.grow if p[i][i] / lam <= self.p0[i] else 1.0 for i in range(n)]
+        for i in range(n):
+            for j in range(n):
+                p[i][j] = p[i][j] * d[i] * d[j]
+        ph = [sum(p[i][j] * h[j] for j in range(n)) for i in range(n)]
+        denominator = sum(h[i] * ph[i] for i in range(n)) + 1.0
+        residual = y - sum(h[i] * self.theta[i] for i in range(n))
+        for i in range(n):
+            self.theta[i] += ph[i] / denominator * residual
+        for i in range(n):
+            for j in range(n):
+                p[i][j] -= ph[i] * ph[j] / denominator
         self.noise = lam * self.noise + (1.0 - lam) * residual * residual
         self.updates += 1
 
 
+ROLL_STD = 0.05  # prior std of the roll term g k [-]: 0-10 deg/g of body roll within 1 std of 5 deg/g
+REAR, FRONT, ROLL = 0, 1, 2  # the parameters of _JointRLS
+
+
 class StiffnessIdentifier:
-    """Online identification of C_f, C_r [N/rad] by Eqs. (5) and (6) of the module docstring.
+    """Online identification of C_f, C_r [N/rad] and the roll term by Eqs. (5) and (6) of the module docstring.
 
     Args:
-        vehicle: a dict with mass [kg], yaw_inertia [kg m^2], lf, lr [m], steering_ratio [-].
+        vehicle: a dict with mass [kg], yaw_inertia [kg m^2], lf, lr [m], steering_ratio [-]; optionally the
+            given ``rear_axle_stiffness`` / ``front_axle_stiffness`` [N/rad] (``given_stiffness``: held, with the
+            roll term at its typical value, or adapted from there when their ``_std`` is given) and
+            ``roll_gradient_deg_per_g`` (held).
         rate_hz: the sample rate [Hz] of ``step``.
 
-    Call ``step`` once per sample with the (low-pass filtered) a_y [m/s^2], r [rad/s], steering-wheel angle
-    [rad] and the vx estimate [m/s]; ``value`` is the current ``Stiffness``.
+    Call ``step`` once per sample with the (low-pass filtered) measured a_y [m/s^2], r [rad/s], steering-wheel
+    angle [rad] and the vx estimate [m/s]; ``value`` is the current ``Stiffness``.
     """
 
     def __init__(self, vehicle: dict, rate_hz: float = 100.0):
@@ -140,17 +181,33 @@ class StiffnessIdentifier:
         self.lf, self.lr, self.ratio = float(vehicle["lf"]), float(vehicle["lr"]), float(vehicle["steering_ratio"])
         self.dt = 1.0 / rate_hz
         self.decay = math.exp(-2.0 * math.pi * IDENTIFY_CUTOFF_HZ * self.dt)
-        c_f, c_r = start_stiffness(vehicle)
-        self.front = _ScalarRLS(1.0 / c_f, START_REL_STD / c_f, REGRESSION_STD, FORGETTING)
-        self.rear = _ScalarRLS(1.0 / c_r, START_REL_STD / c_r, REGRESSION_STD, FORGETTING)
+        self.given = given_stiffness(vehicle)
+        if self.given is None:
+            c_f, c_r = start_stiffness(vehicle)
+            std_f, std_r = START_REL_STD / c_f, START_REL_STD / c_r
+        else:  # the given value and its std (0: held) as the prior; std of 1/C = std of C / C^2
+            c_f, c_r = self.given.front, self.given.rear
+            std_f, std_r = self.given.front_std / c_f**2, self.given.rear_std / c_r**2
+        # the roll term: held at the vehicle parameters' roll gradient, and at the typical one where a stiffness is
+        # given to be held (a fixed physics prior: the roll term would absorb any error of the held stiffness)
+        held = self.given is not None and not (self.given.front_std or self.given.rear_std)
+        if ROLL_KEY in vehicle:
+            roll, roll_std = math.radians(float(vehicle[ROLL_KEY])), 0.0  # g k = g * (deg/g in rad) / g
+        else:
+            roll, roll_std = G * ROLL_GRADIENT, 0.0 if held else ROLL_STD
+        self.rls = _JointRLS((1.0 / c_r, 1.0 / c_f, roll), (std_r, std_f, roll_std), REGRESSION_STD, FORGETTING)
         self.reset()
 
-    def reset(self) -> None:
-        """Forget the filters' past (a new log); the identified stiffness is kept (the same car)."""
+    def reset(self, keep_stiffness: bool = True) -> None:
+        """Forget the filters' past (a new log); what was identified so far is kept (the same car) unless
+        ``keep_stiffness`` is False (then back to the start values)."""
+        if not keep_stiffness:
+            self.rls.reset()
         self.k = 0
         self.prev = None  # (r, lr r, vx delta - lf r, vx F_yr, vx F_yf) of the previous sample
         self.integral = 0.0  # LI[a_y - r vx]
         self.hp = [0.0, 0.0, 0.0, 0.0]  # HP of lr r, vx delta - lf r, vx F_yr, vx F_yf
+        self.roll_integral = 0.0  # LI[a_y]: the roll term's regressor
 
     def forces(self, ay: float, r: float, r_prev: float) -> tuple[float, float]:
         """(F_yf, F_yr) [N] of Eq. (1), dr/dt by the backward difference."""
@@ -170,31 +227,41 @@ class StiffnessIdentifier:
             self.prev = now
         a = self.decay
         self.integral = a * self.integral + self.dt * (ay - r * vx)
+        self.roll_integral = a * self.roll_integral + self.dt * ay
         for i in range(4):
             self.hp[i] = a * self.hp[i] + (now[i + 1] - self.prev[i + 1])
         self.prev = now
         self.k += 1
         if self.k % DECIMATION or vx < IDENTIFY_MIN_SPEED:
             return
-        for rls, y, phi in (
-            (self.rear, self.integral - self.hp[0], -self.hp[2]),
-            (self.front, self.integral - self.hp[1], -self.hp[3]),
-        ):
-            if abs(phi) * rls.theta0 >= MIN_EXCITATION:
-                rls.update(y, phi)
+        theta0 = self.rls.theta0
+        rear_phi, front_phi = -self.hp[2], -self.hp[3]
+        if abs(rear_phi) * theta0[REAR] >= MIN_EXCITATION:
+            self.rls.update(self.integral - self.hp[0], (rear_phi, 0.0, self.roll_integral))
+        if abs(front_phi) * theta0[FRONT] >= MIN_EXCITATION:
+            self.rls.update(self.integral - self.hp[1], (0.0, front_phi, self.roll_integral))
+
+    @property
+    def rear_stiffness(self) -> float:
+        """C_r [N/rad] now (``value.rear``, without the rest)."""
+        return 1.0 / max(self.rls.theta[REAR], 0.05 * self.rls.theta0[REAR])
 
     @property
     def value(self) -> Stiffness:
-        out = []
-        for rls in (self.front, self.rear):
-            theta = max(rls.theta, 0.05 * rls.theta0)  # never infinite stiffness: 20x the start at most
-            out.append((1.0 / theta, math.sqrt(rls.var) / (theta * theta)))
-        return Stiffness(out[0][0], out[1][0], out[0][1], out[1][1], self.rear.updates, "identified")
+        rls, out = self.rls, []
+        for i in (FRONT, REAR):
+            theta = max(rls.theta[i], 0.05 * rls.theta0[i])  # never infinite stiffness: 20x the start at most
+            out.append((1.0 / theta, math.sqrt(max(rls.var(i), 0.0)) / (theta * theta)))
+        source = "identified" if self.given is None else "given"
+        roll_std = math.sqrt(max(rls.var(ROLL), 0.0))
+        return Stiffness(out[0][0], out[1][0], out[0][1], out[1][1], rls.updates, source, rls.theta[ROLL], roll_std)
 
 
 class PhysicsVy:
     """The lateral velocity of Eq. (7): the complementary filter of the rear axle's quasi-static velocity (2)
-    and the body kinematics (4), given C_r [N/rad] per sample (given or identified)."""
+    and the body kinematics (4), given C_r [N/rad] and the roll term g k [-] per sample (given or identified):
+    the kinematics use the body's lateral acceleration a_y (1 - g k); the axle force uses the measured a_y, as
+    the identification does (its C_r is the one for the measured force)."""
 
     def __init__(self, vehicle: dict, rate_hz: float = 100.0, cutoff_hz: float = PHYSICS_CUTOFF_HZ):
         self.m, self.iz = float(vehicle["mass"]), float(vehicle["yaw_inertia"])
@@ -207,7 +274,7 @@ class PhysicsVy:
         self.vy = None
         self.r_prev = None
 
-    def step(self, ay: float, r: float, vx: float, c_rear: float) -> float:
+    def step(self, ay: float, r: float, vx: float, c_rear: float, roll: float = G * ROLL_GRADIENT) -> float:
         """vy [m/s] after this sample (the quasi-static value at the first sample)."""
         r_prev = r if self.r_prev is None else self.r_prev
         self.r_prev = r
@@ -217,14 +284,15 @@ class PhysicsVy:
             self.vy = quasi_static
         else:
             a = self.decay
-            self.vy = a * (self.vy + self.dt * (ay - r * vx)) + (1.0 - a) * quasi_static
+            self.vy = a * (self.vy + self.dt * (ay * (1.0 - roll) - r * vx)) + (1.0 - a) * quasi_static
         return self.vy
 
 
 def given_stiffness(vehicle: dict) -> Stiffness | None:
     """The axle stiffness a vehicle's parameters carry (``front_axle_stiffness``, ``rear_axle_stiffness``
     [N/rad], e.g. from a skidpad or step-steer test, or from ``vvenv identify``), or None. The rear one alone
-    is enough for the estimator (the front is then taken from the start ratio)."""
+    is enough for the estimator (the front is then taken from the start ratio). With their ``_std`` the
+    identification starts from them and adapts (e.g. to the road's friction); without, they are held."""
     rear = vehicle.get(REAR_KEY)
     if rear is None:
         return None
@@ -245,21 +313,20 @@ def given_stiffness(vehicle: dict) -> Stiffness | None:
 def identify_signals(ay, r, swa, vx, vehicle: dict, identifier: StiffnessIdentifier | None = None):
     """Run ``StiffnessIdentifier`` over one log's (filtered) a_y [m/s^2], r [rad/s], steering-wheel angle [rad]
     and vx estimate [m/s] (arrays); ``identifier``: one that already saw this car's earlier logs (warm), else a
-    new one. Returns (C_f, C_r) [N/rad] after each sample (arrays) and the identifier."""
+    new one from ``vehicle``. Returns C_r [N/rad] and the roll term g k [-] after each sample (lists) and the
+    identifier."""
     ident = StiffnessIdentifier(vehicle) if identifier is None else identifier
     ident.reset()
     n = len(ay)
-    c_f, c_r = [0.0] * n, [0.0] * n
+    c_r, roll = [0.0] * n, [0.0] * n
     for k, (a, w, d, v) in enumerate(zip(*(list(map(float, x)) for x in (ay, r, swa, vx)), strict=True)):
         ident.step(a, w, d, v)
-        value = ident.value
-        c_f[k], c_r[k] = value.front, value.rear
-    return c_f, c_r, ident
+        c_r[k], roll[k] = ident.rear_stiffness, ident.rls.theta[ROLL]
+    return c_r, roll, ident
 
 
-def physics_signals(ay, r, vx, c_rear, vehicle: dict) -> list[float]:
-    """``PhysicsVy`` over one log: vy_phys [m/s] per sample from a_y, r, vx and C_r (scalar or per sample)."""
+def physics_signals(ay, r, vx, c_rear, roll, vehicle: dict) -> list[float]:
+    """``PhysicsVy`` over one log: vy_phys [m/s] per sample from a_y, r, vx and C_r, g k (per sample)."""
     phys = PhysicsVy(vehicle)
-    n = len(ay)
-    c = [float(c_rear)] * n if not hasattr(c_rear, "__len__") else list(map(float, c_rear))
-    return [phys.step(a, w, v, cr) for a, w, v, cr in zip(*(list(map(float, x)) for x in (ay, r, vx)), c, strict=True)]
+    columns = (list(map(float, x)) for x in (ay, r, vx, c_rear, roll))
+    return [phys.step(a, w, v, c, k) for a, w, v, c, k in zip(*columns, strict=True)]

@@ -26,7 +26,7 @@ import numpy as np
 from vvenv.errors import InvalidParameterError
 from vvenv.estimation.ensemble import EnsembleArtifact
 from vvenv.estimation.features import FeatureScales, FeatureSpec, butterworth2, vx_features, vy_features
-from vvenv.estimation.identify import PhysicsVy, Stiffness, StiffnessIdentifier, given_stiffness
+from vvenv.estimation.identify import ROLL, PhysicsVy, Stiffness, StiffnessIdentifier
 from vvenv.estimation.loading import load_estimator
 from vvenv.estimation.monitor import BiasEstimator, MonitorThresholds, SensorMonitor
 
@@ -82,27 +82,23 @@ class OnlineEstimator:
         self.b, self.a = butterworth2(spec.cutoff_hz, spec.rate_hz)
         self.monitor = SensorMonitor(vehicle, spec.rate_hz, thresholds) if monitor else None
         self.bias = BiasEstimator(vehicle, spec.rate_hz, flat_road=flat_road) if bias_compensation else None
-        self.given = self.identifier = self.physics = None
-        if spec.physics:
+        self.identifier = self.physics = None
+        if spec.physics:  # the stiffness given is the identification's prior (held without a std)
             params = vehicle.to_dict() if hasattr(vehicle, "to_dict") else dict(vehicle)
-            self.given = given_stiffness(params)
-            self.identifier = StiffnessIdentifier(params, spec.rate_hz) if self.given is None else None
+            self.identifier = StiffnessIdentifier(params, spec.rate_hz)
             self.physics = PhysicsVy(params, spec.rate_hz)
         self.reset()
 
     @property
     def stiffness(self) -> Stiffness | None:
         """The axle stiffness a physics model uses now (given or identified so far); None for other models."""
-        return self.given if self.identifier is None else self.identifier.value
+        return None if self.identifier is None else self.identifier.value
 
     def reset(self, keep_stiffness: bool = False) -> None:
         """Forget the past (a new episode); ``keep_stiffness``: keep the stiffness identified so far (the same
         car), else start its identification again."""
         if self.identifier is not None:
-            self.identifier.reset()
-            if not keep_stiffness:
-                self.identifier.front.reset()
-                self.identifier.rear.reset()
+            self.identifier.reset(keep_stiffness)
         if self.physics is not None:
             self.physics.reset()
         self.k = 0
@@ -184,9 +180,9 @@ class OnlineEstimator:
         past = np.array([self._delayed(j * q) for j in range(2, self.spec.history + 2)]).reshape(-1, 3)
         vy_phys = None
         if self.physics is not None:
-            if self.identifier is not None:
-                self.identifier.step(float(ay), float(r), float(swa), vx_hat)
-            vy_phys = self.physics.step(float(ay), float(r), vx_hat, self.stiffness.rear)
+            ident = self.identifier
+            ident.step(float(ay), float(r), float(swa), vx_hat)
+            vy_phys = self.physics.step(float(ay), float(r), vx_hat, ident.rear_stiffness, ident.rls.theta[ROLL])
         y = vy_features(
             ax,
             ay,
