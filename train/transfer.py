@@ -47,6 +47,7 @@ VARIANTS = (
     ("physics", {"physics": True}),
 )
 GROUPS = ("heldout", "unseen", "extended", "far", "outside")
+LABELS = {"paper": "paper's FNN", "shipped": "default config (retrained)", "physics": "physics hybrid"}
 
 
 def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=None, reuse=False, **train_kwargs):
@@ -73,6 +74,8 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
             "groups": report["groups"],
             "real": evaluate_real(str(out / name / "estimator.npz"), real, ObserverTuning(**tuning)),
             "wall_s": time.time() - started,
+            "commit": report["commit"],
+            "model_commit": report["model_commit"],
         }
         (out / name / "variant.json").write_text(json.dumps(result, allow_nan=False))
     # every variant evaluated in this folder (runs of single variants, in parallel, merge here)
@@ -84,6 +87,7 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
             "scores": score_model("default", {"unseen": unseen, "extended": extended, "far": far, "outside": outside}),
             "real": evaluate_real("default", real, obs_id=False),
         }
+        previous["commit"] = source_commit()
         (out / "previous.json").write_text(json.dumps(previous, allow_nan=False))
     if (out / "previous.json").exists():
         summary["previous"] = json.loads((out / "previous.json").read_text())
@@ -206,11 +210,18 @@ def markdown(summary: dict) -> list[str]:
     ]
     variants = summary["variants"]
     first = next(iter(variants.values()))
+    runs = [f"{LABELS.get(n, n)}: trained at `{v.get('model_commit', '?')}`, scored at `{v.get('commit', '?')}`"
+            for n, v in variants.items()]  # fmt: skip
+    if "previous" in summary:
+        runs.append(
+            f"previous default (vvenv/data/default_estimator.npz): scored at `{summary['previous'].get('commit')}`"
+        )
+    lines += ["Runs: " + "; ".join(runs) + ".", ""]
     groups = [g for g in first["groups"] if g.split("/")[0] in GROUPS]
     ests = ("fnn", "fnn_given", "phys", "naive", "naive_undriven", "obs", "obs_id")
     previous = summary.get("previous", {}).get("scores", {}).get("fnn", {})
     for sig in ("vy", "vx"):
-        header = ["group"] + (["previous default FNN"] if previous else []) + [f"{v} FNN" for v in variants]
+        header = ["group"] + (["previous default"] if previous else []) + [LABELS.get(v, v) for v in variants]
         extra = [e for e in ests[1:] if any(e in v["scores"] for v in variants.values())]
         header += [e.upper() for e in extra]
         lines += [f"## {sig} RMSE [m/s]", "", "| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
@@ -223,7 +234,7 @@ def markdown(summary: dict) -> list[str]:
             lines.append(f"| {g} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += ["## At the limit (true |sideslip| > 3 deg): sideslip error RMS [deg] / right sign [%]", ""]
-    header = ["group", "samples"] + [f"{v} FNN" for v in variants] + ["NAIVE", "OBS", "OBS_ID"]
+    header = ["group", "samples"] + [LABELS.get(v, v) for v in variants] + ["NAIVE", "OBS", "OBS_ID"]
     lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
     for g in groups:
         limit = first["scores"]["naive"].get(g, {}).get("limit", {})
@@ -249,7 +260,7 @@ def markdown(summary: dict) -> list[str]:
     if "previous" in summary:
         lines += ["## Real log, the previous default estimator", ""] + real_markdown(summary["previous"]["real"]) + [""]
     for name, v in variants.items():
-        lines += [f"## Real log, {name} variant", ""] + real_markdown(v["real"]) + [""]
+        lines += [f"## Real log, {LABELS.get(name, name)}", ""] + real_markdown(v["real"]) + [""]
         if v["real"].get("identified"):
             ident = ", ".join(f"{c / 1e3:.1f}" for c in v["real"]["identified"])
             lines += [f"Rear-axle stiffness identified online after each piece [kN/rad]: {ident}.", ""]
