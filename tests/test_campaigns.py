@@ -14,6 +14,7 @@ from vvenv.scenarios.campaigns import (
     FAR_ROWS,
     FLEET_ROWS,
     MIRRORED_ROWS,
+    OUTSIDE_FLEET_SEED,
     TABLE2_ROWS,
     TRAINING_FLEET_SEED,
     enclave,
@@ -21,12 +22,13 @@ from vvenv.scenarios.campaigns import (
     far_unseen,
     get_campaign,
     outside_range,
+    random_vehicles,
     randomized_fleet,
     table2,
     unseen_vehicles,
 )
 from vvenv.scenarios.episode import run_test
-from vvenv.simulator.vehicles import SIMULATION_FLEET, UNSEEN_VEHICLES
+from vvenv.simulator.vehicles import OUTSIDE_SOFT, OUTSIDE_STIFF, SIMULATION_FLEET, UNSEEN_VEHICLES, WIDE
 
 # Paper Table 2: (row, number of tests, driven speeds [km/h]); "-" rows have no speeds.
 PAPER_TABLE2 = [
@@ -132,18 +134,27 @@ def test_further_campaigns():
 def test_far_and_outside_campaigns_span_the_stiffness_and_stay_apart_from_training():
     """Issue 17: the training fleet's effective rear-axle stiffness per unit load spans soft to UHP tires (below
     10 and above 20 /rad); ``far`` (own seed, every row, >= 200 tests) shares no car with it; ``outside`` lies
-    beyond the training range at both ends (so extrapolation is measured), and every surface is driven."""
+    beyond the training range at both ends (so extrapolation is measured), and every surface is driven. (The
+    fleets' cars are drawn as the campaigns draw them; only ``far`` is expanded, feasibility is slow.)"""
     from vvenv.simulator.analysis import effective_axle_stiffness
 
-    def per_load(specs):
-        cars = {s.vehicle_name: s.vehicle for s in specs}
-        return {n: effective_axle_stiffness(v)[1] / (2 * v.static_axle_load()[1]) for n, v in cars.items()}
+    def per_load(cars):
+        return {v.name: effective_axle_stiffness(v)[1] / (2 * v.static_axle_load()[1]) for v in cars}
 
-    training, far, outside = per_load(randomized_fleet()), per_load(far_unseen()), per_load(outside_range())
+    far = far_unseen()
+    training = per_load(random_vehicles(20, TRAINING_FLEET_SEED, WIDE))
+    assert {s.vehicle.name for s in randomized_fleet(n_vehicles=1, rows=FAR_ROWS[:1])} <= set(training)
+    outside = per_load(
+        [
+            *random_vehicles(2, OUTSIDE_FLEET_SEED, OUTSIDE_SOFT, "soft"),
+            *random_vehicles(2, OUTSIDE_FLEET_SEED + 1, OUTSIDE_STIFF, "stiff"),
+        ]
+    )
+    assert {s.vehicle_name for s in outside_range(rows=FAR_ROWS[:1])} == set(outside)
     assert min(training.values()) < 10 and max(training.values()) > 20
-    assert len(far_unseen()) >= 200 and not set(far) & set(training)
-    assert {s.row for s in far_unseen()} == {r.name for r in FAR_ROWS}
-    assert {s.surface for s in far_unseen()} == {"dry", "wet", "snow", "ice"}
+    assert len(far) >= 200 and not {s.vehicle_name for s in far} & set(training)
+    assert {s.row for s in far} == {r.name for r in FAR_ROWS}
+    assert {s.surface for s in far} == {"dry", "wet", "snow", "ice"}
     below = [v for v in outside.values() if v < min(training.values())]
     above = [v for v in outside.values() if v > max(training.values())]
     assert below and above and len(below) + len(above) == len(outside)

@@ -166,12 +166,9 @@ def _build_driver(folder, header, source) -> str:
 
 
 @needs_cc
-def test_float_c_export_follows_the_online_estimator(artifact, episode, tmp_path):
-    """The float32 C export, compiled with -std=c99 -Wall -Wextra -Werror -pedantic and a test driver, on a recorded
-    episode (the logged doubles rounded to float on the way in): within 1e-4 m/s of OnlineEstimator (float64)
-    on every sample (reached: 4.9e-6 m/s vx, 7.7e-7 m/s vy; mostly the float rounding of the wheel speeds near
-    40 rad/s in the dw/dt features)."""
-    inputs, vehicle = episode
+def _run_float_export(artifact, vehicle, inputs, tmp_path) -> tuple[np.ndarray, int]:
+    """The float32 export of ``artifact`` for ``vehicle``, built with the test driver (strict flags), run on
+    ``inputs``: its estimates (n x 2) and sizeof(vvenv_state)."""
     header, source = c_source(artifact, vehicle, real="float")
     exe = _build_driver(tmp_path, header, source)
     np.ascontiguousarray(inputs, dtype="<f8").tofile(tmp_path / "in.bin")
@@ -179,12 +176,21 @@ def test_float_c_export_follows_the_online_estimator(artifact, episode, tmp_path
         [exe, str(tmp_path / "in.bin"), str(tmp_path / "out.bin")], capture_output=True, text=True, timeout=60
     )
     assert done.returncode == 0, done.stderr
-    got = np.fromfile(tmp_path / "out.bin", dtype="<f4").reshape(-1, 2)
+    return np.fromfile(tmp_path / "out.bin", dtype="<f4").reshape(-1, 2), int(done.stdout)
+
+
+def test_float_c_export_follows_the_online_estimator(artifact, episode, tmp_path):
+    """The float32 C export, compiled with -std=c99 -Wall -Wextra -Werror -pedantic and a test driver, on a recorded
+    episode (the logged doubles rounded to float on the way in): within 1e-4 m/s of OnlineEstimator (float64)
+    on every sample (reached: 4.9e-6 m/s vx, 7.7e-7 m/s vy; mostly the float rounding of the wheel speeds near
+    40 rad/s in the dw/dt features)."""
+    inputs, vehicle = episode
+    got, state_bytes = _run_float_export(artifact, vehicle, inputs, tmp_path)
     ref = _online(artifact, vehicle, inputs)
     assert got.shape == ref.shape
     err = np.abs(got - ref).max(axis=0)
     assert err.max() < 1e-4, err
-    assert int(done.stdout) < 1024  # static RAM per car: the filter, the 41-sample ring, the last sample
+    assert state_bytes < 1024  # static RAM per car: the filter, the 41-sample ring, the last sample
 
 
 @needs_cc
@@ -299,14 +305,7 @@ def test_float_c_export_of_the_physics_model_identifies_as_python_does(episode, 
     sample (the identification's sums in float32 carry ~1e-7 relative rounding into C_r)."""
     inputs, vehicle = episode
     physics = load_estimator("physics")
-    header, source = c_source(physics, vehicle, real="float")
-    exe = _build_driver(tmp_path, header, source)
-    np.ascontiguousarray(inputs, dtype="<f8").tofile(tmp_path / "in.bin")
-    done = subprocess.run(
-        [exe, str(tmp_path / "in.bin"), str(tmp_path / "out.bin")], capture_output=True, text=True, timeout=60
-    )
-    assert done.returncode == 0, done.stderr
-    got = np.fromfile(tmp_path / "out.bin", dtype="<f4").reshape(-1, 2)
+    got, _ = _run_float_export(physics, vehicle, inputs, tmp_path)
     err = np.abs(got - _online(physics, vehicle, inputs)).max(axis=0)
     assert err.max() < 1e-3, err
 

@@ -352,14 +352,16 @@ def far_unseen(n_vehicles: int = 10, seed: int = FAR_FLEET_SEED) -> list[TestSpe
     return _each_row_once("far", random_vehicles(n_vehicles, seed, WIDE, prefix="far"), seed, FAR_ROWS)
 
 
-def outside_range(n_per_end: int = 2, seed: int = OUTSIDE_FLEET_SEED) -> list[TestSpec]:
+def outside_range(
+    n_per_end: int = 2, seed: int = OUTSIDE_FLEET_SEED, rows: tuple[Row, ...] = FAR_ROWS
+) -> list[TestSpec]:
     """The ``outside`` group: ``n_per_end`` cars with tires softer than any training car and as many stiffer
     (``OUTSIDE_SOFT``, ``OUTSIDE_STIFF``), every row of ``FAR_ROWS`` once: extrapolation measured."""
     vehicles = [
         *random_vehicles(n_per_end, seed, OUTSIDE_SOFT, prefix="soft"),
         *random_vehicles(n_per_end, seed + 1, OUTSIDE_STIFF, prefix="stiff"),
     ]
-    return _each_row_once("outside", vehicles, seed, FAR_ROWS)
+    return _each_row_once("outside", vehicles, seed, rows)
 
 
 def extended_unseen(n_random: int = 10, seed: int = EXTENDED_FLEET_SEED) -> list[TestSpec]:
