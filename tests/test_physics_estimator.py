@@ -129,3 +129,37 @@ def test_shipped_physics_model_on_the_real_race_car():
     for est in ("fnn", "fnn_id"):
         assert result[est]["vy_rmse"] < 0.4 * naive["vy_rmse"] and result[est]["vy_rmse"] < obs["vy_rmse"]
     assert naive["vy_rmse"] > 0.6
+
+
+def test_env_hosts_the_physics_model_with_the_stiffness_in_the_observation():
+    """gym.make(id, estimator="physics") passes the env checker (the observation space with axle_stiffness and
+    its std); the observed stiffness is the estimator's (float32 of it) and moves off its start value while the
+    car steers at 60 km/h (identification runs online); it runs on numpy (the compiled step keeps the
+    stiffness inside); two envs with one seed give the same bits."""
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import vvenv  # noqa: F401
+
+    envs = [gym.make("vvenv/SineSteer-v0", vehicle="pickup_truck", estimator="physics") for _ in range(2)]
+    try:
+        check_env(envs[0])
+        runs = []
+        for env in envs:
+            obs, info = env.reset(seed=0)
+            start = obs["axle_stiffness"].copy()
+            driver = env.unwrapped.make_driver(lambda o, i: (i["vx"], i["vy"]))
+            driver.reset(obs, info)
+            seen = []
+            for _ in range(700):
+                obs, _r, _t, _tr, info = env.step(driver(obs, info, env.unwrapped.sample_dt))
+                seen.append(np.concatenate([obs["vy_hat"], obs["axle_stiffness"], obs["axle_stiffness_std"]]))
+            runs.append(np.array(seen))
+            estimator = env.get_wrapper_attr("estimator")
+            assert env.get_wrapper_attr("backend_used") == "numpy"
+            assert obs["axle_stiffness"][1] == np.float32(estimator.stiffness.rear)
+            assert abs(obs["axle_stiffness"][1] - start[1]) > 0.01 * start[1] and obs["axle_stiffness_std"][1] > 0
+        assert np.array_equal(runs[0], runs[1])
+    finally:
+        for env in envs:
+            env.close()
