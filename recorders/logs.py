@@ -37,6 +37,7 @@ from vvenv.errors import VvenvError
 from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
 from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, ROLL_KEY
+from vvenv.estimation.online import carries_sigma
 from vvenv.simulator.vehicles import CATALOG, get_vehicle
 
 # name -> (unit, meaning); the order of the signals given to the estimator.
@@ -56,7 +57,7 @@ STIFFNESS_KEYS = (FRONT_KEY, REAR_KEY, FRONT_KEY + "_std", REAR_KEY + "_std")
 OPTIONAL_KEYS = (*STIFFNESS_KEYS, ROLL_KEY)
 SIGNALS = INPUT_SIGNALS  # the columns after time, in the estimator's order (a test checks CSV_COLUMNS follows it)
 OUTPUT_COLUMNS = ("time", "vx_hat", "vy_hat")
-SIGMA_COLUMNS = ("vx_std", "vy_std")  # with an ensemble: the standard deviations of vx_hat, vy_hat [m/s]
+SIGMA_COLUMNS = ("vx_std", "vy_std")  # with an ensemble or a calibrated physics model: the std of vx_hat, vy_hat [m/s]
 # with a physics model: the axle cornering stiffness in use (given or identified so far) and its std [N/rad]
 STIFFNESS_COLUMNS = ("c_front", "c_rear", "c_front_std", "c_rear_std")
 
@@ -321,15 +322,16 @@ def estimate_log(in_path, vehicle, out_path, model="default", info: dict | None 
         info.update(rate_hz=source_rate, estimator_rate_hz=rate_hz, resampled=resampled)
     estimator = OnlineEstimator(artifact, params)
     if info is not None:
-        info["sigma"] = estimator.ensemble
+        info["sigma"] = carries_sigma(artifact)
     inputs = np.stack([signals[c] for c in SIGNALS], axis=1)
     physics = estimator.stiffness is not None
-    header = OUTPUT_COLUMNS + (SIGMA_COLUMNS if estimator.ensemble else ()) + (STIFFNESS_COLUMNS if physics else ())
+    sigma = carries_sigma(artifact)
+    header = OUTPUT_COLUMNS + (SIGMA_COLUMNS if sigma else ()) + (STIFFNESS_COLUMNS if physics else ())
     lines = [",".join(header)]
     for t, u in zip(time, inputs, strict=True):
         vx, vy = estimator.step(u[0], u[1], u[2], u[3], u[4:8])
         row = f"{t:.6f},{vx:.5f},{vy:.5f}"
-        if estimator.ensemble:
+        if sigma:
             row += ",{:.5f},{:.5f}".format(*estimator.sigma)
         if physics:
             c = estimator.stiffness

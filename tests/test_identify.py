@@ -62,7 +62,7 @@ def test_identification_finds_the_single_track_models_own_stiffness(bicycle_driv
     from a cold start and warm over the three logs, the roll term with them; the reported std is below 10 %."""
     ident, first = None, None
     for s in bicycle_drive:
-        _c_r, _roll, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle, ident)
+        _c_r, _roll, _rel, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle, ident)
         first = ident.value.front if first is None else first
     value = ident.value
     assert value.rear == pytest.approx(STIFFNESS[1], rel=0.03)
@@ -76,7 +76,7 @@ def test_identification_freezes_without_excitation():
     """Straight driving at 20 m/s (no steering) carries no information on C: no update, theta and its
     variance held at the start (the freeze), however long it drives."""
     s = bicycle_episode(20.0, lambda t: 0.0, 30.0)
-    _c_r, _roll, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle)
+    _c_r, _roll, _rel, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle)
     start = StiffnessIdentifier(s.vehicle).value
     assert ident.value.updates == 0 and ident.value.rear == start.rear and ident.value.rear_std == start.rear_std
 
@@ -121,7 +121,7 @@ def test_given_stiffness_reads_the_vehicle_parameters():
     for params, expected in (({REAR_KEY: 1.5e5}, 1.5e5), ({REAR_KEY: 1.5e5, REAR_KEY + "_std": 3e4}, STIFFNESS[1])):
         ident = StiffnessIdentifier({**VEHICLE, **params})
         for s in drive:
-            _c_r, _roll, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle, ident)
+            _c_r, _roll, _rel, ident = identify_signals(s.ay, s.r, s.swa, s.vx, s.vehicle, ident)
         assert ident.value.source == "given" and ident.value.rear == pytest.approx(expected, rel=0.05)
 
 
@@ -151,8 +151,8 @@ def test_vvenv_identify_writes_the_stiffness_the_estimator_then_uses(tmp_path, b
         main(["estimate", "--in", str(logs[0]), "--vehicle", str(params), "--out", str(csv), "--model", "physics"]) == 0
     )
     header, first = csv.read_text().splitlines()[:2]
-    assert header == "time,vx_hat,vy_hat,c_front,c_rear,c_front_std,c_rear_std"
-    assert float(first.split(",")[4]) == pytest.approx(out[REAR_KEY], abs=0.1)
+    assert header == "time,vx_hat,vy_hat,vx_std,vy_std,c_front,c_rear,c_front_std,c_rear_std"
+    assert float(first.split(",")[6]) == pytest.approx(out[REAR_KEY], abs=0.1)
 
 
 def test_vvenv_identify_refuses_logs_without_excitation(tmp_path):

@@ -19,8 +19,10 @@ from train.features import (
 )
 from train.models import make_fnn, numpy_fnn
 from train.real_logs import evaluate_real
-from vvenv.estimation import EstimatorArtifact, OnlineEstimator
-from vvenv.estimation.identify import REAR_KEY
+from train.transfer import fit_physics_sigma, physics_errors
+from vvenv.estimation import EstimatorArtifact, OnlineEstimator, load_estimator
+from vvenv.estimation.identify import REAR_KEY, PhysicsSigma
+from vvenv.estimation.online import carries_sigma
 from vvenv.scenarios.campaigns import TestSpec
 from vvenv.scenarios.episode import run_test
 from vvenv.simulator.analysis import effective_axle_stiffness
@@ -56,7 +58,7 @@ def test_online_physics_estimates_equal_offline_with_the_stiffness_identified_on
         {},
     )
     vx_off = art.estimate_vx(fx)
-    ((c_rear, roll),) = online_identification([s], [vx_off], ["car"], ["a"])
+    ((c_rear, roll, _rel),) = online_identification([s], [vx_off], ["car"], ["a"])
     vy_off = art.estimate_vy(vy_features(s, vx_off, spec, physics_vy(s, vx_off, (c_rear, roll))))
     assert REAR_KEY not in sine.vehicle
     online = OnlineEstimator(art, sine.vehicle)
@@ -163,3 +165,43 @@ def test_env_hosts_the_physics_model_with_the_stiffness_in_the_observation():
     finally:
         for env in envs:
             env.close()
+
+
+def test_physics_sigma_fit_recovers_a_known_variance_model():
+    """Errors drawn from N(0, a^2 + (c s)^2 + (s rel)^2) with a = 0.02 m/s, c = 0.3 and the shares s and relative
+    stds rel of a drive: the likelihood fit finds a and c within 3 % (200k samples: a 6-sigma bound of the
+    estimator's scatter), and the vx floor is the RMS vx error."""
+    rng = np.random.default_rng(7)
+    n = 200_000
+    slip, rel = np.abs(rng.normal(0.0, 0.4, n)), rng.uniform(0.0, 0.3, n)
+    std = np.sqrt(0.02**2 + (0.3 * slip) ** 2 + (slip * rel) ** 2)
+    errors = {"vy": [rng.normal(0.0, std)], "slip": [slip], "rel": [rel], "vx": [np.full(n, 0.05)]}
+    fit = fit_physics_sigma(errors)
+    assert fit.a == pytest.approx(0.02, rel=0.03) and fit.c == pytest.approx(0.3, rel=0.03)
+    assert fit.vx_a == pytest.approx(0.05)
+
+
+def test_online_physics_sigma_equals_offline(sine):
+    """A physics artifact with a PhysicsSigma calibration: the online estimator's (vx_std, vy_std) at every step
+    are the offline ones (``train.transfer.physics_errors``' tire share and relative std through
+    ``PhysicsSigma``) within 1e-9 m/s; ``vvenv estimate`` and the env then carry vx_std, vy_std."""
+    shipped = load_estimator("physics")
+    calibration = {"vx_a": 0.04, "a": 0.02, "c": 0.3}
+    art = EstimatorArtifact(
+        shipped.vx,
+        shipped.vy,
+        shipped.vx_maxima,
+        shipped.vy_maxima,
+        shipped.spec,
+        {**shipped.info, "sigma": calibration},
+    )
+    assert carries_sigma(art)
+    errors = physics_errors(art, [sine])
+    offline = PhysicsSigma(**calibration).vy_std(errors["slip"][0], errors["rel"][0])
+    online = OnlineEstimator(art, sine.vehicle)
+    stds = []
+    for row in sine.select(INPUTS):
+        online.step(*row[:4], row[4:])
+        stds.append(online.sigma)
+    stds = np.array(stds)
+    assert np.abs(stds[:, 1] - offline).max() < 1e-9 and np.all(stds[:, 0] == 0.04)

@@ -147,18 +147,18 @@ def vx_features(s: EpisodeSignals, spec: FeatureSpec) -> np.ndarray:
 
 def physics_vy(s: EpisodeSignals, vx_hat: np.ndarray, identification=None) -> np.ndarray:
     """vy_phys [m/s] of every sample (``vvenv.estimation.identify.PhysicsVy``, the online code) with
-    ``identification`` = (C_r [N/rad], g k [-]) per sample (``online_identification``; None: the online
+    ``identification`` = (C_r [N/rad], g k [-], ...) per sample (``online_identification``; None: the online
     identification on this episode alone, from the vehicle's parameters: their stiffness held if given)."""
     if identification is None:
         (identification,) = online_identification([s], [vx_hat], ["car"], ["0"])
-    c_rear, roll = identification
+    c_rear, roll = identification[0], identification[1]
     return np.array(physics_signals(s.ay, s.r, vx_hat, c_rear, roll, s.vehicle))
 
 
 def online_identification(
     signals: list[EpisodeSignals], vx_hats: list[np.ndarray], cars: list[str], keys: list[str]
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(C_r(k) [N/rad], g k(k) [-]) of every sample of every episode as the online identifier
+    """(C_r(k) [N/rad], g k(k) [-], std(C_r)/C_r(k) [-]) of every sample of every episode as the online identifier
     (``vvenv.estimation.identify.StiffnessIdentifier``) has them: per car (``cars[i]`` names episode i's car),
     from a cold start at its first episode (its vehicle parameters: a stiffness given there is held) and warm
     over its episodes in the order of ``keys`` (test ids), as in a car's life. Sensor signals and the vx
@@ -167,10 +167,10 @@ def online_identification(
     out: list = [None] * len(signals)
     for i in sorted(range(len(signals)), key=lambda i: (cars[i], keys[i])):
         s = signals[i]
-        c_r, roll, identifiers[cars[i]] = identify_signals(
+        c_r, roll, rel, identifiers[cars[i]] = identify_signals(
             s.ay, s.r, s.swa, vx_hats[i], s.vehicle, identifiers.get(cars[i])
         )
-        out[i] = (np.array(c_r), np.array(roll))
+        out[i] = (np.array(c_r), np.array(roll), np.array(rel))
     return out
 
 

@@ -12,13 +12,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import minimize
 
-from train.features import episode_signals, online_identification, vx_features
+from recorders import read_episode
+from train.features import episode_signals, online_identification, physics_vy, vx_features, vy_features
 from train.observer import ObserverTuning
 from train.pipeline import (
     TrainArgs,
@@ -32,11 +35,13 @@ from train.pipeline import (
     report_groups,
     source_commit,
     train,
+    without_stiffness,
 )
-from train.real_logs import DEFAULT_REAL, evaluate_real, real_markdown
-from vvenv.estimation import load_estimator
+from train.real_logs import DEFAULT_REAL, evaluate_real, load_real_logs, real_markdown
+from vvenv.estimation import EstimatorArtifact, load_estimator
 from vvenv.estimation.features import FeatureSpec
-from vvenv.estimation.metrics import score_episode, summarise
+from vvenv.estimation.identify import PhysicsSigma
+from vvenv.estimation.metrics import coverage, score_episode, summarise
 from vvenv.simulator.analysis import effective_axle_stiffness
 from vvenv.simulator.vehicles import vehicle_from_dict
 
@@ -65,6 +70,8 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
         if not (reuse and (out / name / "training.json").exists()):
             episodes = episodes or load_episodes(data)[0]
             train(args, episodes)
+        if args.physics and "sigma" not in EstimatorArtifact.load(out / name / "estimator.npz").info:
+            calibrate_physics_sigma(out / name)  # its uncertainty, on its validation tests
         # OBS and OBS_ID do not depend on the variant: run once, with the physics variant (the tables take them there)
         report = evaluate(args.out, args.data, unseen, extended, plots=False, progress=False, far_data=far,
                           outside_data=outside, observer=name == "physics")  # fmt: skip
@@ -100,6 +107,10 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
             if folders
         }
         (out / "identification.json").write_text(json.dumps(curves, allow_nan=False))
+        kinds = {"unseen": unseen, "extended": extended, "far": far, "outside": outside}
+        (out / "coverage.json").write_text(json.dumps(sigma_coverage(model, kinds, real), allow_nan=False))
+    if (out / "coverage.json").exists():
+        summary["coverage"] = json.loads((out / "coverage.json").read_text())
     if (out / "identification.json").exists():
         summary["identification"] = json.loads((out / "identification.json").read_text())
     (out / "transfer.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
@@ -128,7 +139,7 @@ def identification_curve(model, folders, out_png=None, surfaces=None) -> dict:
     cars = [car_of(e) for e in episodes]
     traces = online_identification(signals, vx_hats, cars, [episode_id(e) for e in episodes])
     curves: dict[str, list] = {}
-    for e, (c_r, _roll), car in zip(episodes, traces, cars, strict=True):
+    for e, (c_r, *_), car in zip(episodes, traces, cars, strict=True):
         truth = effective_axle_stiffness(vehicle_from_dict(e.vehicle), "dry")[1]
         t0 = curves[car][-1][0][-1] + 0.01 if car in curves else 0.0
         t = t0 + np.arange(len(c_r)) / spec.rate_hz
@@ -165,6 +176,86 @@ def identification_curve(model, folders, out_png=None, surfaces=None) -> dict:
         fig.savefig(out_png, dpi=110)
         plt.close(fig)
     return result
+
+
+def physics_errors(artifact, episodes) -> dict[str, list[np.ndarray]]:
+    """Per episode (lists of arrays, in order): the vx and vy errors [m/s] of a physics model identifying the
+    stiffness online (per car warm, as ``evaluate``), the tire share s = |vy_phys - l_r r| [m/s] and C_r's
+    relative std [-]: what ``PhysicsSigma`` is calibrated and checked on."""
+    spec = FeatureSpec.from_dict(artifact.spec)
+    identification = online_stiffness(artifact, episodes)
+    out: dict[str, list] = {"vx": [], "vy": [], "slip": [], "rel": []}
+    for e in episodes:
+        s = episode_signals(e, spec)
+        ident = identification[episode_id(e)]["identified"]
+        vx_hat = artifact.estimate_vx(vx_features(s, spec))
+        vy_phys = physics_vy(without_stiffness(s), vx_hat, ident)
+        vy_hat = artifact.estimate_vy(vy_features(s, vx_hat, spec, vy_phys))
+        out["vx"].append(vx_hat - s.truth[0])
+        out["vy"].append(vy_hat - s.truth[1])
+        out["slip"].append(np.abs(vy_phys - s.vehicle["lr"] * s.r))
+        out["rel"].append(ident[2])
+    return out
+
+
+def fit_physics_sigma(errors: dict) -> PhysicsSigma:
+    """``PhysicsSigma``'s vx floor (the RMS vx error) and the (a, c) of vy_std^2 = a^2 + (c s)^2 + (s rel)^2 that
+    maximise the Gaussian likelihood of the vy errors (Nelder-Mead on log a, log c)."""
+    e2, s2 = (np.concatenate(errors[k]) ** 2 for k in ("vy", "slip"))
+    t2 = s2 * np.concatenate(errors["rel"]) ** 2
+
+    def nll(p):
+        var = math.exp(2 * p[0]) + math.exp(2 * p[1]) * s2 + t2
+        return float(np.mean(np.log(var) + e2 / var))
+
+    rms = math.sqrt(float(np.mean(e2)))
+    best = minimize(nll, [math.log(0.5 * rms + 1e-9), math.log(0.3)], method="Nelder-Mead",
+                    options={"xatol": 1e-6, "fatol": 1e-10, "maxiter": 2000})  # fmt: skip
+    vx_a = math.sqrt(float(np.mean(np.concatenate(errors["vx"]) ** 2)))
+    return PhysicsSigma(vx_a, float(math.exp(best.x[0])), float(math.exp(best.x[1])))
+
+
+def calibrate_physics_sigma(model_dir) -> PhysicsSigma:
+    """Fit ``PhysicsSigma`` on the physics model's validation tests (split.json: tests its weights were not fitted
+    to, used for early stopping only) and write it into its estimator.npz (``info["sigma"]``)."""
+    model_dir = Path(model_dir)
+    artifact = EstimatorArtifact.load(model_dir / "estimator.npz")
+    validation = json.loads((model_dir / "split.json").read_text())["validation"]
+    episodes = [read_episode(path) for path in validation]
+    sigma = fit_physics_sigma(physics_errors(artifact, episodes))
+    info = {**artifact.info, "sigma": {"vx_a": sigma.vx_a, "a": sigma.a, "c": sigma.c}}
+    replace(artifact, info=info).save(model_dir / "estimator.npz")
+    return sigma
+
+
+def sigma_coverage(model, folders_by_kind: dict, real=DEFAULT_REAL) -> dict:
+    """Share of the vy samples within 1 and 2 sigma [%] (Gaussian: 68.3 / 95.4), the RMS sigma and the RMSE
+    [m/s], per report group of every campaign and on the real log, for a physics model with its
+    ``PhysicsSigma``."""
+    artifact = load_estimator(model)
+    sigma = PhysicsSigma(**artifact.info["sigma"])
+    groups: dict[str, dict[str, list]] = {}
+    sources = [(kind, load_episodes(f)[0]) for kind, f in folders_by_kind.items() if f]
+    sources.append(("real", load_real_logs(real)[0]))
+    for kind, episodes in sources:
+        errors = physics_errors(artifact, episodes)
+        for i, e in enumerate(episodes):
+            std = sigma.vy_std(errors["slip"][i], errors["rel"][i])
+            for g in ["real"] if kind == "real" else report_groups(e, kind):
+                entry = groups.setdefault(g, {"error": [], "std": []})
+                entry["error"].append(errors["vy"][i])
+                entry["std"].append(std)
+    out = {}
+    for g, entry in groups.items():
+        error, std = np.concatenate(entry["error"]), np.concatenate(entry["std"])
+        out[g] = {
+            "within_1sigma": 100 * coverage(error, std, 1.0),
+            "within_2sigma": 100 * coverage(error, std, 2.0),
+            "rms_sigma": float(np.sqrt(np.mean(std**2))),
+            "rmse": float(np.sqrt(np.mean(error**2))),
+            "samples": int(error.size),
+        }
+    return {"sigma": artifact.info["sigma"], "groups": out}
 
 
 def score_model(model, folders_by_kind: dict) -> dict:
@@ -257,6 +348,23 @@ def markdown(summary: dict) -> list[str]:
             lines.append(f"| {when} | {q['median']:.3f} | {q['q25']:.3f}-{q['q75']:.3f} | {q['cars']} |")
         lines += ["", f"After all the tests of each car: median {curve['final_median']:.3f} "
                   f"(`identification_{kind}.png`).", ""]  # fmt: skip
+    if "coverage" in summary:
+        cal = summary["coverage"]["sigma"]
+        lines += [
+            "## Uncertainty of the physics hybrid: share of vy samples within 1 / 2 sigma [%] (Gaussian 68.3 / 95.4)",
+            "",
+            f"vy_std^2 = a^2 + (c s)^2 + (s rel)^2 (vvenv.estimation.identify.PhysicsSigma), a = {cal['a']:.4f} m/s, "
+            f"c = {cal['c']:.3f}, fitted on the model's validation tests; vx_std = {cal['vx_a']:.4f} m/s.",
+            "",
+            "| group | within 1 sigma | within 2 sigma | RMS sigma [m/s] | RMSE [m/s] | samples |",
+            "|---|---|---|---|---|---|",
+        ]
+        for g, c in summary["coverage"]["groups"].items():
+            lines.append(
+                f"| {g} | {c['within_1sigma']:.1f} | {c['within_2sigma']:.1f} | {c['rms_sigma']:.3f} | "
+                f"{c['rmse']:.3f} | {c['samples']} |"
+            )
+        lines.append("")
     if "previous" in summary:
         lines += ["## Real log, the previous default estimator", ""] + real_markdown(summary["previous"]["real"]) + [""]
     for name, v in variants.items():

@@ -7,8 +7,9 @@ import numpy as np
 from gymnasium import spaces
 
 from vvenv.errors import InvalidParameterError
-from vvenv.estimation import EnsembleArtifact, OnlineEstimator, load_estimator
+from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.export import CompiledEstimator, ExportError
+from vvenv.estimation.online import carries_sigma
 
 ESTIMATE_SPACE = spaces.Box(-100.0, 100.0, (1,), np.float32)
 ESTIMATE_KEYS = ("vx_hat", "vy_hat")
@@ -78,7 +79,7 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         gym.ObservationWrapper.__init__(self, env)
         self.artifact = load_estimator(model)
         self.monitor, self.bias_compensation = bool(monitor), bool(bias_compensation)
-        self.uncertainty = isinstance(self.artifact, EnsembleArtifact)
+        self.uncertainty = carries_sigma(self.artifact)
         self.physics = bool(self.artifact.spec.get("physics"))
         added = (
             dict.fromkeys(ESTIMATE_KEYS, ESTIMATE_SPACE)

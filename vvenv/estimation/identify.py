@@ -49,13 +49,15 @@ frequency, but a quasi-static tire) and (4) (right in transients, drifts with th
 
     vy_k = a (vy_{k-1} + dt (a_y (1 - g k) - r vx)) + (1 - a) (l_r r - vx F_yr / C_r),   a = exp(-2 pi f_c dt)  (7)
 
-numpy-free scalar maths: one sample costs a few microseconds in Python.
+Scalar maths per sample (a few microseconds in Python); numpy only for ``PhysicsSigma`` on arrays.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from vvenv.errors import InvalidParameterError
 
@@ -247,6 +249,11 @@ class StiffnessIdentifier:
         return 1.0 / max(self.rls.theta[REAR], 0.05 * self.rls.theta0[REAR])
 
     @property
+    def rear_rel_std(self) -> float:
+        """std(C_r) / C_r [-] now (``value.rear_std / value.rear``): std(1/C) / (1/C) to first order."""
+        return math.sqrt(max(self.rls.var(REAR), 0.0)) / max(self.rls.theta[REAR], 0.05 * self.rls.theta0[REAR])
+
+    @property
     def value(self) -> Stiffness:
         rls, out = self.rls, []
         for i in (FRONT, REAR):
@@ -313,16 +320,16 @@ def given_stiffness(vehicle: dict) -> Stiffness | None:
 def identify_signals(ay, r, swa, vx, vehicle: dict, identifier: StiffnessIdentifier | None = None):
     """Run ``StiffnessIdentifier`` over one log's (filtered) a_y [m/s^2], r [rad/s], steering-wheel angle [rad]
     and vx estimate [m/s] (arrays); ``identifier``: one that already saw this car's earlier logs (warm), else a
-    new one from ``vehicle``. Returns C_r [N/rad] and the roll term g k [-] after each sample (lists) and the
-    identifier."""
+    new one from ``vehicle``. Returns C_r [N/rad], the roll term g k [-] and the relative std of C_r [-] after
+    each sample (lists) and the identifier."""
     ident = StiffnessIdentifier(vehicle) if identifier is None else identifier
     ident.reset()
     n = len(ay)
-    c_r, roll = [0.0] * n, [0.0] * n
+    c_r, roll, rel = [0.0] * n, [0.0] * n, [0.0] * n
     for k, (a, w, d, v) in enumerate(zip(*(list(map(float, x)) for x in (ay, r, swa, vx)), strict=True)):
         ident.step(a, w, d, v)
-        c_r[k], roll[k] = ident.rear_stiffness, ident.rls.theta[ROLL]
-    return c_r, roll, ident
+        c_r[k], roll[k], rel[k] = ident.rear_stiffness, ident.rls.theta[ROLL], ident.rear_rel_std
+    return c_r, roll, rel, ident
 
 
 def physics_signals(ay, r, vx, c_rear, roll, vehicle: dict) -> list[float]:
@@ -330,3 +337,30 @@ def physics_signals(ay, r, vx, c_rear, roll, vehicle: dict) -> list[float]:
     phys = PhysicsVy(vehicle)
     columns = (list(map(float, x)) for x in (ay, r, vx, c_rear, roll))
     return [phys.step(a, w, v, c, k) for a, w, v, c, k in zip(*columns, strict=True)]
+
+
+@dataclass(frozen=True)
+class PhysicsSigma:
+    """The standard deviation of a physics model's estimates: vx_std = ``vx_a`` [m/s] (a floor) and
+    vy_std^2 = a^2 + (c s)^2 + (s rel)^2 [m/s], with s = |vy_phys - l_r r| the size of the tire's share of the
+    physics vy (the rear slip vx F_yr / C_r, smoothed), ``c`` [-] the tire model's relative error (saturation,
+    lag, the surface), and rel = std(C_r) / C_r the identification's own uncertainty, propagated to first order
+    (s rel: the stiffness' uncertainty carried into vy). ``a`` [m/s], ``c`` fitted by Gaussian likelihood on
+    cars the networks were not fitted to (``train.transfer.calibrate_physics_sigma``)."""
+
+    vx_a: float
+    a: float
+    c: float
+
+    def __post_init__(self):
+        for name in ("vx_a", "a", "c"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise InvalidParameterError(f"PhysicsSigma.{name} must be finite and >= 0, got {value}")
+
+    def vy_std(self, slip, rel_std):
+        """vy_std [m/s] for the tire share ``slip`` = |vy_phys - l_r r| [m/s] and C_r's relative std [-]
+        (floats or arrays)."""
+        return np.sqrt(
+            self.a * self.a + (self.c * np.asarray(slip)) ** 2 + (np.asarray(slip) * np.asarray(rel_std)) ** 2
+        )

@@ -26,7 +26,7 @@ import numpy as np
 from vvenv.errors import InvalidParameterError
 from vvenv.estimation.ensemble import EnsembleArtifact
 from vvenv.estimation.features import FeatureScales, FeatureSpec, butterworth2, vx_features, vy_features
-from vvenv.estimation.identify import ROLL, PhysicsVy, Stiffness, StiffnessIdentifier
+from vvenv.estimation.identify import ROLL, PhysicsSigma, PhysicsVy, Stiffness, StiffnessIdentifier
 from vvenv.estimation.loading import load_estimator
 from vvenv.estimation.monitor import BiasEstimator, MonitorThresholds, SensorMonitor
 
@@ -35,6 +35,14 @@ from vvenv.estimation.monitor import BiasEstimator, MonitorThresholds, SensorMon
 # wheel speeds), which is noisier; 2 is a stated safety margin, not a fit: with it the 2-sigma band of a masked
 # fault is as wide as the healthy 4-sigma band (the fault table's error growth is measured in vvenv.fault_costs).
 FAULT_SIGMA_FACTOR = 2.0
+
+
+def carries_sigma(artifact) -> bool:
+    """Whether an artifact's estimates come with a standard deviation: an ensemble, or a physics model with its
+    ``PhysicsSigma`` calibration in ``info["sigma"]``."""
+    if isinstance(artifact, EnsembleArtifact):
+        return True
+    return bool(artifact.spec.get("physics") and (artifact.info or {}).get("sigma"))
 
 
 class OnlineEstimator:
@@ -51,7 +59,8 @@ class OnlineEstimator:
         bias_compensation: learn and subtract the sensors' offsets (``BiasEstimator``); ``flat_road``: the road
             has no grade, so that a_x's offset is learnt too (on a grade it is indistinguishable from g sin(grade)).
 
-    ``sigma``: (vx_std, vy_std) [m/s] of the last step's estimates for an ensemble, None for one estimator;
+    ``sigma``: (vx_std, vy_std) [m/s] of the last step's estimates for an ensemble and for a physics model that
+    carries its calibration (``PhysicsSigma``: the physics share and the stiffness' uncertainty), else None;
     ``spread``: the members' standard deviation (vx, vy) [m/s] it is calibrated from.
     ``status``: what the safeguards saw (``SensorMonitor.status`` under ``"monitor"``, the learnt offsets under
     ``"bias"``; ``active`` is the channels reported faulty now).
@@ -82,11 +91,13 @@ class OnlineEstimator:
         self.b, self.a = butterworth2(spec.cutoff_hz, spec.rate_hz)
         self.monitor = SensorMonitor(vehicle, spec.rate_hz, thresholds) if monitor else None
         self.bias = BiasEstimator(vehicle, spec.rate_hz, flat_road=flat_road) if bias_compensation else None
-        self.identifier = self.physics = None
+        self.identifier = self.physics = self.physics_sigma = None
         if spec.physics:  # the stiffness given is the identification's prior (held without a std)
             params = vehicle.to_dict() if hasattr(vehicle, "to_dict") else dict(vehicle)
             self.identifier = StiffnessIdentifier(params, spec.rate_hz)
             self.physics = PhysicsVy(params, spec.rate_hz)
+            calibration = (artifact.info or {}).get("sigma") if not self.ensemble else None
+            self.physics_sigma = PhysicsSigma(**calibration) if calibration else None
         self.reset()
 
     @property
@@ -209,5 +220,10 @@ class OnlineEstimator:
             )
         else:
             vy_hat = float(self.artifact.estimate_vy(y))
+            if self.physics_sigma is not None:  # the physics share and the stiffness' uncertainty (PhysicsSigma)
+                widen = FAULT_SIGMA_FACTOR if self.monitor is not None and self.monitor.active else 1.0
+                slip = abs(vy_phys - self.physics.lr * float(r))
+                vy_std = float(self.physics_sigma.vy_std(slip, self.identifier.rear_rel_std))
+                self.sigma = (widen * self.physics_sigma.vx_a, widen * vy_std)
         self.k += 1
         return vx_hat, vy_hat
