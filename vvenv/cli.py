@@ -31,6 +31,7 @@ def _demo(args: argparse.Namespace) -> int:
         )
     from recorders import build_dataset
     from train.pipeline import TrainArgs, evaluate, train
+    from train.real_logs import evaluate_real
     from vvenv.online import evaluate_online, print_table
     from vvenv.scenarios.campaigns import table2, unseen_vehicles
 
@@ -61,6 +62,13 @@ def _demo(args: argparse.Namespace) -> int:
     print("\n3. Online: the controllers on the shipped default estimator vs on the truth, unseen vehicles")
     online = evaluate_online(unseen_vehicles()[::3], model="default", out=out / "online")
     print_table(online)
+    print("\n4. A real race car (Ferrari 250 LM, GNSS-INS truth): the shipped estimators on logs never simulated")
+    for name in ("default", "physics"):
+        real = evaluate_real(name, obs_id=False)
+        print(
+            f"   {name:8} vy RMSE {real['fnn']['vy_rmse']:.3f} m/s (vy = 0: {real['naive']['vy_rmse']:.3f}, "
+            f"EKF with the published stiffness: {real['obs']['vy_rmse']:.3f})"
+        )
     dlc = next(s for s in picked if s.row == "high_speed_dlc_dry")
     _drive_png(dlc, out / "dlc.png")
     print(f"\nwrote {out / 'dlc.png'}, {out / 'model' / 'report.md'} (+ trace PNGs),")
