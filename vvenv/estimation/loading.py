@@ -14,7 +14,7 @@ DEFAULT_ESTIMATOR = Path(__file__).resolve().parent.parent / "data" / "default_e
 DEFAULT_ENSEMBLE = Path(__file__).resolve().parent.parent / "data" / "default_ensemble.npz"
 # The shipped hybrid (``FeatureSpec.physics``): the vy network corrects the physics of the car's rear-axle
 # stiffness, given in the vehicle parameters or identified while it drives.
-PHYSICS_ESTIMATOR = Path(__file__).resolve().parent.parent / "data" / "physics_estimator.npz"
+PHYSICS_ESTIMATOR = Path(__file__).resolve().parent.parent / "data" / "default_physics.npz"
 SHIPPED = {"default": DEFAULT_ESTIMATOR, "ensemble": DEFAULT_ENSEMBLE, "physics": PHYSICS_ESTIMATOR}
 
 
