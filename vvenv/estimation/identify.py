@@ -23,9 +23,10 @@ bias and the start value):
     LI[a_y - r vx] - HP[l_r r] = theta_r * (-HP[vx F_yr]),            theta_r = 1 / C_r           (5)
     LI[a_y - r vx] - HP[vx delta - l_f r] = theta_f * (-HP[vx F_yf]),   theta_f = 1 / C_f           (6)
 
-Each is a scalar linear regression y = theta phi, solved by recursive least squares with exponential
-forgetting (Ljung, *System Identification*, 2nd ed., section 11.2) as a Kalman filter on theta with a random
-walk: the covariance grows by 1 / ``forgetting`` per update and every update shrinks it. The update is frozen
+Each is a linear regression y = theta phi (with the roll term below: y = h . (1/C_r, 1/C_f, g k)), solved
+jointly by recursive least squares with exponential forgetting (Ljung, *System Identification*, 2nd ed.,
+section 11.2, ``_JointRLS``): the covariance grows by 1 / ``forgetting`` per update, never beyond the prior,
+and every update shrinks it. The update is frozen
 (theta and its covariance held) while the excitation is poor: vx below ``IDENTIFY_MIN_SPEED`` or |phi| theta
 (the slip velocity term the update would explain) below ``MIN_EXCITATION``. Updates are taken at 10 Hz
 (every ``DECIMATION``-th sample): the high-passed signals are smooth at 100 Hz, and neighbouring samples would
