@@ -108,7 +108,7 @@ def _read_mcap(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
 def _read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8-sig") as f:  # a UTF-8 byte-order mark is not a column name
             reader = csv.reader(f)
             header = next(reader, None)
             while header is not None and not any(h.strip() for h in header):
@@ -116,6 +116,9 @@ def _read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
             if header is None:
                 raise LogError(f"{path}: empty file; a header row with the columns {_expected()} is needed")
             names = [h.strip() for h in header]
+            twice = sorted({c for c in names if c in CSV_COLUMNS and names.count(c) > 1})
+            if twice:
+                raise LogError(f"{path}: the header names {', '.join(twice)} more than once; which is meant is unknown")
             missing = [c for c in CSV_COLUMNS if c not in names]
             if missing:
                 raise LogError(
@@ -150,6 +153,8 @@ def _read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
                     values[c].append(v)
     except UnicodeDecodeError as err:
         raise LogError(f"{path}: not a text CSV file ({err})") from err
+    except csv.Error as err:  # e.g. a field over the csv module's limit: not a log of numbers
+        raise LogError(f"{path}: not a readable CSV log ({err})") from err
     except OSError as err:
         raise LogError(f"cannot read {path}: {err.strerror or err}") from err
     arrays = {c: np.asarray(v, dtype=np.float64) for c, v in values.items()}
@@ -312,6 +317,8 @@ def estimate_log(in_path, vehicle, out_path, model="default", info: dict | None 
         LogError: bad log or vehicle (see :func:`read_log`, :func:`vehicle_params`, :func:`resample`) or the
             output cannot be written; other ``VvenvError`` for a missing or incompatible model.
     """
+    if Path(out_path).resolve() == Path(in_path).resolve():
+        raise LogError(f"{out_path}: the output would overwrite the input log; give another --out")
     params = vehicle_params(vehicle)
     artifact = load_estimator(model)
     rate_hz = float(artifact.spec["rate_hz"])

@@ -145,6 +145,29 @@ def test_bad_logs_name_the_problem(episode, tmp_path):
         read_log(tmp_path / "log.txt")
 
 
+def test_hostile_csv_headers_and_outputs(episode, tmp_path):
+    """Issue 20's header cases: a UTF-8 byte-order mark is stripped (the log reads as without it, bit for bit);
+    a column named twice is refused, naming it; a field over the csv module's limit is a LogError, not a
+    traceback; --out equal to --in is refused before anything is written, the input left as it was."""
+    data = {c: v[:200].copy() for c, v in _columns(episode).items()}
+    _write_csv(tmp_path / "plain.csv", data)
+    text = (tmp_path / "plain.csv").read_text()
+    (tmp_path / "bom.csv").write_bytes(b"\xef\xbb\xbf" + text.encode())
+    t0, s0 = read_log(tmp_path / "plain.csv")
+    t1, s1 = read_log(tmp_path / "bom.csv")
+    assert np.array_equal(t0, t1) and all(np.array_equal(s0[c], s1[c]) for c in s0)
+    header, rest = text.split("\n", 1)
+    (tmp_path / "twice.csv").write_text(header.replace("time,", "ax,time,", 1) + "\n" + rest.replace("\n", "\n0,")[:-2])
+    with pytest.raises(LogError, match="names ax more than once"):
+        read_log(tmp_path / "twice.csv")
+    (tmp_path / "huge.csv").write_text(header + "\n" + '"' + "1" * 200_000 + '"' + "\n")
+    with pytest.raises(LogError, match="not a readable CSV log"):
+        read_log(tmp_path / "huge.csv")
+    with pytest.raises(LogError, match="would overwrite the input log"):
+        estimate_log(tmp_path / "plain.csv", "c_class_sedan", tmp_path / "plain.csv")
+    assert (tmp_path / "plain.csv").read_text() == text
+
+
 def test_bad_vehicles_name_the_problem(tmp_path):
     assert vehicle_params("c_class_sedan") == {
         "mass": 1550.0,
