@@ -28,6 +28,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +37,7 @@ from recorders.mcap_io import read_episode
 from vvenv.errors import VvenvError
 from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
-from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, ROLL_KEY
+from vvenv.estimation.identify import FRONT_KEY, MIN_UPDATES, REAR_KEY, ROLL_KEY
 from vvenv.estimation.online import carries_sigma
 from vvenv.simulator.vehicles import CATALOG, get_vehicle
 
@@ -368,8 +369,6 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
         LogError: bad logs or vehicle, too little lateral excitation to identify anything, or the output cannot
             be written; other ``VvenvError`` for a missing or non-physics model.
     """
-    from vvenv.estimation.identify import MIN_UPDATES
-
     params = vehicle_params(vehicle)
     artifact = load_estimator(model)
     if not artifact.spec.get("physics"):
@@ -415,8 +414,6 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
 def write_atomic(path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file in the same folder, renamed when complete: a
     failed write never leaves a partial file (nor touches an existing one). ``LogError`` naming the file."""
-    import os
-
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     try:

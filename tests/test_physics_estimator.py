@@ -4,9 +4,12 @@ beside vy = 0 and the observer; the env hosts it with the stiffness in the obser
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
+import vvenv  # noqa: F401  (registers the env ids)
 from recorders import read_episode, record_test
 from train.features import (
     FeatureSpec,
@@ -138,11 +141,6 @@ def test_env_hosts_the_physics_model_with_the_stiffness_in_the_observation():
     its std); the observed stiffness is the estimator's (float32 of it) and moves off its start value while the
     car steers at 60 km/h (identification runs online); it runs on numpy (the compiled step keeps the
     stiffness inside); two envs with one seed give the same bits."""
-    import gymnasium as gym
-    from gymnasium.utils.env_checker import check_env
-
-    import vvenv  # noqa: F401
-
     envs = [gym.make("vvenv/SineSteer-v0", vehicle="pickup_truck", estimator="physics") for _ in range(2)]
     try:
         check_env(envs[0])

@@ -60,7 +60,6 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     episodes = None  # loaded once, when a variant is trained
-    summary = {"commit": source_commit(), "machine": machine(), "variants": {}}
     for name, changes in VARIANTS:
         if variants and name not in variants:
             continue
@@ -85,10 +84,6 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
             "model_commit": report["model_commit"],
         }
         (out / name / "variant.json").write_text(json.dumps(result, allow_nan=False))
-    # every variant evaluated in this folder (runs of single variants, in parallel, merge here)
-    for name, _ in VARIANTS:
-        if (out / name / "variant.json").exists():
-            summary["variants"][name] = json.loads((out / name / "variant.json").read_text())
     if not variants or "previous" in variants:  # the estimator shipped before this work, as it was
         previous = {
             "scores": score_model("default", {"unseen": unseen, "extended": extended, "far": far, "outside": outside}),
@@ -96,9 +91,7 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
         }
         previous["commit"] = source_commit()
         (out / "previous.json").write_text(json.dumps(previous, allow_nan=False))
-    if (out / "previous.json").exists():
-        summary["previous"] = json.loads((out / "previous.json").read_text())
-    if "physics" in summary["variants"] and (not variants or "physics" in variants):
+    if (out / "physics" / "variant.json").exists() and (not variants or "physics" in variants):
         model = str(out / "physics" / "estimator.npz")
         curves = {
             kind + suffix: identification_curve(model, folders, out / f"identification_{kind}{suffix}.png", surfaces)
@@ -109,10 +102,20 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
         (out / "identification.json").write_text(json.dumps(curves, allow_nan=False))
         kinds = {"unseen": unseen, "extended": extended, "far": far, "outside": outside}
         (out / "coverage.json").write_text(json.dumps(sigma_coverage(model, kinds, real), allow_nan=False))
-    if (out / "coverage.json").exists():
-        summary["coverage"] = json.loads((out / "coverage.json").read_text())
-    if (out / "identification.json").exists():
-        summary["identification"] = json.loads((out / "identification.json").read_text())
+    return merge(out)
+
+
+def merge(out) -> dict:
+    """The summary of every result a folder holds (variants evaluated in this run, or apart and in parallel;
+    the previous default, the identification curves, the coverage), written as transfer.json and transfer.md."""
+    out = Path(out)
+    summary = {"commit": source_commit(), "machine": machine(), "variants": {}}
+    for name, _ in VARIANTS:
+        if (out / name / "variant.json").exists():
+            summary["variants"][name] = json.loads((out / name / "variant.json").read_text())
+    for key in ("previous", "identification", "coverage"):
+        if (out / f"{key}.json").exists():
+            summary[key] = json.loads((out / f"{key}.json").read_text())
     (out / "transfer.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     (out / "transfer.md").write_text("\n".join(markdown(summary)) + "\n")
     return summary
@@ -377,7 +380,7 @@ def markdown(summary: dict) -> list[str]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m train.transfer", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--data", nargs="+", required=True, help="training recordings (table2 and the fleet)")
+    parser.add_argument("--data", nargs="+", default=[], help="training recordings (table2 and the fleet)")
     parser.add_argument("--unseen", nargs="*", default=[], help="the paper's unseen-vehicle recordings")
     parser.add_argument("--extended", nargs="*", default=[], help="the extended campaign's recordings")
     parser.add_argument("--far", nargs="*", default=[], help="the far campaign's recordings")
@@ -395,11 +398,13 @@ def main(argv=None) -> int:
         "--merge", action="store_true", help="only merge the variants already evaluated in --out into transfer.md"
     )
     args = parser.parse_args(argv)
-    variants = [] if args.merge else args.variants
+    if not (args.merge or args.data):
+        parser.error("--data is required (unless --merge)")
     if args.merge:
-        variants = ["none"]  # evaluate nothing: the summary of what --out holds
-    summary = run(args.data, args.unseen, args.extended, args.far, args.outside, args.out, args.real, variants,
-                  args.reuse)  # fmt: skip
+        summary = merge(args.out)
+    else:
+        summary = run(args.data, args.unseen, args.extended, args.far, args.outside, args.out, args.real, args.variants,
+                      args.reuse)  # fmt: skip
     print("\n".join(markdown(summary)))
     return 0
 

@@ -207,7 +207,7 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
         ]
     )
     depth = spec.depth
-    physics_state = _physics_state(spec, params)
+    physics_state = _physics_state(spec)
     header = f"""{header_comment}
 #ifndef VVENV_ESTIMATOR_H
 #define VVENV_ESTIMATOR_H
@@ -409,7 +409,7 @@ static const vvenv_real *delayed(const vvenv_state *s, unsigned int d)
     return s->past[s->count < d ? 0 : (s->head + VVENV_DEPTH - d) % VVENV_DEPTH];
 }}
 
-{_physics_code(spec, params)}static int is_finite(vvenv_real v)
+{_physics_code(spec)}static int is_finite(vvenv_real v)
 {{
     vvenv_real d = v - v; /* NaN for NaN and +-inf */
     return d == d;
@@ -483,7 +483,7 @@ long vvenv_run(vvenv_state *s, long n, const vvenv_real *in, vvenv_real *out)
     return header, "\n".join(parts)
 
 
-def _physics_state(spec: FeatureSpec, params: dict) -> str:
+def _physics_state(spec: FeatureSpec) -> str:
     """The state a physics model adds: the online identification and PhysicsVy."""
     if not spec.physics:
         return ""
@@ -528,7 +528,7 @@ def _physics_constants(spec: FeatureSpec, params: dict, literal) -> list[str]:
     ]
 
 
-def _physics_code(spec: FeatureSpec, params: dict) -> str:
+def _physics_code(spec: FeatureSpec) -> str:
     """C of ``StiffnessIdentifier.step`` and ``PhysicsVy.step``, operation for operation (the same bits in double)."""
     if not spec.physics:
         return ""

@@ -100,11 +100,6 @@ class Stiffness:
     roll: float = G * ROLL_GRADIENT
     roll_std: float = 0.0
 
-    @property
-    def roll_gradient_deg_per_g(self) -> float:
-        """The roll gradient the roll term means [deg/g]."""
-        return math.degrees(self.roll / G) * G
-
 
 def start_stiffness(vehicle: dict) -> tuple[float, float]:
     """(C_f, C_r) [N/rad] where identification starts: ``START_PER_LOAD`` times each axle's static load."""
