@@ -52,7 +52,7 @@ int main(int argc, char **argv)
     vvenv_reset(&s);
     while (fread(row, sizeof row[0], 8, in) == 8) {
         for (i = 0; i < 8; i++) u[i] = (vvenv_real)row[i];
-        if (vvenv_step(&s, u, y)) return 4;
+        if (vvenv_step(&s, u, y) == 1) return 4; /* 2: an implausible input was masked, out is set */
         if (fwrite(y, sizeof y[0], 2, out) != 2) return 5;
     }
     fclose(in);
@@ -191,6 +191,20 @@ def test_float_c_export_follows_the_online_estimator(artifact, episode, tmp_path
     err = np.abs(got - ref).max(axis=0)
     assert err.max() < 1e-4, err
     assert state_bytes < 1024  # static RAM per car: the filter, the 41-sample ring, the last sample
+
+
+@needs_cc
+def test_float_c_export_masks_a_can_invalid_marker_in_its_first_sample(artifact, episode, tmp_path):
+    """omega_fl = 4294967295 (UINT32_MAX, a CAN "invalid" marker) in the first sample after vvenv_reset: before the
+    plausibility gate the float32 step anchored its filter there and never recovered (vx_hat 34.76 for 19.98 m/s;
+    in float32 every later value cancelled against the anchor). Masked, the float export is within 1e-3 m/s of
+    the clean numpy run from 0.5 s on (the input filter's settling; reached within 0.04 s)."""
+    inputs, vehicle = episode
+    bad = inputs.copy()
+    bad[0, 4] = 4294967295.0
+    got, _ = _run_float_export(artifact, vehicle, bad, tmp_path)
+    ref = _online(artifact, vehicle, inputs)
+    assert np.abs(got[50:] - ref[50:]).max() < 1e-3
 
 
 @needs_cc

@@ -53,6 +53,7 @@ from vvenv.estimation.features import (
     vy_feature_names,
 )
 from vvenv.estimation.fnn import ArtifactError, EstimatorArtifact, NumpyFNN
+from vvenv.estimation.gate import PlausibilityLimits
 from vvenv.simulator.vehicles import WHEEL_SIDE, WHEELS
 
 __all__ = [
@@ -174,6 +175,11 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
     s = FeatureScales.of(params, spec.normalized, spec.axle_stiffness)
     b, a = butterworth2(spec.cutoff_hz, spec.rate_hz)
     L = lambda x: _literal(x, real)  # noqa: E731
+    gate_range, gate_step = PlausibilityLimits().per_channel(params["tire_radius"], spec.rate_hz)
+    gate_lines = [
+        f"   in[{i}] |x| <= {lim:.6g}, |x - last| <= {st:.6g}"
+        for i, (lim, st) in enumerate(zip(gate_range, gate_step, strict=True))
+    ]
     vehicle_name = getattr(vehicle, "name", None) or (vehicle.get("name") if isinstance(vehicle, dict) else None)
     car = f" ({vehicle_name})" if vehicle_name else ""
     spec_text = json.dumps({k: v for k, v in artifact.spec.items() if not k.endswith("_features")}, sort_keys=True)
@@ -201,7 +207,11 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
             "   ax, ay: specific force (the accelerometer's); omega: wheel spin speeds.",
             "   Outputs: out[0] vx_hat, out[1] vy_hat [m/s], the velocity of the centre of gravity, body frame.",
             "",
-            "   vvenv_step returns 0, or 1 (state unchanged, out untouched) when an input is NaN or infinite.",
+            "   Plausibility gate (vvenv.estimation.gate): an input out of its physical range, or moving faster than",
+            "   physics allows from its last plausible value, is held at that value (never integrated, never the",
+            "   filter's anchor); vvenv_step then returns 2 and vvenv_masked counts it. Limits (range, change per sample):",
+            *gate_lines,
+            "   vvenv_step returns 1 (state unchanged, out untouched) when an input is NaN or infinite.",
             "   No malloc, no libm, no global state; compile without -ffast-math (the NaN check needs IEEE).",
             "   Static RAM: sizeof(vvenv_state) per estimated vehicle. */",
         ]
@@ -231,14 +241,22 @@ typedef struct {{
     vvenv_real prev_r;               /* filtered yaw rate of the previous sample */
     unsigned int head;               /* where the current sample goes in past */
     unsigned int count;              /* samples seen, saturating at VVENV_DEPTH (0: a new episode) */
+    vvenv_real gate_last[8];         /* plausibility gate: the last plausible value per input */
+    vvenv_real gate_since[8];        /* ... samples masked since it */
+    unsigned char gate_known[8];     /* ... whether there is one yet */
+    unsigned long masked[8];         /* inputs masked per channel since vvenv_reset */
 {physics_state}}} vvenv_state;
 
 /* Forget the past: the next sample starts an episode. */
 void vvenv_reset(vvenv_state *s);
-/* One sample: in[8] as listed above, out[2] = (vx_hat, vy_hat) [m/s]; 0, or 1 for a non-finite input. */
+/* One sample: in[8] as listed above, out[2] = (vx_hat, vy_hat) [m/s]. Returns 0; 2 when an input was implausible
+   and masked (out is set; vvenv_masked counts per channel); 1 for a non-finite input (state unchanged, out untouched). */
 int vvenv_step(vvenv_state *s, const vvenv_real in[8], vvenv_real out[2]);
-/* n samples (in: n x 8 row-major, out: n x 2); returns how many were done (< n: sample that many is not finite). */
+/* n samples (in: n x 8 row-major, out: n x 2); returns how many were done (< n: sample that many is not finite);
+   masked samples are done (and counted). */
 long vvenv_run(vvenv_state *s, long n, const vvenv_real *in, vvenv_real *out);
+/* Inputs of channel 0-7 the plausibility gate masked since vvenv_reset (0 for another channel). */
+unsigned long vvenv_masked(const vvenv_state *s, int channel);
 /* sizeof(vvenv_state), for callers that allocate it without this header (FFI). */
 unsigned long vvenv_state_size(void);
 
@@ -290,6 +308,9 @@ unsigned long vvenv_state_size(void);
         parts.append(f"static const vvenv_real AXLE_DEN = {L(s.wheelbase * s.c_rear)}; /* L C_r [m N/rad] */")
     parts += _physics_constants(spec, params, L)
     parts.append("")
+    parts.append("/* plausibility gate (vvenv.estimation.gate.PlausibilityLimits): largest |input|, change per sample */")
+    parts.append(_array("GATE_RANGE", gate_range, real))
+    parts.append(_array("GATE_STEP", gate_step, real))
     for tag, net, maxima in (("VX", artifact.vx, artifact.vx_maxima), ("VY", artifact.vy, artifact.vy_maxima)):
         parts.append(f"/* {tag.lower()} network: Eq. (7) maxima, layers (row-major out x in), mirror map */")
         parts.append(_array(f"{tag}_MAX", maxima, real))
@@ -361,16 +382,16 @@ static vvenv_real net_{tag.lower()}(const vvenv_real x[{n}])
 """
         )
     filt = (
-        """    if (s->count == 0) for (i = 0; i < 8; i++) s->x0[i] = in[i];
+        """    if (s->count == 0) for (i = 0; i < 8; i++) s->x0[i] = g[i];
     for (i = 0; i < 8; i++) { /* causal Butterworth on the deviation from the first sample */
-        vvenv_real v = in[i] - s->x0[i];
+        vvenv_real v = g[i] - s->x0[i];
         vvenv_real o = B0 * v + s->z[0][i];
         s->z[0][i] = B1 * v - A1 * o + s->z[1][i];
         s->z[1][i] = B2 * v - A2 * o;
         f[i] = o + s->x0[i];
     }"""
         if spec.filter_inputs
-        else "    for (i = 0; i < 8; i++) f[i] = in[i]; /* the model takes the raw signals */"
+        else "    for (i = 0; i < 8; i++) f[i] = g[i]; /* the model takes the raw signals */"
     )
     history = "".join(
         f"    p = delayed(s, {j * spec.q});\n"
@@ -415,6 +436,42 @@ static const vvenv_real *delayed(const vvenv_state *s, unsigned int d)
     return d == d;
 }}
 
+static vvenv_real absval(vvenv_real v)
+{{
+    return v < 0 ? -v : v;
+}}
+
+/* The plausibility gate: an input out of GATE_RANGE, or further than GATE_STEP per sample masked from its last
+   plausible value, is held at that value (before there is one: the plausible wheels' mean for a wheel, else 0).
+   Returns how many inputs were masked. */
+static int gate(vvenv_state *s, const vvenv_real in[8], vvenv_real g[8])
+{{
+    int i, ok[8], n = 0, wheels = 0;
+    vvenv_real sum = 0, mean = 0;
+    for (i = 0; i < 8; i++)
+        ok[i] = absval(in[i]) <= GATE_RANGE[i]
+                && (!s->gate_known[i] || absval(in[i] - s->gate_last[i]) <= GATE_STEP[i] * (s->gate_since[i] + 1));
+    for (i = 4; i < 8; i++)
+        if (ok[i]) {{
+            sum += in[i];
+            wheels++;
+        }}
+    if (wheels) mean = sum / wheels;
+    for (i = 0; i < 8; i++) {{
+        if (ok[i]) {{
+            g[i] = s->gate_last[i] = in[i];
+            s->gate_known[i] = 1;
+            s->gate_since[i] = 0;
+        }} else {{
+            g[i] = s->gate_known[i] ? s->gate_last[i] : (i >= 4 ? mean : 0);
+            s->gate_since[i] += 1;
+            s->masked[i]++;
+            n++;
+        }}
+    }}
+    return n;
+}}
+
 void vvenv_reset(vvenv_state *s)
 {{
     unsigned char *p = (unsigned char *)s;
@@ -429,12 +486,13 @@ unsigned long vvenv_state_size(void)
 
 int vvenv_step(vvenv_state *s, const vvenv_real in[8], vvenv_real out[2])
 {{
-    vvenv_real f[8], x[NX], y[NY], dw[4], dr, vx;
+    vvenv_real g[8], f[8], x[NX], y[NY], dw[4], dr, vx;
     const vvenv_real *p, *w = f + 4;
     vvenv_real ax, ay, r, swa, delta;
-    int i;
+    int i, masked;
     for (i = 0; i < 8; i++)
         if (!is_finite(in[i])) return 1;
+    masked = gate(s, in, g);
 {filt}
     ax = f[0]; ay = f[1]; r = f[2]; swa = f[3];
     s->past[s->head][0] = ax; s->past[s->head][1] = ay; s->past[s->head][2] = r;
@@ -468,15 +526,20 @@ int vvenv_step(vvenv_state *s, const vvenv_real in[8], vvenv_real out[2])
     out[1] = net_vy(y){" + y[NY - 1]; /* physics: the network learnt vy - vy_phys */" if spec.physics else ";"}
     s->head = (s->head + 1) % VVENV_DEPTH;
     if (s->count < VVENV_DEPTH) s->count++;
-    return 0;
+    return masked ? 2 : 0;
 }}
 
 long vvenv_run(vvenv_state *s, long n, const vvenv_real *in, vvenv_real *out)
 {{
     long k;
     for (k = 0; k < n; k++)
-        if (vvenv_step(s, in + 8 * k, out + 2 * k)) return k;
+        if (vvenv_step(s, in + 8 * k, out + 2 * k) == 1) return k;
     return n;
+}}
+
+unsigned long vvenv_masked(const vvenv_state *s, int channel)
+{{
+    return channel >= 0 && channel < 8 ? s->masked[channel] : 0;
 }}
 """
     )
@@ -873,6 +936,8 @@ class CompiledEstimator:
         lib.vvenv_step.argtypes = [state_p, real_p, real_p]
         lib.vvenv_run.restype = ctypes.c_long
         lib.vvenv_run.argtypes = [state_p, ctypes.c_long, real_p, real_p]
+        lib.vvenv_masked.restype = ctypes.c_ulong
+        lib.vvenv_masked.argtypes = [state_p, ctypes.c_int]
         self._lib = lib
         self.state_size = int(lib.vvenv_state_size())
         self._state = (ctypes.c_double * -(-self.state_size // 8))()  # 8-byte aligned, zeroed
@@ -892,9 +957,15 @@ class CompiledEstimator:
         w0, w1, w2, w3 = omega
         buf[:] = (ax, ay, r, steering_wheel_angle, w0, w1, w2, w3)
         out = self._out
-        if self._step(self._state_p, buf, out):
+        if self._step(self._state_p, buf, out) == 1:
             raise InvalidParameterError(f"non-finite sensor values: {list(buf)}")
         return out[0], out[1]
+
+    @property
+    def status(self) -> dict:
+        """What the plausibility gate masked since ``reset``, per channel (as ``OnlineEstimator.status``)."""
+        counts = {n: int(self._lib.vvenv_masked(self._state_p, i)) for i, n in enumerate(INPUT_SIGNALS)}
+        return {"gate": {"masked": {n: c for n, c in counts.items() if c}}}
 
     def run(self, inputs) -> np.ndarray:
         """(n, 2) vx_hat, vy_hat [m/s] for (n, 8) inputs in the order of ``features.INPUT_SIGNALS``, in one C

@@ -5,6 +5,10 @@ Butterworth filter's state, the last wheel speeds and yaw rate, a ring of past a
 history inputs), so that step k computes exactly the features the offline pipeline computes for sample k
 of the same episode, and then both networks. It needs numpy only (the artifact is read without torch).
 
+In front of everything, on by default, the plausibility gate (``vvenv.estimation.gate``) holds any input no car
+can produce (out of its physical range, or moving faster than physics allows) at its last plausible value; it
+masks nothing on healthy driving, and the C export runs the same gate.
+
 Two safeguards for deployment, both off by default (and then the estimator is bit for bit what it was, the
 path ``vvenv.estimation.export`` generates C for): ``monitor=True`` detects dead, stuck and spiking wheel-speed
 sensors and a stuck yaw rate, and replaces their readings by what the healthy sensors say
@@ -25,7 +29,15 @@ import numpy as np
 
 from vvenv.errors import InvalidParameterError
 from vvenv.estimation.ensemble import EnsembleArtifact
-from vvenv.estimation.features import FeatureScales, FeatureSpec, butterworth2, vx_features, vy_features
+from vvenv.estimation.features import (
+    FeatureScales,
+    FeatureSpec,
+    butterworth2,
+    check_vehicle,
+    vx_features,
+    vy_features,
+)
+from vvenv.estimation.gate import PlausibilityGate, PlausibilityLimits
 from vvenv.estimation.identify import ROLL, PhysicsSigma, PhysicsVy, Stiffness, StiffnessIdentifier
 from vvenv.estimation.loading import load_estimator
 from vvenv.estimation.monitor import BiasEstimator, MonitorThresholds, SensorMonitor
@@ -55,6 +67,8 @@ class OnlineEstimator:
             ``estimator.npz`` / ``ensemble.npz``.
         vehicle: the vehicle's parameters (a ``VehicleParams`` or a dict with the keys of
             ``vvenv.estimation.features.VEHICLE_PARAMS``).
+        gate: mask physically implausible inputs (``vvenv.estimation.gate.PlausibilityGate``, on by default:
+            a sample no car can produce is held, never integrated); ``limits`` its ``PlausibilityLimits``.
         monitor: detect and mask sensor faults (``SensorMonitor``); ``thresholds`` its ``MonitorThresholds``.
         bias_compensation: learn and subtract the sensors' offsets (``BiasEstimator``); ``flat_road``: the road
             has no grade, so that a_x's offset is learnt too (on a grade it is indistinguishable from g sin(grade)).
@@ -62,8 +76,8 @@ class OnlineEstimator:
     ``sigma``: (vx_std, vy_std) [m/s] of the last step's estimates for an ensemble and for a physics model that
     carries its calibration (``PhysicsSigma``: the physics share and the stiffness' uncertainty), else None;
     ``spread``: the members' standard deviation (vx, vy) [m/s] it is calibrated from.
-    ``status``: what the safeguards saw (``SensorMonitor.status`` under ``"monitor"``, the learnt offsets under
-    ``"bias"``; ``active`` is the channels reported faulty now).
+    ``status``: what the safeguards saw (``PlausibilityGate.status`` under ``"gate"``, ``SensorMonitor.status``
+    under ``"monitor"``, the learnt offsets under ``"bias"``; ``active`` is the channels reported faulty now).
 
     A physics model (``FeatureSpec.physics``) needs the car's rear-axle cornering stiffness: given in the vehicle
     parameters (``rear_axle_stiffness`` [N/rad], ``front_axle_stiffness`` optional), else identified online from
@@ -80,6 +94,8 @@ class OnlineEstimator:
         bias_compensation: bool = False,
         thresholds: MonitorThresholds | None = None,
         flat_road: bool = False,
+        gate: bool = True,
+        limits: PlausibilityLimits | None = None,
     ):
         if isinstance(artifact, str | Path):
             artifact = load_estimator(artifact)
@@ -89,6 +105,8 @@ class OnlineEstimator:
         self.scales = FeatureScales.of(vehicle, spec.normalized, spec.axle_stiffness)
         self.dt = 1.0 / spec.rate_hz
         self.b, self.a = butterworth2(spec.cutoff_hz, spec.rate_hz)
+        radius = check_vehicle(vehicle)["tire_radius"]
+        self.gate = PlausibilityGate(radius, spec.rate_hz, limits) if gate else None
         self.monitor = SensorMonitor(vehicle, spec.rate_hz, thresholds) if monitor else None
         self.bias = BiasEstimator(vehicle, spec.rate_hz, flat_road=flat_road) if bias_compensation else None
         self.identifier = self.physics = self.physics_sigma = None
@@ -120,6 +138,8 @@ class OnlineEstimator:
         self.prev_r = None
         self.sigma: tuple[float, float] | None = None
         self.spread: tuple[float, float] | None = None
+        if self.gate is not None:
+            self.gate.reset()
         if self.monitor is not None:
             self.monitor.reset()
         if self.bias is not None:
@@ -128,7 +148,9 @@ class OnlineEstimator:
     @property
     def status(self) -> dict:
         """What the monitor and the bias compensation saw so far (empty parts for those that are off)."""
-        out: dict = {"active": {}, "monitor": None, "bias": None}
+        out: dict = {"active": {}, "monitor": None, "bias": None, "gate": None}
+        if self.gate is not None:
+            out["gate"] = self.gate.status
         if self.monitor is not None:
             out["monitor"] = self.monitor.status
             out["active"] = dict(self.monitor.active)
@@ -170,6 +192,8 @@ class OnlineEstimator:
         u = np.array((ax, ay, r, steering_wheel_angle, *omega), dtype=np.float64)
         if not np.isfinite(u).all():
             raise InvalidParameterError(f"non-finite sensor values: {u}")
+        if self.gate is not None:
+            u = self.gate(u)
         if self.monitor is not None or self.bias is not None:
             u = self._safeguard(u)
         f = self._filter(u)

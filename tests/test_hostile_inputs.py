@@ -1,0 +1,166 @@
+"""What a hostile or careless user gives vvenv (issue 20): absurd samples, damaged model files, interrupted
+writes, logs that would be silently misread. Each case has its reference: the clean run it must come back to,
+the typed error it must raise, the file that must be untouched."""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from recorders import read_episode, record_test
+from vvenv.errors import InvalidParameterError
+from vvenv.estimation import OnlineEstimator, load_estimator
+from vvenv.estimation.export import CompiledEstimator
+from vvenv.estimation.features import INPUT_SIGNALS
+from vvenv.estimation.gate import PlausibilityGate, PlausibilityLimits
+from vvenv.scenarios.campaigns import TestSpec
+
+CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler")
+RATE = 100.0
+UINT32_MAX = 4294967295.0
+# An estimate is back when it is within 1e-3 m/s of the clean run: the masked sample is held, so what is left is
+# the input filter's response to one held sample (2nd-order Butterworth at 10 Hz: settled within ~0.1 s; 0.5 s
+# stated, 0.04 s reached).
+BACK_TOL = 1e-3
+BACK_S = 0.5
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory):
+    """A recorded ISO double lane change of the pickup (58 km/h, dry, default noisy sensors): (inputs, vehicle)."""
+    out = tmp_path_factory.mktemp("episode")
+    spec = TestSpec(
+        test_id="x",
+        row="x",
+        env_id="vvenv/DoubleLaneChange-v0",
+        vehicle="pickup_truck",
+        surface="dry",
+        grade=0.0,
+        speed_kph=58,
+        seed=1,
+    )
+    entry = record_test(spec, out)
+    e = read_episode(out / entry["file"])
+    return e.select(list(INPUT_SIGNALS)), e.vehicle
+
+
+@pytest.fixture(scope="module")
+def artifact():
+    return load_estimator("default")
+
+
+def _run(estimator, inputs) -> np.ndarray:
+    return np.array([estimator.step(*row[:4], row[4:]) for row in inputs])
+
+
+@pytest.fixture(scope="module")
+def clean(artifact, episode):
+    inputs, vehicle = episode
+    return _run(OnlineEstimator(artifact, vehicle), inputs)
+
+
+# (row, input, value): the cases of the issue, and a steering glitch of the size the real Ferrari log has; MID is
+# the middle of the lane change (the car turning, at speed)
+MID = -1
+CORRUPTIONS = {
+    "first_wheel_1e30": (0, 4, 1e30),
+    "first_wheel_uint32_max": (0, 4, UINT32_MAX),
+    "mid_ay_minus_1e30": (MID, 1, -1e30),
+    "mid_wheel_1e30": (MID, 7, 1e30),
+    "mid_steering_glitch_7rad": (MID, 3, None),  # + 7 rad for one sample
+    "mid_yaw_rate_uint32_max": (MID, 2, UINT32_MAX),
+}
+
+
+def _corrupt(inputs, case) -> tuple[np.ndarray, int]:
+    row, col, value = CORRUPTIONS[case]
+    row = len(inputs) // 2 if row == MID else row
+    bad = inputs.copy()
+    bad[row, col] = inputs[row, col] + 7.0 if value is None else value
+    return bad, row
+
+
+def test_gate_masks_nothing_on_healthy_driving(artifact, episode, clean):
+    """Healthy sensors (noise, bias, tooth spikes of paper Fig. 8) pass the gate: the estimates with the gate are
+    bit for bit those without it, and nothing is counted."""
+    inputs, vehicle = episode
+    est = OnlineEstimator(artifact, vehicle)
+    assert np.array_equal(_run(est, inputs), _run(OnlineEstimator(artifact, vehicle, gate=False), inputs))
+    assert est.status["gate"] == {"masked": {}, "now": []}
+
+
+@pytest.mark.parametrize("case", sorted(CORRUPTIONS))
+def test_one_absurd_sample_cannot_poison_the_estimate(artifact, episode, clean, case):
+    """One absurd sample: the estimates before it are the clean run's bit for bit, within 1e-3 m/s of it from 0.5 s
+    after it to the end, and it is counted in the status. Without the gate the same sample moves the estimate by
+    over 100 times that (the test would fail: 0.16 m/s of vy for the steering glitch, vx_hat ~ -3e13 m/s for
+    the 1e30 wheels)."""
+    inputs, vehicle = episode
+    bad, row = _corrupt(inputs, case)
+    est = OnlineEstimator(artifact, vehicle)
+    got = _run(est, bad)
+    assert np.array_equal(got[:row], clean[:row])
+    back = row + int(BACK_S * RATE)
+    assert np.abs(got[back:] - clean[back:]).max() < BACK_TOL
+    assert est.status["gate"]["masked"] == {INPUT_SIGNALS[CORRUPTIONS[case][1]]: 1}
+    ungated = _run(OnlineEstimator(artifact, vehicle, gate=False), bad)
+    assert np.abs(ungated[row:] - clean[row:]).max() > 100 * BACK_TOL
+
+
+@needs_cc
+@pytest.mark.parametrize("case", sorted(CORRUPTIONS))
+def test_compiled_step_masks_the_same_samples(artifact, episode, case, tmp_path):
+    """The compiled C step (double) runs the same gate: equal to the numpy estimator within 1e-9 m/s on the
+    corrupted log, the masked sample counted, vvenv_step's code 2 on that sample and 0 on the others."""
+    inputs, vehicle = episode
+    bad, row = _corrupt(inputs, case)
+    numpy_est = OnlineEstimator(artifact, vehicle)
+    ref = _run(numpy_est, bad)
+    compiled = CompiledEstimator(artifact, vehicle, cache_dir=tmp_path)
+    np.testing.assert_allclose(compiled.run(bad), ref, rtol=0, atol=1e-9)
+    assert compiled.status["gate"]["masked"] == numpy_est.status["gate"]["masked"]
+    compiled.reset()
+    codes = []
+    for u in bad[: row + 3]:
+        compiled._in[:] = tuple(u)
+        codes.append(compiled._step(compiled._state_p, compiled._in, compiled._out))
+    assert codes[row] == 2 and set(codes[:row] + codes[row + 1 :]) == {0}
+
+
+def test_a_real_level_change_is_reacquired_after_the_stated_samples():
+    """The rate bound grows while a channel is masked, |u - u_last| <= step (n + 1): a steering sensor re-centred
+    by J = 2 rad is masked for exactly ceil(J / step) - 1 samples (step = 2000 deg/s x 10 ms), then followed."""
+    gate = PlausibilityGate(0.35, RATE)
+    step = math.radians(2000.0) / RATE
+    jump = 2.0
+    u = np.array([0.0, 0.0, 0.0, 0.1, 50.0, 50.0, 50.0, 50.0])
+    gate(u)
+    shifted = u.copy()
+    shifted[3] += jump
+    held = 0
+    for _ in range(20):
+        out = gate(shifted)
+        held += out[3] != shifted[3]
+    assert held == math.ceil(jump / step) - 1 == int(gate.masked[3])
+
+
+def test_first_sample_without_a_plausible_value_takes_the_other_wheels_mean():
+    """A wheel with no plausible value yet is replaced by the mean of the plausible wheels of the same sample (the
+    filter's anchor is then a speed the car drives), other channels by 0; nothing ever holds the absurd value."""
+    gate = PlausibilityGate(0.35, RATE)
+    u = np.array([1e30, 0.2, 0.01, 0.0, UINT32_MAX, 40.0, 41.0, 42.0])
+    out = gate(u)
+    np.testing.assert_array_equal(out, [0.0, 0.2, 0.01, 0.0, 41.0, 40.0, 41.0, 42.0])
+    assert gate.status["now"] == ["ax", "omega_fl"]
+
+
+def test_plausibility_limits_are_checked():
+    """Non-physical limits are a typed error naming the field."""
+    with pytest.raises(InvalidParameterError, match="wheel_speed"):
+        PlausibilityLimits(wheel_speed=-1.0)
+    with pytest.raises(InvalidParameterError, match="jerk"):
+        PlausibilityLimits(jerk=float("nan"))
