@@ -209,7 +209,8 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
             "",
             "   Plausibility gate (vvenv.estimation.gate): an input out of its physical range, or moving faster than",
             "   physics allows from its last plausible value, is held at that value (never integrated, never the",
-            "   filter's anchor); vvenv_step then returns 2 and vvenv_masked counts it. Limits (range, change per sample):",
+            "   filter's anchor); vvenv_step then returns 2 and vvenv_masked counts it.",
+            "   Limits (range, change per sample):",
             *gate_lines,
             "   vvenv_step returns 1 (state unchanged, out untouched) when an input is NaN or infinite.",
             "   No malloc, no libm, no global state; compile without -ffast-math (the NaN check needs IEEE).",
@@ -250,7 +251,8 @@ typedef struct {{
 /* Forget the past: the next sample starts an episode. */
 void vvenv_reset(vvenv_state *s);
 /* One sample: in[8] as listed above, out[2] = (vx_hat, vy_hat) [m/s]. Returns 0; 2 when an input was implausible
-   and masked (out is set; vvenv_masked counts per channel); 1 for a non-finite input (state unchanged, out untouched). */
+   and masked (out is set; vvenv_masked counts per channel); 1 for a non-finite input (state unchanged, out
+   untouched). */
 int vvenv_step(vvenv_state *s, const vvenv_real in[8], vvenv_real out[2]);
 /* n samples (in: n x 8 row-major, out: n x 2); returns how many were done (< n: sample that many is not finite);
    masked samples are done (and counted). */
@@ -308,7 +310,7 @@ unsigned long vvenv_state_size(void);
         parts.append(f"static const vvenv_real AXLE_DEN = {L(s.wheelbase * s.c_rear)}; /* L C_r [m N/rad] */")
     parts += _physics_constants(spec, params, L)
     parts.append("")
-    parts.append("/* plausibility gate (vvenv.estimation.gate.PlausibilityLimits): largest |input|, change per sample */")
+    parts.append("/* plausibility gate (vvenv.estimation.gate.PlausibilityLimits): largest |input|, change/sample */")
     parts.append(_array("GATE_RANGE", gate_range, real))
     parts.append(_array("GATE_STEP", gate_step, real))
     for tag, net, maxima in (("VX", artifact.vx, artifact.vx_maxima), ("VY", artifact.vy, artifact.vy_maxima)):
