@@ -15,6 +15,7 @@ from pathlib import Path
 import gymnasium as gym
 
 from recorders.mcap_io import CorruptRecordingError, EpisodeRecorder, RecordingError, validate_file
+from vvenv.files import write_atomic
 from vvenv.scenarios.episode import run_test
 
 TMP_SUFFIX = ".tmp"
@@ -234,9 +235,7 @@ def build_dataset(specs, out, workers: int = 1, executor: str = "local", progres
             "wall_s": round(time.perf_counter() - start, 3),
         },
     }
-    tmp = out / f"manifest.json{TMP_SUFFIX}"
-    tmp.write_text(json.dumps(manifest, indent=2))
-    os.replace(tmp, out / "manifest.json")
+    write_atomic(out / "manifest.json", json.dumps(manifest, indent=2))
     return manifest
 
 

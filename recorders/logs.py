@@ -28,7 +28,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +38,7 @@ from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
 from vvenv.estimation.identify import FRONT_KEY, MIN_UPDATES, REAR_KEY, ROLL_KEY
 from vvenv.estimation.online import carries_sigma
+from vvenv.files import write_atomic
 from vvenv.simulator.vehicles import CATALOG, get_vehicle
 
 # name -> (unit, meaning); the order of the signals given to the estimator.
@@ -409,17 +409,3 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
     if info is not None:
         info.update(seconds=seconds, updates=found.updates, logs=len(in_paths))
     return out
-
-
-def write_atomic(path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder, renamed when complete: a
-    failed write never leaves a partial file (nor touches an existing one). ``LogError`` naming the file."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as err:
-        tmp.unlink(missing_ok=True)
-        raise LogError(f"cannot write {path}: {err.strerror or err}") from err

@@ -5,17 +5,24 @@ the typed error it must raise, the file that must be untouched."""
 from __future__ import annotations
 
 import math
+import resource
 import shutil
+import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from recorders import read_episode, record_test
-from vvenv.errors import InvalidParameterError
-from vvenv.estimation import OnlineEstimator, load_estimator
+from vvenv import cli
+from vvenv.errors import InvalidParameterError, OutputError
+from vvenv.estimation import DEFAULT_ESTIMATOR, ArtifactError, OnlineEstimator, load_estimator
 from vvenv.estimation.export import CompiledEstimator
 from vvenv.estimation.features import INPUT_SIGNALS
+from vvenv.estimation.fnn import read_npz, write_npz
 from vvenv.estimation.gate import PlausibilityGate, PlausibilityLimits
+from vvenv.files import write_files
 from vvenv.scenarios.campaigns import TestSpec
 
 CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
@@ -30,8 +37,8 @@ BACK_S = 0.5
 
 
 @pytest.fixture(scope="module")
-def episode(tmp_path_factory):
-    """A recorded ISO double lane change of the pickup (58 km/h, dry, default noisy sensors): (inputs, vehicle)."""
+def recording(tmp_path_factory):
+    """A recorded ISO double lane change of the pickup (58 km/h, dry, default noisy sensors): its .mcap."""
     out = tmp_path_factory.mktemp("episode")
     spec = TestSpec(
         test_id="x",
@@ -43,8 +50,13 @@ def episode(tmp_path_factory):
         speed_kph=58,
         seed=1,
     )
-    entry = record_test(spec, out)
-    e = read_episode(out / entry["file"])
+    return out / record_test(spec, out)["file"]
+
+
+@pytest.fixture(scope="module")
+def episode(recording):
+    """(inputs (n, 8) in INPUT_SIGNALS order, vehicle parameters) of the recording."""
+    e = read_episode(recording)
     return e.select(list(INPUT_SIGNALS)), e.vehicle
 
 
@@ -164,3 +176,109 @@ def test_plausibility_limits_are_checked():
         PlausibilityLimits(wheel_speed=-1.0)
     with pytest.raises(InvalidParameterError, match="jerk"):
         PlausibilityLimits(jerk=float("nan"))
+
+
+# ---------------------------------------------------------------------------------------------- damaged model files
+def _damage(arrays: dict, how: str) -> dict:
+    arrays = {k: v.copy() for k, v in arrays.items()}
+    if how == "nan_weight":
+        arrays["vx_w0"][0, 0] = np.nan
+    elif how == "zero_maximum":
+        arrays["vy_maxima"][3] = 0.0
+    elif how == "wrong_shape_layer":
+        arrays["vx_w1"] = arrays["vx_w1"][:, :-1]
+    elif how == "bad_mirror_map":
+        arrays["vy_mirror_perm"][0] = arrays["vy_mirror_perm"][1]
+    return arrays
+
+
+DAMAGES = {
+    "nan_weight": "non-finite",
+    "zero_maximum": "must be finite and > 0",
+    "wrong_shape_layer": "layer 1",
+    "bad_mirror_map": "signed permutation",
+    "png_renamed_npz": "PNG image",
+}
+
+
+@pytest.fixture(params=sorted(DAMAGES))
+def damaged(request, tmp_path):
+    """(path of a damaged estimator file, the words its error must carry)."""
+    path = tmp_path / f"{request.param}.npz"
+    if request.param == "png_renamed_npz":
+        path.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(200))
+    else:
+        write_npz(path, _damage(read_npz(DEFAULT_ESTIMATOR), request.param))
+    return path, DAMAGES[request.param]
+
+
+def test_every_loader_refuses_a_damaged_model_file(damaged, episode, recording, tmp_path, capsys):
+    """One validation for every loader: load_estimator, the numpy estimator, the compiled step and the CLI refuse a
+    damaged file with an ArtifactError naming the file and what is wrong (before: NaN rows with exit 0, a
+    RuntimeWarning, a raw matmul ValueError, "allow_pickle" for a PNG); the CLI writes nothing."""
+    path, words = damaged
+    _, vehicle = episode
+    for load in (load_estimator, lambda p: OnlineEstimator(p, vehicle), lambda p: CompiledEstimator(p, vehicle)):
+        with pytest.raises(ArtifactError, match=words) as err:
+            load(path)
+        assert str(path) in str(err.value)
+    out = tmp_path / "e.csv"
+    argv = ["estimate", "--in", str(recording), "--vehicle", "pickup_truck", "--model", str(path), "--out", str(out)]
+    assert cli.main(argv) == 2
+    message = capsys.readouterr().err
+    assert str(path) in message and words in message and "Traceback" not in message
+    assert not out.exists()
+
+
+# ---------------------------------------------------------------------------------------------- atomic outputs
+def _limited(args: list[str], limit_bytes: int) -> subprocess.CompletedProcess:
+    """``vvenv args`` in a process whose files may not grow beyond ``limit_bytes`` (RLIMIT_FSIZE; SIGXFSZ ignored so
+    that the write fails with EFBIG, as on a full quota)."""
+
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+    cmd = [sys.executable, "-m", "vvenv.cli", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, preexec_fn=limit)
+
+
+def _leftovers(folder) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.endswith(".tmp"))
+
+
+def test_estimate_under_a_file_size_limit_leaves_the_previous_output_untouched(recording, tmp_path):
+    """vvenv estimate that cannot write its whole CSV (a 20 kB file-size limit; the CSV is ~40 kB): exit 2, the
+    message names the file, the previous CSV is left as it was and no partial or temporary file remains (before:
+    a CSV that ended mid-row)."""
+    out = tmp_path / "e.csv"
+    out.write_text("previous\n")
+    args = ["estimate", "--in", str(recording), "--vehicle", "pickup_truck", "--out", str(out)]
+    done = _limited(args, 20_000)
+    assert done.returncode == 2, done.stderr
+    assert f"cannot write {out}" in done.stderr and "Traceback" not in done.stderr
+    assert out.read_text() == "previous\n" and _leftovers(tmp_path) == []
+
+
+def test_c_export_writes_both_files_or_neither(tmp_path):
+    """vvenv export under a file-size limit between the header's size and the source's: neither file is written
+    and the message names the one that failed (before: a truncated .c beside a complete .h)."""
+    out = tmp_path / "c"
+    done = _limited(["export", "--format", "c", "--vehicle", "pickup_truck", "--out", str(out)], 30_000)
+    assert done.returncode == 2, done.stderr
+    assert "vvenv_estimator.c" in done.stderr and "none of" in done.stderr
+    assert not (out / "vvenv_estimator.h").exists() and not (out / "vvenv_estimator.c").exists()
+    assert _leftovers(out) == []
+    assert (
+        cli.main(["export", "--format", "c", "--vehicle", "pickup_truck", "--out", str(out)]) == 0
+    )  # without the limit: both
+    assert (out / "vvenv_estimator.h").stat().st_size < 30_000 < (out / "vvenv_estimator.c").stat().st_size
+
+
+def test_write_files_rolls_back_when_a_rename_fails(tmp_path):
+    """All or none also when the second file cannot be placed (its name is taken by a folder): the first new
+    file is removed again and OutputError names the second."""
+    (tmp_path / "b.c").mkdir()
+    with pytest.raises(OutputError, match="b.c"):
+        write_files({tmp_path / "a.h": "header", tmp_path / "b.c": "source"})
+    assert not (tmp_path / "a.h").exists() and _leftovers(tmp_path) == []

@@ -201,7 +201,9 @@ def test_ensemble_file_round_trips_and_bad_files_are_typed_errors(ensemble, tmp_
     with pytest.raises(ArtifactError, match="is an estimator ensemble"):
         EstimatorArtifact.load(path)  # the one-estimator loader says what the file is
     member = ensemble.members[0]
-    other = EstimatorArtifact(member.vx, member.vy, member.vx_maxima, member.vy_maxima, {**member.spec, "q": 3}, {})
+    other = EstimatorArtifact(
+        member.vx, member.vy, member.vx_maxima, member.vy_maxima, {**member.spec, "cutoff_hz": 5.0}, {}
+    )
     with pytest.raises(ArtifactError, match="another feature spec"):
         EnsembleArtifact((member, other), ensemble.calibration, {})
     # members of other shapes cannot be stacked: they run one by one, with the same results

@@ -32,6 +32,7 @@ from vvenv.estimation import EnsembleArtifact, EstimatorArtifact, load_estimator
 from vvenv.estimation.ensemble import Calibration
 from vvenv.estimation.features import FeatureSpec
 from vvenv.estimation.metrics import coverage, rmse
+from vvenv.files import save_figure, write_atomic
 from vvenv.simulator.vehicles import SIMULATION_FLEET, UNSEEN_VEHICLES
 
 MEMBERS = 5
@@ -173,7 +174,7 @@ def train_ensemble(
         "excluded": excluded,
         "wall_s": time.perf_counter() - start,
     }
-    (out / "ensemble_training.json").write_text(json.dumps(result, indent=1))
+    write_atomic(out / "ensemble_training.json", json.dumps(result, indent=1))
     return result
 
 
@@ -372,7 +373,7 @@ def plot(result: dict, traces: dict, path) -> None:
         ax.set_ylabel("vy [m/s]")
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -389,9 +390,9 @@ def run(args) -> int:
     except (ValueError, OSError) as err:  # DatasetError, ArtifactError, a missing folder or file
         print(f"error: {err}", file=sys.stderr)
         return 2
-    (out / "uncertainty.json").write_text(json.dumps(result, indent=1))
+    write_atomic(out / "uncertainty.json", json.dumps(result, indent=1))
     table = markdown(result, observer_rmse(args.observer_report))
-    (out / "uncertainty.md").write_text(table)
+    write_atomic(out / "uncertainty.md", table)
     plot(result, traces, out / "uncertainty.png")
     print(table)
     print(f"wrote {out / 'ensemble.npz'}, uncertainty.json, uncertainty.md and uncertainty.png in {out}")

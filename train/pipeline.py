@@ -42,6 +42,7 @@ from vvenv.estimation import EstimatorArtifact
 from vvenv.estimation.features import AXLE_STIFFNESS, mirror_map, physics_prior, wheel_velocity
 from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
 from vvenv.estimation.metrics import nrms, score_episode, summarise
+from vvenv.files import save_figure, write_atomic
 from vvenv.simulator.analysis import effective_axle_stiffness
 from vvenv.simulator.vehicles import UNSEEN_VEHICLES, vehicle_from_dict
 
@@ -518,7 +519,8 @@ def train(args: TrainArgs, episodes: list | None = None) -> dict:
         },
         "training_vehicles": vehicles,
     }
-    (out / "split.json").write_text(
+    write_atomic(
+        out / "split.json",
         json.dumps(
             {
                 "train": summary["train_episodes"],
@@ -526,9 +528,9 @@ def train(args: TrainArgs, episodes: list | None = None) -> dict:
                 "test": summary["test_episodes"],
             },
             indent=1,
-        )
+        ),
     )
-    (out / "training.json").write_text(json.dumps(summary, indent=1))
+    write_atomic(out / "training.json", json.dumps(summary, indent=1))
     return summary
 
 
@@ -834,7 +836,7 @@ def evaluate(
         },
     }
     report = _strict(report)
-    (model_dir / "report.json").write_text(json.dumps(report, indent=1, allow_nan=False))
+    write_atomic(model_dir / "report.json", json.dumps(report, indent=1, allow_nan=False))
     if plots:
         _plot_traces(model_dir, traces)
     _write_markdown(model_dir, report)
@@ -898,7 +900,7 @@ def _plot_traces(model_dir: Path, traces: dict) -> None:
         fig.suptitle(f"{key}: {episode.metadata.get('test_id', episode.path.name)} ({episode.metadata.get('vehicle')})")
         fig.tight_layout()
         name = key.replace(" ", "_").replace("(", "").replace(")", "")
-        fig.savefig(model_dir / f"trace_{name}.png")
+        save_figure(fig, model_dir / f"trace_{name}.png")
         plt.close(fig)
 
 
@@ -1016,7 +1018,7 @@ def _write_markdown(model_dir: Path, report: dict) -> None:
         p = report["parameters"].get(est, {})
         lines.append(f"| {est.upper()} | {us:.1f} | {p.get('vx', 0) + p.get('vy', 0)} |")
     lines += ["", "Plots: `trace_*.png` (estimate vs truth and error, one episode per manoeuvre and campaign)."]
-    (model_dir / "report.md").write_text("\n".join(lines) + "\n")
+    write_atomic(model_dir / "report.md", "\n".join(lines) + "\n")
 
 
 _KR = {"robust_scaling": True, "kinematic": True}
@@ -1080,8 +1082,8 @@ def run_ablations(base: TrainArgs, out_dir, fleet_data=(), unseen_data=(), exten
         kept = {r["variant"]: r for r in json.loads(path.read_text())["rows"]} | {r["variant"]: r for r in rows}
         rows = [kept[n.strip()] for n, _, _ in ABLATIONS if n.strip() in kept]
     result = {"commits": sorted({r.get("commit", "unknown") for r in rows}), "base": asdict(base), "rows": rows}
-    path.write_text(json.dumps(_strict(result), indent=1, default=list))
-    (out_dir / "ablations.md").write_text(ablation_markdown(result))
+    write_atomic(path, json.dumps(_strict(result), indent=1, default=list))
+    write_atomic(out_dir / "ablations.md", ablation_markdown(result))
     return result
 
 

@@ -23,6 +23,7 @@ from recorders import build_dataset
 from train import transfer
 from train.pipeline import TrainArgs, evaluate, machine, run_ablations, source_commit, train
 from train.real_logs import evaluate_real, real_markdown
+from vvenv.files import write_atomic
 from vvenv.online import evaluate_online
 from vvenv.scenarios.campaigns import get_campaign, on_surface, unseen_vehicles
 
@@ -99,7 +100,7 @@ def write_docs(work: Path, docs: Path, online_results: dict, started: float) -> 
     lines += ["", "## The real race car (tests/fixtures/real: Ferrari 250 LM, GNSS-INS truth), the main model", ""]
     lines += real_markdown(real)
     lines += ["", "The physics hybrid and the other variants on every campaign and this log: `transfer.md`.", ""]
-    (docs / "report.md").write_text("\n".join(lines) + "\n")
+    write_atomic(docs / "report.md", "\n".join(lines) + "\n")
     for name in ("transfer.md", "transfer.json", *(p.name for p in (work / "transfer").glob("identification*.png"))):
         if (work / "transfer" / name).exists():
             shutil.copy(work / "transfer" / name, docs / name)

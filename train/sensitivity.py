@@ -34,6 +34,7 @@ import numpy as np
 
 from train.features import DatasetError, FeatureSpec, _delayed
 from train.features import episode_signals as _episode_signals
+from vvenv.files import save_figure, write_atomic
 
 TARGETS = ("vx", "vy")
 Q_VALUES = (2, 4, 6)
@@ -252,7 +253,7 @@ def _bar_chart(result: dict, path: Path, title: str) -> None:
     ax.set_title(title, fontsize=10)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -333,8 +334,8 @@ def write_report(result_vx: dict, result_vy: dict, out_dir) -> dict[str, Path]:
         f"![vx]({paths['vx'].name}) ![vy]({paths['vy'].name})",
         "",
     ]
-    paths["md"].write_text("\n".join(lines))
-    paths["json"].write_text(json.dumps({"vx": result_vx, "vy": result_vy}, indent=2))
+    write_atomic(paths["md"], "\n".join(lines))
+    write_atomic(paths["json"], json.dumps({"vx": result_vx, "vy": result_vy}, indent=2))
     _bar_chart(result_vx, paths["vx"], "GBRT input importance for vx (Table 1 analogue)")
     _bar_chart(result_vy, paths["vy"], "GBRT input importance for vy (Figure 1 analogue)")
     return paths

@@ -42,6 +42,7 @@ from vvenv.estimation import EstimatorArtifact, load_estimator
 from vvenv.estimation.features import FeatureSpec
 from vvenv.estimation.identify import PhysicsSigma
 from vvenv.estimation.metrics import coverage, score_episode, summarise
+from vvenv.files import save_figure, write_atomic
 from vvenv.simulator.analysis import effective_axle_stiffness
 from vvenv.simulator.vehicles import vehicle_from_dict
 
@@ -83,14 +84,14 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
             "commit": report["commit"],
             "model_commit": report["model_commit"],
         }
-        (out / name / "variant.json").write_text(json.dumps(result, allow_nan=False))
+        write_atomic(out / name / "variant.json", json.dumps(result, allow_nan=False))
     if not variants or "previous" in variants:  # the estimator shipped before this work, as it was
         previous = {
             "scores": score_model("default", {"unseen": unseen, "extended": extended, "far": far, "outside": outside}),
             "real": evaluate_real("default", real, obs_id=False),
         }
         previous["commit"] = source_commit()
-        (out / "previous.json").write_text(json.dumps(previous, allow_nan=False))
+        write_atomic(out / "previous.json", json.dumps(previous, allow_nan=False))
     if (out / "physics" / "variant.json").exists() and (not variants or "physics" in variants):
         model = str(out / "physics" / "estimator.npz")
         curves = {
@@ -99,9 +100,9 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
             for suffix, surfaces in (("", None), ("_dry", ("dry",)))
             if folders
         }
-        (out / "identification.json").write_text(json.dumps(curves, allow_nan=False))
+        write_atomic(out / "identification.json", json.dumps(curves, allow_nan=False))
         kinds = {"unseen": unseen, "extended": extended, "far": far, "outside": outside}
-        (out / "coverage.json").write_text(json.dumps(sigma_coverage(model, kinds, real), allow_nan=False))
+        write_atomic(out / "coverage.json", json.dumps(sigma_coverage(model, kinds, real), allow_nan=False))
     return merge(out)
 
 
@@ -116,8 +117,8 @@ def merge(out) -> dict:
     for key in ("previous", "identification", "coverage"):
         if (out / f"{key}.json").exists():
             summary[key] = json.loads((out / f"{key}.json").read_text())
-    (out / "transfer.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
-    (out / "transfer.md").write_text("\n".join(markdown(summary)) + "\n")
+    write_atomic(out / "transfer.json", json.dumps(summary, indent=1, allow_nan=False))
+    write_atomic(out / "transfer.md", "\n".join(markdown(summary)) + "\n")
     return summary
 
 
@@ -176,7 +177,7 @@ def identification_curve(model, folders, out_png=None, surfaces=None) -> dict:
         ax.set(ylim=(0, 2.5), title=f"Online identification of the rear axle stiffness, {len(joined)} unseen cars")
         ax.legend()
         fig.tight_layout()
-        fig.savefig(out_png, dpi=110)
+        save_figure(fig, out_png, dpi=110)
         plt.close(fig)
     return result
 

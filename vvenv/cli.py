@@ -7,6 +7,9 @@ import math
 import sys
 from pathlib import Path
 
+from vvenv.errors import VvenvError
+from vvenv.files import write_atomic, write_files
+
 
 def _demo(args: argparse.Namespace) -> int:
     from vvenv.simulator.analysis import steer_for_lateral_acceleration
@@ -178,7 +181,6 @@ def _campaign(args: argparse.Namespace) -> int:
 
 def _record(args: argparse.Namespace) -> int:
     from recorders import RecordingError, build_dataset, record_test
-    from vvenv.errors import VvenvError
     from vvenv.scenarios.campaigns import TestSpec, get_campaign
 
     try:
@@ -294,7 +296,6 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _evaluate_online(args: argparse.Namespace) -> int:
-    from vvenv.errors import VvenvError
     from vvenv.online import evaluate_online, print_table
     from vvenv.scenarios.campaigns import get_campaign
 
@@ -330,7 +331,6 @@ def _evaluate_online(args: argparse.Namespace) -> int:
 def _fault_costs(args: argparse.Namespace) -> int:
     import json
 
-    from vvenv.errors import VvenvError
     from vvenv.fault_costs import default_fault_tests, fault_control_table, format_control_table
     from vvenv.scenarios.campaigns import on_surface
 
@@ -341,7 +341,7 @@ def _fault_costs(args: argparse.Namespace) -> int:
         rows = fault_control_table(specs)
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "fault_costs.json").write_text(json.dumps(rows, indent=1))
+        write_atomic(out / "fault_costs.json", json.dumps(rows, indent=1))
     except (VvenvError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -352,7 +352,6 @@ def _fault_costs(args: argparse.Namespace) -> int:
 
 def _estimate(args: argparse.Namespace) -> int:
     from recorders.logs import estimate_log
-    from vvenv.errors import VvenvError
 
     info: dict = {}
     try:
@@ -372,7 +371,6 @@ def _estimate(args: argparse.Namespace) -> int:
 
 def _identify(args: argparse.Namespace) -> int:
     from recorders.logs import identify_logs
-    from vvenv.errors import VvenvError
 
     info: dict = {}
     try:
@@ -393,7 +391,6 @@ def _evaluate_real(args: argparse.Namespace) -> int:
 
     from train.features import DatasetError
     from train.real_logs import DEFAULT_REAL, evaluate_real, real_markdown
-    from vvenv.errors import VvenvError
 
     try:
         result = evaluate_real(args.model, args.logs or DEFAULT_REAL)
@@ -402,39 +399,29 @@ def _evaluate_real(args: argparse.Namespace) -> int:
         return 2
     print("\n".join(real_markdown(result)))
     if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=1))
+        write_atomic(Path(args.out), json.dumps(result, indent=1))
     return 0
 
 
 def _export(args: argparse.Namespace) -> int:
-    import json
 
     from recorders.logs import vehicle_params
-    from vvenv.errors import VvenvError
     from vvenv.estimation import resolve_estimator
     from vvenv.estimation.export import c_source, onnx_model
-    from vvenv.estimation.features import AXLE_STIFFNESS
     from vvenv.simulator.vehicles import CATALOG, get_vehicle
 
     out = Path(args.out)
     try:
         model = resolve_estimator(args.model)
-        if args.vehicle in CATALOG:
-            vehicle = get_vehicle(args.vehicle)
-        else:
-            vehicle = vehicle_params(args.vehicle)  # validated; a given rear-axle stiffness is kept too
-            raw = json.loads(Path(args.vehicle).read_text())
-            if AXLE_STIFFNESS in raw:
-                vehicle[AXLE_STIFFNESS] = float(raw[AXLE_STIFFNESS])
+        # the one vehicle loader of vvenv estimate / identify: validated, a given axle stiffness kept
+        vehicle = get_vehicle(args.vehicle) if args.vehicle in CATALOG else vehicle_params(args.vehicle)
         if args.format == "c":
             header, source = c_source(model, vehicle, real="float")
             files = {"vvenv_estimator.h": header.encode(), "vvenv_estimator.c": source.encode()}
         else:
             files = {"vvenv_estimator.onnx": onnx_model(model, dtype="float32").SerializeToString()}
-        out.mkdir(parents=True, exist_ok=True)
-        for name, data in files.items():
-            (out / name).write_bytes(data)
-    except (VvenvError, OSError) as err:
+        write_files({out / name: data for name, data in files.items()})  # both files or neither
+    except VvenvError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     for name, data in files.items():
@@ -740,15 +727,19 @@ def _physics_card(args: argparse.Namespace) -> int:
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(rows, indent=1))
-        out.with_suffix(".md").write_text(table + "\n")
+        write_atomic(out, json.dumps(rows, indent=1))
+        write_atomic(out.with_suffix(".md"), table + "\n")
         print(f"wrote {out} and {out.with_suffix('.md')}")
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except VvenvError as err:  # every typed error of vvenv: its message, exit 2, no traceback
+        print(f"error: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -35,3 +35,8 @@ class SimulationDivergedError(VvenvError, RuntimeError):
 def unknown(kind: str, name: object, catalog) -> UnknownNameError:
     """Build the error for a name missing from ``catalog`` (a mapping of valid names)."""
     return UnknownNameError(kind, name, list(catalog))
+
+
+class OutputError(VvenvError, OSError):
+    """A result file cannot be written (no space, no permission, a file-size limit); the message names the file,
+    and nothing partial is left (``vvenv.files``)."""

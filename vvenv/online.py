@@ -11,6 +11,7 @@ import numpy as np
 
 from vvenv.envs.wrappers import estimated_velocity, estimated_velocity_with_sigma
 from vvenv.estimation import nrms
+from vvenv.files import save_figure, write_atomic
 from vvenv.scenarios.drivers import truth_velocity
 from vvenv.scenarios.episode import run_test
 
@@ -120,7 +121,7 @@ def evaluate_online(specs, model="default", out=None) -> dict:
     result = {"model": str(model), "summary": summary, "completed_both": both, "tests": rows}
     if out is not None:
         Path(out).mkdir(parents=True, exist_ok=True)
-        (Path(out) / "online.json").write_text(json.dumps(result, indent=1))
+        write_atomic(Path(out) / "online.json", json.dumps(result, indent=1))
     return result
 
 
@@ -156,7 +157,7 @@ def _plot(out: Path, spec, truth: dict, est: dict) -> None:
         ax.legend(fontsize=8)
     fig.suptitle(f"{spec.test_id} ({spec.vehicle_name}, {spec.speed_kph:g} km/h, {spec.surface})")
     fig.tight_layout()
-    fig.savefig(out / "online_trace.png")
+    save_figure(fig, out / "online_trace.png")
     plt.close(fig)
 
 

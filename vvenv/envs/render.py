@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from vvenv.files import save_figure
 from vvenv.scenarios.courses import Course
 from vvenv.simulator.vehicles import VehicleParams
 
@@ -78,5 +79,5 @@ def save_episode_png(filename, course: Course, vehicle: VehicleParams, trace, ti
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    fig.savefig(filename)
+    save_figure(fig, filename)
     plt.close(fig)

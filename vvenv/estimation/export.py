@@ -101,24 +101,6 @@ def _artifact_and_name(artifact, model_name: str | None) -> tuple[EstimatorArtif
     return loaded, model_name or path.name, f"sha256 {digest}, written by vvenv {written_by}"
 
 
-def _check_names(artifact: EstimatorArtifact, spec: FeatureSpec) -> None:
-    """The generated code computes the features in ``features.py``'s order: the artifact must agree."""
-    for key, names, maxima in (
-        ("vx_features", vx_feature_names(spec), artifact.vx_maxima),
-        ("vy_features", vy_feature_names(spec), artifact.vy_maxima),
-    ):
-        stored = artifact.spec.get(key)
-        if stored is not None and list(stored) != names:
-            raise ArtifactError(f"the artifact's {key} {stored} are not the features of its spec {names}")
-        if len(maxima) != len(names):
-            raise ArtifactError(f"{len(maxima)} scaling maxima for the {len(names)} {key}")
-    for name, net, n_in in (("vx", artifact.vx, len(artifact.vx_maxima)), ("vy", artifact.vy, len(artifact.vy_maxima))):
-        if net.weights[0].shape[1] != n_in or net.weights[-1].shape[0] != 1:
-            raise ArtifactError(f"the {name} network takes {net.weights[0].shape[1]} inputs, expected {n_in}")
-        if not all(np.isfinite(w).all() and np.isfinite(b).all() for w, b in zip(net.weights, net.biases, strict=True)):
-            raise ArtifactError(f"the {name} network has non-finite weights")
-
-
 def _literal(x: float, real: str) -> str:
     """A C literal that reads back as exactly ``x`` rounded to ``real``."""
     x = float(x)
@@ -170,7 +152,6 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
         raise InvalidParameterError(f"real must be one of {', '.join(REALS)}, got {real!r}")
     artifact, name, provenance = _artifact_and_name(artifact, model_name)
     spec = FeatureSpec.from_dict(artifact.spec)
-    _check_names(artifact, spec)
     vehicle_lines, params = _vehicle_lines(vehicle, spec)
     s = FeatureScales.of(params, spec.normalized, spec.axle_stiffness)
     b, a = butterworth2(spec.cutoff_hz, spec.rate_hz)
@@ -743,7 +724,6 @@ def onnx_model(artifact, dtype: str = "float32", model_name: str | None = None):
         raise InvalidParameterError(f"dtype must be float32 or float64, got {dtype!r}")
     artifact, name, provenance = _artifact_and_name(artifact, model_name)
     spec = FeatureSpec.from_dict(artifact.spec)
-    _check_names(artifact, spec)
     np_type = np.float32 if dtype == "float32" else np.float64
     elem = TensorProto.FLOAT if dtype == "float32" else TensorProto.DOUBLE
     nodes, inits = [], []

@@ -7,12 +7,19 @@ import io
 import json
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from vvenv.errors import VvenvError
-from vvenv.estimation.features import Scaler, physics_prior, wheel_velocity
+from vvenv.errors import InvalidParameterError, VvenvError
+from vvenv.estimation.features import (
+    FeatureSpec,
+    Scaler,
+    physics_prior,
+    vx_feature_names,
+    vy_feature_names,
+    wheel_velocity,
+)
+from vvenv.files import write_atomic
 
 ARTIFACT_FORMAT = "vvenv-estimator"
 ARTIFACT_VERSION = 1
@@ -26,12 +33,34 @@ def write_npz(path, arrays: dict[str, np.ndarray]) -> None:
     """Write an estimator file: ``arrays`` (its JSON header as ``"header"``) as one ``.npz``."""
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
-    Path(path).write_bytes(buffer.getvalue())
+    write_atomic(path, buffer.getvalue())
+
+
+ZIP_MAGIC = b"PK\x03\x04"  # an .npz is a zip archive
+KNOWN_MAGIC = {
+    b"\x89PNG": "a PNG image",
+    b"%PDF": "a PDF",
+    b"\x93NUMPY": "a single .npy array",
+    b"\x1f\x8b": "gzip data",
+}
 
 
 def read_npz(path) -> dict[str, np.ndarray]:
     """Every array of an estimator file (numpy only); a missing file is ``FileNotFoundError``, one that cannot
-    be read or is not an ``.npz`` an ``ArtifactError``."""
+    be read or is not an ``.npz`` an ``ArtifactError`` (naming what the file is when it is a known type)."""
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(8)
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as err:
+        if isinstance(err, FileNotFoundError):
+            raise
+        raise ArtifactError(f"{path}: not a readable estimator file ({err.strerror or err})") from err
+    if not magic.startswith(ZIP_MAGIC):
+        what = next((name for m, name in KNOWN_MAGIC.items() if magic.startswith(m)), f"starts with {magic[:4]!r}")
+        raise ArtifactError(
+            f"{path}: not an estimator file (an estimator .npz is a zip archive; this file is {what}); give the "
+            "estimator.npz / ensemble.npz that vvenv train / vvenv ensemble wrote"
+        )
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
@@ -71,8 +100,39 @@ class NumpyFNN:
     def __post_init__(self):
         if not 0.0 <= self.slope < 1.0:
             raise ArtifactError(f"Leaky ReLU slope must be in [0, 1), got {self.slope}")
+        self._check_layers()
+        if self.mirror is not None:
+            self._check_mirror()
         # Transposed once, contiguous: x @ W^T is then a plain row-major product.
         object.__setattr__(self, "_transposed", tuple(np.ascontiguousarray(w.T) for w in self.weights))
+
+    def _check_layers(self) -> None:
+        """Shapes that chain (n_in -> ... -> 1), float and finite weights; ``ArtifactError`` naming the layer."""
+        if not self.weights or len(self.weights) != len(self.biases):
+            raise ArtifactError(f"{len(self.weights)} weight matrices for {len(self.biases)} bias vectors")
+        width = None
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if not (isinstance(w, np.ndarray) and isinstance(b, np.ndarray)) or w.ndim != 2 or b.shape != w.shape[:1]:
+                shapes = getattr(w, "shape", type(w).__name__), getattr(b, "shape", type(b).__name__)
+                raise ArtifactError(f"layer {i}: weights {shapes[0]} and biases {shapes[1]} do not fit together")
+            if width is not None and w.shape[1] != width:
+                raise ArtifactError(f"layer {i} takes {w.shape[1]} inputs but layer {i - 1} gives {width}")
+            if not (np.issubdtype(w.dtype, np.floating) and np.issubdtype(b.dtype, np.floating)):
+                raise ArtifactError(f"layer {i}: weights of type {w.dtype} / {b.dtype}, not floating point")
+            if not (np.isfinite(w).all() and np.isfinite(b).all()):
+                raise ArtifactError(f"layer {i} has non-finite (NaN or infinite) weights or biases")
+            width = w.shape[0]
+        if width != 1:
+            raise ArtifactError(f"the last layer gives {width} outputs; a velocity network gives 1")
+
+    def _check_mirror(self) -> None:
+        perm, sign, parity = self.mirror
+        n = self.weights[0].shape[1]
+        perm, sign = np.asarray(perm), np.asarray(sign)
+        if perm.shape != (n,) or sign.shape != (n,) or not np.issubdtype(perm.dtype, np.integer):
+            raise ArtifactError(f"the mirror map has {perm.shape} / {sign.shape} entries for {n} features")
+        if sorted(perm.tolist()) != list(range(n)) or not np.isin(sign, (-1.0, 1.0)).all() or parity not in (-1, 1):
+            raise ArtifactError("the mirror map is not a signed permutation of the features with parity +-1")
 
     CHUNK = 8192  # samples per block of a batch: the 10-wide intermediates then stay in cache (5x faster)
 
@@ -115,6 +175,39 @@ class EstimatorArtifact:
     vy_maxima: np.ndarray
     spec: dict
     info: dict
+
+    def __post_init__(self):
+        """One validation, run by every loader and constructor: a spec the features can be computed for, Eq. (7)
+        maxima that are finite and positive, one per feature named by the spec, networks of that width."""
+        try:
+            spec = FeatureSpec.from_dict(self.spec)
+        except (KeyError, TypeError, ValueError, InvalidParameterError) as err:
+            raise ArtifactError(f"the feature spec is incomplete or invalid ({type(err).__name__}: {err})") from err
+        if not isinstance(self.info, dict):
+            raise ArtifactError(f"info must be a JSON object, got {type(self.info).__name__}")
+        for name, net, maxima, names in (
+            ("vx", self.vx, self.vx_maxima, vx_feature_names(spec)),
+            ("vy", self.vy, self.vy_maxima, vy_feature_names(spec)),
+        ):
+            stored = self.spec.get(f"{name}_features")
+            if stored is not None and list(stored) != names:
+                raise ArtifactError(f"the {name} features {stored} are not the features of its spec {names}")
+            maxima = np.asarray(maxima)
+            if maxima.shape != (len(names),):
+                raise ArtifactError(
+                    f"{maxima.shape} Eq. (7) maxima of the {name} network for its {len(names)} features"
+                )
+            if not (np.isfinite(maxima).all() and (maxima > 0).all()):
+                bad = names[int(np.flatnonzero(~(np.isfinite(maxima) & (maxima > 0)))[0])]
+                raise ArtifactError(
+                    f"the Eq. (7) maxima of the {name} network must be finite and > 0 ({bad}: "
+                    f"{maxima[names.index(bad)]!r}); dividing by them gives NaN estimates"
+                )
+            if net.weights[0].shape[1] != len(names):
+                raise ArtifactError(f"the {name} network takes {net.weights[0].shape[1]} inputs, its spec {len(names)}")
+        clip = self.spec.get("clip")
+        if clip is not None and not (isinstance(clip, int | float) and clip > 0):
+            raise ArtifactError(f"clip must be a positive number or null, got {clip!r}")
 
     @property
     def clip(self) -> float:
@@ -206,6 +299,8 @@ class EstimatorArtifact:
                     mirror,
                 )
             return cls(nets["vx"], nets["vy"], arrays["vx_maxima"], arrays["vy_maxima"], header["spec"], header["info"])
+        except ArtifactError as err:
+            raise ArtifactError(f"{path}: {err}") from err
         except (KeyError, TypeError, ValueError, AttributeError) as err:
             raise ArtifactError(
                 f"{path}: incomplete or malformed estimator file ({type(err).__name__}: {err})"
