@@ -13,9 +13,13 @@ The body frame is vvenv's: x forward, y left, z up, so yaw rate and steering-whe
 turning left.
 
 Rate: the estimator runs at its artifact's rate (``spec["rate_hz"]``, 100 Hz for the shipped one). A log whose
-every time step is within 1e-6 s of the estimator's step is used as is. Any other log is resampled: every
-signal is linearly interpolated onto the uniform grid ``t0 + k / rate_hz`` (``t0`` the log's first time, up
-to its last time). Logs with irregular steps (largest / smallest step > 1.5, or gaps > 0.1 s) or slower than
+every time step is within 1e-6 s of the estimator's step is used as is. A slower log is linearly interpolated
+onto the uniform grid ``t0 + k / rate_hz`` (``t0`` the log's first time, up to its last time). A faster log is
+first put on a uniform grid at M times the estimator's rate (M the smallest integer with M rate_hz at least the
+log's rate; linear interpolation) and then decimated by M with scipy's polyphase anti-alias FIR
+(``scipy.signal.resample_poly``, Kaiser window): a vibration above the estimator's Nyquist frequency (a 300 Hz
+wheel vibration in a 1000 Hz log) is filtered out instead of folding onto a false speed.
+Logs with irregular steps (largest / smallest step > 1.5, or gaps > 0.1 s) or slower than
 20 Hz are refused: the features use differences of wheel speeds and yaw rate over one 10 ms step and
 samples up to 0.4 s back, which a coarser log cannot provide.
 
@@ -31,6 +35,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from scipy.signal import resample_poly
 
 from recorders.mcap_io import read_episode
 from vvenv.errors import VvenvError
@@ -256,8 +261,9 @@ def log_rate(time: np.ndarray) -> float:
 def resample(time: np.ndarray, signals: dict[str, np.ndarray], rate_hz: float, path="log"):
     """Put a log on the estimator's uniform grid.
 
-    A log whose every step is within 1e-6 s of ``1 / rate_hz`` is returned as is. Otherwise every signal is
-    linearly interpolated onto ``t0 + k / rate_hz`` for k = 0, 1, ... while the time is within the log.
+    A log whose every step is within 1e-6 s of ``1 / rate_hz`` is returned as is. Otherwise every signal is put
+    on ``t0 + k / rate_hz`` for k = 0, 1, ... while the time is within the log: linearly interpolated from a
+    slower log; from a faster one through the anti-alias decimation of the module docstring.
 
     Returns:
         ``(time, signals, resampled)``.
@@ -291,7 +297,17 @@ def resample(time: np.ndarray, signals: dict[str, np.ndarray], rate_hz: float, p
         )
     n = int(math.floor((time[-1] - time[0]) / dt + 1e-9)) + 1
     grid = time[0] + np.arange(n) * dt
-    return grid, {c: np.interp(grid, time, v) for c, v in signals.items()}, True
+    factor = math.ceil(1.0 / (median * rate_hz) - 1e-6)  # the log's rate over the estimator's, rounded up
+    if factor < 2:  # not faster than the estimator: interpolation cannot alias
+        return grid, {c: np.interp(grid, time, v) for c, v in signals.items()}, True
+    fine = time[0] + np.arange((n - 1) * factor + 1) * (dt / factor)  # grid[k] is fine[k * factor]
+    out = {}
+    for c, v in signals.items():
+        # zero-phase FIR low pass at the estimator's Nyquist frequency, then every factor-th sample; "edge"
+        # padding: the first and last samples are held, so that the log's ends do not ring
+        y = resample_poly(np.interp(fine, time, v), 1, factor, padtype="edge")
+        out[c] = y[:n]
+    return grid, out, True
 
 
 def estimate_log(in_path, vehicle, out_path, model="default", info: dict | None = None) -> int:

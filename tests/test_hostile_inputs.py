@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from recorders import read_episode, record_test
+from recorders.logs import estimate_log
 from vvenv import cli
 from vvenv.errors import InvalidParameterError, OutputError
 from vvenv.estimation import DEFAULT_ESTIMATOR, ArtifactError, OnlineEstimator, load_estimator
@@ -282,3 +283,38 @@ def test_write_files_rolls_back_when_a_rename_fails(tmp_path):
     with pytest.raises(OutputError, match="b.c"):
         write_files({tmp_path / "a.h": "header", tmp_path / "b.c": "source"})
     assert not (tmp_path / "a.h").exists() and _leftovers(tmp_path) == []
+
+
+# ---------------------------------------------------------------------------------------------- resampling
+def _write_csv(path, columns: dict[str, np.ndarray]) -> None:
+    names = list(columns)
+    rows = np.column_stack([columns[c] for c in names])
+    np.savetxt(path, rows, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+
+
+def test_a_vibrating_1000hz_log_is_low_passed_before_it_is_downsampled(recording, episode, tmp_path):
+    """A 1000 Hz log of the lane change with a zero-mean 300 Hz +-1 rad/s vibration on every wheel speed (a
+    drivetrain or tone-wheel vibration): sampled at 100 Hz it folds onto 0 Hz, a constant false wheel speed
+    (sin(0.7) rad/s x R = 0.25 m/s of vx here). Decimated through the anti-alias FIR, vx_hat follows the 100 Hz
+    clean log's within 0.01 m/s on average and 0.05 m/s on every sample from 1 s on (the FIR's edge transient
+    before; reached: 1e-3 and 0.02); plain linear interpolation, as before, is off by over 0.1 m/s on average."""
+    inputs, vehicle = episode
+    time = read_episode(recording)["time"]
+    fine = time[0] + np.arange(10 * (len(time) - 1) + 1) * 1e-3
+    columns = {"time": fine}
+    for i, name in enumerate(INPUT_SIGNALS):
+        columns[name] = np.interp(fine, time, inputs[:, i])
+        if name.startswith("omega"):
+            columns[name] += np.sin(2 * np.pi * 300.0 * fine + 0.7)
+    _write_csv(tmp_path / "log1000.csv", columns)
+    _write_csv(tmp_path / "log100.csv", {"time": time, **{n: inputs[:, i] for i, n in enumerate(INPUT_SIGNALS)}})
+    for name in ("log1000", "log100"):
+        estimate_log(tmp_path / f"{name}.csv", vehicle, tmp_path / f"{name}_out.csv")
+    got = np.loadtxt(tmp_path / "log1000_out.csv", delimiter=",", skiprows=1)
+    ref = np.loadtxt(tmp_path / "log100_out.csv", delimiter=",", skiprows=1)
+    assert np.array_equal(got[:, 0], ref[:, 0])
+    error = got[:, 1] - ref[:, 1]
+    assert abs(error.mean()) < 0.01 and np.abs(error[int(RATE) :]).max() < 0.05
+    aliased = np.column_stack([np.interp(time, fine, columns[n]) for n in INPUT_SIGNALS])
+    plain = _run(OnlineEstimator(load_estimator("default"), vehicle), aliased)
+    assert (plain[:, 0] - ref[:, 1]).mean() > 0.1

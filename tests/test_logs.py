@@ -83,9 +83,11 @@ def test_csv_gives_the_same_output_as_mcap(episode, mcap_output, tmp_path):
 
 
 def test_200hz_log_is_resampled_to_the_same_estimates(episode, mcap_output, tmp_path):
-    """A 200 Hz log (the columns linearly interpolated onto a 5 ms grid) is resampled back to 100 Hz by linear
-    interpolation, whose grid points are the original samples: the output equals the 100 Hz one to the CSV's
-    precision (1e-5 m/s, one unit in the last printed digit for rounding of ~1e-13 differences)."""
+    """A 200 Hz log (the columns linearly interpolated onto a 5 ms grid) is resampled back to 100 Hz through the
+    anti-alias decimation. The interpolation put images of the 100 Hz sensor noise above 50 Hz, which the filter
+    removes together with the noise just below 50 Hz (its transition band), so the estimates follow the 100 Hz
+    ones closely but not to the bit: within 0.03 m/s on every sample (0.021 reached, in the first second) and
+    2e-3 m/s on average (the sensor noise the features see is 0.05 rad/s x 0.35 m = 0.018 m/s per wheel)."""
     t = episode["time"]
     fine = t[0] + np.arange(2 * len(t) - 1) * 0.005
     data = {"time": fine, **{c: np.interp(fine, t, episode[c]) for c in SIGNALS}}
@@ -95,7 +97,9 @@ def test_200hz_log_is_resampled_to_the_same_estimates(episode, mcap_output, tmp_
     assert info["resampled"] and abs(info["rate_hz"] - 200.0) < 1e-6 and info["estimator_rate_hz"] == 100.0
     assert rows == mcap_output[0]
     got, ref = _parse((tmp_path / "out.csv").read_text()), _parse(mcap_output[1])
-    assert np.abs(got - ref).max() <= 1.0001e-5
+    assert np.array_equal(got[:, 0], ref[:, 0])
+    err = np.abs(got[:, 1:] - ref[:, 1:])
+    assert err.max() <= 0.03 and err.mean() <= 2e-3, (err.max(), err.mean())
 
 
 def test_coarse_and_irregular_logs_are_refused(episode, tmp_path):
