@@ -32,18 +32,20 @@ from __future__ import annotations
 import csv
 import json
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import resample_poly
+from tqdm import tqdm
 
 from recorders.mcap_io import read_episode
 from vvenv.errors import VvenvError
 from vvenv.estimation import OnlineEstimator, load_estimator
-from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
+from vvenv.estimation.export import CompiledEstimator, ExportError
+from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS, out_of_range
 from vvenv.estimation.identify import FRONT_KEY, MIN_UPDATES, REAR_KEY, ROLL_KEY
 from vvenv.estimation.online import carries_sigma
-from vvenv.files import write_atomic
+from vvenv.files import atomic_open, write_atomic
 from vvenv.simulator.vehicles import CATALOG, get_vehicle
 
 # name -> (unit, meaning); the order of the signals given to the estimator.
@@ -104,12 +106,38 @@ def _check_values(path, time: np.ndarray, signals: dict[str, np.ndarray]) -> Non
         )
 
 
-def _read_mcap(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def _read_mcap(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray], dict]:
     episode = read_episode(path)  # CorruptRecordingError (a VvenvError) names the file and the problem
     missing = [c for c in CSV_COLUMNS if c not in episode.columns]
     if missing:
         raise LogError(f"{path}: missing columns {', '.join(missing)}; expected columns: {_expected()}")
-    return episode["time"].astype(np.float64), {c: episode[c].astype(np.float64) for c in SIGNALS}
+    signals = {c: episode[c].astype(np.float64) for c in SIGNALS}
+    return episode["time"].astype(np.float64), signals, episode.vehicle
+
+
+def _parse_fast(path: Path, header_lines: int, columns: list[int]) -> np.ndarray | None:
+    """The log's rows after its header as (rows, 9) in :data:`CSV_COLUMNS` order, parsed by numpy's C reader
+    (a million rows in about a second); None when any row is not plain finite numbers: the row-by-row reader then
+    finds the row and says what is wrong with it."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an empty body: "no data"; the row-by-row reader reports it
+            rows = np.loadtxt(
+                path,
+                delimiter=",",
+                skiprows=header_lines,
+                usecols=columns,
+                ndmin=2,
+                encoding="utf-8-sig",
+                comments=None,
+                quotechar='"',
+                dtype=np.float64,
+            )
+    except (ValueError, OverflowError):
+        return None
+    if rows.shape[0] < 2 or not np.isfinite(rows).all():
+        return None
+    return rows
 
 
 def _read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -132,6 +160,9 @@ def _read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
                     f"expected columns: {_expected()}; found: {', '.join(names)}"
                 )
             index = {c: names.index(c) for c in CSV_COLUMNS}
+            fast = _parse_fast(path, reader.line_num, list(index.values()))
+            if fast is not None:
+                return fast[:, 0], {c: fast[:, i + 1] for i, c in enumerate(SIGNALS)}  # views: one copy of the log
             width = max(index.values()) + 1
             values: dict[str, list[float]] = {c: [] for c in CSV_COLUMNS}
             row = 0
@@ -177,15 +208,21 @@ def read_log(path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         LogError: unknown file type, missing columns (named, with the expected ones), a non-numeric, NaN or
             infinite value (column and row named), fewer than 2 samples, time not strictly increasing.
     """
+    time, signals, _ = read_log_and_vehicle(path)
+    return time, signals
+
+
+def read_log_and_vehicle(path) -> tuple[np.ndarray, dict[str, np.ndarray], dict | None]:
+    """:func:`read_log` and the vehicle parameters a ``.mcap`` recording stores (None for a CSV log)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".mcap", ".csv"):
         raise LogError(f"{path}: unknown log type {suffix or '(no suffix)'!r}; give a .mcap recording or a .csv file")
     if not path.is_file():
         raise LogError(f"{path}: no such file")
-    time, signals = _read_mcap(path) if suffix == ".mcap" else _read_csv(path)
+    time, signals, vehicle = _read_mcap(path) if suffix == ".mcap" else (*_read_csv(path), None)
     _check_values(path, time, signals)
-    return time, signals
+    return time, signals, vehicle
 
 
 def vehicle_params(arg) -> dict[str, float]:
@@ -224,7 +261,7 @@ def vehicle_params(arg) -> dict[str, float]:
                 raise LogError(f"vehicle parameters file {path} does not exist") from None
             except (OSError, UnicodeDecodeError) as err:
                 raise LogError(f"cannot read vehicle parameters file {path}: {err}") from err
-            except json.JSONDecodeError as err:
+            except ValueError as err:  # JSONDecodeError, or an integer of over 4300 digits
                 raise LogError(f"{path}: not valid JSON ({err})") from err
             if not isinstance(params, dict):
                 raise LogError(f"{path}: expected a JSON object with {', '.join(VEHICLE_PARAMS)}")
@@ -238,19 +275,29 @@ def vehicle_params(arg) -> dict[str, float]:
         needed = ", ".join(f"{k} [{u}]" for k, u in VEHICLE_PARAMS.items())
         raise LogError(f"{where}: missing vehicle parameters {', '.join(missing)}; needed: {needed}")
     out = {}
-    for k in VEHICLE_PARAMS:
+    for k in (*VEHICLE_PARAMS, *(k for k in OPTIONAL_KEYS if k in params)):
         v = params[k]
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
-            raise LogError(f"{where}: vehicle parameter {k} must be a positive number [{VEHICLE_PARAMS[k]}], got {v!r}")
-        out[k] = float(v)
-    for k in OPTIONAL_KEYS:
-        if k in params:
-            v = params[k]
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
-                unit = "deg/g" if k == ROLL_KEY else "N/rad"
-                raise LogError(f"{where}: {k} must be a positive number [{unit}], got {v!r}")
-            out[k] = float(v)
+        unit = VEHICLE_PARAMS.get(k) or ("deg/g" if k == ROLL_KEY else "N/rad")
+        number = _positive(v)
+        if number is None:
+            shown = f"{str(v)[:20]}... ({len(str(v))} digits)" if isinstance(v, int) and len(str(v)) > 30 else repr(v)
+            raise LogError(f"{where}: vehicle parameter {k} must be a positive finite number [{unit}], got {shown}")
+        out[k] = number
+    problem = out_of_range(out)
+    if problem:
+        raise LogError(f"{where}: vehicle parameter {problem}")
     return out
+
+
+def _positive(v) -> float | None:
+    """``v`` as a positive finite float, or None (a bool, a string, NaN, <= 0, an integer too large for a float)."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    try:
+        number = float(v)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) and number > 0 else None
 
 
 def log_rate(time: np.ndarray) -> float:
@@ -301,6 +348,8 @@ def resample(time: np.ndarray, signals: dict[str, np.ndarray], rate_hz: float, p
     if factor < 2:  # not faster than the estimator: interpolation cannot alias
         return grid, {c: np.interp(grid, time, v) for c, v in signals.items()}, True
     fine = time[0] + np.arange((n - 1) * factor + 1) * (dt / factor)  # grid[k] is fine[k * factor]
+    from scipy.signal import resample_poly  # here: scipy.signal costs 60 MB and 1.4 s to import, most logs need none
+
     out = {}
     for c, v in signals.items():
         # zero-phase FIR low pass at the estimator's Nyquist frequency, then every factor-th sample; "edge"
@@ -310,13 +359,22 @@ def resample(time: np.ndarray, signals: dict[str, np.ndarray], rate_hz: float, p
     return grid, out, True
 
 
-def estimate_log(in_path, vehicle, out_path, model="default", info: dict | None = None) -> int:
-    """Run the online estimator (``vvenv.estimation.OnlineEstimator``) causally, sample by sample, over a log
-    and write its estimates as CSV.
+def estimate_log(
+    in_path,
+    vehicle,
+    out_path,
+    model="default",
+    info: dict | None = None,
+    backend: str = "auto",
+    progress: bool = False,
+) -> int:
+    """Run the online estimator causally, sample by sample, over a log and write its estimates as CSV.
 
     Args:
         in_path: a ``.mcap`` recording or a ``.csv`` log (:data:`CSV_COLUMNS`).
-        vehicle: catalog name, params.json path, dict or VehicleParams (:func:`vehicle_params`).
+        vehicle: catalog name, params.json path, dict or VehicleParams (:func:`vehicle_params`); None for a
+            recording: the car it stores. Given for a recording of another car, the given one is used and a
+            ``VehicleMismatchWarning`` names the parameters that differ.
         out_path: the CSV to write: header ``time,vx_hat,vy_hat``; time [s] with 6 decimals, vx_hat and
             vy_hat [m/s] (body frame, centre of gravity) with 5; with an ensemble also ``vx_std,vy_std``, the
             estimates' standard deviations [m/s] with 5; with a physics model also ``c_front,c_rear,
@@ -324,45 +382,134 @@ def estimate_log(in_path, vehicle, out_path, model="default", info: dict | None 
             Written to a temporary file and renamed when complete.
         model: ``"default"`` (the shipped estimator), ``"ensemble"`` (the shipped ensemble), ``"physics"`` (the
             shipped hybrid) or the path of a trained ``estimator.npz`` / ``ensemble.npz``.
-        info: if given, filled with ``rate_hz`` (the log's), ``estimator_rate_hz``, ``resampled`` and ``sigma``
-            (whether the CSV has the std columns).
+        info: if given, filled with ``rate_hz`` (the log's), ``estimator_rate_hz``, ``resampled``, ``sigma``
+            (whether the CSV has the std columns), ``backend`` (which ran), ``masked`` (the inputs the
+            plausibility gate masked, per channel) and ``warnings``.
+        backend: ``"auto"``: the compiled C step (``CompiledEstimator.run``, the whole log in one call) for a
+            model whose CSV has only the velocities, where a C compiler is found, else numpy; ``"numpy"``: the
+            ``OnlineEstimator`` (the reference); ``"compiled"``: the C step or a typed error.
+        progress: a progress bar (samples) on long logs.
 
     Returns:
         the number of rows written (without the header).
 
     Raises:
-        LogError: bad log or vehicle (see :func:`read_log`, :func:`vehicle_params`, :func:`resample`) or the
-            output cannot be written; other ``VvenvError`` for a missing or incompatible model.
+        LogError: bad log or vehicle (see :func:`read_log`, :func:`vehicle_params`, :func:`resample`);
+            OutputError: the output cannot be written; other ``VvenvError`` for a missing or incompatible model.
     """
     if Path(out_path).resolve() == Path(in_path).resolve():
         raise LogError(f"{out_path}: the output would overwrite the input log; give another --out")
-    params = vehicle_params(vehicle)
+    if backend not in BACKENDS:  # checked before the log is read
+        raise LogError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
     artifact = load_estimator(model)
     rate_hz = float(artifact.spec["rate_hz"])
-    time, signals = read_log(in_path)
+    time, signals, recorded = read_log_and_vehicle(in_path)
+    params = _vehicle_of(in_path, vehicle, recorded, info)
     source_rate = log_rate(time)
     time, signals, resampled = resample(time, signals, rate_hz, path=in_path)
+    sigma, physics = carries_sigma(artifact), bool(artifact.spec.get("physics"))
+    out, masked, used = run_estimator(artifact, params, signals, backend, progress)
+    columns = list(out.T)
     if info is not None:
-        info.update(rate_hz=source_rate, estimator_rate_hz=rate_hz, resampled=resampled)
-    estimator = OnlineEstimator(artifact, params)
-    if info is not None:
-        info["sigma"] = carries_sigma(artifact)
-    inputs = np.stack([signals[c] for c in SIGNALS], axis=1)
-    physics = estimator.stiffness is not None
-    sigma = carries_sigma(artifact)
+        info.update(
+            rate_hz=source_rate,
+            estimator_rate_hz=rate_hz,
+            resampled=resampled,
+            sigma=sigma,
+            backend=used,
+            masked=masked,
+        )
     header = OUTPUT_COLUMNS + (SIGMA_COLUMNS if sigma else ()) + (STIFFNESS_COLUMNS if physics else ())
-    lines = [",".join(header)]
-    for t, u in zip(time, inputs, strict=True):
-        vx, vy = estimator.step(u[0], u[1], u[2], u[3], u[4:8])
-        row = f"{t:.6f},{vx:.5f},{vy:.5f}"
-        if sigma:
-            row += ",{:.5f},{:.5f}".format(*estimator.sigma)
-        if physics:
-            c = estimator.stiffness
-            row += f",{c.front:.1f},{c.rear:.1f},{c.front_std:.1f},{c.rear_std:.1f}"
-        lines.append(row)
-    write_atomic(out_path, "\n".join(lines) + "\n")
-    return len(lines) - 1
+    formats = ("{:.6f}", "{:.5f}", "{:.5f}") + ("{:.5f}",) * 2 * sigma + ("{:.1f}",) * 4 * physics
+    row = ",".join(formats) + "\n"
+    with atomic_open(out_path) as f:
+        f.write(",".join(header) + "\n")
+        for k in range(0, len(time), CHUNK):
+            block = zip(time[k : k + CHUNK], *(c[k : k + CHUNK] for c in columns), strict=True)
+            f.write("".join(row.format(*values) for values in block))
+    return len(time)
+
+
+def run_estimator(artifact, params: dict, signals: dict[str, np.ndarray], backend="auto", progress=False):
+    """The estimator over a log's signals (on its grid), causally: ``(out, masked, backend)``: out (samples, k)
+    holds vx_hat, vy_hat [m/s], then vx_std, vy_std [m/s] where the model carries them and c_front, c_rear,
+    c_front_std, c_rear_std [N/rad] for a physics model; masked: the inputs the plausibility gate masked per
+    channel; backend: "compiled" or "numpy" (see :func:`estimate_log`)."""
+    n = len(signals[SIGNALS[0]])
+    sigma, physics = carries_sigma(artifact), bool(artifact.spec.get("physics"))
+    plain = not (sigma or physics)  # only the velocities: the compiled step computes all of it
+    if backend == "compiled" and not plain:
+        raise LogError("backend 'compiled' runs a model without std or stiffness columns; use 'auto' or 'numpy'")
+    compiled = None
+    if plain and backend != "numpy":
+        try:
+            compiled = CompiledEstimator(artifact, params)
+        except ExportError:  # no compiler, or it failed: numpy computes the same
+            if backend == "compiled":
+                raise
+    out = np.empty((n, 2 + 2 * sigma + 4 * physics))
+    with tqdm(total=n, unit="sample", disable=not progress or n < PROGRESS_MIN) as bar:
+        if compiled is not None:
+            for k, block in _blocks(signals, n):
+                out[k : k + len(block)] = compiled.run(block)
+                bar.update(len(block))
+            return out, compiled.status["gate"]["masked"], "compiled"
+        return out, _run_numpy(OnlineEstimator(artifact, params), signals, out, sigma, physics, bar), "numpy"
+
+
+BACKENDS = ("auto", "numpy", "compiled")
+CHUNK = 65536  # samples per compiled call and per write: the progress bar moves, the text stays small
+PROGRESS_MIN = 100_000  # samples (1000 s at 100 Hz): shorter logs take well under a second
+
+
+def _blocks(signals: dict[str, np.ndarray], n: int):
+    """(first sample, (samples, 8) inputs in SIGNALS order) per CHUNK: the log is never copied whole."""
+    for k in range(0, n, CHUNK):
+        yield k, np.stack([signals[c][k : k + CHUNK] for c in SIGNALS], axis=1)
+
+
+def _run_numpy(estimator: OnlineEstimator, signals: dict, out: np.ndarray, sigma: bool, physics: bool, bar) -> dict:
+    """The numpy estimator over the log into ``out`` (vx, vy, then the stds and the stiffness where carried); returns
+    what the gate masked."""
+    for k0, block in _blocks(signals, len(out)):
+        for k, u in enumerate(block, start=k0):
+            out[k, :2] = estimator.step(u[0], u[1], u[2], u[3], u[4:8])
+            if sigma:
+                out[k, 2:4] = estimator.sigma
+            if physics:
+                c = estimator.stiffness
+                out[k, 2 + 2 * sigma :] = (c.front, c.rear, c.front_std, c.rear_std)
+        bar.update(len(block))
+    return estimator.status["gate"]["masked"]
+
+
+class VehicleMismatchWarning(UserWarning):
+    """``vvenv estimate`` was given another car than the one a recording stores."""
+
+
+def _vehicle_of(in_path, vehicle, recorded: dict | None, info: dict | None) -> dict:
+    """The vehicle parameters to estimate with: ``vehicle`` if given (warning when a recording stores another
+    car), else the recording's own; a CSV log needs ``vehicle``."""
+    if vehicle is None:
+        if recorded is None:
+            raise LogError(
+                f"{in_path}: a CSV log does not name its car: give --vehicle (a catalog name or a params.json)"
+            )
+        return vehicle_params(recorded)
+    params = vehicle_params(vehicle)
+    if recorded is not None:
+        own = vehicle_params(recorded)
+        differ = [k for k in VEHICLE_PARAMS if not math.isclose(own[k], params[k], rel_tol=1e-6)]
+        if differ:
+            text = ", ".join(f"{k} {params[k]:.6g} (recorded {own[k]:.6g} {VEHICLE_PARAMS[k]})" for k in differ)
+            message = (
+                f"{in_path} was recorded with {recorded.get('name', 'another car')!r}, not the vehicle given: {text}; "
+                "the estimates use the vehicle given (leave --vehicle out to use the recording's own)"
+            )
+            warnings.warn(message, VehicleMismatchWarning, stacklevel=3)
+            if info is not None:
+                info.setdefault("warnings", []).append(message)
+    return params
 
 
 def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | None = None) -> dict:

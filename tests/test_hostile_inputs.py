@@ -4,6 +4,7 @@ the typed error it must raise, the file that must be untouched."""
 
 from __future__ import annotations
 
+import json
 import math
 import resource
 import shutil
@@ -11,20 +12,29 @@ import signal
 import subprocess
 import sys
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
 from recorders import read_episode, record_test
-from recorders.logs import estimate_log
+from recorders.logs import (
+    LogError,
+    VehicleMismatchWarning,
+    estimate_log,
+    read_log_and_vehicle,
+    run_estimator,
+    vehicle_params,
+)
 from vvenv import cli
-from vvenv.errors import InvalidParameterError, OutputError
+from vvenv.errors import InvalidCommandError, InvalidParameterError, OutputError
 from vvenv.estimation import DEFAULT_ESTIMATOR, ArtifactError, OnlineEstimator, load_estimator
 from vvenv.estimation.export import CompiledEstimator
-from vvenv.estimation.features import INPUT_SIGNALS
+from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
 from vvenv.estimation.fnn import read_npz, write_npz
 from vvenv.estimation.gate import PlausibilityGate, PlausibilityLimits
 from vvenv.files import write_files
 from vvenv.scenarios.campaigns import TestSpec
+from vvenv.simulator.vehicles import get_vehicle
 
 CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
 needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler")
@@ -318,3 +328,73 @@ def test_a_vibrating_1000hz_log_is_low_passed_before_it_is_downsampled(recording
     aliased = np.column_stack([np.interp(time, fine, columns[n]) for n in INPUT_SIGNALS])
     plain = _run(OnlineEstimator(load_estimator("default"), vehicle), aliased)
     assert (plain[:, 0] - ref[:, 1]).mean() > 0.1
+
+
+# ---------------------------------------------------------------------------------------------- vehicles
+def test_a_recording_is_estimated_with_its_own_car_and_another_given_one_is_named(recording, tmp_path, capsys):
+    """Without --vehicle a recording is estimated with the car it stores (the same bytes as naming that car); with
+    another car's parameters the estimate uses them, and a VehicleMismatchWarning names every parameter that
+    differs (before: 15.2 m/s for 16.7 without a word). A CSV log does not name its car: --vehicle is required."""
+    own, named = tmp_path / "own.csv", tmp_path / "named.csv"
+    estimate_log(recording, None, own)
+    estimate_log(recording, "pickup_truck", named)
+    assert own.read_bytes() == named.read_bytes()
+    with pytest.warns(VehicleMismatchWarning, match=r"pickup_truck.*mass .*tire_radius"):
+        estimate_log(recording, "c_class_sedan", tmp_path / "other.csv")
+    assert cli.main(["estimate", "--in", str(recording), "--vehicle", "c_class_sedan", "--out", str(named)]) == 0
+    assert "warning:" in capsys.readouterr().err
+    _write_csv(tmp_path / "log.csv", {"time": np.arange(3) / RATE, **{n: np.ones(3) for n in INPUT_SIGNALS}})
+    with pytest.raises(LogError, match="give --vehicle"):
+        estimate_log(tmp_path / "log.csv", None, tmp_path / "x.csv")
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "words"),
+    [
+        ("tire_radius", 31, r"tire_radius = 31 m is outside the range of road vehicles, 0.1 to 1 m"),
+        ("mass", 1.8, r"mass = 1.8 kg is outside"),  # tonnes
+        ("track_front", 1600, r"track_front = 1600 m is outside"),  # millimetres
+        ("rear_axle_stiffness", 1e12, r"rear_axle_stiffness = 1e\+12 N/rad is outside"),
+        ("yaw_inertia", 10**400, r"yaw_inertia must be a positive finite number \[kg m\^2\], got 1000000000"),
+    ],
+)
+def test_vehicle_parameters_out_of_the_range_of_road_vehicles_are_refused(key, value, words, tmp_path):
+    """A parameter in another unit (a radius in cm gave vx_hat 1999 m/s) or too large for a float (a 400-digit
+    integer was an OverflowError traceback) is a LogError naming the key, its unit and the range."""
+    params = {**get_vehicle("pickup_truck").to_dict(), key: value}
+    path = tmp_path / "car.json"
+    path.write_text(json.dumps({k: params[k] for k in (*VEHICLE_PARAMS, key)}))
+    with pytest.raises(LogError, match=words):
+        vehicle_params(path)
+    with pytest.raises(LogError, match="not valid JSON"):  # an integer beyond Python's 4300-digit limit
+        path.write_text('{"mass": ' + "9" * 5000 + "}")
+        vehicle_params(path)
+
+
+def test_env_parameters_and_actions_of_the_wrong_type_are_typed_errors():
+    """speed_kph='60', a string or a dict as an action: InvalidParameterError / InvalidCommandError (vvenv's typed
+    errors, also ValueErrors) naming what was given, not a bare TypeError from deep inside."""
+    with pytest.raises(InvalidParameterError, match="speed_kph must be a number, got str '60'"):
+        gym.make("vvenv/DoubleLaneChange-v0", speed_kph="60")
+    env = gym.make("vvenv/DoubleLaneChange-v0")
+    env.reset(seed=0)
+    for action in ("abc", {"steer": 0.1}, [0.1, "a"]):
+        with pytest.raises(InvalidCommandError, match="action must be 2 numbers"):
+            env.step(action)
+    env.close()
+
+
+# ---------------------------------------------------------------------------------------------- long logs
+@needs_cc
+def test_estimate_runs_the_compiled_step_equal_to_numpy(artifact, recording):
+    """vvenv estimate's default backend is the compiled C step (the whole log in a few C calls): its estimates equal
+    the numpy estimator's within 1e-9 m/s (3.6e-15 reached in test_export), what the gate masked the same."""
+    time, signals, vehicle = read_log_and_vehicle(recording)
+    signals = dict(signals)
+    signals["omega_fl"] = signals["omega_fl"].copy()
+    signals["omega_fl"][10] = UINT32_MAX
+    params = vehicle_params(vehicle)
+    compiled, masked_c, used_c = run_estimator(artifact, params, signals, "auto")
+    numpy_out, masked_n, used_n = run_estimator(artifact, params, signals, "numpy")
+    assert (used_c, used_n) == ("compiled", "numpy") and masked_c == masked_n == {"omega_fl": 1}
+    np.testing.assert_allclose(compiled, numpy_out, rtol=0, atol=1e-9)

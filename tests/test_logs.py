@@ -193,7 +193,7 @@ def test_bad_vehicles_name_the_problem(tmp_path):
     with pytest.raises(LogError, match=r"car.json: missing vehicle parameters mass; needed: mass \[kg\]"):
         vehicle_params(str(tmp_path / "car.json"))
     (tmp_path / "neg.json").write_text(json.dumps({**params, "tire_radius": -0.3}))
-    with pytest.raises(LogError, match=r"tire_radius must be a positive number \[m\], got -0.3"):
+    with pytest.raises(LogError, match=r"tire_radius must be a positive finite number \[m\], got -0.3"):
         vehicle_params(tmp_path / "neg.json")
     (tmp_path / "broken.json").write_text("{mass: 1")
     with pytest.raises(LogError, match="not valid JSON"):

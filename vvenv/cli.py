@@ -351,21 +351,31 @@ def _fault_costs(args: argparse.Namespace) -> int:
 
 
 def _estimate(args: argparse.Namespace) -> int:
-    from recorders.logs import estimate_log
+    import warnings
+
+    from recorders.logs import VehicleMismatchWarning, estimate_log
 
     info: dict = {}
-    try:
-        rows = estimate_log(args.input, args.vehicle, args.out, model=args.model, info=info)
-    except VvenvError as err:  # LogError, ArtifactError, CorruptRecordingError, ...
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", VehicleMismatchWarning)  # printed below, in the user's terms
+        rows = estimate_log(
+            args.input, args.vehicle, args.out, model=args.model, info=info, backend=args.backend, progress=True
+        )
+    for message in info.get("warnings", []):
+        print(f"warning: {message}", file=sys.stderr)
+    if info["masked"]:
+        counts = ", ".join(f"{n} {c}" for c, n in info["masked"].items())
+        print(
+            f"warning: implausible inputs masked by the plausibility gate (held): {counts}",
+            file=sys.stderr,
+        )
     how = (
         f"resampled from {info['rate_hz']:.4g} Hz to {info['estimator_rate_hz']:g} Hz"
         if info["resampled"]
         else f"at {info['estimator_rate_hz']:g} Hz"
     )
     columns = "vx_hat, vy_hat, vx_std, vy_std" if info.get("sigma") else "vx_hat, vy_hat"
-    print(f"wrote {rows} rows (time [s], {columns} [m/s]; {how}) to {args.out}")
+    print(f"wrote {rows} rows (time [s], {columns} [m/s]; {how}; {info['backend']} step) to {args.out}")
     return 0
 
 
@@ -600,9 +610,11 @@ def build_parser() -> argparse.ArgumentParser:
             "CSV input: a header row with at least these columns (any order, extra columns ignored):\n"
             f"{columns_help()}\n"
             "ax, ay: specific force (accelerometer), body frame x forward, y left; yaw rate and steering-wheel\n"
-            "angle positive turning left. Logs not at the estimator's rate (100 Hz) are linearly interpolated\n"
-            "onto a 100 Hz grid from their first time; irregular logs (step ratio > 1.5, gaps > 0.1 s) and logs\n"
-            "slower than 20 Hz are refused.\n\n"
+            "angle positive turning left. Logs not at the estimator's rate (100 Hz) are put on a 100 Hz grid from\n"
+            "their first time: slower ones linearly interpolated, faster ones through an anti-alias low pass\n"
+            "(scipy.signal.resample_poly); irregular logs (step ratio > 1.5, gaps > 0.1 s) and logs slower than\n"
+            "20 Hz are refused. Physically implausible samples (a wheel at 1e30 rad/s, a CAN invalid marker) are\n"
+            "held at the last plausible value and counted.\n\n"
             "Output CSV: header time,vx_hat,vy_hat; time [s] (6 decimals), vx_hat, vy_hat [m/s] (5 decimals);\n"
             "with --model ensemble (or an ensemble.npz) also vx_std,vy_std: their standard deviations [m/s];\n"
             "with --model physics also c_front,c_rear,c_front_std,c_rear_std: the axle cornering stiffness in\n"
@@ -613,9 +625,17 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--in", dest="input", required=True, help="log: a .mcap recording or a .csv file")
     est.add_argument(
         "--vehicle",
-        required=True,
+        default=None,
         help="catalog vehicle name, or a params.json with mass [kg], yaw_inertia [kg m^2], track_front, "
-        "track_rear [m], tire_radius [m], steering_ratio [-], lf, lr [m] (CG to front / rear axle)",
+        "track_rear [m], tire_radius [m], steering_ratio [-], lf, lr [m] (CG to front / rear axle); needed for a "
+        "CSV log; a .mcap recording's own car by default (a warning when the one given differs)",
+    )
+    est.add_argument(
+        "--backend",
+        choices=("auto", "numpy", "compiled"),
+        default="auto",
+        help="auto (default): the compiled C step where a C compiler is found and the model's CSV has only "
+        "vx_hat, vy_hat, else numpy; numpy: the reference implementation; compiled: the C step or an error",
     )
     est.add_argument("--out", required=True, help="CSV file to write (time, vx_hat, vy_hat)")
     est.add_argument(

@@ -6,6 +6,7 @@ A failure is an ``OutputError`` naming the file."""
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 from vvenv.errors import OutputError
@@ -73,3 +74,22 @@ def save_figure(fig, path, **kwargs) -> Path:
     except OSError as err:
         raise _fail(path, tmp, err) from err
     return path
+
+
+@contextmanager
+def atomic_open(path, mode: str = "w"):
+    """A file opened for writing under its temporary name, renamed to ``path`` when the ``with`` block ends
+    without an exception (large outputs written in pieces); removed when it raises. An ``OSError`` is an
+    ``OutputError`` naming ``path``."""
+    path = Path(path)
+    tmp = _temporary(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, mode) as f:
+            yield f
+        os.replace(tmp, path)
+    except OSError as err:
+        raise _fail(path, tmp, err) from err
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

@@ -175,6 +175,12 @@ class VehicleEnv(gym.Env):
     def _checked(self, config: EnvConfig) -> EnvConfig:
         get_vehicle(config.vehicle)
         get_surface(config.surface)
+        for name in ("speed_kph", "grade", "initial_speed_kph"):
+            value = getattr(config, name)
+            if value is None and name == "initial_speed_kph":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+                raise InvalidParameterError(f"{name} must be a number, got {type(value).__name__} {value!r}")
         lo, hi = self.speed_range_kph
         if not (math.isfinite(config.speed_kph) and lo <= config.speed_kph <= hi):
             raise InvalidParameterError(
@@ -202,7 +208,13 @@ class VehicleEnv(gym.Env):
 
     def command(self, action) -> Command:
         """Map an action of the action space to a simulator command (clipped to the space)."""
-        a = np.asarray(action, dtype=np.float64)
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as err:  # a string, a dict, a ragged list
+            raise InvalidCommandError(
+                f"action must be {self.action_space.shape[0]} numbers for action_mode={self.action_mode!r} (an array "
+                f"of the action space), got {type(action).__name__} {action!r:.80}"
+            ) from err
         if a.shape != self.action_space.shape:
             raise InvalidCommandError(
                 f"action must have shape {self.action_space.shape} for action_mode={self.action_mode!r}, got {a.shape}"

@@ -866,10 +866,16 @@ def compile_shared(header: str, source: str, cache_dir=None, compiler: str | Non
     if library.exists():
         return library
     cc = find_compiler(compiler)
-    work = Path(tempfile.mkdtemp(prefix="build_", dir=folder))
+    work = None
     try:
+        work = Path(tempfile.mkdtemp(prefix="build_", dir=folder))
         (work / "vvenv_estimator.h").write_text(header)
         (work / "vvenv_estimator.c").write_text(source)
+    except OSError as err:
+        if work is not None:
+            shutil.rmtree(work, ignore_errors=True)
+        raise CompilationError(f"cannot write the C source to build in {folder}: {err.strerror or err}") from err
+    try:
         built = work / library.name
         cmd = [cc, *COMPILE_FLAGS, "-o", str(built), str(work / "vvenv_estimator.c")]
         try:
