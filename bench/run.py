@@ -47,6 +47,7 @@ import pstats
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -744,7 +745,71 @@ def bench_estimator(args: argparse.Namespace) -> dict:
     }
 
 
-BENCHMARKS = {"sim": bench_sim, "env": bench_env, "dataset": bench_dataset, "estimator": bench_estimator}
+LOG_ROWS = 1_000_000  # vvenv estimate on a long log: 10,000 s at 100 Hz (issue 20: under 30 s and 200 MB)
+# vvenv's CLI in a child that prints its own peak resident memory at the end: VmHWM of /proc/self/status (Linux),
+# which starts afresh at exec (RUSAGE_CHILDREN would count the bench's own memory, shared at the fork), else
+# ru_maxrss (kB on Linux).
+PEAK_WRAPPER = """
+import resource, sys
+from vvenv.cli import main
+code = main(sys.argv[1:])
+try:
+    peak = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:"))
+except OSError:
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print("peak_kb", peak)
+sys.exit(code)
+"""
+
+
+def bench_logs(args: argparse.Namespace) -> dict:
+    """``vvenv estimate`` on a CSV log of LOG_ROWS rows, in a child process (its wall time and peak RSS): a
+    synthetic drive at 10-30 m/s with sine steering and sensor noise (plausible throughout, so nothing is masked)."""
+    rng = np.random.default_rng(0)
+    t = np.arange(LOG_ROWS) / 100.0
+    speed = 20.0 + 10.0 * np.sin(2 * np.pi * t / 600.0)  # [m/s]
+    swa = 0.8 * np.sin(2 * np.pi * t / 7.0)  # [rad]
+    r = speed * swa / 16.0 / 2.9  # kinematic yaw rate of a 2.9 m car, ratio 16 [rad/s]
+    columns = [t, 0.1 * rng.normal(size=LOG_ROWS), speed * r + 0.1 * rng.normal(size=LOG_ROWS), r, swa]
+    columns += [speed / 0.35 + 0.05 * rng.normal(size=LOG_ROWS) for _ in range(4)]
+    with tempfile.TemporaryDirectory() as folder:
+        log, out = Path(folder) / "log.csv", Path(folder) / "estimates.csv"
+        header = "time,ax,ay,yaw_rate,steering_wheel_angle,omega_fl,omega_fr,omega_rl,omega_rr"
+        np.savetxt(log, np.column_stack(columns), delimiter=",", header=header, comments="", fmt="%.6f")
+        del columns, t, speed, swa, r
+        cmd = [sys.executable, "-c", PEAK_WRAPPER, "estimate", "--in", str(log), "--vehicle", "e_class_suv"]
+        start = time.perf_counter()
+        done = subprocess.run([*cmd, "--out", str(out)], capture_output=True, text=True, timeout=3600)
+        wall = time.perf_counter() - start
+        if done.returncode != 0:
+            raise RuntimeError(f"vvenv estimate failed: {done.stderr[-2000:]}")
+        peak_mb = float(done.stdout.rsplit("peak_kb ", 1)[1]) / 1024
+        backend = "compiled" if "compiled step" in done.stdout else "numpy"
+    targets = {"estimate_1e6_rows_s_max": 30.0, "estimate_1e6_rows_peak_mb_max": 200.0}
+    result = {"estimate_1e6_rows_s": round(wall, 2), "estimate_1e6_rows_peak_mb": round(peak_mb, 1)}
+    return {
+        **result,
+        "targets": targets,
+        "pass": {k: result[k[:-4]] < v for k, v in targets.items()},
+        "details": {
+            "logs": {
+                "rows": LOG_ROWS,
+                "backend": backend,
+                "estimate_1e6_rows_s": "wall time of `vvenv estimate` (child process: imports, CSV parse, the step, "
+                "the CSV written) on a synthetic 1e6-row 100 Hz log, e_class_suv, default model",
+                "estimate_1e6_rows_peak_mb": "peak resident memory of that process [MiB]",
+            }
+        },
+    }
+
+
+BENCHMARKS = {
+    "sim": bench_sim,
+    "env": bench_env,
+    "dataset": bench_dataset,
+    "estimator": bench_estimator,
+    "logs": bench_logs,
+}
 
 
 def profile_sim(duration: float, top: int) -> None:
@@ -823,6 +888,10 @@ def print_summary(new: dict) -> None:
         ):
             if new.get(key) is not None:
                 print(f"{label:<48}{new[key]:>10{fmt}}")
+    if "estimate_1e6_rows_s" in new:
+        print(f"\n{'vvenv estimate, 1e6-row log (' + new['details']['logs']['backend'] + ' step)':<48}")
+        print(f"{'estimate_1e6_rows_s':<48}{new['estimate_1e6_rows_s']:>10.1f}")
+        print(f"{'estimate_1e6_rows_peak_mb':<48}{new['estimate_1e6_rows_peak_mb']:>10.0f}")
     for name, target in new.get("targets", {}).items():
         verdict = "PASS" if new["pass"][name] else "FAIL"
         if name.endswith("_max"):
