@@ -12,13 +12,11 @@ import subprocess
 import numpy as np
 import pytest
 
-from recorders import read_episode, record_test
 from vvenv import cli
 from vvenv.errors import InvalidParameterError, VvenvError
 from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, NumpyFNN, OnlineEstimator, load_estimator
 from vvenv.estimation.export import CompiledEstimator, CompilerNotFoundError, c_source, onnx_model
 from vvenv.estimation.features import (
-    INPUT_SIGNALS,
     VEHICLE_PARAMS,
     FeatureSpec,
     mirror_map,
@@ -26,7 +24,6 @@ from vvenv.estimation.features import (
     vy_feature_names,
 )
 from vvenv.estimation.identify import REAR_KEY
-from vvenv.scenarios.campaigns import TestSpec
 from vvenv.simulator.vehicles import get_vehicle
 
 CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
@@ -64,22 +61,9 @@ int main(int argc, char **argv)
 
 
 @pytest.fixture(scope="module")
-def episode(tmp_path_factory):
-    """A recorded ISO double lane change of the pickup (58 km/h, dry, default noisy sensors): (inputs, vehicle)."""
-    out = tmp_path_factory.mktemp("episode")
-    spec = TestSpec(
-        test_id="x",
-        row="x",
-        env_id="vvenv/DoubleLaneChange-v0",
-        vehicle="pickup_truck",
-        surface="dry",
-        grade=0.0,
-        speed_kph=58,
-        seed=1,
-    )
-    entry = record_test(spec, out)
-    e = read_episode(out / entry["file"])
-    return e.select(list(INPUT_SIGNALS)), e.vehicle
+def episode(lane_change):
+    """The recorded lane change of the pickup (conftest): (inputs, vehicle)."""
+    return lane_change
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from recorders import read_episode, record_test
+from recorders import read_episode
 from recorders.logs import (
     LogError,
     VehicleMismatchWarning,
@@ -33,7 +33,6 @@ from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
 from vvenv.estimation.fnn import read_npz, write_npz
 from vvenv.estimation.gate import PlausibilityGate, PlausibilityLimits
 from vvenv.files import write_files
-from vvenv.scenarios.campaigns import TestSpec
 from vvenv.simulator.vehicles import get_vehicle
 
 CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
@@ -48,27 +47,13 @@ BACK_S = 0.5
 
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory):
-    """A recorded ISO double lane change of the pickup (58 km/h, dry, default noisy sensors): its .mcap."""
-    out = tmp_path_factory.mktemp("episode")
-    spec = TestSpec(
-        test_id="x",
-        row="x",
-        env_id="vvenv/DoubleLaneChange-v0",
-        vehicle="pickup_truck",
-        surface="dry",
-        grade=0.0,
-        speed_kph=58,
-        seed=1,
-    )
-    return out / record_test(spec, out)["file"]
+def recording(lane_change_recording):
+    return lane_change_recording
 
 
 @pytest.fixture(scope="module")
-def episode(recording):
-    """(inputs (n, 8) in INPUT_SIGNALS order, vehicle parameters) of the recording."""
-    e = read_episode(recording)
-    return e.select(list(INPUT_SIGNALS)), e.vehicle
+def episode(lane_change):
+    return lane_change
 
 
 @pytest.fixture(scope="module")
