@@ -41,7 +41,7 @@ from tqdm import tqdm
 from recorders.mcap_io import read_episode
 from vvenv.errors import VvenvError
 from vvenv.estimation import OnlineEstimator, load_estimator
-from vvenv.estimation.export import CompiledEstimator, ExportError
+from vvenv.estimation.backends import BACKENDS, make_estimator
 from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS, out_of_range
 from vvenv.estimation.identify import FRONT_KEY, MIN_UPDATES, REAR_KEY, ROLL_KEY
 from vvenv.estimation.online import carries_sigma
@@ -407,7 +407,7 @@ def estimate_log(
     params = _vehicle_of(in_path, vehicle, recorded, info)
     source_rate = log_rate(time)
     time, signals, resampled = resample(time, signals, rate_hz, path=in_path)
-    sigma, physics = carries_sigma(artifact), bool(artifact.spec.get("physics"))
+    sigma, physics = carries_sigma(artifact), artifact.feature_spec.physics
     out, masked, used = run_estimator(artifact, params, signals, backend, progress)
     columns = list(out.T)
     if info is not None:
@@ -436,28 +436,19 @@ def run_estimator(artifact, params: dict, signals: dict[str, np.ndarray], backen
     c_front_std, c_rear_std [N/rad] for a physics model; masked: the inputs the plausibility gate masked per
     channel; backend: "compiled" or "numpy" (see :func:`estimate_log`)."""
     n = len(signals[SIGNALS[0]])
-    sigma, physics = carries_sigma(artifact), bool(artifact.spec.get("physics"))
-    plain = not (sigma or physics)  # only the velocities: the compiled step computes all of it
-    if backend == "compiled" and not plain:
-        raise LogError("backend 'compiled' runs a model without std or stiffness columns; use 'auto' or 'numpy'")
-    compiled = None
-    if plain and backend != "numpy":
-        try:
-            compiled = CompiledEstimator(artifact, params)
-        except ExportError:  # no compiler, or it failed: numpy computes the same
-            if backend == "compiled":
-                raise
+    sigma, physics = carries_sigma(artifact), artifact.feature_spec.physics
+    estimator = make_estimator(artifact, params, backend)
     out = np.empty((n, 2 + 2 * sigma + 4 * physics))
     with tqdm(total=n, unit="sample", disable=not progress or n < PROGRESS_MIN) as bar:
-        if compiled is not None:
+        if estimator.backend == "compiled":  # the whole log in a few C calls
             for k, block in _blocks(signals, n):
-                out[k : k + len(block)] = compiled.run(block)
+                out[k : k + len(block)] = estimator.run(block)
                 bar.update(len(block))
-            return out, compiled.status["gate"]["masked"], "compiled"
-        return out, _run_numpy(OnlineEstimator(artifact, params), signals, out, sigma, physics, bar), "numpy"
+        else:
+            _run_numpy(estimator, signals, out, sigma, physics, bar)
+    return out, estimator.status["gate"]["masked"], estimator.backend
 
 
-BACKENDS = ("auto", "numpy", "compiled")
 CHUNK = 65536  # samples per compiled call and per write: the progress bar moves, the text stays small
 PROGRESS_MIN = 100_000  # samples (1000 s at 100 Hz): shorter logs take well under a second
 
@@ -468,9 +459,8 @@ def _blocks(signals: dict[str, np.ndarray], n: int):
         yield k, np.stack([signals[c][k : k + CHUNK] for c in SIGNALS], axis=1)
 
 
-def _run_numpy(estimator: OnlineEstimator, signals: dict, out: np.ndarray, sigma: bool, physics: bool, bar) -> dict:
-    """The numpy estimator over the log into ``out`` (vx, vy, then the stds and the stiffness where carried); returns
-    what the gate masked."""
+def _run_numpy(estimator: OnlineEstimator, signals: dict, out: np.ndarray, sigma: bool, physics: bool, bar) -> None:
+    """The numpy estimator over the log into ``out`` (vx, vy, then the stds and the stiffness where carried)."""
     for k0, block in _blocks(signals, len(out)):
         for k, u in enumerate(block, start=k0):
             out[k, :2] = estimator.step(u[0], u[1], u[2], u[3], u[4:8])
@@ -480,7 +470,6 @@ def _run_numpy(estimator: OnlineEstimator, signals: dict, out: np.ndarray, sigma
                 c = estimator.stiffness
                 out[k, 2 + 2 * sigma :] = (c.front, c.rear, c.front_std, c.rear_std)
         bar.update(len(block))
-    return estimator.status["gate"]["masked"]
 
 
 class VehicleMismatchWarning(UserWarning):
@@ -534,7 +523,7 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
     """
     params = vehicle_params(vehicle)
     artifact = load_estimator(model)
-    if not artifact.spec.get("physics"):
+    if not artifact.feature_spec.physics:
         raise LogError(f"vvenv identify needs a physics estimator (trained with --physics), not {model!r}")
     for k in STIFFNESS_KEYS:  # identify afresh, never from a given value
         params.pop(k, None)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -209,8 +210,9 @@ def test_cli_end_to_end(recording, mcap_output, episode, tmp_path, capsys):
     argv = ["estimate", "--in", str(recording), "--vehicle", str(tmp_path / "car.json"), "--out", str(out)]
     assert cli.main(argv) == 0
     assert out.read_text() == mcap_output[1]  # a params.json with the catalog values: the same estimates
+    step = "compiled" if shutil.which("cc") or shutil.which("gcc") or shutil.which("clang") else "numpy"
     assert (
-        f"wrote {len(episode.data)} rows (time [s], vx_hat, vy_hat [m/s]; at 100 Hz) to {out}"
+        f"wrote {len(episode.data)} rows (time [s], vx_hat, vy_hat [m/s]; at 100 Hz; {step} step) to {out}"
         in capsys.readouterr().out
     )
 

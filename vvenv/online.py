@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from vvenv.envs.wrappers import estimated_velocity, estimated_velocity_with_sigma
-from vvenv.estimation import nrms
+from vvenv.estimation import load_estimator, nrms
+from vvenv.estimation.online import carries_sigma
 from vvenv.files import save_figure, write_atomic
 from vvenv.scenarios.drivers import truth_velocity
 from vvenv.scenarios.episode import run_test
@@ -30,13 +31,12 @@ def drive(spec, model="default", use_estimates: bool = True, sensors=None, monit
     ensemble, ``mean_vx_std``, ``mean_vy_std`` [m/s].
     """
     rows, tracks_path, sigmas, reported = [], [], [], {}
-
-    def source(obs: dict, info: dict) -> tuple[float, ...]:  # with sigma where the estimator gives it
-        return estimated_velocity_with_sigma(obs, info) if "vx_std" in obs else estimated_velocity(obs, info)
+    with_sigma = carries_sigma(load_estimator(model))  # the estimates come with their standard deviations
+    source = estimated_velocity_with_sigma if with_sigma else estimated_velocity
 
     def on_step(obs, action, reward, terminated, truncated, info):
         reported.update(info.get("estimator_faults", {}))
-        if "vx_std" in obs:
+        if with_sigma:
             sigmas.append((obs["vx_std"][0], obs["vy_std"][0]))
         rows.append(
             (

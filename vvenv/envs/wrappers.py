@@ -6,9 +6,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from vvenv.errors import InvalidParameterError
-from vvenv.estimation import OnlineEstimator, load_estimator
-from vvenv.estimation.export import CompiledEstimator, ExportError
+from vvenv.estimation import load_estimator
+from vvenv.estimation.backends import check_backend, make_estimator
 from vvenv.estimation.online import carries_sigma
 
 ESTIMATE_SPACE = spaces.Box(-100.0, 100.0, (1,), np.float32)
@@ -58,8 +57,6 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
             ``InvalidParameterError`` where it does not apply). ``backend_used`` says which one runs.
     """
 
-    BACKENDS = ("auto", "numpy", "compiled")
-
     def __init__(
         self,
         env: gym.Env,
@@ -68,8 +65,6 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         bias_compensation: bool = False,
         backend: str = "auto",
     ):
-        if backend not in self.BACKENDS:
-            raise InvalidParameterError(f"unknown estimator backend {backend!r}; valid: {', '.join(self.BACKENDS)}")
         extra = {"monitor": True} if monitor else {}
         if bias_compensation:
             extra["bias_compensation"] = True
@@ -80,24 +75,17 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         self.artifact = load_estimator(model)
         self.monitor, self.bias_compensation = bool(monitor), bool(bias_compensation)
         self.uncertainty = carries_sigma(self.artifact)
-        self.physics = bool(self.artifact.spec.get("physics"))
+        self.physics = self.artifact.feature_spec.physics
         added = (
             dict.fromkeys(ESTIMATE_KEYS, ESTIMATE_SPACE)
             | (dict.fromkeys(SIGMA_KEYS, SIGMA_SPACE) if self.uncertainty else {})
             | (dict.fromkeys(STIFFNESS_KEYS, STIFFNESS_SPACE) if self.physics else {})
         )
         self.observation_space = spaces.Dict({**env.observation_space.spaces, **added})
-        fusable = not (self.uncertainty or self.physics or self.monitor or self.bias_compensation)
-        if backend == "compiled" and not fusable:
-            raise InvalidParameterError(
-                "the compiled step covers one estimator (not a physics one) without monitor or bias compensation; "
-                "use backend='numpy'"
-            )
+        check_backend(self.artifact, backend, monitor, bias_compensation)
         self.backend = backend
-        self._fused = fusable and backend != "numpy"  # try the compiled step (auto: until it cannot be built)
         self.backend_used: str | None = None  # set at the reset: "compiled" or "numpy"
-        self.estimator: OnlineEstimator | CompiledEstimator | None = None
-        self._compiled: dict[str, CompiledEstimator] = {}  # per car: built (and compiled) once
+        self.estimator = None  # make_estimator's, made at every reset for the episode's car
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
@@ -105,21 +93,11 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         return self.observation(obs), self._with_faults(info)
 
     def _make_estimator(self, vehicle):
-        if self._fused:
-            key = repr(vehicle)
-            try:
-                if key not in self._compiled:
-                    self._compiled[key] = CompiledEstimator(self.artifact, vehicle)
-                estimator = self._compiled[key]
-                estimator.reset()
-                self.backend_used = "compiled"
-                return estimator
-            except (ExportError, OSError):  # no compiler, it failed, no cache folder: numpy, unless asked for by name
-                if self.backend == "compiled":
-                    raise
-                self._fused = False
-        self.backend_used = "numpy"
-        return OnlineEstimator(self.artifact, vehicle, monitor=self.monitor, bias_compensation=self.bias_compensation)
+        estimator = make_estimator(self.artifact, vehicle, self.backend, self.monitor, self.bias_compensation)
+        if self.backend == "auto" and estimator.backend == "numpy":
+            self.backend = "numpy"  # the compiled step could not be built: do not try again at every reset
+        self.backend_used = estimator.backend
+        return estimator
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)

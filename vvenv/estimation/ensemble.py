@@ -22,10 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vvenv.estimation.features import physics_prior, wheel_velocity
-from vvenv.estimation.fnn import ArtifactError, EstimatorArtifact, read_header, read_npz, write_npz
+from vvenv.estimation.fnn import ENSEMBLE_FORMAT, ArtifactError, EstimatorArtifact, read_header, read_npz, write_npz
 
-ENSEMBLE_FORMAT = "vvenv-ensemble"
 ENSEMBLE_VERSION = 1
 MEMBER_PREFIX = "member{}."  # the arrays of member i are its estimator file's arrays under this prefix
 
@@ -76,6 +74,11 @@ class EnsembleArtifact:
     def spec(self) -> dict:
         """The members' feature spec (the same for all)."""
         return self.members[0].spec
+
+    @property
+    def feature_spec(self):
+        """The members' typed ``FeatureSpec``."""
+        return self.members[0].feature_spec
 
     def members_vx(self, features: np.ndarray) -> np.ndarray:
         """Every member's vx [m/s] from unscaled Eq. (3) features: shape (members, *features.shape[:-1])."""
@@ -159,16 +162,14 @@ class _Stacked:
         self.weights = [np.stack([w.T for w in layer]) for layer in zip(*(n.weights for n in nets), strict=True)]
         self.biases = [np.stack(layer)[:, None, :] for layer in zip(*(n.biases for n in nets), strict=True)]
         self.slope, self.mirror = nets[0].slope, nets[0].mirror
-        self.maxima = np.stack([getattr(m, f"{name}_maxima") for m in members])
-        self.clip = members[0].clip
-        self.residual = name == "vx" and bool(members[0].spec.get("residual"))
-        self.physics = name == "vy" and bool(members[0].spec.get("physics"))
+        self.maxima = np.stack([m.heads[name].maxima for m in members])
+        self.head = members[0].heads[name]  # the clip and the prior: one spec for all members (checked)
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         if not self.stackable:
             estimate = getattr(EstimatorArtifact, f"estimate_{self.name}")
             return np.array([estimate(m, features) for m in self.members])
-        x = np.clip(features / self.maxima, -self.clip, self.clip)  # Eq. (7) per member: (members, inputs)
+        x = np.clip(features / self.maxima, -self.head.clip, self.head.clip)  # Eq. (7) per member: (members, inputs)
         h = x[:, None, :] if self.mirror is None else np.stack([x, self.mirror[1] * x[:, self.mirror[0]]], axis=1)
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -178,6 +179,4 @@ class _Stacked:
                 np.maximum(h, self.slope * h, out=h)  # Leaky ReLU (Eq. 5)
         out = h[:, :, 0]
         y = out[:, 0] if self.mirror is None else 0.5 * (out[:, 0] + self.mirror[2] * out[:, 1])
-        if self.physics:
-            return y + physics_prior(features)
-        return y + wheel_velocity(features) if self.residual else y
+        return y + self.head.prior_of(features) if self.head.prior else y

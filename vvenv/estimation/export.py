@@ -43,6 +43,7 @@ from vvenv.estimation import EnsembleArtifact, identify, load_estimator, resolve
 from vvenv.estimation.features import (
     AXLE_STIFFNESS,
     INPUT_SIGNALS,
+    PHYSICS_FEATURE,
     VEHICLE_PARAMS,
     FeatureScales,
     FeatureSpec,
@@ -376,31 +377,16 @@ static vvenv_real net_{tag.lower()}(const vvenv_real x[{n}])
         if spec.filter_inputs
         else "    for (i = 0; i < 8; i++) f[i] = g[i]; /* the model takes the raw signals */"
     )
-    history = "".join(
-        f"    p = delayed(s, {j * spec.q});\n"
-        f"    y[{10 + 2 * (j - 2)}] = INERTIA * p[2]; y[{11 + 2 * (j - 2)}] = MASS * p[1]; /* k-{j * spec.q} */\n"
-        for j in range(2, spec.history + 2)
-    )
-    mismatch = "".join(  # a_x - R_eff dw_i/dt - s_i (T_w/2) dr/dt, s_i = +1 left, -1 right (a - (-b) is a + b)
-        f"    x[{7 + i}] = ax - RADIUS * (dw[{i}] / DT) {'-' if side > 0 else '+'} HALF_TRACK * (dr / DT); /* {w} */\n"
-        for i, (w, side) in enumerate(zip(WHEELS, WHEEL_SIDE, strict=True))
-    )
-    tail = 10 + 2 * spec.history
-    extra = ""
-    if spec.kinematic:
-        extra += f"    y[{tail}] = LR * r;                             /* l_r r */\n"
-        extra += f"    y[{tail + 1}] = vx * delta * LR / WHEELBASE;       /* vx_hat delta l_r / L */\n"
-        tail += 2
-    if spec.axle_stiffness:
-        extra += f"    y[{tail}] = LR * r - vx * MASS * ay * LF / AXLE_DEN; /* rear-axle quasi-static vy */\n"
-        tail += 1
-    if spec.physics:
-        extra += f"    y[{tail}] = physics_vy(s, ay, r, swa, vx); /* the physics prior (vvenv.estimation.identify) */\n"
-    residual = (
-        "    vx += (((x[3] + x[4]) + x[5]) + x[6]) / 4; /* residual: plus mean(R_eff w_i) */\n"
-        if artifact.spec.get("residual")
-        else ""
-    )
+    vx_head, vy_head = artifact.heads["vx"], artifact.heads["vy"]
+    vx_writes = _feature_writes("x", vx_head.features, _c_expressions(spec))
+    vy_writes = _feature_writes("y", vy_head.features, _c_expressions(spec))
+    residual = ""
+    if vx_head.prior == "wheel_velocity":  # plus mean(R_eff w_i), summed in order as numpy's mean of 4
+        a, b, c, d = (f"x[{i}]" for i in vx_head.prior_columns)
+        residual = f"    vx += ((({a} + {b}) + {c}) + {d}) / 4; /* residual: plus mean(R_eff w_i) */\n"
+    vy_out = "net_vy(y);"
+    if vy_head.prior == "physics":
+        vy_out = f"net_vy(y) + y[{vy_head.prior_columns[0]}]; /* physics: the network learnt vy - vy_phys */"
     inputs_comment = "".join(
         f", {name}"
         for name, on in (("kinematic", spec.kinematic), ("axle", spec.axle_stiffness), ("physics", spec.physics))
@@ -490,23 +476,15 @@ int vvenv_step(vvenv_state *s, const vvenv_real in[8], vvenv_real out[2])
     dr = r - s->prev_r;
     s->prev_r = r;
 
-    /* Eq. (3) */
+    /* Eq. (3), in the columns of vvenv.estimation.features.vx_feature_names */
     p = delayed(s, {spec.q});
-    x[0] = ax; x[1] = p[0]; x[2] = r;
-    for (i = 0; i < 4; i++) {{
-        x[3 + i] = RADIUS * w[i];
-        x[11 + i] = dw[i];
-    }}
-{mismatch}    vx = net_vx(x);
+{vx_writes}    vx = net_vx(x);
 {residual}
-    /* Eq. (4), history{inputs_comment} */
+    /* Eq. (4), history{inputs_comment}, in the columns of vy_feature_names */
     delta = swa / RATIO;
-    y[0] = MASS * ax; y[1] = MASS * ay; y[2] = INERTIA * r; y[3] = INERTIA * p[2]; y[4] = delta;
-    for (i = 0; i < 4; i++) y[5 + i] = RADIUS * w[i];
-    y[9] = ay - r * vx;
-{history}{extra}
+{vy_writes}
     out[0] = vx;
-    out[1] = net_vy(y){" + y[NY - 1]; /* physics: the network learnt vy - vy_phys */" if spec.physics else ";"}
+    out[1] = {vy_out}
     s->head = (s->head + 1) % VVENV_DEPTH;
     if (s->count < VVENV_DEPTH) s->count++;
     return masked ? 2 : 0;
@@ -527,6 +505,34 @@ unsigned long vvenv_masked(const vvenv_state *s, int channel)
 """
     )
     return header, "\n".join(parts)
+
+
+def _c_expressions(spec: FeatureSpec) -> dict[str, str]:
+    """The C expression of every feature a spec can have, by its name in ``features.vx_feature_names`` /
+    ``vy_feature_names``: the operations of ``features.vx_features`` / ``vy_features`` in the same order (the same
+    bits in double). In scope: the filtered ax, ay, r, w[4], their one-sample differences dw[4], dr, ``p`` the
+    filtered (a_x, a_y, r) of k - q, delta, and (for vy) the vx estimate ``vx``."""
+    q = spec.q
+    expr = {"ax": "ax", f"ax_k-{q}": "p[0]", "r": "r"}
+    for i, (w, side) in enumerate(zip(WHEELS, WHEEL_SIDE, strict=True)):
+        expr[f"R_w_{w}"] = f"RADIUS * w[{i}]"
+        # a_x - R_eff dw_i/dt - s_i (T_w/2) dr/dt, s_i = +1 left, -1 right (a - (-b) is a + b)
+        expr[f"accel_mismatch_{w}"] = f"ax - RADIUS * (dw[{i}] / DT) {'-' if side > 0 else '+'} HALF_TRACK * (dr / DT)"
+        expr[f"dw_{w}"] = f"dw[{i}]"
+    expr |= {"m_ax": "MASS * ax", "m_ay": "MASS * ay", "Iz_r": "INERTIA * r", f"Iz_r_k-{q}": "INERTIA * p[2]"}
+    expr |= {"delta": "delta", "ay_corner": "ay - r * vx"}
+    for j in range(2, spec.history + 2):
+        expr[f"Iz_r_k-{j * q}"] = f"INERTIA * delayed(s, {j * q})[2]"
+        expr[f"m_ay_k-{j * q}"] = f"MASS * delayed(s, {j * q})[1]"
+    expr |= {"lr_r": "LR * r", "vy_kin": "vx * delta * LR / WHEELBASE"}
+    expr["vy_axle"] = "LR * r - vx * MASS * ay * LF / AXLE_DEN"  # the rear axle's quasi-static vy
+    expr[PHYSICS_FEATURE] = "physics_vy(s, ay, r, swa, vx)"  # the physics prior (vvenv.estimation.identify)
+    return expr
+
+
+def _feature_writes(array: str, names, expressions: dict[str, str]) -> str:
+    """One C line per feature column: ``array[i] = <its expression>; /* its name */``, i from ``names``."""
+    return "".join(f"    {array}[{i}] = {expressions[n]}; /* {n} */\n" for i, n in enumerate(names))
 
 
 def _physics_state(spec: FeatureSpec) -> str:
@@ -750,18 +756,18 @@ def onnx_model(artifact, dtype: str = "float32", model_name: str | None = None):
                 h = node("Max", [h, scaled], f"{tag}_act{i}")
         return h
 
-    for net_tag, net, maxima in (("vx", artifact.vx, artifact.vx_maxima), ("vy", artifact.vy, artifact.vy_maxima)):
+    for net_tag, head in artifact.heads.items():
+        net = head.net
         for i, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
             const(f"{net_tag}_W{i}", w.T)  # x @ W^T
             const(f"{net_tag}_B{i}", b)
         if dtype == "float64":
             const(f"{net_tag}_slope", net.slope)
         x = f"{net_tag}_features"
-        xs = node("Div", [x, const(f"{net_tag}_maxima", maxima)], f"{net_tag}_scaled")
-        if not math.isinf(artifact.clip):
-            if net_tag == "vx":  # one pair of bounds for both networks
-                const("clip_lo", -artifact.clip), const("clip_hi", artifact.clip)
-            xs = node("Clip", [xs, "clip_lo", "clip_hi"], f"{net_tag}_clipped")
+        xs = node("Div", [x, const(f"{net_tag}_maxima", head.maxima)], f"{net_tag}_scaled")
+        if not math.isinf(head.clip):
+            lo, hi = const(f"{net_tag}_clip_lo", -head.clip), const(f"{net_tag}_clip_hi", head.clip)
+            xs = node("Clip", [xs, lo, hi], f"{net_tag}_clipped")
         y = network(f"{net_tag}_f", net_tag, net, xs)
         if net.mirror is not None:
             perm, sign, parity = net.mirror
@@ -771,20 +777,12 @@ def onnx_model(artifact, dtype: str = "float32", model_name: str | None = None):
             y = node("Add" if parity > 0 else "Sub", [y, ym], f"{net_tag}_sym")
             y = node("Mul", [y, const(f"{net_tag}_half", 0.5)], f"{net_tag}_half_sym")
         y = node("Reshape", [y, const(f"{net_tag}_flat", [-1], np.int64)], f"{net_tag}_net")
-        if net_tag == "vx" and artifact.spec.get("residual"):
-            wheels = node(
-                "Slice",
-                [x, const("w_start", [3], np.int64), const("w_end", [7], np.int64), const("w_axis", [1], np.int64)],
-                "vx_wheel_columns",
-            )
-            prior = node("ReduceMean", [wheels], "vx_wheel_velocity", axes=[1], keepdims=0)
-            y = node("Add", [y, prior], "vx_residual")
-        if net_tag == "vy" and artifact.spec.get("physics"):  # plus vy_phys, the last input column
-            n = len(artifact.vy_maxima)
-            ends = [const("p_start", [n - 1], np.int64), const("p_end", [n], np.int64), const("p_axis", [1], np.int64)]
-            prior = node("Slice", [x, *ends], "vy_physics_column")
-            prior = node("Reshape", [prior, const("p_flat", [-1], np.int64)], "vy_physics")
-            y = node("Add", [y, prior], "vy_residual")
+        if head.prior:  # the prior's columns (Head.prior_columns): their mean, R_w_* or the one vy_phys
+            first, last = head.prior_columns[0], head.prior_columns[-1] + 1
+            bounds = [const(f"{net_tag}_prior_{k}", [v], np.int64) for k, v in (("start", first), ("end", last))]
+            columns = node("Slice", [x, *bounds, const(f"{net_tag}_prior_axis", [1], np.int64)], f"{net_tag}_prior_in")
+            prior = node("ReduceMean", [columns], f"{net_tag}_prior", axes=[1], keepdims=0)
+            y = node("Add", [y, prior], f"{net_tag}_residual")
         node("Identity", [y], f"{net_tag}_hat")
     names = {"vx": vx_feature_names(spec), "vy": vy_feature_names(spec)}
     graph = helper.make_graph(
@@ -907,13 +905,23 @@ class CompiledEstimator:
         CompilerNotFoundError: no C compiler (the message names the fix); CompilationError: it failed.
     """
 
+    backend = "compiled"
+    sigma = None  # (the interface of OnlineEstimator: this step has neither sigma nor a stiffness to report)
+    stiffness = None
+    _built: dict = {}  # (artifact, car, cache, compiler) -> (artifact, header, source, library): built once a process
+
     def __init__(self, artifact, vehicle, cache_dir=None, compiler: str | None = None):
         if isinstance(artifact, str | Path):
             artifact = load_estimator(artifact)
-        self.header, self.source = c_source(artifact, vehicle, real="double")  # refuses an ensemble
+        params = vehicle.to_dict() if hasattr(vehicle, "to_dict") else dict(vehicle)
+        key = (id(artifact), json.dumps(params, sort_keys=True, default=str), str(cache_dir), compiler)
+        if key not in self._built or not self._built[key][3].exists():  # (a cache folder can be emptied)
+            header, source = c_source(artifact, vehicle, real="double")  # refuses an ensemble
+            library = compile_shared(header, source, cache_dir, compiler)
+            self._built[key] = (artifact, header, source, library)  # the artifact kept alive: its id stays its own
+        _, self.header, self.source, self.library_path = self._built[key]
         self.artifact = artifact
-        self.spec = FeatureSpec.from_dict(artifact.spec)
-        self.library_path = compile_shared(self.header, self.source, cache_dir, compiler)
+        self.spec = artifact.feature_spec
         lib = ctypes.CDLL(str(self.library_path))
         state_p, real_p = ctypes.c_void_p, ctypes.POINTER(ctypes.c_double)
         lib.vvenv_state_size.restype = ctypes.c_ulong

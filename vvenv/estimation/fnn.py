@@ -5,24 +5,22 @@ from __future__ import annotations
 
 import io
 import json
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from vvenv.errors import InvalidParameterError, VvenvError
 from vvenv.estimation.features import (
     FeatureSpec,
-    Scaler,
-    physics_prior,
     vx_feature_names,
     vy_feature_names,
-    wheel_velocity,
 )
+from vvenv.estimation.head import Head
 from vvenv.files import write_atomic
 
 ARTIFACT_FORMAT = "vvenv-estimator"
 ARTIFACT_VERSION = 1
+ENSEMBLE_FORMAT = "vvenv-ensemble"  # ``vvenv.estimation.ensemble``: the files are told apart by this header field
 
 
 class ArtifactError(VvenvError, ValueError):
@@ -208,32 +206,47 @@ class EstimatorArtifact:
         clip = self.spec.get("clip")
         if clip is not None and not (isinstance(clip, int | float) and clip > 0):
             raise ArtifactError(f"clip must be a positive number or null, got {clip!r}")
+        object.__setattr__(self, "feature_spec", spec)
+        heads = {n: Head.of(n, spec, clip, getattr(self, f"{n}_maxima"), getattr(self, n)) for n in ("vx", "vy")}
+        object.__setattr__(self, "heads", heads)
+
+    feature_spec: FeatureSpec = field(init=False, repr=False, compare=False)  # the typed ``spec``
+    heads: dict = field(init=False, repr=False, compare=False)  # {"vx": Head, "vy": Head}
 
     @property
     def clip(self) -> float:
         """Where the scaled features are clipped (``spec["clip"]``; None or absent: never, the paper's Eq. 7)."""
-        clip = self.spec.get("clip")
-        return math.inf if clip is None else float(clip)
+        return self.heads["vx"].clip
 
     def scale_vx(self, features: np.ndarray) -> np.ndarray:
         """Eq. (7) scaling of the vx inputs (and the clipping the model was trained with)."""
-        return Scaler(self.vx_maxima, self.clip)(features)
+        return self.heads["vx"].scale(features)
 
     def scale_vy(self, features: np.ndarray) -> np.ndarray:
         """Eq. (7) scaling of the vy inputs (and the clipping the model was trained with)."""
-        return Scaler(self.vy_maxima, self.clip)(features)
+        return self.heads["vy"].scale(features)
 
     def estimate_vx(self, features: np.ndarray) -> np.ndarray:
-        """vx_hat [m/s] from unscaled Eq. (3) features: the vx network on the scaled features, plus the wheel
-        velocity when the network was trained as a residual (``FeatureSpec.residual``)."""
-        out = self.vx(self.scale_vx(features))
-        return out + wheel_velocity(features) if self.spec.get("residual") else out
+        """vx_hat [m/s] from unscaled Eq. (3) features (``Head``: the vx network on the scaled features, plus the
+        wheel velocity when it was trained as a residual, ``FeatureSpec.residual``)."""
+        return self.heads["vx"](features)
 
     def estimate_vy(self, features: np.ndarray) -> np.ndarray:
-        """vy_hat [m/s] from unscaled Eq. (4) features, plus the physics lateral velocity when the network was
-        trained as its residual (``FeatureSpec.physics``)."""
-        out = self.vy(self.scale_vy(features))
-        return out + physics_prior(features) if self.spec.get("physics") else out
+        """vy_hat [m/s] from unscaled Eq. (4) features (``Head``: plus the physics lateral velocity when the network
+        was trained as its residual, ``FeatureSpec.physics``)."""
+        return self.heads["vy"](features)
+
+    # One estimator is an ensemble of one: the online estimator runs both kinds through members_vx / members_vy,
+    # and a calibration of None means no sigma (the mean of one member is that member, bit for bit).
+    calibration = None
+
+    def members_vx(self, features: np.ndarray) -> np.ndarray:
+        """(1, ...) vx_hat [m/s]: this estimator as the one member of an ensemble."""
+        return np.asarray(self.estimate_vx(features))[None]
+
+    def members_vy(self, features: np.ndarray) -> np.ndarray:
+        """(1, ...) vy_hat [m/s]: this estimator as the one member of an ensemble."""
+        return np.asarray(self.estimate_vy(features))[None]
 
     def save(self, path) -> None:
         """Write the artifact (one ``.npz``: arrays plus a JSON header)."""
@@ -272,7 +285,7 @@ class EstimatorArtifact:
     def from_arrays(cls, arrays: dict, path="<arrays>") -> EstimatorArtifact:
         """An artifact from the arrays of its ``.npz`` file (``to_arrays``; ``path`` names it in errors)."""
         header = read_header(arrays, path)
-        if header.get("format") == "vvenv-ensemble":
+        if header.get("format") == ENSEMBLE_FORMAT:
             raise ArtifactError(
                 f"{path} is an estimator ensemble (vvenv ensemble): load it with vvenv.estimation.load_estimator; "
                 "the C / ONNX export and the compiled step take one estimator (an estimator.npz)"

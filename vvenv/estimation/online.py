@@ -28,7 +28,6 @@ from pathlib import Path
 import numpy as np
 
 from vvenv.errors import InvalidParameterError
-from vvenv.estimation.ensemble import EnsembleArtifact
 from vvenv.estimation.features import (
     FeatureScales,
     FeatureSpec,
@@ -50,11 +49,11 @@ FAULT_SIGMA_FACTOR = 2.0
 
 
 def carries_sigma(artifact) -> bool:
-    """Whether an artifact's estimates come with a standard deviation: an ensemble, or a physics model with its
-    ``PhysicsSigma`` calibration in ``info["sigma"]``."""
-    if isinstance(artifact, EnsembleArtifact):
+    """Whether an artifact's estimates come with a standard deviation: an ensemble (its calibration), or a physics
+    model with its ``PhysicsSigma`` calibration in ``info["sigma"]``."""
+    if artifact.calibration is not None:
         return True
-    return bool(artifact.spec.get("physics") and (artifact.info or {}).get("sigma"))
+    return bool(artifact.feature_spec.physics and (artifact.info or {}).get("sigma"))
 
 
 class OnlineEstimator:
@@ -99,8 +98,8 @@ class OnlineEstimator:
     ):
         if isinstance(artifact, str | Path):
             artifact = load_estimator(artifact)
-        self.artifact = artifact
-        self.ensemble = isinstance(artifact, EnsembleArtifact)
+        self.artifact = artifact  # one estimator is an ensemble of one (EstimatorArtifact.members_vx, calibration None)
+        self.backend = "numpy"
         self.spec = spec = FeatureSpec.from_dict(artifact.spec)
         self.scales = FeatureScales.of(vehicle, spec.normalized, spec.axle_stiffness)
         self.dt = 1.0 / spec.rate_hz
@@ -114,7 +113,7 @@ class OnlineEstimator:
             params = vehicle.to_dict() if hasattr(vehicle, "to_dict") else dict(vehicle)
             self.identifier = StiffnessIdentifier(params, spec.rate_hz)
             self.physics = PhysicsVy(params, spec.rate_hz)
-            calibration = (artifact.info or {}).get("sigma") if not self.ensemble else None
+            calibration = (artifact.info or {}).get("sigma") if artifact.calibration is None else None
             self.physics_sigma = PhysicsSigma(**calibration) if calibration else None
         self.reset()
 
@@ -207,11 +206,8 @@ class OnlineEstimator:
         q = self.spec.q
         ax_q, _ay_q, r_q = self._delayed(q)
         x = vx_features(ax, ax_q, r, w, dw, dr, self.scales, self.dt)
-        if self.ensemble:
-            members_vx = self.artifact.members_vx(x)
-            vx_hat = float(members_vx.mean())
-        else:
-            vx_hat = float(self.artifact.estimate_vx(x))
+        members_vx = self.artifact.members_vx(x)
+        vx_hat = float(members_vx.mean())
         past = np.array([self._delayed(j * q) for j in range(2, self.spec.history + 2)]).reshape(-1, 3)
         vy_phys = None
         if self.physics is not None:
@@ -233,21 +229,19 @@ class OnlineEstimator:
             self.spec.axle_stiffness,
             vy_phys,
         )
-        if self.ensemble:
-            members_vy = self.artifact.members_vy(y)
-            vy_hat = float(members_vy.mean())
-            widen = FAULT_SIGMA_FACTOR if self.monitor is not None and self.monitor.active else 1.0
+        members_vy = self.artifact.members_vy(y)
+        vy_hat = float(members_vy.mean())
+        widen = FAULT_SIGMA_FACTOR if self.monitor is not None and self.monitor.active else 1.0
+        calibration = self.artifact.calibration
+        if calibration is not None:  # the members' spread, calibrated
             self.spread = (float(members_vx.std()), float(members_vy.std()))
             self.sigma = (
-                widen * float(self.artifact.calibration["vx"].sigma(self.spread[0])),
-                widen * float(self.artifact.calibration["vy"].sigma(self.spread[1])),
+                widen * float(calibration["vx"].sigma(self.spread[0])),
+                widen * float(calibration["vy"].sigma(self.spread[1])),
             )
-        else:
-            vy_hat = float(self.artifact.estimate_vy(y))
-            if self.physics_sigma is not None:  # the physics share and the stiffness' uncertainty (PhysicsSigma)
-                widen = FAULT_SIGMA_FACTOR if self.monitor is not None and self.monitor.active else 1.0
-                slip = abs(vy_phys - self.physics.lr * float(r))
-                vy_std = float(self.physics_sigma.vy_std(slip, self.identifier.rear_rel_std))
-                self.sigma = (widen * self.physics_sigma.vx_a, widen * vy_std)
+        elif self.physics_sigma is not None:  # the physics share and the stiffness' uncertainty (PhysicsSigma)
+            slip = abs(vy_phys - self.physics.lr * float(r))
+            vy_std = float(self.physics_sigma.vy_std(slip, self.identifier.rear_rel_std))
+            self.sigma = (widen * self.physics_sigma.vx_a, widen * vy_std)
         self.k += 1
         return vx_hat, vy_hat

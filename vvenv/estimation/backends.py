@@ -1,0 +1,80 @@
+"""One way to get an online estimator for one car: ``make_estimator`` picks the backend and keeps its cache.
+
+Both backends take the same samples and give the same estimates (tested within 1e-9 m/s):
+
+- ``"numpy"``: ``OnlineEstimator``, the reference; every model (one estimator or an ensemble, physics models
+  with the stiffness identified online, the fault monitor and the bias compensation);
+- ``"compiled"``: ``CompiledEstimator``, the generated C step through ctypes (~30x faster per sample), for one
+  estimator whose outputs are the two velocities alone (no sigma, no stiffness to report, no monitor or bias
+  compensation, which are numpy only).
+
+``"auto"`` takes the compiled step where it covers the model and a C compiler builds it, else numpy. Every
+estimator it returns has ``reset()``, ``step(ax, ay, r, steering_wheel_angle, omega) -> (vx_hat, vy_hat)``,
+``sigma`` ((vx_std, vy_std) [m/s] or None), ``stiffness`` (a physics model's ``Stiffness`` or None),
+``status`` (what the plausibility gate and the safeguards saw) and ``backend`` ("numpy" or "compiled").
+"""
+
+from __future__ import annotations
+
+from vvenv.errors import InvalidParameterError
+from vvenv.estimation.export import CompiledEstimator, ExportError
+from vvenv.estimation.features import check_vehicle
+from vvenv.estimation.loading import load_estimator
+from vvenv.estimation.online import OnlineEstimator, carries_sigma
+
+BACKENDS = ("auto", "numpy", "compiled")
+
+
+def compiled_covers(artifact, monitor: bool = False, bias_compensation: bool = False) -> bool:
+    """Whether the compiled step computes everything the numpy estimator would report for this model: one
+    estimator (not an ensemble), no sigma, not a physics model (its stiffness is reported), no safeguards."""
+    return not (
+        artifact.calibration is not None
+        or carries_sigma(artifact)
+        or artifact.feature_spec.physics
+        or monitor
+        or bias_compensation
+    )
+
+
+def check_backend(artifact, backend: str, monitor: bool = False, bias_compensation: bool = False) -> None:
+    """``InvalidParameterError`` for an unknown backend, or ``"compiled"`` where it does not cover the model."""
+    if backend not in BACKENDS:
+        raise InvalidParameterError(f"unknown estimator backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+    if backend == "compiled" and not compiled_covers(artifact, monitor, bias_compensation):
+        raise InvalidParameterError(
+            "the compiled step covers one estimator (not an ensemble, not a physics one) without monitor or bias "
+            "compensation; use backend='numpy' or 'auto'"
+        )
+
+
+def make_estimator(
+    model,
+    vehicle,
+    backend: str = "auto",
+    monitor: bool = False,
+    bias_compensation: bool = False,
+    flat_road: bool = False,
+):
+    """A fresh online estimator of ``model`` for ``vehicle`` (a new episode's state).
+
+    Args:
+        model: an artifact or what ``load_estimator`` takes (``"default"``, ``"ensemble"``, ``"physics"``, a path).
+        vehicle: the car's parameters (``VehicleParams`` or a dict, as ``OnlineEstimator`` takes).
+        backend: ``"auto"``, ``"numpy"`` or ``"compiled"`` (see the module docstring).
+        monitor, bias_compensation, flat_road: the safeguards of ``OnlineEstimator`` (numpy only).
+
+    Raises:
+        InvalidParameterError: an unknown backend, or ``"compiled"`` for a model or safeguards it does not cover;
+        CompilerNotFoundError / CompilationError: ``"compiled"`` and no compiler, or it failed.
+    """
+    artifact = load_estimator(model)
+    check_backend(artifact, backend, monitor, bias_compensation)
+    if backend != "numpy" and compiled_covers(artifact, monitor, bias_compensation):
+        try:
+            return CompiledEstimator(artifact, vehicle)
+        except (ExportError, OSError):  # no compiler, it failed, no cache folder: numpy computes the same
+            if backend == "compiled":
+                raise
+    check_vehicle(vehicle)
+    return OnlineEstimator(artifact, vehicle, monitor, bias_compensation, flat_road=flat_road)
