@@ -4,24 +4,30 @@ implementation it stands for, with the tolerance stated where it is checked."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from vvenv import cli
 from vvenv.errors import InvalidParameterError, VvenvError
-from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, NumpyFNN, OnlineEstimator, load_estimator
+from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, NumpyFNN, OnlineEstimator, c_export, load_estimator
 from vvenv.estimation.export import CompiledEstimator, CompilerNotFoundError, c_source, onnx_model
 from vvenv.estimation.features import (
     VEHICLE_PARAMS,
+    WHEEL_VELOCITY_COLUMNS,
+    FeatureScales,
     FeatureSpec,
     mirror_map,
     vx_feature_names,
+    vx_features,
     vy_feature_names,
+    vy_features,
 )
 from vvenv.estimation.identify import REAR_KEY
 from vvenv.simulator.vehicles import get_vehicle
@@ -80,16 +86,16 @@ def _features(artifact, vehicle, inputs) -> tuple[np.ndarray, np.ndarray]:
     """The unscaled vx and vy features OnlineEstimator computes for each sample (captured from its calls)."""
     fx, fy = [], []
 
-    class Spy:
-        spec = artifact.spec
+    class Spy:  # the artifact, recording what the estimator gives it
+        spec, feature_spec, info, calibration = artifact.spec, artifact.feature_spec, artifact.info, None
 
-        def estimate_vx(self, x):
+        def members_vx(self, x):
             fx.append(np.array(x))
-            return artifact.estimate_vx(x)
+            return artifact.members_vx(x)
 
-        def estimate_vy(self, y):
+        def members_vy(self, y):
             fy.append(np.array(y))
-            return artifact.estimate_vy(y)
+            return artifact.members_vy(y)
 
     _online(Spy(), vehicle, inputs)
     return np.array(fx), np.array(fy)
@@ -405,7 +411,7 @@ def test_envs_run_the_compiled_step_by_default_and_it_observes_what_numpy_does()
 def test_backend_choice_errors_and_the_fallback_without_a_compiler(tmp_path, monkeypatch):
     import gymnasium as gym
 
-    with pytest.raises(InvalidParameterError, match="valid: auto, numpy, compiled"):
+    with pytest.raises(InvalidParameterError, match="valid backends: auto, numpy, compiled"):
         gym.make("vvenv/StepSteer-v0", estimator="default", estimator_backend="jit")
     with pytest.raises(InvalidParameterError, match="backend='numpy'"):
         gym.make("vvenv/StepSteer-v0", estimator="ensemble", estimator_backend="compiled")
@@ -423,3 +429,94 @@ def test_backend_choice_errors_and_the_fallback_without_a_compiler(tmp_path, mon
     with pytest.raises(CompilerNotFoundError):
         env.reset(seed=0)
     env.close()
+
+
+# ---------------------------------------------------------------------------------------------- one shape
+def _spec_variants():
+    """The shipped models' specs and every branch of VARIANTS (as artifacts)."""
+    arts = {"default": load_estimator("default"), "physics": load_estimator("physics")}
+    for name, (changes, mirror) in VARIANTS.items():
+        changes = {k: v for k, v in changes.items() if k != "given"}
+        arts[name] = _variant(changes, mirror, seed=len(name))
+    return arts
+
+
+@needs_cc
+@pytest.mark.parametrize("real", ["float", "double"])
+def test_the_fixed_c_step_compiles_on_its_own(real, tmp_path):
+    """vvenv/estimation/c/vvenv_estimator.c is a real C file: verbatim, beside a generated vvenv_estimator.h and
+    vvenv_model.h, it compiles under -std=c99 -Wall -Wextra -Werror -pedantic for every spec branch."""
+    fixed = (Path(c_export.__file__).parent / "c" / "vvenv_estimator.c").read_text()
+    vehicle = get_vehicle("midsize_sedan").to_dict() | {REAR_KEY: 1.05e5}
+    for name, art in _spec_variants().items():
+        folder = tmp_path / f"{name}_{real}"
+        folder.mkdir()
+        (folder / "vvenv_estimator.c").write_text(fixed)
+        (folder / "vvenv_estimator.h").write_text(c_source(art, vehicle, real=real)[0])
+        (folder / "vvenv_model.h").write_text(c_export.model_header(art, vehicle, real))
+        cmd = [CC, *STRICT, "-c", "-o", str(folder / "e.o"), str(folder / "vvenv_estimator.c")]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, (name, done.stderr)
+
+
+def test_every_backend_reads_the_same_column_for_the_same_name():
+    """The feature names (features.vx_feature_names / vy_feature_names) are the one table of columns:
+    - numpy: each named column of vx_features / vy_features is its formula on random inputs (written here anew);
+    - C: each network's VX_COLUMNS / VY_COLUMNS are the pool slots of its names (c_export.feature_slots: every
+      name has one, no two share one), the prior column its Head's;
+    - ONNX: the prior's Slice reads the Head's prior columns;
+    and the compiled step equals numpy within 1e-9 m/s on every spec branch (test_compiled_estimator_covers_...),
+    which a column read from another feature would break."""
+    rng = np.random.default_rng(3)
+    n = 7
+    ax, ay, r, r_q, swa, vx = (rng.normal(size=n) for _ in range(6))
+    ax_q, w, dw, dr = rng.normal(size=n), rng.normal(size=(n, 4)), rng.normal(size=(n, 4)), rng.normal(size=n)
+    for art in _spec_variants().values():
+        spec = art.feature_spec
+        vehicle = get_vehicle("midsize_sedan").to_dict() | {REAR_KEY: 1.05e5}
+        s = FeatureScales.of(vehicle, spec.normalized, spec.axle_stiffness)
+        r_past, ay_past = rng.normal(size=(n, spec.history)), rng.normal(size=(n, spec.history))
+        fx = vx_features(ax, ax_q, r, w, dw, dr, s, 0.01)
+        phys = rng.normal(size=n) if spec.physics else None
+        fy = vy_features(ax, ay, r, r_q, swa, w, vx, r_past, ay_past, s, spec.kinematic, spec.axle_stiffness, phys)
+        expected = {"ax": ax, f"ax_k-{spec.q}": ax_q, "r": r, "m_ax": s.mass * ax, "m_ay": s.mass * ay}
+        expected |= {"Iz_r": s.inertia * r, f"Iz_r_k-{spec.q}": s.inertia * r_q, "delta": swa / s.ratio}
+        expected |= {"ay_corner": ay - r * vx, "lr_r": s.lr * r, "vy_kin": vx * swa / s.ratio * s.lr / s.wheelbase}
+        for i, wheel in enumerate(("fl", "fr", "rl", "rr")):
+            expected[f"R_w_{wheel}"] = s.radius * w[:, i]
+            expected[f"dw_{wheel}"] = dw[:, i]
+            side = 1.0 if wheel.endswith("l") else -1.0
+            expected[f"accel_mismatch_{wheel}"] = ax - s.radius * dw[:, i] / 0.01 - side * s.half_track * dr / 0.01
+        for j in range(spec.history):
+            expected[f"Iz_r_k-{(j + 2) * spec.q}"] = s.inertia * r_past[:, j]
+            expected[f"m_ay_k-{(j + 2) * spec.q}"] = s.mass * ay_past[:, j]
+        if spec.physics:
+            expected["vy_phys"] = phys
+        for features, names in ((fx, vx_feature_names(spec)), (fy, vy_feature_names(spec))):
+            for k, feature in enumerate(names):
+                if feature in expected:
+                    np.testing.assert_allclose(features[:, k], expected[feature], rtol=1e-12, err_msg=feature)
+        slots = c_export.feature_slots(spec)
+        header = c_export.model_header(art, vehicle, "double")
+        for tag, head in (("VX", art.heads["vx"]), ("VY", art.heads["vy"])):
+            assert set(head.features) <= set(slots)
+            columns = [slots[f] for f in head.features]
+            assert len(set(columns)) == len(columns)
+            assert f"{tag}_COLUMNS[{len(columns)}] = {{{', '.join(map(str, columns))}}};" in header
+            prior = head.prior_columns[0] if head.prior else -1
+            assert f"#define {tag}_PRIOR {prior} " in header
+        if art.heads["vx"].prior:
+            assert art.heads["vx"].prior_columns == tuple(
+                range(WHEEL_VELOCITY_COLUMNS.start, WHEEL_VELOCITY_COLUMNS.stop)
+            )
+        if spec.physics:
+            assert art.heads["vy"].prior_columns == (len(vy_feature_names(spec)) - 1,)
+        if importlib.util.find_spec("onnx") is not None:
+            import onnx.numpy_helper  # optional (the dev extra): the ONNX part of the check
+
+            graph = onnx_model(art, dtype="float64").graph
+            init = {t.name: onnx.numpy_helper.to_array(t).ravel().tolist() for t in graph.initializer}
+            for tag, head in art.heads.items():
+                if head.prior:
+                    bounds = (init[f"{tag}_prior_start"][0], init[f"{tag}_prior_end"][0])
+                    assert bounds == (head.prior_columns[0], head.prior_columns[-1] + 1)

@@ -1,0 +1,57 @@
+$comment
+#ifndef VVENV_ESTIMATOR_H
+#define VVENV_ESTIMATOR_H
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+typedef $real vvenv_real;
+
+#define VVENV_N_INPUTS 8
+#define VVENV_N_OUTPUTS 2
+#define VVENV_RATE_HZ $rate_hz
+#define VVENV_DEPTH $depth /* samples of the past the features reach back, plus the current one */
+#define VVENV_PHYSICS $physics /* 1: the physics prior and the online stiffness identification are in the step */
+
+typedef struct {
+    vvenv_real x0[8];                /* the first sample: the filter runs on the deviation from it */
+    vvenv_real z[2][8];              /* Butterworth state per input (direct form II transposed) */
+    vvenv_real past[VVENV_DEPTH][3]; /* ring of filtered a_x, a_y, r */
+    vvenv_real prev_w[4];            /* filtered wheel speeds of the previous sample */
+    vvenv_real prev_r;               /* filtered yaw rate of the previous sample */
+    unsigned int head;               /* where the current sample goes in past */
+    unsigned int count;              /* samples seen, saturating at VVENV_DEPTH (0: a new episode) */
+    vvenv_real gate_last[8];         /* plausibility gate: the last plausible value per input */
+    vvenv_real gate_since[8];        /* ... samples masked since it */
+    unsigned char gate_known[8];     /* ... whether there is one yet */
+    unsigned long masked[8];         /* inputs masked per channel since vvenv_reset */
+#if VVENV_PHYSICS
+    vvenv_real id_prev[5];           /* r, l_r r, vx delta - l_f r, vx F_yr, vx F_yf before */
+    vvenv_real id_int, id_roll;      /* LI[a_y - r vx], LI[a_y] */
+    vvenv_real id_hp[4];             /* the high-passed id_prev[1..4] */
+    vvenv_real theta[3], p[3][3];    /* RLS of 1 / C_r, 1 / C_f [rad/N], g k [-]; its P */
+    unsigned long id_k;              /* samples the identification saw */
+    vvenv_real phys_vy, phys_r;      /* the physics vy [m/s] and the previous r [rad/s] */
+#endif
+} vvenv_state;
+
+/* Forget the past: the next sample starts an episode. */
+void vvenv_reset(vvenv_state *s);
+/* One sample: in[8] as listed above, out[2] = (vx_hat, vy_hat) [m/s]. Returns 0; 2 when an input was implausible
+   and masked (out is set; vvenv_masked counts per channel); 1 for a non-finite input (state unchanged, out
+   untouched). */
+int vvenv_step(vvenv_state *s, const vvenv_real in[8], vvenv_real out[2]);
+/* n samples (in: n x 8 row-major, out: n x 2); returns how many were done (< n: sample that many is not finite);
+   masked samples are done (and counted). */
+long vvenv_run(vvenv_state *s, long n, const vvenv_real *in, vvenv_real *out);
+/* Inputs of channel 0-7 the plausibility gate masked since vvenv_reset (0 for another channel). */
+unsigned long vvenv_masked(const vvenv_state *s, int channel);
+/* sizeof(vvenv_state), for callers that allocate it without this header (FFI). */
+unsigned long vvenv_state_size(void);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* VVENV_ESTIMATOR_H */

@@ -1,0 +1,139 @@
+"""The two networks of an estimator as one ONNX graph (features in, velocities out), for runtimes and
+toolchains that take ONNX; the causal filter and the feature equations stay with the caller (or in the C export).
+Each network is read off its ``Head`` (scaling, clip, mirror, prior), as every backend reads it."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+import vvenv
+from vvenv.errors import InvalidParameterError
+from vvenv.estimation.c_export import ExportError, _artifact_and_name
+from vvenv.estimation.features import FeatureSpec, vx_feature_names, vy_feature_names
+from vvenv.estimation.fnn import NumpyFNN
+
+ONNX_OPSET = 17  # onnxruntime >= 1.13, TensorRT 8.6, OpenVINO 2022.3 and later read it
+ONNX_IR_VERSION = 8
+
+
+def onnx_model(artifact, dtype: str = "float32", model_name: str | None = None):
+    """Both networks as one ONNX graph: UNSCALED features in, velocities out.
+
+    The graph covers exactly ``artifact.estimate_vx`` and ``artifact.estimate_vy``: the Eq. (7) scaling by the
+    stored maxima, the clip to +-``spec["clip"]`` (when the model has one), the network, its mirror
+    symmetrisation (f(x) + parity f(sign * x[perm])) / 2 (when it has one) and, for vx with ``spec["residual"]``,
+    the wheel velocity mean(R_eff w_i) of the unscaled inputs added to the output. It does NOT cover the causal
+    input filter, the history ring or the feature equations (``features.vx_features``, ``vy_features``): the
+    caller computes the features, and the vy features need the vx estimate of the same sample (a_y - r vx_hat,
+    vx_hat delta l_r / L), so a runtime computes vx first and then the vy features (or uses the C export, which
+    does all of it).
+
+    Inputs: ``vx_features`` (N, 15) and ``vy_features`` (N, len(spec["vy_features"])), in the order of
+    ``spec["vx_features"]`` / ``spec["vy_features"]`` (stored in the graph's metadata). Outputs: ``vx_hat``,
+    ``vy_hat`` (N,) [m/s]. The two halves are independent: feed zeros to the one not needed.
+
+    Args:
+        artifact: an ``EstimatorArtifact``, ``"default"`` or the path of an estimator ``.npz``.
+        dtype: ``"float32"`` (what deployment runtimes take) or ``"float64"`` (the numpy networks' arithmetic).
+
+    Returns:
+        an ``onnx.ModelProto`` (``.SerializeToString()`` for the bytes); needs the ``onnx`` package.
+    """
+    try:
+        import onnx
+        from onnx import TensorProto, helper, numpy_helper
+    except ImportError as err:
+        raise ExportError("the ONNX export needs the onnx package: pip install onnx") from err
+    if dtype not in ("float32", "float64"):
+        raise InvalidParameterError(f"dtype must be float32 or float64, got {dtype!r}")
+    artifact, name, provenance = _artifact_and_name(artifact, model_name)
+    spec = FeatureSpec.from_dict(artifact.spec)
+    np_type = np.float32 if dtype == "float32" else np.float64
+    elem = TensorProto.FLOAT if dtype == "float32" else TensorProto.DOUBLE
+    nodes, inits = [], []
+
+    def const(tag: str, value, np_dtype=None) -> str:
+        inits.append(numpy_helper.from_array(np.asarray(value, dtype=np_dtype or np_type), tag))
+        return tag
+
+    def node(op: str, inputs: list[str], output: str, **attrs) -> str:
+        nodes.append(helper.make_node(op, inputs, [output], name=output, **attrs))
+        return output
+
+    def network(tag: str, net_tag: str, net: NumpyFNN, x: str) -> str:
+        """The layers of ``net`` (initializers ``{net_tag}_W{i}``, ``_B{i}``) on ``x`` (N, n_in) -> (N, 1); ``tag``
+        names this pass's nodes."""
+        h = x
+        for i in range(len(net.weights)):
+            h = node("MatMul", [h, f"{net_tag}_W{i}"], f"{tag}_mm{i}")
+            h = node("Add", [h, f"{net_tag}_B{i}"], f"{tag}_add{i}")
+            if i < len(net.weights) - 1 and dtype == "float32":
+                h = node("LeakyRelu", [h], f"{tag}_act{i}", alpha=float(net.slope))
+            elif i < len(net.weights) - 1:  # LeakyRelu's alpha is a float32 attribute: max(h, slope h) in double
+                scaled = node("Mul", [h, f"{net_tag}_slope"], f"{tag}_slope{i}")
+                h = node("Max", [h, scaled], f"{tag}_act{i}")
+        return h
+
+    for net_tag, head in artifact.heads.items():
+        net = head.net
+        for i, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
+            const(f"{net_tag}_W{i}", w.T)  # x @ W^T
+            const(f"{net_tag}_B{i}", b)
+        if dtype == "float64":
+            const(f"{net_tag}_slope", net.slope)
+        x = f"{net_tag}_features"
+        xs = node("Div", [x, const(f"{net_tag}_maxima", head.maxima)], f"{net_tag}_scaled")
+        if not math.isinf(head.clip):
+            lo, hi = const(f"{net_tag}_clip_lo", -head.clip), const(f"{net_tag}_clip_hi", head.clip)
+            xs = node("Clip", [xs, lo, hi], f"{net_tag}_clipped")
+        y = network(f"{net_tag}_f", net_tag, net, xs)
+        if net.mirror is not None:
+            perm, sign, parity = net.mirror
+            xm = node("Gather", [xs, const(f"{net_tag}_perm", perm, np.int64)], f"{net_tag}_permuted", axis=1)
+            xm = node("Mul", [xm, const(f"{net_tag}_sign", sign)], f"{net_tag}_mirrored")
+            ym = network(f"{net_tag}_fm", net_tag, net, xm)
+            y = node("Add" if parity > 0 else "Sub", [y, ym], f"{net_tag}_sym")
+            y = node("Mul", [y, const(f"{net_tag}_half", 0.5)], f"{net_tag}_half_sym")
+        y = node("Reshape", [y, const(f"{net_tag}_flat", [-1], np.int64)], f"{net_tag}_net")
+        if head.prior:  # the prior's columns (Head.prior_columns): their mean, R_w_* or the one vy_phys
+            first, last = head.prior_columns[0], head.prior_columns[-1] + 1
+            bounds = [const(f"{net_tag}_prior_{k}", [v], np.int64) for k, v in (("start", first), ("end", last))]
+            columns = node("Slice", [x, *bounds, const(f"{net_tag}_prior_axis", [1], np.int64)], f"{net_tag}_prior_in")
+            prior = node("ReduceMean", [columns], f"{net_tag}_prior", axes=[1], keepdims=0)
+            y = node("Add", [y, prior], f"{net_tag}_residual")
+        node("Identity", [y], f"{net_tag}_hat")
+    names = {"vx": vx_feature_names(spec), "vy": vy_feature_names(spec)}
+    graph = helper.make_graph(
+        nodes,
+        "vvenv_estimator",
+        [helper.make_tensor_value_info(f"{t}_features", elem, ["N", len(names[t])]) for t in ("vx", "vy")],
+        [helper.make_tensor_value_info(f"{t}_hat", elem, ["N"]) for t in ("vx", "vy")],
+        inits,
+    )
+    model = helper.make_model(
+        graph,
+        opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
+        producer_name="vvenv",
+        producer_version=vvenv.__version__,
+        doc_string=(
+            "vvenv velocity estimator networks (vvenv.estimation.export.onnx_model): unscaled Eq. (3) / (4) features "
+            "in (vx_features, vy_features), vx_hat, vy_hat [m/s] out; scaling, clip, mirror symmetrisation and the "
+            "residual wheel velocity are inside; the causal input filter and the feature equations are not."
+        ),
+    )
+    model.ir_version = ONNX_IR_VERSION
+    meta = {
+        "model": name,
+        "model_provenance": provenance or "",
+        "spec": json.dumps(artifact.spec, sort_keys=True),
+        "training_vehicles": json.dumps(artifact.info.get("training_vehicles", [])),
+        "vx_features": json.dumps(names["vx"]),
+        "vy_features": json.dumps(names["vy"]),
+        "units": "inputs: features as vvenv.estimation.features computes them (SI units); outputs: m/s",
+    }
+    helper.set_model_props(model, meta)
+    onnx.checker.check_model(model)
+    return model
