@@ -25,6 +25,7 @@ Thresholds (``MonitorThresholds``) each have a physical reason, stated with them
 from __future__ import annotations
 
 import math
+import statistics
 from collections import deque
 from dataclasses import dataclass, fields
 
@@ -131,12 +132,6 @@ class MonitorThresholds:
             value = getattr(self, f.name)
             if not (math.isfinite(value) and value > 0):
                 raise InvalidParameterError(f"monitor threshold {f.name} must be finite and > 0, got {value}")
-
-
-def _median(values: list[float]) -> float:
-    s = sorted(values)
-    n = len(s)
-    return s[n // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2])
 
 
 class _Channel:
@@ -298,7 +293,7 @@ class SensorMonitor:
             others = [j for j in range(4) if j != i and not self.wheels[j].fault]
             cons = jump = False
             if others:
-                ref = _median([v[j] for j in others])
+                ref = statistics.median([v[j] for j in others])
                 e = v[i] - ref
                 cons = self._disagrees(i, v)
                 if ch.e_good is not None and abs(e - ch.e_good) > self.jump:
