@@ -7,8 +7,11 @@ import numpy as np
 import pytest
 
 from recorders import build_dataset, read_episode
-from train.pipeline import TrainArgs, episode_id, estimate_episode, train
+from train.data import episode_id
+from train.evaluate import estimate_episode
+from train.pipeline import TrainArgs, train
 from vvenv.estimation import EstimatorArtifact
+from vvenv.estimation.features import FeatureSpec
 from vvenv.estimation.metrics import rmse
 from vvenv.scenarios.campaigns import TestSpec
 
@@ -58,9 +61,8 @@ def model(tmp_path_factory):
         patience=10,
         samples_per_epoch=50_000,
         batch=256,
-        kinematic=True,
+        features=FeatureSpec(kinematic=True, residual=True),
         robust_scaling=True,
-        residual=True,
         test_share=0.3,
         baselines=(),
         progress=False,

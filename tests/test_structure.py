@@ -15,7 +15,8 @@ from scipy.signal import butter
 from vvenv.estimation.features import INPUT_SIGNALS, butterworth2
 
 ROOT = Path(__file__).resolve().parent.parent
-CLI_MAY_IMPORT_TRAIN = {"vvenv/cli.py"}  # the command line runs `vvenv train` / `vvenv evaluate`
+# the command line runs `vvenv train` / `vvenv evaluate`; the demo walks the whole chain, training included
+CLI_MAY_IMPORT_TRAIN = {"vvenv/cli.py", "vvenv/demo.py"}
 
 
 def _imports(path: Path) -> set[str]:

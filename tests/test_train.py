@@ -14,6 +14,10 @@ import numpy as np
 import pytest
 
 from recorders import Episode, EpisodeRecorder, read_episode, record_test
+from train.config import ROBUST_CLIP, ROBUST_PERCENTILE
+from train.data import group_key as group_of
+from train.data import load_episodes, split_groups
+from train.evaluate import ESTIMATORS, estimate_episode, load_model
 from train.features import (
     REQUIRED_COLUMNS,
     REQUIRED_VEHICLE,
@@ -30,21 +34,9 @@ from train.features import (
     vy_feature_names,
     vy_features,
 )
-from train.models import make_fnn, numpy_fnn
+from train.models import VALIDATION_SAMPLES, make_fnn, numpy_fnn, predict_sequence
 from train.observer import TUNING_GRID, ObserverTuning, identify_stiffness, run_ekf, true_stiffness
-from train.pipeline import (
-    ESTIMATORS,
-    ROBUST_CLIP,
-    ROBUST_PERCENTILE,
-    VALIDATION_SAMPLES,
-    TrainArgs,
-    estimate_episode,
-    evaluate,
-    load_episodes,
-    split_groups,
-    train,
-)
-from train.pipeline import group_key as group_of
+from train.pipeline import TrainArgs, evaluate, train
 from vvenv.estimation import ArtifactError, EstimatorArtifact
 from vvenv.estimation.metrics import MIN_PEAK, nrms, rmse, score_episode
 from vvenv.scenarios.campaigns import TestSpec
@@ -763,16 +755,9 @@ def test_train_writes_the_model_folder(trained, recorded, bad_folder):
 
     art = EstimatorArtifact.load(out / "estimator.npz")
     spec = _spec(art)
-    assert spec == FeatureSpec(
-        q=args.q,
-        history=args.history,
-        normalized=args.normalized,
-        filter_inputs=args.filter_inputs,
-        kinematic=args.kinematic,
-        residual=args.residual,
-    )
+    assert spec == args.features == FeatureSpec(kinematic=True, residual=True)  # the shipped configuration
     assert art.spec["clip"] == (ROBUST_CLIP if args.robust_scaling else None)
-    n_vy = 10 + 2 * args.history + 2 * args.kinematic
+    n_vy = 10 + 2 * spec.history + 2 * spec.kinematic
     assert len(art.vx.weights) == len(art.vy.weights) == 4 and art.vx.weights[0].shape == (8, 15)
     assert art.vy.weights[0].shape == (8, n_vy) and art.spec["vx_features"] == vx_feature_names(spec)
     assert art.spec["vy_features"] == vy_feature_names(spec) and len(vy_feature_names(spec)) == n_vy
@@ -817,7 +802,7 @@ def _fnn_vy(art: EstimatorArtifact, fy: np.ndarray) -> np.ndarray:
 
 
 def _validation_mse(log: dict, predict, y: np.ndarray, seed: int) -> float:
-    """The MSE of ``predict`` on the validation samples _fit scores (a random subset of VALIDATION_SAMPLES)."""
+    """The MSE of ``predict`` on the validation samples fit_network scores (a random subset of VALIDATION_SAMPLES)."""
     idx = np.random.default_rng(seed).permutation(len(y))[:VALIDATION_SAMPLES]
     return float(np.mean((predict[idx] - y[idx]) ** 2))
 
@@ -827,8 +812,6 @@ def test_every_network_has_the_same_budget_and_stopping_rule(trained):
     training samples) samples and stopped by the one rule: early stopping after ``patience`` epochs without a
     better validation loss, the best epoch kept. The kept model's validation MSE, recomputed from the saved
     networks on the validation tests, is the least of its val_loss (not the last epoch's)."""
-    from train.pipeline import _load_baselines, _predict_sequence
-
     out, args = trained.out, trained.args
     training = _json(out / "training.json")
     per_epoch = min(args.samples_per_epoch, training["samples"])
@@ -848,7 +831,7 @@ def test_every_network_has_the_same_budget_and_stopping_rule(trained):
     assert stopped_early  # the rule is exercised, not only the cap
     # recompute each kept network's validation loss from the model folder
     art = EstimatorArtifact.load(out / "estimator.npz")
-    baselines = _load_baselines(out, art, training["args"])
+    baselines = load_model(out)[2]
     spec = _spec(art)
     val = [episode_signals(read_episode(p), spec) for p in training["validation_episodes"]]
     fx = [vx_features(s, spec) for s in val]
@@ -859,8 +842,8 @@ def test_every_network_has_the_same_budget_and_stopping_rule(trained):
     # the baselines learn what the FNN's network does (the residual too) on the same scaled features
     prior = [_fnn_vx(art, f) - art.vx(art.scale_vx(f)) for f in fx]
     for kind, (mx, my) in baselines.items():
-        vx_hat = [_predict_sequence(mx, art.scale_vx(f), args.window) + p for f, p in zip(fx, prior, strict=True)]
-        vy_hat = [_predict_sequence(my, art.scale_vy(f), args.window) for f in fy]
+        vx_hat = [predict_sequence(mx, art.scale_vx(f), args.window) + p for f, p in zip(fx, prior, strict=True)]
+        vy_hat = [predict_sequence(my, art.scale_vy(f), args.window) for f in fy]
         predictions[kind] = {"vx": np.concatenate(vx_hat), "vy": np.concatenate(vy_hat)}
     assert set(predictions) == set(training["budgets"])
     not_last = 0
@@ -1039,13 +1022,12 @@ def test_report_recomputed_from_predictions(trained, recorded, unseen, extended)
     unseen cars), OBS is the EKF with the car's true stiffness and OBS_ID the one with the identified stiffness
     (the fit of identify_stiffness on the car's own dry steering tests), absent for a car without them; a
     one-test group's summary is summarise() of that test's score."""
-    from train.pipeline import _load_baselines
     from vvenv.estimation.metrics import summarise
 
     out, report = trained.out, trained.report
     art = EstimatorArtifact.load(out / "estimator.npz")
     training = _json(out / "training.json")
-    baselines = _load_baselines(out, art, training["args"])
+    baselines = load_model(out)[2]
     identified = {k: tuple(v) for k, v in report["observer"]["identified_stiffness"].items()}
     left_out = {k: v and tuple(v) for k, v in report["observer"]["left_out_stiffness"].items()}
     observer = {

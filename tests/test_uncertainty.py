@@ -295,6 +295,11 @@ def test_train_ensemble_never_shows_a_member_its_calibration_cars(tmp_path):
         assert {"c_class_sedan", "e_class_suv", "escalade"} <= seen
     ensemble = load_estimator(tmp_path / "ens" / "ensemble.npz")
     assert ensemble.info["calibration_cars"] == summary["calibration_cars"]
+    for i, member in enumerate(ensemble.members):  # fit's own artifacts, the same bits as each member's file
+        saved = EstimatorArtifact.load(tmp_path / "ens" / f"member_{i}" / "estimator.npz").to_arrays()
+        assert member.to_arrays().keys() == saved.keys()
+        for key, value in member.to_arrays().items():
+            np.testing.assert_array_equal(value, saved[key], err_msg=key)
     assert all(math.isfinite(c.a) and math.isfinite(c.c) for c in ensemble.calibration.values())
     names = [c if isinstance(c, str) else c.name for c in cars]
     assert choose_cars(names, 2, 3, 1, 1) == (summary["calibration_cars"], [m["left_out"] for m in summary["members"]])

@@ -26,8 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
+from train.config import TrainArgs
+from train.data import load_episodes, split
+from train.evaluate import naive_vx, report_groups
 from train.features import DatasetError, episode_signals, vx_features, vy_features
-from train.pipeline import TrainArgs, load_episodes, naive_vx, report_groups, source_commit, train
+from train.fit import fit, save_model
+from train.markdown import table
+from train.provenance import source_commit
 from vvenv.estimation import EnsembleArtifact, EstimatorArtifact, load_estimator
 from vvenv.estimation.ensemble import Calibration
 from vvenv.estimation.features import FeatureSpec
@@ -143,9 +148,11 @@ def train_ensemble(
             exclude_vehicles=tuple(calibration_cars + dropped[i]),
             **train_args,
         )
-        summary = train(args, episodes)
+        kept = [e for e in episodes if e.metadata.get("vehicle") not in args.exclude_vehicles]
+        member = fit(args, split(kept, args.test_share, args.validation_share, args.seed))
+        summary = save_model(member, args.out)  # the member's own model folder, as `vvenv train` writes it
         summaries.append({k: summary[k] for k in ("fnn_wall_s", "samples", "training_vehicles")})
-        artifacts.append(EstimatorArtifact.load(out / f"member_{i}" / "estimator.npz"))
+        artifacts.append(member.artifact)
     uncalibrated = EnsembleArtifact(tuple(artifacts), {"vx": Calibration(0, 1), "vy": Calibration(0, 1)}, {})
     held = [e for e in episodes if e.metadata.get("vehicle") in calibration_cars]
     parts = [ensemble_estimates(uncalibrated, e) for e in held]
@@ -286,9 +293,18 @@ def markdown(result: dict, observer: dict | None = None) -> str:
         "Share of samples with |error| below 1 and 2 sigma per group (targets 68 ± 10 % and 95 ± 5 %), RMS sigma, "
         "and the RMSE of the ensemble's mean beside the single estimator, the trivial estimates and the observer.",
         "",
-        "| group | episodes | vx within 1σ / 2σ [%] | vx RMS σ | vx RMSE: ensemble / single / wheels / OBS | "
-        "vy within 1σ / 2σ [%] | vy RMS σ | vy RMSE: ensemble / single / vy = 0 / OBS |",
-        "|---|---|---|---|---|---|---|---|",
+        *table(
+            [
+                "group",
+                "episodes",
+                "vx within 1σ / 2σ [%]",
+                "vx RMS σ",
+                "vx RMSE: ensemble / single / wheels / OBS",
+                "vy within 1σ / 2σ [%]",
+                "vy RMS σ",
+                "vy RMSE: ensemble / single / vy = 0 / OBS",
+            ]
+        ),  # fmt: skip
     ]
     for g, r in result["groups"].items():
         x, y = r["vx"], r["vy"]
@@ -391,10 +407,10 @@ def run(args) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     write_atomic(out / "uncertainty.json", json.dumps(result, indent=1))
-    table = markdown(result, observer_rmse(args.observer_report))
-    write_atomic(out / "uncertainty.md", table)
+    text = markdown(result, observer_rmse(args.observer_report))
+    write_atomic(out / "uncertainty.md", text)
     plot(result, traces, out / "uncertainty.png")
-    print(table)
+    print(text)
     print(f"wrote {out / 'ensemble.npz'}, uncertainty.json, uncertainty.md and uncertainty.png in {out}")
     return 0
 

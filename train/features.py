@@ -38,6 +38,7 @@ __all__ = [
     "FeatureSpec",
     "Scaler",
     "check_episode",
+    "delayed",
     "episode_signals",
     "online_identification",
     "physics_vy",
@@ -63,7 +64,7 @@ def _lowpass(x: np.ndarray, spec: FeatureSpec, zero_phase: bool) -> np.ndarray:
     return lfilter(b, a, x - x[:1], axis=0) + x[:1]  # start from the first value (no start-up transient)
 
 
-def _delayed(x: np.ndarray, q: int) -> np.ndarray:
+def delayed(x: np.ndarray, q: int) -> np.ndarray:
     """x(k - q), holding the first value for the first q samples (causal)."""
     return np.concatenate((np.repeat(x[:1], q, axis=0), x[:-q]), axis=0)
 
@@ -141,7 +142,7 @@ def vx_features(s: EpisodeSignals, spec: FeatureSpec) -> np.ndarray:
     """Eq. (3) for every sample of an episode: (samples, 15)."""
     scales = FeatureScales.of(s.vehicle, spec.normalized)
     return _vx_features(
-        s.ax, _delayed(s.ax, spec.q), s.r, s.omega, _diff(s.omega), _diff(s.r), scales, 1.0 / spec.rate_hz
+        s.ax, delayed(s.ax, spec.q), s.r, s.omega, _diff(s.omega), _diff(s.r), scales, 1.0 / spec.rate_hz
     )
 
 
@@ -189,13 +190,13 @@ def vy_features(s: EpisodeSignals, vx_hat: np.ndarray, spec: FeatureSpec, vy_phy
         vy_phys = physics_vy(s, vx_hat)
     scales = FeatureScales.of(s.vehicle, spec.normalized, spec.axle_stiffness)
     lags = [j * spec.q for j in range(2, spec.history + 2)]
-    r_past = np.stack([_delayed(s.r, d) for d in lags], axis=-1) if lags else np.zeros((len(s.r), 0))
-    ay_past = np.stack([_delayed(s.ay, d) for d in lags], axis=-1) if lags else np.zeros((len(s.ay), 0))
+    r_past = np.stack([delayed(s.r, d) for d in lags], axis=-1) if lags else np.zeros((len(s.r), 0))
+    ay_past = np.stack([delayed(s.ay, d) for d in lags], axis=-1) if lags else np.zeros((len(s.ay), 0))
     return _vy_features(
         s.ax,
         s.ay,
         s.r,
-        _delayed(s.r, spec.q),
+        delayed(s.r, spec.q),
         s.swa,
         s.omega,
         vx_hat,

@@ -31,9 +31,10 @@ import numpy as np
 
 from recorders.logs import SIGNALS, vehicle_params
 from recorders.mcap_io import Episode
+from train.evaluate import ESTIMATORS, estimate_episode, online_stiffness, without_stiffness
 from train.features import DatasetError, online_identification, physics_vy, vy_features
+from train.markdown import table
 from train.observer import ObserverTuning, identify_stiffness, run_ekf
-from train.pipeline import ESTIMATORS, estimate_episode, online_stiffness, without_stiffness
 from vvenv.estimation import EstimatorArtifact, load_estimator
 from vvenv.estimation.features import FeatureSpec
 from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, ROLL_KEY
@@ -168,15 +169,13 @@ def _scores(truths, estimates) -> dict:
 def real_markdown(result: dict) -> list[str]:
     """The real-log table (Markdown lines), estimators as rows."""
     names = [e for e in ESTIMATORS if e in result]
-    lines = [
-        f"| estimator ({result['vehicle']}, {len(result['pieces'])} pieces) | vy RMSE [m/s] | vy NRMS per piece "
-        "mean / max [%] | sideslip error RMS [deg] | vx RMSE [m/s] |",
-        "|---|---|---|---|---|",
-    ]
+    header = [f"estimator ({result['vehicle']}, {len(result['pieces'])} pieces)", "vy RMSE [m/s]",
+              "vy NRMS per piece mean / max [%]", "sideslip error RMS [deg]", "vx RMSE [m/s]"]  # fmt: skip
+    rows = []
     for e in names:
         r = result[e]
-        lines.append(
-            f"| {e.upper()} | {r['vy_rmse']:.3f} | {r['vy_nrms']:.1f} / {r['vy_nrms_max']:.1f} | "
-            f"{r['beta_rms_deg']:.2f} | {r['vx_rmse']:.3f} |"
-        )
-    return lines
+        rows.append(
+            (e.upper(), f"{r['vy_rmse']:.3f}", f"{r['vy_nrms']:.1f} / {r['vy_nrms_max']:.1f}",
+             f"{r['beta_rms_deg']:.2f}", f"{r['vx_rmse']:.3f}")
+        )  # fmt: skip
+    return table(header, rows)

@@ -21,8 +21,12 @@ from pathlib import Path
 
 from recorders import build_dataset
 from train import transfer
-from train.pipeline import TrainArgs, evaluate, machine, run_ablations, source_commit, train
+from train.ablations import run_ablations
+from train.markdown import row, table
+from train.pipeline import TrainArgs, evaluate, train
+from train.provenance import machine, source_commit
 from train.real_logs import evaluate_real, real_markdown
+from train.reporting import fmt_number
 from vvenv.files import write_atomic
 from vvenv.online import evaluate_online
 from vvenv.scenarios.campaigns import get_campaign, on_surface, unseen_vehicles
@@ -87,15 +91,14 @@ def write_docs(work: Path, docs: Path, online_results: dict, started: float) -> 
         (work / "ablations.md").read_text(),
         "## Online: the controllers on the estimates and on the truth, near the limit of ice and snow",
         "",
-        "| surface | source | completed | cone hits | NRMS vy [%] | vy RMSE [m/s] | path error RMS [m] |",
-        "|---|---|---|---|---|---|---|",
+        *table(["surface", "source", "completed", "cone hits", "NRMS vy [%]", "vy RMSE [m/s]", "path error RMS [m]"]),
     ]
     for surface, result in online_results.items():
         for source, s in result["summary"].items():
             lines.append(
-                f"| {surface} | {source} | {s['completed']}/{s['tests']} | {s['cone_hits']} | "
-                f"{_num(s.get('nrms_vy'))} | {_num(s.get('rmse_vy'), 3)} | {_num(s.get('path_error_rms'), 3)} |"
-            )
+                row((surface, source, f"{s['completed']}/{s['tests']}", s["cone_hits"], fmt_number(s.get("nrms_vy"), 2),
+                     fmt_number(s.get("rmse_vy")), fmt_number(s.get("path_error_rms"))))
+            )  # fmt: skip
     real = evaluate_real(str(model / "estimator.npz"))
     lines += ["", "## The real race car (tests/fixtures/real: Ferrari 250 LM, GNSS-INS truth), the main model", ""]
     lines += real_markdown(real)
@@ -108,10 +111,6 @@ def write_docs(work: Path, docs: Path, online_results: dict, started: float) -> 
     shutil.copy(work / "ablations.json", docs / "ablations.json")
     for png in model.glob("trace_*.png"):
         shutil.copy(png, docs / png.name)
-
-
-def _num(value, digits: int = 2) -> str:
-    return "-" if value is None else f"{value:.{digits}f}"
 
 
 def main(argv=None) -> int:

@@ -32,8 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-from train.features import DatasetError, FeatureSpec, _delayed
+from train.data import load_episodes
+from train.features import DatasetError, FeatureSpec, delayed
 from train.features import episode_signals as _episode_signals
+from train.markdown import table
 from vvenv.files import save_figure, write_atomic
 
 TARGETS = ("vx", "vy")
@@ -85,7 +87,7 @@ def candidate_signals(episode_signals, q_values=Q_VALUES, target: str = "vy") ->
         columns.append(x)
         names.append(f"{name}(k)")
         for q in q_values:
-            columns.append(_delayed(x, q) if n > q else np.full_like(x, x[0] if n else 0.0))
+            columns.append(delayed(x, q) if n > q else np.full_like(x, x[0] if n else 0.0))
             names.append(f"{name}(k-{q})")
     return np.column_stack(columns), names
 
@@ -267,10 +269,8 @@ def _summary(result: dict) -> str:
 
 
 def _ranking_table(result: dict) -> list[str]:
-    lines = ["| rank | feature | importance [%] |", "|---:|---|---:|"]
-    for i, (name, value) in enumerate(result["importances"].items(), 1):
-        lines.append(f"| {i} | {name} | {value:.1f} |")
-    return lines
+    rows = [(i, name, f"{value:.1f}") for i, (name, value) in enumerate(result["importances"].items(), 1)]
+    return table(["rank", "feature", "importance [%]"], rows, align="rlr")
 
 
 def write_report(result_vx: dict, result_vy: dict, out_dir) -> dict[str, Path]:
@@ -296,8 +296,10 @@ def write_report(result_vx: dict, result_vy: dict, out_dir) -> dict[str, Path]:
         "",
         _summary(result_vx),
         "",
-        "| signal | paper Table 1 [%] | measured, at k [%] | measured, summed over k and histories [%] |",
-        "|---|---:|---:|---:|",
+        *table(
+            ["signal", "paper Table 1 [%]", "measured, at k [%]", "measured, summed over k and histories [%]"],
+            align="lrrr",
+        ),
     ]
     for name in BASE_SIGNALS:
         lines.append(
@@ -318,8 +320,7 @@ def write_report(result_vx: dict, result_vy: dict, out_dir) -> dict[str, Path]:
         "",
         _summary(result_vy),
         "",
-        "| signal | measured, at k [%] | measured, summed over k and histories [%] |",
-        "|---|---:|---:|",
+        *table(["signal", "measured, at k [%]", "measured, summed over k and histories [%]"], align="lrr"),
     ]
     for name, value in result_vy["by_signal"].items():
         lines.append(f"| {name} | {result_vy['current'].get(name, float('nan')):.1f} | {value:.1f} |")
@@ -363,7 +364,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from recorders import RecordingError
-    from train.pipeline import load_episodes
 
     try:
         episodes, excluded = load_episodes(args.data)

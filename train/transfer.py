@@ -21,22 +21,14 @@ import numpy as np
 from scipy.optimize import minimize
 
 from recorders import read_episode
+from train.config import TrainArgs
+from train.data import car_of, episode_id, load_episodes
+from train.evaluate import estimate_episode, online_stiffness, report_groups, without_stiffness
 from train.features import episode_signals, online_identification, physics_vy, vx_features, vy_features
+from train.markdown import row, table
 from train.observer import ObserverTuning
-from train.pipeline import (
-    TrainArgs,
-    car_of,
-    episode_id,
-    estimate_episode,
-    evaluate,
-    load_episodes,
-    machine,
-    online_stiffness,
-    report_groups,
-    source_commit,
-    train,
-    without_stiffness,
-)
+from train.pipeline import evaluate, train
+from train.provenance import machine, source_commit
 from train.real_logs import DEFAULT_REAL, evaluate_real, load_real_logs, real_markdown
 from vvenv.estimation import EstimatorArtifact, load_estimator
 from vvenv.estimation.features import FeatureSpec
@@ -65,12 +57,12 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
         if variants and name not in variants:
             continue
         started = time.time()
-        args = replace(TrainArgs(data=list(data), out=str(out / name), baselines=("obs",), progress=False), **changes)
-        args = replace(args, **train_kwargs)
+        args = TrainArgs(data=list(data), out=str(out / name), baselines=("obs",), progress=False).replace(**changes)
+        args = args.replace(**train_kwargs)
         if not (reuse and (out / name / "training.json").exists()):
             episodes = episodes or load_episodes(data)[0]
             train(args, episodes)
-        if args.physics and "sigma" not in EstimatorArtifact.load(out / name / "estimator.npz").info:
+        if args.features.physics and "sigma" not in EstimatorArtifact.load(out / name / "estimator.npz").info:
             calibrate_physics_sigma(out / name)  # its uncertainty, on its validation tests
         # OBS and OBS_ID do not depend on the variant: run once, with the physics variant (the tables take them there)
         report = evaluate(args.out, args.data, unseen, extended, plots=False, progress=False, far_data=far,
@@ -319,18 +311,18 @@ def markdown(summary: dict) -> list[str]:
         header = ["group"] + (["previous default"] if previous else []) + [LABELS.get(v, v) for v in variants]
         extra = [e for e in ests[1:] if any(e in v["scores"] for v in variants.values())]
         header += [e.upper() for e in extra]
-        lines += [f"## {sig} RMSE [m/s]", "", "| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+        lines += [f"## {sig} RMSE [m/s]", "", *table(header)]
         for g in groups:
             cells = [_cell({"fnn": previous}, "fnn", g, (sig, "rmse"))] if previous else []
             cells += [_cell(v["scores"], "fnn", g, (sig, "rmse")) for v in variants.values()]
             for e in extra:
                 owner = next((v for v in variants.values() if e in v["scores"]), first)
                 cells.append(_cell(owner["scores"], e, g, (sig, "rmse")))
-            lines.append(f"| {g} | " + " | ".join(cells) + " |")
+            lines.append(row([g, *cells]))
         lines.append("")
     lines += ["## At the limit (true |sideslip| > 3 deg): sideslip error RMS [deg] / right sign [%]", ""]
     header = ["group", "samples"] + [LABELS.get(v, v) for v in variants] + ["NAIVE", "OBS", "OBS_ID"]
-    lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    lines += [*table(header)]
     for g in groups:
         limit = first["scores"]["naive"].get(g, {}).get("limit", {})
         if not limit.get("samples"):
@@ -339,14 +331,13 @@ def markdown(summary: dict) -> list[str]:
         for v, est in [(v, "fnn") for v in variants.values()] + [(first, e) for e in ("naive", "obs", "obs_id")]:
             at = v["scores"].get(est, {}).get(g, {}).get("limit", {})
             cells.append(f"{at['beta_rms_deg']:.2f} / {100 * at['sign_share']:.1f}" if at.get("samples") else "-")
-        lines.append(f"| {g} | {limit['samples']} | " + " | ".join(cells) + " |")
+        lines.append(row([g, limit["samples"], *cells]))
     lines.append("")
     for kind, curve in summary.get("identification", {}).items():
         lines += [
             f"## Online identification on {kind} ({curve['cars']} cars): identified / true effective C_r",
             "",
-            "| driving time [s] | median | quartiles | cars |",
-            "|---|---|---|---|",
+            *table(["driving time [s]", "median", "quartiles", "cars"]),
         ]
         for when, q in curve["at_s"].items():
             lines.append(f"| {when} | {q['median']:.3f} | {q['q25']:.3f}-{q['q75']:.3f} | {q['cars']} |")
@@ -360,8 +351,7 @@ def markdown(summary: dict) -> list[str]:
             f"vy_std^2 = a^2 + (c s)^2 + (s rel)^2 (vvenv.estimation.identify.PhysicsSigma), a = {cal['a']:.4f} m/s, "
             f"c = {cal['c']:.3f}, fitted on the model's validation tests; vx_std = {cal['vx_a']:.4f} m/s.",
             "",
-            "| group | within 1 sigma | within 2 sigma | RMS sigma [m/s] | RMSE [m/s] | samples |",
-            "|---|---|---|---|---|---|",
+            *table(["group", "within 1 sigma", "within 2 sigma", "RMS sigma [m/s]", "RMSE [m/s]", "samples"]),
         ]
         for g, c in summary["coverage"]["groups"].items():
             lines.append(

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
+from dataclasses import fields
 from pathlib import Path
 
 from vvenv.errors import VvenvError
@@ -12,75 +12,9 @@ from vvenv.files import write_atomic, write_files
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from vvenv.simulator.analysis import steer_for_lateral_acceleration
-    from vvenv.simulator.drive import step_steer
-    from vvenv.simulator.sensors import SensorConfig
-    from vvenv.simulator.sim import VehicleSim
-    from vvenv.simulator.track import flat_track
+    from vvenv.demo import DemoArgs, run_demo
 
-    print(f"Step steer of the {args.vehicle} at {args.speed_kph:g} km/h, sized for {args.ay:g} m/s^2 on dry asphalt;")
-    print("state after 6 s (vx, vy at the CG, body frame; noise-free sensors):\n")
-    speed = args.speed_kph / 3.6
-    delta = steer_for_lateral_acceleration(args.vehicle, speed, args.ay, "dry")
-    print(f"{'surface':8} {'vx [m/s]':>9} {'vy [m/s]':>9} {'r [deg/s]':>10} {'beta [deg]':>11} {'ay [m/s^2]':>11}")
-    for surface in args.surfaces:
-        sim = VehicleSim(args.vehicle, flat_track(surface), sensors=SensorConfig.ideal())
-        last = step_steer(sim, speed, delta, duration=6.0)[-1]
-        sim.close()
-        t = last.truth
-        print(
-            f"{surface:8} {t.vx:9.3f} {t.vy:9.3f} {math.degrees(t.yaw_rate):10.2f} "
-            f"{math.degrees(t.sideslip):11.2f} {last.sensor('ay'):11.3f}"
-        )
-    from recorders import build_dataset
-    from train.pipeline import TrainArgs, evaluate, train
-    from train.real_logs import evaluate_real
-    from vvenv.online import evaluate_online, print_table
-    from vvenv.scenarios.campaigns import table2, unseen_vehicles
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    print("\n1. Record a small campaign: the first two tests of each Table 2 row (MCAP, 2 processes)")
-    picked, counts = [], {}
-    for spec in table2():
-        if counts.get(spec.row, 0) < 2:
-            picked.append(spec)
-            counts[spec.row] = counts.get(spec.row, 0) + 1
-    manifest = build_dataset(picked, out / "data", workers=2, campaign="demo")
-    t = manifest["totals"]
-    print(f"   {t['episodes']} episodes, {t['samples']} samples, {t['bytes'] / 1e6:.1f} MB in {out / 'data'}")
-    print("\n2. Train the paper's two FNNs on it (10 x 10 Leaky ReLU, mirror symmetric; vy on the vx estimate)")
-    summary = train(TrainArgs(data=[str(out / "data")], out=str(out / "model"), epochs=args.epochs, baselines=("obs",)))
-    print(f"   {summary['samples']} samples, FNNs trained in {summary['fnn_wall_s']:.0f} s")
-    report = evaluate(out / "model", [str(out / "data")], plots=True, progress=False)
-    print("   held-out NRMS [%] (a small demo campaign; `vvenv train` on all 203 tests does far better):")
-    for est in ("fnn", "naive", "obs"):
-        group = report["scores"].get(est, {}).get("heldout")
-        if group:
-            vx, vy = group["vx"], group["vy"]
-            print(
-                f"   {est.upper():5} vx {_mean(vx['nrms'])}  vy {_mean(vy['nrms'])}  vy RMSE {vy['rmse']:.3f} m/s "
-                f"({group['episodes']} episodes)"
-            )
-    print("\n3. Online: the controllers on the shipped default estimator vs on the truth, unseen vehicles")
-    online = evaluate_online(unseen_vehicles()[::3], model="default", out=out / "online")
-    print_table(online)
-    print("\n4. A real race car (Ferrari 250 LM, GNSS-INS truth): the shipped estimators on logs never simulated")
-    for name in ("default", "physics"):
-        real = evaluate_real(name, obs_id=False)
-        print(
-            f"   {name:8} vy RMSE {real['fnn']['vy_rmse']:.3f} m/s (vy = 0: {real['naive']['vy_rmse']:.3f}, "
-            f"EKF with the published stiffness: {real['obs']['vy_rmse']:.3f})"
-        )
-    dlc = next(s for s in picked if s.row == "high_speed_dlc_dry")
-    _drive_png(dlc, out / "dlc.png")
-    print(f"\nwrote {out / 'dlc.png'}, {out / 'model' / 'report.md'} (+ trace PNGs),")
-    print(f"      {out / 'online' / 'online_trace.png'} and {out / 'online' / 'online.json'}")
-    return 0
-
-
-def _mean(entry: dict) -> str:
-    return "   -  " if entry["mean"] is None else f"{entry['mean']:6.2f}"
+    return run_demo(DemoArgs(**{f.name: getattr(args, f.name) for f in fields(DemoArgs)}))
 
 
 def _run_one(spec):
@@ -115,26 +49,6 @@ def _print_results(results) -> None:
         )
 
 
-def _drive_png(spec, filename) -> None:
-    from vvenv.envs.render import save_episode_png
-    from vvenv.scenarios.episode import run_test
-
-    yaws, trace = [], []
-
-    def on_step(obs, action, reward, terminated, truncated, info):
-        yaws.append(info["truth"].yaw)
-        trace.append(info["truth"].position[:2])
-
-    result = run_test(spec, on_step=on_step)
-    env = spec.make_env()
-    env.reset(seed=spec.seed)
-    inner = env.unwrapped
-    outcome = "course done" if result.completed else result.termination
-    title = f"{spec.env_id} {spec.vehicle_name} {spec.speed_kph:g} km/h {spec.surface}: {outcome}"
-    save_episode_png(filename, inner.course, inner.vehicle, trace, title=title, yaws=yaws)
-    env.close()
-
-
 def _drive(args: argparse.Namespace) -> int:
     from vvenv.scenarios.campaigns import TestSpec
 
@@ -151,7 +65,9 @@ def _drive(args: argparse.Namespace) -> int:
     results = _run_specs([spec])
     _print_results(results)
     if args.png:
-        _drive_png(spec, args.png)
+        from vvenv.demo import drive_png
+
+        drive_png(spec, args.png)
         print(f"wrote {args.png}")
     return 0 if results[0].completed else 1
 
@@ -180,39 +96,35 @@ def _campaign(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from recorders import RecordingError, build_dataset, record_test
+    from recorders import build_dataset, record_test
     from vvenv.scenarios.campaigns import TestSpec, get_campaign
 
-    try:
-        if args.env:
-            if not args.out.endswith(".mcap"):
-                raise VvenvError(f"--out must name a .mcap file with --env, got {args.out!r}")
-            out = Path(args.out)
-            spec = TestSpec(
-                test_id=out.stem,
-                row="single",
-                env_id=args.env,
-                vehicle=args.vehicle or "e_class_sedan",
-                surface=args.surface,
-                grade=args.grade,
-                speed_kph=args.speed_kph,
-                seed=args.seed or 0,
-            )
-            entry = record_test(spec, out.parent)
-            print(
-                f"wrote {entry['file']}: {entry['samples']} samples, {entry['duration_s']:.2f} s, "
-                f"{'course done' if entry['completed'] else entry['termination']}"
-            )
-            return 0
-        specs = get_campaign(args.campaign, **({} if args.seed is None else {"seed": args.seed}))
-        if args.vehicles:
-            specs = [s for s in specs if s.vehicle_name in args.vehicles]
-        if args.limit:
-            specs = specs[: args.limit]
-        manifest = build_dataset(specs, args.out, workers=args.workers, executor=args.executor, campaign=args.campaign)
-    except (VvenvError, RecordingError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    if args.env:
+        if not args.out.endswith(".mcap"):
+            raise VvenvError(f"--out must name a .mcap file with --env, got {args.out!r}")
+        out = Path(args.out)
+        spec = TestSpec(
+            test_id=out.stem,
+            row="single",
+            env_id=args.env,
+            vehicle=args.vehicle or "e_class_sedan",
+            surface=args.surface,
+            grade=args.grade,
+            speed_kph=args.speed_kph,
+            seed=args.seed or 0,
+        )
+        entry = record_test(spec, out.parent)
+        print(
+            f"wrote {entry['file']}: {entry['samples']} samples, {entry['duration_s']:.2f} s, "
+            f"{'course done' if entry['completed'] else entry['termination']}"
+        )
+        return 0
+    specs = get_campaign(args.campaign, **({} if args.seed is None else {"seed": args.seed}))
+    if args.vehicles:
+        specs = [s for s in specs if s.vehicle_name in args.vehicles]
+    if args.limit:
+        specs = specs[: args.limit]
+    manifest = build_dataset(specs, args.out, workers=args.workers, executor=args.executor, campaign=args.campaign)
     totals = manifest["totals"]
     print(
         f"{totals['episodes']} episodes in {args.out} ({totals['recorded_now']} recorded now, "
@@ -225,39 +137,10 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from train.features import DatasetError
-    from train.pipeline import TrainArgs, train
+    from train.config import from_namespace
+    from train.pipeline import train  # here: it needs torch, the train extra (a clear error without it)
 
-    if args.paper:
-        args.no_kinematic = args.no_residual = args.max_scaling = True
-    try:
-        summary = train(
-            TrainArgs(
-                data=args.data,
-                out=args.out,
-                seed=args.seed,
-                epochs=args.epochs,
-                patience=args.patience,
-                samples_per_epoch=args.samples_per_epoch,
-                layers=args.layers,
-                width=args.width,
-                q=args.q,
-                history=args.history,
-                normalized=not args.no_normalization,
-                filter_inputs=not args.raw,
-                symmetric=not args.asymmetric,
-                kinematic=not args.no_kinematic,
-                residual=not args.no_residual,
-                axle_stiffness=args.axle_stiffness,
-                physics=args.physics,
-                robust_scaling=not args.max_scaling,
-                augment=args.augment,
-                baselines=tuple(args.baselines),
-            )
-        )
-    except DatasetError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    summary = train(from_namespace(args))
     print(
         f"trained on {len(summary['train_episodes'])} episodes ({summary['samples']} samples, vehicles "
         f"{', '.join(summary['training_vehicles'])}); FNNs in {summary['fnn_wall_s']:.0f} s, all in "
@@ -269,27 +152,19 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
-    from train.features import DatasetError
-    from train.pipeline import TrainArgs, ablation_markdown, evaluate, run_ablations
-    from vvenv.estimation import ArtifactError
+    from train.ablations import ablation_markdown, run_ablations
+    from train.config import TrainArgs
+    from train.evaluate import load_model
+    from train.pipeline import evaluate
 
     model = Path(args.model)
-    try:
-        evaluate(model, args.data, unseen_data=args.unseen or [], extended_data=args.extended or [])
-        if args.ablations is not None:
-            import json
-
-            stored = json.loads((model / "training.json").read_text())["args"]
-            base = TrainArgs(**{k: (tuple(v) if isinstance(v, list) and k != "data" else v) for k, v in stored.items()})
-            base = replace(base, data=[d for d in base.data if d not in args.ablations])  # Table 2 only
-            results = run_ablations(base, model, args.ablations, args.unseen or [], args.extended or [])
-            with open(model / "report.md", "a") as f:
-                f.write("\n" + ablation_markdown(results))
-    except (DatasetError, ArtifactError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    evaluate(model, args.data, unseen_data=args.unseen or [], extended_data=args.extended or [])
+    if args.ablations is not None:
+        base = TrainArgs.from_dict(load_model(model)[0]["args"])
+        base = base.replace(data=[d for d in base.data if d not in args.ablations])  # Table 2 only
+        results = run_ablations(base, model, args.ablations, args.unseen or [], args.extended or [])
+        with open(model / "report.md", "a") as f:
+            f.write("\n" + ablation_markdown(results))
     print((model / "report.md").read_text())
     print(f"wrote {model / 'report.md'}, {model / 'report.json'} and the trace PNGs")
     return 0
@@ -297,7 +172,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _evaluate_online(args: argparse.Namespace) -> int:
     from vvenv.online import evaluate_online, print_table
-    from vvenv.scenarios.campaigns import get_campaign
+    from vvenv.scenarios.campaigns import get_campaign, on_surface
 
     if args.faults:
         if args.limit or args.model != "default" or args.campaign != "unseen":
@@ -307,22 +182,16 @@ def _evaluate_online(args: argparse.Namespace) -> int:
             )
             return 2
         return _fault_costs(args)
-    try:
-        specs = get_campaign(args.campaign)
-        specs = specs[: args.limit] if args.limit else specs
-        if args.surface:
-            from vvenv.scenarios.campaigns import on_surface
-
-            picked = on_surface(specs, args.surface)
-            print(f"{args.surface}: the speed each test's car can make there (near its limit), km/h:")
-            for before, spec in zip(specs, picked, strict=True):
-                note = "" if spec.feasible else " (infeasible even at the floor)"
-                print(f"  {spec.test_id}: {before.speed_kph:g} -> {spec.speed_kph:g}{note}")
-            specs = picked
-        result = evaluate_online(specs, model=args.model, out=args.out)
-    except VvenvError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    specs = get_campaign(args.campaign)
+    specs = specs[: args.limit] if args.limit else specs
+    if args.surface:
+        picked = on_surface(specs, args.surface)
+        print(f"{args.surface}: the speed each test's car can make there (near its limit), km/h:")
+        for before, spec in zip(specs, picked, strict=True):
+            note = "" if spec.feasible else " (infeasible even at the floor)"
+            print(f"  {spec.test_id}: {before.speed_kph:g} -> {spec.speed_kph:g}{note}")
+        specs = picked
+    result = evaluate_online(specs, model=args.model, out=args.out)
     print_table(result)
     print(f"wrote {Path(args.out) / 'online.json'} and {Path(args.out) / 'online_trace.png'}")
     return 0
@@ -342,7 +211,7 @@ def _fault_costs(args: argparse.Namespace) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         write_atomic(out / "fault_costs.json", json.dumps(rows, indent=1))
-    except (VvenvError, OSError) as err:
+    except OSError as err:  # the folder cannot be made (write errors are OutputError, a VvenvError, for main)
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(format_control_table(rows))
@@ -383,11 +252,7 @@ def _identify(args: argparse.Namespace) -> int:
     from recorders.logs import identify_logs
 
     info: dict = {}
-    try:
-        out = identify_logs(args.inputs, args.vehicle, args.out, model=args.model, info=info)
-    except VvenvError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    out = identify_logs(args.inputs, args.vehicle, args.out, model=args.model, info=info)
     print(
         f"identified from {info['logs']} log(s), {info['seconds']:.0f} s of driving, {info['updates']} updates: "
         f"C_f = {out['front_axle_stiffness']:.0f} +- {out['front_axle_stiffness_std']:.0f} N/rad, "
@@ -399,14 +264,9 @@ def _identify(args: argparse.Namespace) -> int:
 def _evaluate_real(args: argparse.Namespace) -> int:
     import json
 
-    from train.features import DatasetError
     from train.real_logs import DEFAULT_REAL, evaluate_real, real_markdown
 
-    try:
-        result = evaluate_real(args.model, args.logs or DEFAULT_REAL)
-    except (VvenvError, DatasetError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    result = evaluate_real(args.model, args.logs or DEFAULT_REAL)
     print("\n".join(real_markdown(result)))
     if args.out:
         write_atomic(Path(args.out), json.dumps(result, indent=1))
@@ -414,26 +274,21 @@ def _evaluate_real(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-
     from recorders.logs import vehicle_params
     from vvenv.estimation import resolve_estimator
     from vvenv.estimation.export import c_source, onnx_model
     from vvenv.simulator.vehicles import CATALOG, get_vehicle
 
     out = Path(args.out)
-    try:
-        model = resolve_estimator(args.model)
-        # the one vehicle loader of vvenv estimate / identify: validated, a given axle stiffness kept
-        vehicle = get_vehicle(args.vehicle) if args.vehicle in CATALOG else vehicle_params(args.vehicle)
-        if args.format == "c":
-            header, source = c_source(model, vehicle, real="float")
-            files = {"vvenv_estimator.h": header.encode(), "vvenv_estimator.c": source.encode()}
-        else:
-            files = {"vvenv_estimator.onnx": onnx_model(model, dtype="float32").SerializeToString()}
-        write_files({out / name: data for name, data in files.items()})  # both files or neither
-    except VvenvError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    model = resolve_estimator(args.model)
+    # the one vehicle loader of vvenv estimate / identify: validated, a given axle stiffness kept
+    vehicle = get_vehicle(args.vehicle) if args.vehicle in CATALOG else vehicle_params(args.vehicle)
+    if args.format == "c":
+        header, source = c_source(model, vehicle, real="float")
+        files = {"vvenv_estimator.h": header.encode(), "vvenv_estimator.c": source.encode()}
+    else:
+        files = {"vvenv_estimator.onnx": onnx_model(model, dtype="float32").SerializeToString()}
+    write_files({out / name: data for name, data in files.items()})  # both files or neither
     for name, data in files.items():
         print(f"wrote {out / name} ({len(data)} bytes)")
     if args.format == "c":
@@ -460,7 +315,11 @@ def _env_id(text: str) -> str:
     return f"{NAMESPACE}/{name}"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``vvenv`` parser. ``command``: the subcommand that will be parsed (``""``: none, as in ``vvenv --help``);
+    only its help text is then complete, so that building the parser imports nothing heavy the command does not
+    need (``vvenv export --help`` loads no pybullet). None: every subcommand's help is complete."""
+    from train.config import add_arguments as add_train_arguments
     from vvenv.simulator.surfaces import SURFACES
     from vvenv.simulator.vehicles import CATALOG
 
@@ -526,37 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     record.set_defaults(func=_record)
 
     tr = sub.add_parser("train", help="train the paper's FNN estimators and the baselines on recorded data")
-    tr.add_argument("--data", nargs="+", required=True, help="folders of recordings (vvenv record)")
-    tr.add_argument("--out", required=True, help="model folder to write")
-    tr.add_argument("--seed", type=int, default=0, help="split, initialisation and batch seed")
-    tr.add_argument("--epochs", type=int, default=40, help="most epochs of any network (early stopping ends sooner)")
-    tr.add_argument("--patience", type=int, default=6, help="early stopping: epochs without a better validation loss")
-    tr.add_argument("--samples-per-epoch", type=int, default=100_000, help="samples per epoch, every network alike")
-    tr.add_argument("--layers", type=int, default=10, help="FNN hidden layers (paper: 10)")
-    tr.add_argument("--width", type=int, default=10, help="FNN neurons per layer (paper: 10)")
-    tr.add_argument("--q", type=int, default=8, help="history offset q [samples] (paper: 2, 4, 6, 8)")
-    tr.add_argument("--history", type=int, default=4, help="further past samples of the vy inputs")
-    tr.add_argument("--no-normalization", action="store_true", help="ablation: no vehicle-parameter normalisation")
-    tr.add_argument("--raw", action="store_true", help="ablation: no 10 Hz input filter")
-    tr.add_argument(
-        "--asymmetric", action="store_true", help="the paper's plain FNNs, not built mirror symmetric (vx even, vy odd)"
-    )
-    tr.add_argument(
-        "--paper", action="store_true", help="the paper's configuration: --no-kinematic --no-residual --max-scaling"
-    )
-    tr.add_argument("--no-kinematic", action="store_true", help="without the kinematic vy inputs l_r r, vx delta l_r/L")
-    tr.add_argument("--no-residual", action="store_true", help="the vx FNN outputs vx, not a wheel-velocity correction")
-    tr.add_argument(
-        "--axle-stiffness", action="store_true", help="add the rear-axle vy input (needs C_r: rear_axle_stiffness)"
-    )
-    tr.add_argument(
-        "--physics",
-        action="store_true",
-        help="the hybrid: the vy network corrects the physics vy of the rear-axle stiffness identified online",
-    )
-    tr.add_argument("--max-scaling", action="store_true", help="Eq. (7) by the maxima (not the 99.9th percentile)")
-    tr.add_argument("--augment", type=int, default=0, help="copies of each test with a drawn IMU bias and noise")
-    tr.add_argument("--baselines", nargs="*", default=["obs", "rnn", "gru", "cnn"], help="baselines to train too")
+    add_train_arguments(tr)  # one flag per TrainArgs field: its default and help live there
     tr.set_defaults(func=_train)
 
     ev = sub.add_parser("evaluate", help="evaluate a trained model: report.md, report.json and PNG plots")
@@ -599,7 +428,12 @@ def build_parser() -> argparse.ArgumentParser:
     online.add_argument("--out", default="online_out", help="folder for online.json and the plot")
     online.set_defaults(func=_evaluate_online)
 
-    from recorders.logs import columns_help
+    if command in (None, "estimate"):
+        from recorders.logs import columns_help
+    else:  # recorders loads pybullet, which prints its build banner: only for the estimate command's own help
+
+        def columns_help() -> str:
+            return "(see vvenv estimate --help)"
 
     est = sub.add_parser(
         "estimate",
@@ -754,7 +588,9 @@ def _physics_card(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), "")  # vvenv has no option that takes a value
+    args = build_parser(command).parse_args(argv)
     try:
         return args.func(args)
     except VvenvError as err:  # every typed error of vvenv: its message, exit 2, no traceback
