@@ -9,11 +9,14 @@ import math
 
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from train.features import SIDE, EpisodeSignals
 from train.observer import (
+    SERIES_TOLERANCE,
     TUNING_GRID,
     ObserverTuning,
+    discrete_single_track,
     identify_stiffness,
     run_ekf,
     true_stiffness,
@@ -21,7 +24,7 @@ from train.observer import (
 )
 from vvenv.estimation.metrics import nrms, rmse
 from vvenv.simulator.analysis import effective_axle_stiffness
-from vvenv.simulator.vehicles import get_vehicle
+from vvenv.simulator.vehicles import CATALOG, get_vehicle
 
 RATE = 100.0
 VEHICLE = get_vehicle("c_class_sedan").to_dict()
@@ -249,3 +252,26 @@ def test_ekf_beats_zero_on_a_recorded_step_steer(recorded):
     assert identified[0] == pytest.approx(true_stiffness(s.vehicle)[0], rel=0.1)  # measured +1.6 %
     _, vy_id = run_ekf(s, identified, ObserverTuning())
     assert rmse(s.vy, vy_id) < zero / 2
+
+
+def test_discretisation_equals_the_matrix_exponential():
+    """The observer's discrete single-track model (third-order series) against the exact zero-order hold,
+    scipy.linalg.expm of [[A, B], [0, 0]] dt = [[Phi, Gamma], [0, 1]]: within SERIES_TOLERANCE for every catalog
+    car at 5-60 m/s and 100 Hz, and converging at the series' rate (half the step: Phi error / 16, Gamma / 8,
+    asymptotically)."""
+    vx = np.array([5.0, 10.0, 20.0, 40.0, 60.0])
+    for name, car in CATALOG.items():
+        v = dataclasses.asdict(car)
+        errors = []
+        for dt in (0.01, 0.005):
+            phi, gamma, (a00, a01, a10, a11, b0, b1) = discrete_single_track(true_stiffness(v), v, vx, dt)
+            worst = [0.0, 0.0]
+            for k in range(len(vx)):
+                exact = expm(np.array([[a00[k], a01[k], b0], [a10[k], a11[k], b1], [0.0, 0.0, 0.0]]) * dt)
+                series_phi = np.array([[phi[0][k], phi[1][k]], [phi[2][k], phi[3][k]]])
+                series_gamma = np.array([gamma[0][k], gamma[1][k]])
+                worst[0] = max(worst[0], float(np.max(np.abs(series_phi - exact[:2, :2]))))
+                worst[1] = max(worst[1], float(np.max(np.abs(series_gamma - exact[:2, 2]) / np.abs(exact[:2, 2]))))
+            errors.append(worst)
+        assert errors[0][0] < SERIES_TOLERANCE[0] and errors[0][1] < SERIES_TOLERANCE[1], name
+        assert errors[1][0] < errors[0][0] / 12 and errors[1][1] < errors[0][1] / 6, name  # O(dt^4), O(dt^3)

@@ -62,6 +62,7 @@ from vvenv.simulator.vehicles import vehicle_from_dict
 G = 9.81  # [m/s^2]
 MIN_LATERAL_SPEED = 2.0  # [m/s]: below it the single-track pseudo-measurement is skipped (slip angles undefined)
 KINEMATIC_STD = 0.05  # [m/s]: std of the kinematic single-track vy below MIN_LATERAL_SPEED (no tire slip)
+SERIES_TOLERANCE = (3e-4, 1e-3)  # discrete_single_track against expm: |Phi error| [-], |Gamma error| / |Gamma|
 MISMATCH_WINDOW = 0.1  # [s]: the wheel accelerations of the slip test are differences over this window
 INITIAL_STD = (0.5, 0.3)  # [m/s]: std of the initial vx (wheel speeds) and vy (0) estimates
 STIFFNESS_PER_LOAD_DEG = 0.19  # start of the identification: cornering stiffness per newton of load [1/deg]
@@ -222,10 +223,16 @@ def true_stiffness(vehicle: dict) -> tuple[float, float]:
     return float(c_f), float(c_r)
 
 
-def _discrete_bicycle(stiffness, v: dict, vx: np.ndarray, dt: float):
+def discrete_single_track(stiffness, v: dict, vx: np.ndarray, dt: float):
     """Per sample, the single-track model x' = A(vx) x + B delta (x = [vy, r]) discretised with the series of
     the matrix exponential to third order: Phi = I + A dt + A^2 dt^2 / 2 + A^3 dt^3 / 6, Gamma = (I dt +
-    A dt^2 / 2 + A^2 dt^3 / 6) B. Returns the entries of Phi (4 arrays) and Gamma (2 arrays)."""
+    A dt^2 / 2 + A^2 dt^3 / 6) B. Returns the entries of Phi (4 arrays), of Gamma (2 arrays) and of A, B.
+
+    Why a series and not ``scipy.linalg.expm`` of [[A, B], [0, 0]] dt (exact): A changes with vx at every sample
+    and the stiffness fit evaluates the model tens of times on some 10^4 samples per car; expm costs 0.1 ms per
+    3 x 3 matrix called one by one (6 ms batched, scipy 1.17, 2-core VM): minutes per car against milliseconds.
+    The series agrees with expm within ``SERIES_TOLERANCE`` on every catalog car at 5-60 m/s at 100 Hz
+    (tests/test_observer.py), the largest where |A dt| is largest (5 m/s)."""
     c_f, c_r = stiffness
     m, iz, lf, lr = v["mass"], v["yaw_inertia"], v["lf"], v["lr"]
     a00 = -(c_f + c_r) / (m * vx)
@@ -253,7 +260,7 @@ def _segments(mask: np.ndarray) -> list[tuple[int, int]]:
 def _simulate_yaw_rate(stiffness, v: dict, vx: np.ndarray, delta: np.ndarray, dt: float) -> np.ndarray:
     """The single-track model's yaw rate [rad/s] driven by ``delta`` at the speed ``vx`` (> 0 throughout),
     from the steady state of the first sample."""
-    phi, gamma, (a00, a01, a10, a11, b0, b1) = _discrete_bicycle(stiffness, v, vx, dt)
+    phi, gamma, (a00, a01, a10, a11, b0, b1) = discrete_single_track(stiffness, v, vx, dt)
     det = a00[0] * a11[0] - a01[0] * a10[0]
     if abs(det) > 1e-9:  # x0 = -A^-1 B delta0 (straight: 0)
         vy = -(a11[0] * b0 - a01[0] * b1) * delta[0] / det
