@@ -10,6 +10,7 @@ import math
 import time
 
 import numpy as np
+from tqdm import tqdm
 
 from train.features import DatasetError
 from vvenv.errors import VvenvError
@@ -25,7 +26,6 @@ class TrainingExtraError(VvenvError, ImportError):
 try:
     import torch
     import torch.nn as nn
-    from tqdm import tqdm
 except ModuleNotFoundError as err:
     if err.name != "torch":
         raise
