@@ -15,6 +15,7 @@ from tqdm import tqdm
 from train.features import DatasetError
 from vvenv.errors import VvenvError
 from vvenv.estimation.fnn import NumpyFNN
+from vvenv.files import atomic_open
 
 VALIDATION_SAMPLES = 20_000  # samples of the validation tests scored after every epoch (the same for every model)
 
@@ -241,7 +242,8 @@ def save_baselines(path, baselines: dict) -> None:
         kind: {"vx": mx.state_dict(), "vy": my.state_dict(), "scale": torch.tensor([mx.output_scale, my.output_scale])}
         for kind, (mx, my) in baselines.items()
     }
-    torch.save(state, path)
+    with atomic_open(path, "wb") as f:  # complete or absent (vvenv.files)
+        torch.save(state, f)
 
 
 def load_baselines(path, n_vx: int, n_vy: int, window: int, width: int, layers: int) -> dict:
