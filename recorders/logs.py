@@ -39,14 +39,14 @@ import numpy as np
 from tqdm import tqdm
 
 from recorders.mcap_io import read_episode
-from vvenv.errors import VvenvError
+from vvenv.errors import LogError
 from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.backends import BACKENDS, make_estimator
-from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS, out_of_range
-from vvenv.estimation.identify import FRONT_KEY, MIN_UPDATES, REAR_KEY, ROLL_KEY
+from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
+from vvenv.estimation.identify import FRONT_KEY, MIN_UPDATES, REAR_KEY
 from vvenv.estimation.online import carries_sigma
+from vvenv.estimation.vehicle_file import STIFFNESS_KEYS, vehicle_params
 from vvenv.files import atomic_open, write_atomic
-from vvenv.simulator.vehicles import CATALOG, get_vehicle
 
 # name -> (unit, meaning); the order of the signals given to the estimator.
 CSV_COLUMNS: dict[str, tuple[str, str]] = {
@@ -60,9 +60,6 @@ CSV_COLUMNS: dict[str, tuple[str, str]] = {
     "omega_rl": ("rad/s", "wheel speed, rear left"),
     "omega_rr": ("rad/s", "wheel speed, rear right"),
 }
-# optional: the axle stiffness [N/rad] and its std, the roll gradient [deg/g] (vvenv.estimation.identify)
-STIFFNESS_KEYS = (FRONT_KEY, REAR_KEY, FRONT_KEY + "_std", REAR_KEY + "_std")
-OPTIONAL_KEYS = (*STIFFNESS_KEYS, ROLL_KEY)
 SIGNALS = INPUT_SIGNALS  # the columns after time, in the estimator's order (a test checks CSV_COLUMNS follows it)
 OUTPUT_COLUMNS = ("time", "vx_hat", "vy_hat")
 SIGMA_COLUMNS = ("vx_std", "vy_std")  # with an ensemble or a calibrated physics model: the std of vx_hat, vy_hat [m/s]
@@ -73,10 +70,6 @@ MIN_RATE_HZ = 20.0  # slower logs are refused
 MAX_STEP_RATIO = 1.5  # largest / smallest time step of a log that is resampled
 MAX_GAP_S = 0.1  # largest time step of a log
 SAME_RATE_TOL_S = 1e-6  # every step within this of the estimator's: used as is
-
-
-class LogError(VvenvError, ValueError):
-    """A log or vehicle description cannot be used; the message says what is wrong and where."""
 
 
 def columns_help() -> str:
@@ -223,81 +216,6 @@ def read_log_and_vehicle(path) -> tuple[np.ndarray, dict[str, np.ndarray], dict 
     time, signals, vehicle = _read_mcap(path) if suffix == ".mcap" else (*_read_csv(path), None)
     _check_values(path, time, signals)
     return time, signals, vehicle
-
-
-def vehicle_params(arg) -> dict[str, float]:
-    """The estimator's vehicle parameters from a catalog name (``vvenv.simulator.vehicles.CATALOG``), a ``params.json``
-    path, a dict or a ``VehicleParams``.
-
-    A params.json holds one object with at least mass [kg], yaw_inertia [kg m^2], track_front, track_rear [m],
-    tire_radius [m], steering_ratio [-] and the CG position lf, lr [m] (CG to front / rear axle; the
-    kinematic inputs need them); optionally the axle cornering stiffness ``front_axle_stiffness``,
-    ``rear_axle_stiffness`` [N/rad] (compliance included, e.g. from a skidpad or step-steer test or from
-    ``vvenv identify``) and their ``_std``: a physics estimator then uses them instead of identifying them
-    while it drives; and ``roll_gradient_deg_per_g`` (body roll per lateral acceleration [deg/g]; 5 when absent).
-    Other keys are ignored.
-
-    Returns:
-        those eight parameters, as floats, and the stiffness keys present.
-
-    Raises:
-        LogError: unknown catalog name (with the valid ones), unreadable JSON, missing parameters (named) or
-            values that are not positive finite numbers.
-    """
-    if hasattr(arg, "to_dict"):
-        params, where = arg.to_dict(), "vehicle"
-    elif isinstance(arg, dict):
-        params, where = arg, "vehicle"
-    else:
-        text = str(arg)
-        if text in CATALOG:
-            params, where = get_vehicle(text).to_dict(), f"vehicle {text!r}"
-        elif text.lower().endswith(".json") or Path(text).is_file():
-            path = Path(text)
-            where = str(path)
-            try:
-                params = json.loads(path.read_text())
-            except FileNotFoundError:
-                raise LogError(f"vehicle parameters file {path} does not exist") from None
-            except (OSError, UnicodeDecodeError) as err:
-                raise LogError(f"cannot read vehicle parameters file {path}: {err}") from err
-            except ValueError as err:  # JSONDecodeError, or an integer of over 4300 digits
-                raise LogError(f"{path}: not valid JSON ({err})") from err
-            if not isinstance(params, dict):
-                raise LogError(f"{path}: expected a JSON object with {', '.join(VEHICLE_PARAMS)}")
-        else:
-            raise LogError(
-                f"unknown vehicle {text!r}: neither a catalog vehicle ({', '.join(sorted(CATALOG))}) nor a "
-                f"params.json file"
-            )
-    missing = [k for k in VEHICLE_PARAMS if k not in params]
-    if missing:
-        needed = ", ".join(f"{k} [{u}]" for k, u in VEHICLE_PARAMS.items())
-        raise LogError(f"{where}: missing vehicle parameters {', '.join(missing)}; needed: {needed}")
-    out = {}
-    for k in (*VEHICLE_PARAMS, *(k for k in OPTIONAL_KEYS if k in params)):
-        v = params[k]
-        unit = VEHICLE_PARAMS.get(k) or ("deg/g" if k == ROLL_KEY else "N/rad")
-        number = _positive(v)
-        if number is None:
-            shown = f"{str(v)[:20]}... ({len(str(v))} digits)" if isinstance(v, int) and len(str(v)) > 30 else repr(v)
-            raise LogError(f"{where}: vehicle parameter {k} must be a positive finite number [{unit}], got {shown}")
-        out[k] = number
-    problem = out_of_range(out)
-    if problem:
-        raise LogError(f"{where}: vehicle parameter {problem}")
-    return out
-
-
-def _positive(v) -> float | None:
-    """``v`` as a positive finite float, or None (a bool, a string, NaN, <= 0, an integer too large for a float)."""
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        return None
-    try:
-        number = float(v)
-    except OverflowError:
-        return None
-    return number if math.isfinite(number) and number > 0 else None
 
 
 def log_rate(time: np.ndarray) -> float:

@@ -54,6 +54,17 @@ def test_help_prints_no_pybullet_banner(argv):
     assert BANNER not in done.stdout + done.stderr
 
 
+def test_export_runs_without_the_physics_engine(tmp_path):
+    """``vvenv export`` never simulates: it writes the C without importing pybullet (no banner; the vehicle loader
+    is vvenv.estimation.vehicle_file, not the recorders)."""
+    done = _python(
+        "", "-m", "vvenv.cli", "export", "--format", "c", "--vehicle", "pickup_truck", "--out", str(tmp_path)
+    )
+    assert done.returncode == 0, done.stderr
+    assert BANNER not in done.stdout + done.stderr
+    assert (tmp_path / "vvenv_estimator.h").exists() and (tmp_path / "vvenv_estimator.c").exists()
+
+
 def test_estimate_help_still_lists_the_csv_columns():
     """The estimate command's own help builds its full epilog (the CSV columns from ``recorders.logs``)."""
     from recorders.logs import columns_help

@@ -274,9 +274,9 @@ def _evaluate_real(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from recorders.logs import vehicle_params
     from vvenv.estimation import resolve_estimator
     from vvenv.estimation.export import c_source, onnx_model
+    from vvenv.estimation.vehicle_file import vehicle_params
     from vvenv.simulator.vehicles import CATALOG, get_vehicle
 
     out = Path(args.out)

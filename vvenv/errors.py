@@ -40,3 +40,7 @@ def unknown(kind: str, name: object, catalog) -> UnknownNameError:
 class OutputError(VvenvError, OSError):
     """A result file cannot be written (no space, no permission, a file-size limit); the message names the file,
     and nothing partial is left (``vvenv.files``)."""
+
+
+class LogError(VvenvError, ValueError):
+    """A log or vehicle description cannot be used; the message says what is wrong and where."""

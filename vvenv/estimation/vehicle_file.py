@@ -1,0 +1,93 @@
+"""The vehicle parameters a user gives the estimator (a catalog name, a ``params.json``, a dict): read and checked
+against the ranges of road vehicles, in one place for ``vvenv estimate``, ``identify``, ``export`` and the
+real-log evaluation. It imports no physics engine (``vvenv export`` runs without pybullet)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from vvenv.errors import LogError
+from vvenv.estimation.features import VEHICLE_PARAMS, out_of_range
+from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, ROLL_KEY
+from vvenv.simulator.vehicles import CATALOG, get_vehicle
+
+# optional: the axle stiffness [N/rad] and its std, the roll gradient [deg/g] (vvenv.estimation.identify)
+STIFFNESS_KEYS = (FRONT_KEY, REAR_KEY, FRONT_KEY + "_std", REAR_KEY + "_std")
+OPTIONAL_KEYS = (*STIFFNESS_KEYS, ROLL_KEY)
+
+
+def vehicle_params(arg) -> dict[str, float]:
+    """The estimator's vehicle parameters from a catalog name (``vvenv.simulator.vehicles.CATALOG``), a ``params.json``
+    path, a dict or a ``VehicleParams``.
+
+    A params.json holds one object with at least mass [kg], yaw_inertia [kg m^2], track_front, track_rear [m],
+    tire_radius [m], steering_ratio [-] and the CG position lf, lr [m] (CG to front / rear axle; the
+    kinematic inputs need them); optionally the axle cornering stiffness ``front_axle_stiffness``,
+    ``rear_axle_stiffness`` [N/rad] (compliance included, e.g. from a skidpad or step-steer test or from
+    ``vvenv identify``) and their ``_std``: a physics estimator then uses them instead of identifying them
+    while it drives; and ``roll_gradient_deg_per_g`` (body roll per lateral acceleration [deg/g]; 5 when absent).
+    Other keys are ignored.
+
+    Returns:
+        those eight parameters, as floats, and the stiffness keys present.
+
+    Raises:
+        LogError: unknown catalog name (with the valid ones), unreadable JSON, missing parameters (named) or
+            values that are not positive finite numbers.
+    """
+    if hasattr(arg, "to_dict"):
+        params, where = arg.to_dict(), "vehicle"
+    elif isinstance(arg, dict):
+        params, where = arg, "vehicle"
+    else:
+        text = str(arg)
+        if text in CATALOG:
+            params, where = get_vehicle(text).to_dict(), f"vehicle {text!r}"
+        elif text.lower().endswith(".json") or Path(text).is_file():
+            path = Path(text)
+            where = str(path)
+            try:
+                params = json.loads(path.read_text())
+            except FileNotFoundError:
+                raise LogError(f"vehicle parameters file {path} does not exist") from None
+            except (OSError, UnicodeDecodeError) as err:
+                raise LogError(f"cannot read vehicle parameters file {path}: {err}") from err
+            except ValueError as err:  # JSONDecodeError, or an integer of over 4300 digits
+                raise LogError(f"{path}: not valid JSON ({err})") from err
+            if not isinstance(params, dict):
+                raise LogError(f"{path}: expected a JSON object with {', '.join(VEHICLE_PARAMS)}")
+        else:
+            raise LogError(
+                f"unknown vehicle {text!r}: neither a catalog vehicle ({', '.join(sorted(CATALOG))}) nor a "
+                f"params.json file"
+            )
+    missing = [k for k in VEHICLE_PARAMS if k not in params]
+    if missing:
+        needed = ", ".join(f"{k} [{u}]" for k, u in VEHICLE_PARAMS.items())
+        raise LogError(f"{where}: missing vehicle parameters {', '.join(missing)}; needed: {needed}")
+    out = {}
+    for k in (*VEHICLE_PARAMS, *(k for k in OPTIONAL_KEYS if k in params)):
+        v = params[k]
+        unit = VEHICLE_PARAMS.get(k) or ("deg/g" if k == ROLL_KEY else "N/rad")
+        number = _positive(v)
+        if number is None:
+            shown = f"{str(v)[:20]}... ({len(str(v))} digits)" if isinstance(v, int) and len(str(v)) > 30 else repr(v)
+            raise LogError(f"{where}: vehicle parameter {k} must be a positive finite number [{unit}], got {shown}")
+        out[k] = number
+    problem = out_of_range(out)
+    if problem:
+        raise LogError(f"{where}: vehicle parameter {problem}")
+    return out
+
+
+def _positive(v) -> float | None:
+    """``v`` as a positive finite float, or None (a bool, a string, NaN, <= 0, an integer too large for a float)."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    try:
+        number = float(v)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) and number > 0 else None
