@@ -35,3 +35,7 @@ class SimulationDivergedError(VvenvError, RuntimeError):
 def unknown(kind: str, name: object, catalog) -> UnknownNameError:
     """Build the error for a name missing from ``catalog`` (a mapping of valid names)."""
     return UnknownNameError(kind, name, list(catalog))
+
+
+class CompilerError(VvenvError, RuntimeError):
+    """The simulator's C kernel could not be built: no C compiler on the PATH, or the compiler failed."""

@@ -1,21 +1,23 @@
 """The vehicle simulator: one pybullet chassis, four raycast wheels, Magic Formula tires, 100 Hz sensors.
 
 Model (per physics sub-step of ``physics_dt`` seconds, ``VehicleSim._substep``, on the chassis state
-(position, orientation, linear and angular velocity) read once per sub-step by ``_read_state``):
+(position, orientation, linear and angular velocity) read once per sub-step by ``_read_state``). Stages 1 to 6
+are the functions of the compiled kernel ``kernel.c`` (``vvenv.simulator.kernel``, its one implementation),
+named here; Python casts the rays and applies the result:
 
-1. ``_cast_rays``: one ray per wheel along the body's -z axis from the suspension mount; the hit gives the
+1. ``vv_rays``: one ray per wheel along the body's -z axis from the suspension mount; the hit gives the
    suspension length, the ground normal and the body (hence the surface and its friction).
-2. ``_suspension_loads``: normal load per wheel: spring + damper + bump stop + anti-roll bar (roll stiffness
+2. ``suspension_loads``: normal load per wheel: spring + damper + bump stop + anti-roll bar (roll stiffness
    split front/rear) + the pitch-geometry (anti-dive / anti-squat) share of the wheel's longitudinal force.
-3. ``_road_wheel_angles``: rate-limited steering, Ackermann split, roll steer of both axles.
-4. ``_tire_forces``: slips in the wheel frame projected on the ground plane: kappa = (omega R - Vx)/max(|Vx|,
+3. ``road_wheel_angles``: rate-limited steering, Ackermann split, roll steer of both axles.
+4. ``tire_forces``: slips in the wheel frame projected on the ground plane: kappa = (omega R - Vx)/max(|Vx|,
    v_low), tan(alpha) = Vy/max(|Vx|, v_low), optionally lagged over the tire's relaxation length; Magic
    Formula forces with combined slip (``vvenv.simulator.tire``). A braked wheel at standstill holds the car
-   with a tread spring ("hold anchor", ``_hold_anchor``) bounded by the tire's friction, so a braked car on a
+   with a tread spring ("hold anchor", ``hold_anchor``) bounded by the tire's friction, so a braked car on a
    grade does not creep (the slip model alone is viscous at rest). The ground reactions (normal load along
    the ground normal, tire forces in the ground plane) are summed into one force and one moment about the CG.
-5. ``_aero_drag``: aerodynamic drag at the CG, added to that force.
-6. ``_wheel_spin``: I_w d(omega)/dt = T_drive - R Fx - T_brake, integrated linearly implicitly in Fx, with the
+5. ``aero_drag``: aerodynamic drag at the CG, added to that force.
+6. ``wheel_spin``: I_w d(omega)/dt = T_drive - R Fx - T_brake, integrated linearly implicitly in Fx, with the
    brake (and rolling resistance) as Coulomb friction that can hold the wheel at exactly zero speed. The
    implicit update includes the ground's motion over the step (the chassis acceleration of this step's
    forces), or the stiff wheel would lag an accelerating car. Wheels off the ground spin free.
@@ -29,6 +31,7 @@ Frames: world z up; body x forward, y left, z up (ISO 8855); wheels ordered FL, 
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass, field
 
@@ -36,21 +39,14 @@ import numpy as np
 import pybullet as p
 
 from vvenv.errors import InvalidCommandError, InvalidParameterError, ResetNeededError, SimulationDivergedError
+from vvenv.simulator.kernel import CURVE_SIZE, SIZE, Car, kernel
 from vvenv.simulator.sensors import CHANNEL_NAMES, SensorConfig, SensorModel
 from vvenv.simulator.surfaces import Surface
-from vvenv.simulator.tire import (
-    curves,
-    pneumatic_trail,
-    rolling_radius_change,
-    rolling_radius_speed_factor,
-    tire_forces,
-)
+from vvenv.simulator.tire import curves, pneumatic_trail
 from vvenv.simulator.track import GROUND_GROUP, VEHICLE_GROUP, Track, flat_track
 from vvenv.simulator.vehicles import AIR_DENSITY, G, VehicleParams, get_vehicle
 
 STATIC_SUSPENSION_LENGTH = 0.15  # mount to wheel centre at rest [m]
-BUMP_TRAVEL = 0.09  # compression beyond static before the bump stop [m]
-HOLD_STIFFNESS = 2.0e5  # tread stiffness of the standstill hold anchor, per wheel [N/m]
 
 
 @dataclass(frozen=True)
@@ -195,23 +191,6 @@ def _quaternion_from_matrix(m: list[list[float]]) -> tuple[float, float, float, 
     return tuple(q)
 
 
-def _hold_anchor(
-    hold: list[float], fx: float, fy: float, v_long: float, v_lat: float, peak: float, dt: float
-) -> tuple[float, float]:
-    """Standstill hold of a locked wheel barely moving: its tread is anchored by a spring of HOLD_STIFFNESS
-    at the displacement ``hold`` (advanced here by the contact velocity), bounded by the tire's ``peak``
-    force. Returns the tire forces (fx, fy); when they would exceed the friction the tread slides, the anchor
-    is released and the slip model's forces are returned."""
-    hold[0] += v_long * dt
-    hold[1] += v_lat * dt
-    hx_f = fx - HOLD_STIFFNESS * hold[0]
-    hy_f = fy - HOLD_STIFFNESS * hold[1]
-    if hx_f * hx_f + hy_f * hy_f <= peak * peak:
-        return hx_f, hy_f
-    hold[0] = hold[1] = 0.0  # the tread slides: back to the slip model
-    return fx, fy
-
-
 class VehicleSim:
     """One car on one track in its own pybullet DIRECT client.
 
@@ -246,10 +225,9 @@ class VehicleSim:
         p.setGravity(0.0, 0.0, -G, physicsClientId=self.client)
         p.setTimeStep(config.physics_dt, physicsClientId=self.client)
         self.surface_of_body: dict[int, Surface] = self.track.build(self.client)
-        # The tire's Magic Formula curves on each body's surface, computed once.
-        self.curves_of_body = {b: curves(s, self.vehicle.tire) for b, s in self.surface_of_body.items()}
         self._make_chassis()
         self._derive_constants()
+        self._make_kernel_car()
         self.time = 0.0
         self._state_ready = False
 
@@ -328,6 +306,73 @@ class VehicleSim:
         )
         self.drive_limit = tuple(v.max_drive_torque if share > 0 else 0.0 for share in v.drive_shares())
 
+    def _make_kernel_car(self) -> None:
+        """The kernel's ``vv_car`` with this car's constants, the tire curves per pybullet body id (NaN rows for
+        bodies that are no surface), and the packers of the hot path."""
+        self._kernel = kernel()
+        car = self._car = Car()
+        self._address = car.address
+        v, cfg, tire = self.vehicle, self.config, self.vehicle.tire
+        constants = {
+            "mounts": [c for mount in self.mounts for c in mount],
+            "ray_length": self.ray_length,
+            "free_length": self.free_length,
+            "spring": self.spring,
+            "damper": self.damper,
+            "static_compression": self.static_compression,
+            "bar_rate": self.bar_rate,
+            "jacking": self.jacking,
+            "compliance_fy": self.compliance_fy,
+            "drag_factor": self.drag_factor,
+            "governor_speed": self.governor_speed,
+            "trail_per_newton": self.trail_per_newton,
+            "tire_radius": v.tire_radius,
+            "mass": v.mass,
+            "gravity": G,
+            "wheel_inertia": v.wheel_inertia,
+            "rolling_resistance": v.rolling_resistance,
+            "max_steer_rate": v.max_steer_rate,
+            "track_front": v.track_front,
+            "track_rear": v.track_rear,
+            "wheelbase": v.wheelbase,
+            "roll_steer_front": v.roll_steer_front,
+            "roll_steer_rear": v.roll_steer_rear,
+            "steering_compliance": v.steering_compliance,
+            "caster_trail": v.caster_trail,
+            "v_low": cfg.v_low,
+            "hold_speed": cfg.hold_speed,
+            "relax_lat": tire.relaxation_length,
+            "relax_long": tire.relaxation_length_long,
+            "dt": cfg.physics_dt,
+            "fz0": tire.nominal_load,
+            "cz": tire.vertical_stiffness,
+            "radius_b": tire.radius_b,
+            "radius_d": tire.radius_d,
+            "radius_f": tire.radius_f,
+            "radius_speed_coefficient": tire.radius_speed_coefficient,
+        }
+        for name, value in constants.items():
+            car.set(name, value)
+        rows = [[math.nan] * CURVE_SIZE for _ in range(max(self.surface_of_body) + 1)]
+        for body, surface in self.surface_of_body.items():
+            rows[body] = list(curves(surface, tire))
+        self._curves = (ctypes.c_double * (CURVE_SIZE * len(rows)))(*(x for row in rows for x in row))
+        self._curves_address = ctypes.addressof(self._curves)
+        self.surface_names = {body: surface.name for body, surface in self.surface_of_body.items()}
+        buffer = car.buffer
+        pack_state, at_state = car.packer("pos", "R")
+        pack_hits, at_hits = car.packer("hit_body", "hit_normal")
+        rays, at_rays = car.packer("ray_from", "ray_to")
+        applied, at_applied = car.packer("force", "torque")
+        self._pack_command = car.packer("steer_target", "brake")
+        self._unpack_wheels = car.packer("radius", "road_wheel")
+        self._unpack_outputs = car.packer("out_kappa", "out_grade")
+        # Bound once: the hot path calls them 4 times per sub-step.
+        self._write_state = lambda *x: pack_state.pack_into(buffer, at_state, *x)
+        self._write_hits = lambda *x: pack_hits.pack_into(buffer, at_hits, *x)
+        self._read_rays = lambda: rays.unpack_from(buffer, at_rays)
+        self._read_applied = lambda: applied.unpack_from(buffer, at_applied)
+
     # ------------------------------------------------------------------ episode control
     def reset(
         self,
@@ -368,20 +413,15 @@ class VehicleSim:
         p.resetBasePositionAndOrientation(self.body, pos, orn, physicsClientId=self.client)
         p.resetBaseVelocity(self.body, vel, [0.0, 0.0, 0.0], physicsClientId=self.client)
         self.time = 0.0
-        self.radius = [v.tire_radius * (1.0 + o) for o in self.radius_offset]  # effective, updated per sub-step
-        self.omega = [speed / r for r in self.radius]
-        self.steer = 0.0
-        self.road_wheel = (0.0, 0.0)
-        self.hold = [[0.0, 0.0] for _ in range(4)]
-        self.locked = [False] * 4
-        self.fx_prev = [0.0] * 4
-        self.fy_prev = [0.0] * 4
-        self.lag = [[0.0, 0.0] for _ in range(4)]  # relaxed slips (kappa, tan alpha) when relaxation is on
-        self._command = (0.0, (0.0,) * 4, (0.0,) * 4)
+        car = self._car
+        radius = [v.tire_radius * (1.0 + o) for o in self.radius_offset]  # effective, updated per sample
+        car.set("radius_offset", self.radius_offset)
+        car.set("radius", radius)
+        car.set("omega", [speed / r for r in radius])
+        for name in ("locked", "steer", "road_wheel", "hold", "lag", "fx_prev", "fy_prev", "s_prev", "s_valid"):
+            car.set(name, [0.0] * SIZE[name])  # s_valid 0: the dampers start from the current lengths
+        self._set_command((0.0, (0.0,) * 4, (0.0,) * 4))
         self._read_state()
-        # Start the dampers from the current lengths: no first-step damper spike (DESIGN.md 2).
-        self.s_prev = [None] * 4
-        self._wheel_outputs = None
         self._substep(initialise=True)
         self._read_state()
         self._velocity_at_sample = self._v
@@ -460,7 +500,7 @@ class VehicleSim:
             raise ResetNeededError("this VehicleSim is closed; make a new one")
         if not self._state_ready:
             raise ResetNeededError("call reset() before step()")
-        self._command = self.check_command(command)
+        self._set_command(self.check_command(command))
         v_start = self._velocity_at_sample
         last = self.config.substeps - 1
         for k in range(self.config.substeps):
@@ -477,11 +517,20 @@ class VehicleSim:
         self._velocity_at_sample, self._rate_at_sample = v_end, w_end
         return self._sample(acc, alpha)
 
+    def _set_command(self, command: tuple[float, tuple, tuple]) -> None:
+        """Hold the checked (steer, drive, brake) over the coming sub-steps."""
+        self._command = command
+        steer, drive, brake = command
+        pack, at = self._pack_command
+        pack.pack_into(self._car.buffer, at, steer, *drive, *brake)
+
     def _read_state(self) -> None:
+        """The chassis state from pybullet, kept here and written into the kernel's car."""
         c, b = self.client, self.body
         self._pos, self._orn = p.getBasePositionAndOrientation(b, physicsClientId=c)
         self._v, self._w = p.getBaseVelocity(b, physicsClientId=c)
         self._R = p.getMatrixFromQuaternion(self._orn)
+        self._write_state(*self._pos, *self._v, *self._w, *self._R)
 
     def _substep(self, initialise: bool = False, record: bool = True) -> None:
         """One physics sub-step on the chassis state of the last ``_read_state``, in the stages of the module
@@ -490,279 +539,30 @@ class VehicleSim:
         ``initialise`` (``reset``): start the dampers from the current lengths; apply no force, do not step pybullet.
         ``record``: keep the per-wheel truth (slips, loads, forces, surface, grade) for the next sample.
         """
-        dt = self.config.physics_dt
-        steer_target, drive, brake = self._command
+        c, b, k = self.client, self.body, self._kernel
         # 1. Rays: one per wheel from its suspension mount along the body's -z axis.
-        hits = self._cast_rays()
-        # 2. Suspension: normal load and compression per wheel (spring, damper, bump stop, bar, pitch geometry).
-        load, compression = self._suspension_loads(hits, dt, initialise)
-        # 3. Road-wheel angles: rate-limited steering, Ackermann split, roll steer and compliance steer.
-        delta = self._road_wheel_angles(steer_target, compression, load, dt)
-        # 4. Tire contact forces (slip relaxation, standstill hold): net force and torque about the CG.
-        force, torque, spin = self._tire_forces(hits, load, delta, dt, record)
-        # 5. Aerodynamic drag at the CG.
-        force = self._aero_drag(force)
-        # 6. Wheel spin under drive, brake and tire torque (implicit in Fx, with the ground's motion).
-        self._wheel_spin(load, spin, force, drive, brake, dt)
+        k.vv_rays(self._address)
+        r = self._read_rays()
+        h0, h1, h2, h3 = p.rayTestBatch(
+            (r[0:3], r[3:6], r[6:9], r[9:12]),
+            (r[12:15], r[15:18], r[18:21], r[21:24]),
+            collisionFilterMask=GROUND_GROUP,
+            physicsClientId=c,
+        )
+        # (body id, fraction, position, normal) of the four hits, grouped by field as in ``vv_car``.
+        self._write_hits(
+            h0[0], h1[0], h2[0], h3[0], h0[2], h1[2], h2[2], h3[2],
+            *h0[3], *h1[3], *h2[3], *h3[3], *h0[4], *h1[4], *h2[4], *h3[4],
+        )  # fmt: skip
+        # 2.-6. Suspension loads, road-wheel angles, tire forces, aerodynamic drag, wheel spin (kernel.c).
+        k.vv_physics(self._address, self._curves_address, initialise, record)
         if initialise:
             return
         # 7. One external force and torque on the chassis; pybullet integrates it (gravity included).
-        c, b = self.client, self.body
-        p.applyExternalForce(b, -1, force, self._pos, p.WORLD_FRAME, physicsClientId=c)
-        p.applyExternalTorque(b, -1, torque, p.WORLD_FRAME, physicsClientId=c)
+        f = self._read_applied()
+        p.applyExternalForce(b, -1, f[0:3], self._pos, p.WORLD_FRAME, physicsClientId=c)
+        p.applyExternalTorque(b, -1, f[3:6], p.WORLD_FRAME, physicsClientId=c)
         p.stepSimulation(physicsClientId=c)
-
-    def _cast_rays(self) -> list:
-        """Stage 1: the ``rayTestBatch`` hits of one ray per wheel from its suspension mount along body -z."""
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R
-        px, py, pz = self._pos
-        mounts, ray_length = self.mounts, self.ray_length
-        froms, tos = [], []
-        for i in range(4):
-            mx, my, mz = mounts[i]
-            ax = px + r00 * mx + r01 * my + r02 * mz
-            ay = py + r10 * mx + r11 * my + r12 * mz
-            az = pz + r20 * mx + r21 * my + r22 * mz
-            length = ray_length[i]
-            froms.append((ax, ay, az))
-            tos.append((ax - r02 * length, ay - r12 * length, az - r22 * length))
-        return p.rayTestBatch(froms, tos, collisionFilterMask=GROUND_GROUP, physicsClientId=self.client)
-
-    def _suspension_loads(self, hits: list, dt: float, initialise: bool) -> tuple[list[float], list[float]]:
-        """Stage 2: normal load [N] and compression [m] per wheel, 0 where the wheel is off the ground.
-
-        Spring + damper (on the length change since the last sub-step) + bump stop per corner, then the
-        anti-roll bars on the left-right compression difference and the pitch geometry's share of the last
-        sub-step's longitudinal tire force. ``initialise`` starts the dampers from the current lengths.
-        """
-        radius = self.vehicle.tire_radius
-        ray_length, free_length, s_last = self.ray_length, self.free_length, self.s_prev
-        spring, damper, static_compression = self.spring, self.damper, self.static_compression
-        compression = [0.0, 0.0, 0.0, 0.0]
-        load = [0.0, 0.0, 0.0, 0.0]
-        contact = [False, False, False, False]
-        for i in range(4):
-            hit = hits[i]
-            if hit[0] < 0:
-                s_last[i] = None
-                continue
-            s = hit[2] * ray_length[i] - radius
-            s_prev = s if (initialise or s_last[i] is None) else s_last[i]
-            s_last[i] = s
-            x = free_length[i] - s
-            if x <= 0.0:
-                continue
-            contact[i] = True
-            compression[i] = x
-            force = spring[i] * x - damper[i] * (s - s_prev) / dt
-            bump = x - static_compression[i] - BUMP_TRAVEL
-            if bump > 0.0:
-                force += 10.0 * spring[i] * bump
-            load[i] = force
-        bar_rate = self.bar_rate
-        for axle, left, right in ((0, 0, 1), (1, 2, 3)):
-            transfer = bar_rate[axle] * (compression[left] - compression[right])
-            load[left] += transfer
-            load[right] -= transfer
-        jacking, fx_prev = self.jacking, self.fx_prev
-        for i in range(4):
-            load[i] = max(0.0, load[i] + jacking[i] * fx_prev[i]) if contact[i] else 0.0
-        return load, compression
-
-    def _road_wheel_angles(
-        self, steer_target: float, compression: list[float], load: list[float], dt: float
-    ) -> tuple[float, ...]:
-        """Stage 3: road-wheel angle per wheel [rad]; advances the steering actuator and sets ``road_wheel``.
-
-        Rate-limited actuator, Ackermann split of the mean front angle, roll steer (suspension kinematics:
-        the axle's roll (x_R - x_L)/track steers both axles toward understeer) and compliance steer on the last
-        sub-step's lateral forces: the front axle's aligning torque (pneumatic trail at this load plus caster
-        trail) through the steering compliance steers both front wheels back, and each wheel's lateral-force
-        compliance steers the front wheels back and the rear ones with the turn.
-        """
-        veh = self.vehicle
-        step_max = veh.max_steer_rate * dt
-        self.steer += max(-step_max, min(step_max, steer_target - self.steer))
-        t = math.tan(self.steer)
-        half_track = 0.5 * veh.track_front
-        L = veh.wheelbase
-        roll_front = (compression[1] - compression[0]) / veh.track_front
-        roll_rear = (compression[3] - compression[2]) / veh.track_rear
-        fy, per_newton, trail, comp = self.fy_prev, self.trail_per_newton, veh.caster_trail, self.compliance_fy
-        aligning = (per_newton * load[0] + trail) * fy[0] + (per_newton * load[1] + trail) * fy[1]
-        front_roll_steer = -veh.roll_steer_front * roll_front - veh.steering_compliance * aligning
-        rear = veh.roll_steer_rear * roll_rear
-        if abs(t) < 1e-9:
-            left = right = 0.0
-        else:
-            left, right = math.atan(L * t / (L - half_track * t)), math.atan(L * t / (L + half_track * t))
-        delta = (
-            left + front_roll_steer - comp[0] * fy[0],
-            right + front_roll_steer - comp[1] * fy[1],
-            rear + comp[2] * fy[2],
-            rear + comp[3] * fy[3],
-        )
-        self.road_wheel = delta[:2]
-        return delta
-
-    def _tire_forces(self, hits: list, load: list[float], delta: tuple[float, ...], dt: float, record: bool) -> tuple:
-        """Stage 4: the ground's reaction on each loaded wheel and their sum about the CG.
-
-        Slips in the wheel frame projected on the ground plane, optionally lagged over the relaxation length;
-        Magic Formula forces; a locked wheel at standstill held by its tread (``_hold_anchor``). Returns the
-        world force (f_x, f_y, f_z) and torque (t_x, t_y, t_z) about the CG, and per wheel in contact the
-        wheel-spin terms (wheel, Fx, dFx/d(slip velocity), heading x, y, z, Fz). Sets ``fx_prev``, ``hold``,
-        ``lag`` and, when ``record``, ``_wheel_outputs``.
-        """
-        cfg, tire = self.config, self.vehicle.tire
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R
-        px, py, pz = self._pos
-        vx, vy, vz = self._v
-        wx, wy, wz = self._w
-        nominal, offsets, radii = self.vehicle.tire_radius, self.radius_offset, self.radius
-        v_low, hold_speed = cfg.v_low, cfg.hold_speed
-        relax_lat, relax_long = tire.relaxation_length, tire.relaxation_length_long
-        surface_of_body, curves_of_body = self.surface_of_body, self.curves_of_body
-        holds, fx_prev, fy_prev = self.hold, self.fx_prev, self.fy_prev
-        omegas, locked = self.omega, self.locked
-        cos, sin, sqrt, exp, forces = math.cos, math.sin, math.sqrt, math.exp, tire_forces
-        fsum_x = fsum_y = fsum_z = 0.0
-        tsum_x = tsum_y = tsum_z = 0.0
-        outputs = []
-        spin = []
-        for i in range(4):
-            fz = load[i]
-            hold = holds[i]
-            if fz <= 0.0:  # airborne: no force; the wheel spins free (``_wheel_spin``)
-                fx_prev[i] = fy_prev[i] = 0.0
-                hold[0] = hold[1] = 0.0
-                if record:
-                    outputs.append((0.0, 0.0, 0.0, 0.0, 0.0, None, 0.0))
-                continue
-            hit = hits[i]
-            surface, k = surface_of_body[hit[0]], curves_of_body[hit[0]]
-            hx, hy, hz = hit[3]
-            nx, ny, nz = hit[4]
-            # Wheel heading in the world, projected on the ground plane; lateral axis n x e.
-            c, s_ = cos(delta[i]), sin(delta[i])
-            bx = r00 * c + r01 * s_
-            by = r10 * c + r11 * s_
-            bz = r20 * c + r21 * s_
-            d = bx * nx + by * ny + bz * nz
-            ex, ey_, ez_ = bx - d * nx, by - d * ny, bz - d * nz
-            inv = 1.0 / sqrt(ex * ex + ey_ * ey_ + ez_ * ez_)
-            ex *= inv
-            ey_ *= inv
-            ez_ *= inv
-            lx = ny * ez_ - nz * ey_
-            ly = nz * ex - nx * ez_
-            lz = nx * ey_ - ny * ex
-            # Contact point velocity v + w x r, and the slips.
-            rx, ry, rz = hx - px, hy - py, hz - pz
-            cvx = vx + wy * rz - wz * ry
-            cvy = vy + wz * rx - wx * rz
-            cvz = vz + wx * ry - wy * rx
-            v_long = cvx * ex + cvy * ey_ + cvz * ez_
-            v_lat = cvx * lx + cvy * ly + cvz * lz
-            denom = max(abs(v_long), v_low)
-            omega = omegas[i]
-            if record:  # once per sample: the effective rolling radius (load, speed growth, offset)
-                radius = (nominal + rolling_radius_change(fz, tire)) * (1.0 + offsets[i])
-                radii[i] = radius * rolling_radius_speed_factor(omega * nominal, tire)
-            kappa = (omega * radii[i] - v_long) / denom
-            tan_alpha = v_lat / denom
-            lag = self.lag[i]
-            if relax_long > 0.0:  # first-order slip lag over the relaxation length (exact for a held input)
-                lag[0] += (1.0 - exp(-denom * dt / relax_long)) * (kappa - lag[0])
-                kappa = lag[0]
-            if relax_lat > 0.0:
-                lag[1] += (1.0 - exp(-denom * dt / relax_lat)) * (tan_alpha - lag[1])
-                tan_alpha = lag[1]
-            fx, fy, k_secant, peak = forces(kappa, tan_alpha, fz, k)
-            if locked[i] and abs(v_long) < hold_speed and abs(v_lat) < hold_speed:
-                fx, fy = _hold_anchor(hold, fx, fy, v_long, v_lat, peak, dt)
-            else:
-                hold[0] = hold[1] = 0.0
-            spin.append((i, fx, k_secant / denom, ex, ey_, ez_, fz))
-            fx_prev[i], fy_prev[i] = fx, fy
-            # Normal load along the ground normal, tire forces in the ground plane (so every tangential
-            # force is inside the friction budget), and the moment about the CG.
-            f_x = fz * nx + fx * ex + fy * lx
-            f_y = fz * ny + fx * ey_ + fy * ly
-            f_z = fz * nz + fx * ez_ + fy * lz
-            fsum_x += f_x
-            fsum_y += f_y
-            fsum_z += f_z
-            tsum_x += ry * f_z - rz * f_y
-            tsum_y += rz * f_x - rx * f_z
-            tsum_z += rx * f_y - ry * f_x
-            if record:
-                grade = -100.0 * (nx * ex + ny * ey_) / nz if nz > 1e-6 else 0.0
-                outputs.append((kappa, math.atan(tan_alpha), fz, fx, fy, surface.name, grade))
-        if record:
-            self._wheel_outputs = outputs
-        return (fsum_x, fsum_y, fsum_z), (tsum_x, tsum_y, tsum_z), spin
-
-    def _aero_drag(self, force: tuple[float, float, float]) -> tuple[float, float, float]:
-        """Stage 5: the world ``force`` with the aerodynamic drag at the CG added."""
-        f_x, f_y, f_z = force
-        vx, vy, vz = self._v
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        drag = self.drag_factor * speed
-        return f_x - drag * vx, f_y - drag * vy, f_z - drag * vz
-
-    def _wheel_spin(
-        self,
-        load: list[float],
-        spin: list[tuple],
-        force: tuple[float, float, float],
-        drive: tuple,
-        brake: tuple,
-        dt: float,
-    ) -> None:
-        """Stage 6: advance each wheel's speed ``omega`` and ``locked`` over the sub-step.
-
-        Wheels off the ground spin free (``_spin_free``). Wheels in contact (``spin``, from ``_tire_forces``):
-        linearly implicit in Fx(omega) through the secant stiffness k = Fx/slip velocity, with brake and
-        rolling resistance as Coulomb friction. The ground under the wheel moves on during the step with the
-        chassis acceleration that this step's net ``force`` gives; without that term the stiff wheel lags an
-        accelerating car by a*dt in slip velocity, i.e. k*a*dt of spurious force (a car rolling down a grade
-        then looked 40 % heavier).
-        """
-        if len(spin) < 4:
-            for i in range(4):
-                if load[i] <= 0.0:
-                    self._spin_free(i, drive[i], brake[i], dt)
-        veh = self.vehicle
-        radii, wheel_inertia, rolling_resistance = self.radius, veh.wheel_inertia, veh.rolling_resistance
-        omegas, locked, governor_speed = self.omega, self.locked, self.governor_speed
-        f_x, f_y, f_z = force
-        inv_mass = 1.0 / veh.mass
-        acc_x, acc_y, acc_z = f_x * inv_mass, f_y * inv_mass, f_z * inv_mass - G
-        for i, fx, k_wheel, ex, ey_, ez_, fz in spin:
-            radius = radii[i]
-            ground_change = dt * (acc_x * ex + acc_y * ey_ + acc_z * ez_)
-            inertia = wheel_inertia + dt * radius * radius * k_wheel
-            omega = omegas[i]
-            torque = drive[i] if drive[i] * omega < governor_speed * abs(drive[i]) else 0.0
-            omega_free = omega + dt * (torque - radius * (fx - k_wheel * ground_change)) / inertia
-            resist = dt * (brake[i] + rolling_resistance * fz * radius) / inertia
-            if abs(omega_free) <= resist:
-                omegas[i] = 0.0
-                locked[i] = brake[i] > 0.0
-            else:
-                omegas[i] = omega_free - math.copysign(resist, omega_free)
-                locked[i] = False
-
-    def _spin_free(self, i: int, drive: float, brake: float, dt: float) -> None:
-        """Wheel spin with no ground contact."""
-        inertia = self.vehicle.wheel_inertia
-        if drive * self.omega[i] >= self.governor_speed * abs(drive):
-            drive = 0.0
-        omega_free = self.omega[i] + dt * drive / inertia
-        resist = dt * brake / inertia
-        self.omega[i] = 0.0 if abs(omega_free) <= resist else omega_free - math.copysign(resist, omega_free)
-        self.locked[i] = False
 
     # ------------------------------------------------------------------ output
     def _sample(
@@ -774,6 +574,9 @@ class VehicleSim:
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R
         vx, vy, vz = self._v
         wx, wy, wz = self._w
+        pack, at = self._unpack_wheels
+        wheels = pack.unpack_from(self._car.buffer, at)  # radius, omega, locked, steer, road_wheel
+        radius, omega, steer_angle, road_wheel = wheels[0:4], wheels[4:8], wheels[12], wheels[13:15]
         ax, ay, az = acceleration[0], acceleration[1], acceleration[2] + G  # specific force a - g
         body_v = (r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, r02 * vx + r12 * vy + r22 * vz)
         body_w = (r00 * wx + r10 * wy + r20 * wz, r01 * wx + r11 * wy + r21 * wz, r02 * wx + r12 * wy + r22 * wz)
@@ -784,8 +587,8 @@ class VehicleSim:
                 r01 * ax + r11 * ay + r21 * az,
                 r02 * ax + r12 * ay + r22 * az,
                 *body_w,
-                *self.omega,
-                self.steer * self.vehicle.steering_ratio,
+                *omega,
+                steer_angle * self.vehicle.steering_ratio,
                 *drive,
                 *brake,
             )
@@ -799,7 +602,9 @@ class VehicleSim:
         model = self.sensor_model
         measured = model.apply(model.mount(ideal.copy(), body_alpha))
         roll, pitch, yaw = p.getEulerFromQuaternion(self._orn)
-        out = self._wheel_outputs
+        pack, at = self._unpack_outputs
+        out = pack.unpack_from(self._car.buffer, at)  # kappa, alpha, fz, fx, fy, body, grade: 4 each
+        names = self.surface_names
         truth = Truth(
             vx=body_v[0],
             vy=body_v[1],
@@ -811,15 +616,15 @@ class VehicleSim:
             pitch=pitch,
             yaw=yaw,
             sideslip=math.atan2(body_v[1], body_v[0]) if abs(body_v[0]) > 0.1 else 0.0,
-            road_wheel_angle=tuple(self.road_wheel),
-            slip_ratio=tuple(o[0] for o in out),
-            slip_angle=tuple(o[1] for o in out),
-            normal_load=tuple(o[2] for o in out),
-            fx=tuple(o[3] for o in out),
-            fy=tuple(o[4] for o in out),
-            wheel_speed=tuple(self.omega),
-            rolling_radius=tuple(self.radius),
-            surface=tuple(o[5] or "" for o in out),
-            grade=tuple(o[6] for o in out),
+            road_wheel_angle=road_wheel,
+            slip_ratio=out[0:4],
+            slip_angle=out[4:8],
+            normal_load=out[8:12],
+            fx=out[12:16],
+            fy=out[16:20],
+            wheel_speed=omega,
+            rolling_radius=radius,
+            surface=tuple(names.get(body, "") for body in out[20:24]),
+            grade=out[24:28],
         )
         return Sample(time=self.time, sensors=measured, truth=truth, ideal_sensors=ideal)

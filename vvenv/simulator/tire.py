@@ -14,8 +14,10 @@ pure Magic Formula, and the resultant never exceeds D (a friction circle).
 
 from __future__ import annotations
 
-import math
+import ctypes
 from typing import NamedTuple
+
+from vvenv.simulator.kernel import CURVE_SIZE, kernel
 
 
 class Curves(NamedTuple):
@@ -77,7 +79,7 @@ def lateral_stiffness_factor(fz: float, nominal_load: float, saturation: float) 
 
 
 def tire_forces(kappa: float, tan_alpha: float, fz: float, k: Curves) -> tuple[float, float, float, float]:
-    """Tire forces in the wheel frame.
+    """Tire forces in the wheel frame (``vv_tire_forces`` of the simulator's kernel, the code it runs).
 
     Args:
         kappa: longitudinal slip ratio (omega R - Vx)/|Vx| [-].
@@ -86,28 +88,15 @@ def tire_forces(kappa: float, tan_alpha: float, fz: float, k: Curves) -> tuple[f
         k: the tire's ``Curves`` on the surface under it.
 
     Returns:
-        (Fx, Fy, dFx/dkappa secant, D) in N; Fy opposes the lateral slip; D is the peak force. The secant
-        stiffness Fx/kappa is what the linearly implicit wheel-spin update needs (bounded, unlike the tangent
-        past the peak).
+        (Fx, Fy, dFx/dkappa secant, D) in N; Fy opposes the lateral slip; D is the peak force; all 0 when
+        fz <= 0. The secant stiffness Fx/kappa is what the linearly implicit wheel-spin update needs (bounded,
+        unlike the tangent past the peak). With D = mu (1 + p dfz) Fz (floored at 0.2 mu Fz) and B_y scaled by
+        :func:`lateral_stiffness_factor`: z = hypot(B_x kappa, B_y tan alpha), F_x = D sin(C_x atan(z - E_x (z -
+        atan z))) B_x kappa / z, F_y likewise with the lateral C, E (the module docstring).
     """
-    if fz <= 0.0:
-        return 0.0, 0.0, 0.0, 0.0
-    # peak_load_factor and lateral_stiffness_factor, inlined: this runs 2000 times per simulated second.
-    mu, bx, cx, ex, by, cy, ey, fz0, load_sensitivity, saturation = k
-    d = mu * max(0.2, 1.0 + load_sensitivity * (fz - fz0) / fz0) * fz
-    if saturation > 0.0:
-        x = fz / (saturation * fz0)
-        by *= (1.0 + 1.0 / (saturation * saturation)) / (1.0 + x * x)
-    zx = bx * kappa
-    zy = by * tan_alpha
-    z = math.sqrt(zx * zx + zy * zy)
-    if z < 1e-9:
-        gain_x, gain_y = d * cx, d * cy  # limits of D sin(C atan(z ...))/z as z -> 0
-    else:
-        a = math.atan(z)
-        gain_x = d * math.sin(cx * math.atan(z - ex * (z - a))) / z
-        gain_y = d * math.sin(cy * math.atan(z - ey * (z - a))) / z
-    return gain_x * zx, -gain_y * zy, gain_x * bx, d
+    out = (ctypes.c_double * 4)()
+    kernel().vv_tire_forces(kappa, tan_alpha, fz, (ctypes.c_double * CURVE_SIZE)(*k), out)
+    return tuple(out)
 
 
 def cornering_stiffness(fz: float, k: Curves) -> float:
@@ -127,14 +116,12 @@ def rolling_radius_change(fz: float, tire) -> float:
     R_e = R_Omega - (Fz0 / C_z) (D atan(B rho) + F rho), rho = Fz / Fz0 (Pacejka, *Tire and Vehicle Dynamics*,
     3rd ed. 2012, MF-Swift; B, D, F the property file's BREFF, DREFF, FREFF), taken relative to its value at
     the nominal load."""
-    fz0, cz = tire.nominal_load, tire.vertical_stiffness
-    b, d, f = tire.radius_b, tire.radius_d, tire.radius_f
-    rho = max(fz, 0.0) / fz0
-    return -(fz0 / cz) * ((d * math.atan(b * rho) + f * rho) - (d * math.atan(b) + f))
+    return kernel().vv_rolling_radius_change(
+        fz, tire.nominal_load, tire.vertical_stiffness, tire.radius_b, tire.radius_d, tire.radius_f
+    )
 
 
 def rolling_radius_speed_factor(omega_r: float, tire) -> float:
     """Growth of the free radius with speed (centrifugal): 1 + q_V1 (Omega R / V0)^2 [-] with V0 = 16.7 m/s
     (Pacejka 2012, MF-Swift free radius; q_V1 the property file's Q_V1); ``omega_r`` [m/s]."""
-    u = omega_r / 16.7
-    return 1.0 + tire.radius_speed_coefficient * u * u
+    return kernel().vv_rolling_radius_speed_factor(omega_r, tire.radius_speed_coefficient)
