@@ -194,14 +194,27 @@ def _record_or_fail(spec, out) -> tuple[dict | None, dict | None]:
         return None, {"test_id": spec.test_id, "reason": f"{type(err).__name__}: {err}"}
 
 
-def build_dataset(specs, out, workers: int = 1, executor: str = "local", progress: bool = True, campaign: str = ""):
+def build_dataset(
+    specs,
+    out,
+    workers: int = 1,
+    executor: str = "local",
+    progress: bool = True,
+    campaign: str = "",
+    total: int | None = None,
+):
     """Record every test of ``specs`` under ``out`` and write ``out/manifest.json``; returns the manifest.
 
-    Tests whose file is already complete and valid are skipped (resume). ``executor`` is ``"local"``
-    (``workers`` processes) or ``"ray"`` (a Ray cluster; ``ray.init()`` connects to ``RAY_ADDRESS`` or
-    starts a local one). Write errors (no permission, disk full) stop the build with a ``RecordingError``;
-    completed files are kept.
+    ``specs`` may be a list or any iterable, e.g. the generator of ``vvenv record --campaign fleet --cars N``:
+    it is consumed once, and only a window of tests (``WINDOW_PER_WORKER`` per worker) is in flight at a time,
+    so the memory stays flat over thousands of tests (the manifest keeps one small entry per test); ``total``
+    sizes the progress bar when ``specs`` has no length. Tests whose file is already complete and valid are
+    skipped (resume). ``executor`` is ``"local"`` (``workers`` processes) or ``"ray"`` (a Ray cluster;
+    ``ray.init()`` connects to ``RAY_ADDRESS`` or starts a local one). Write errors (no permission, disk full)
+    stop the build with a ``RecordingError``; completed files are kept.
     """
+    from tqdm import tqdm
+
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -211,26 +224,47 @@ def build_dataset(specs, out, workers: int = 1, executor: str = "local", progres
         raise RecordingError(f"output folder {out} is not writable")
     for stale in out.rglob(f"*.mcap{TMP_SUFFIX}"):
         stale.unlink()  # an interrupted run's partial file
-    todo = [s for s in specs if not _is_complete(episode_path(out, s))]
-    done = [s for s in specs if s not in todo]
+    total = len(specs) if total is None and hasattr(specs, "__len__") else total
     start = time.perf_counter()
-    results = list(_run(todo, out, workers, executor, progress))
-    entries = [_entry(s, episode_path(out, s)) for s in done] + [e for e, _ in results if e is not None]
-    failures = [f for _, f in results if f is not None]
-    order = {s.test_id: i for i, s in enumerate(specs)}
-    entries.sort(key=lambda e: order[e["test_id"]])
+    entries: list[tuple[int, dict]] = []  # (position in specs, manifest entry)
+    failures: list[dict] = []
+    skipped = 0
+    bar = tqdm(total=total, unit="episode", disable=not progress)
+
+    def todo():
+        nonlocal skipped
+        for i, spec in enumerate(specs):
+            path = episode_path(out, spec)
+            if _is_complete(path):
+                entries.append((i, _entry(spec, path)))
+                skipped += 1
+                bar.update()
+            else:
+                yield i, spec
+
+    try:
+        for i, (entry, failure) in _run(todo(), out, workers, executor):
+            if entry is not None:
+                entries.append((i, entry))
+            else:
+                failures.append(failure)
+            bar.update()
+    finally:
+        bar.close()
+    entries.sort(key=lambda pair: pair[0])
+    episodes = [entry for _, entry in entries]
     manifest = {
         "campaign": campaign,
-        "episodes": entries,
+        "episodes": episodes,
         "failures": failures,
         "totals": {
-            "episodes": len(entries),
-            "recorded_now": len(todo) - len(failures),
-            "skipped_complete": len(done),
+            "episodes": len(episodes),
+            "recorded_now": len(episodes) - skipped,
+            "skipped_complete": skipped,
             "failed": len(failures),
-            "samples": sum(e["samples"] or 0 for e in entries),
-            "bytes": sum(e["bytes"] for e in entries),
-            "vehicles": sorted({e["vehicle"] for e in entries}),
+            "samples": sum(e["samples"] or 0 for e in episodes),
+            "bytes": sum(e["bytes"] for e in episodes),
+            "vehicles": sorted({e["vehicle"] for e in episodes}),
             "wall_s": round(time.perf_counter() - start, 3),
         },
     }
@@ -240,34 +274,47 @@ def build_dataset(specs, out, workers: int = 1, executor: str = "local", progres
     return manifest
 
 
-def _run(specs, out, workers: int, executor: str, progress: bool):
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(specs), unit="episode", disable=not progress)
-    try:
-        if executor == "ray":
-            yield from _run_ray(specs, out, bar)
-        elif executor == "local" and workers <= 1:
-            for spec in specs:
-                yield _record_or_fail(spec, out)
-                bar.update()
-        elif executor == "local":
-            from concurrent.futures import ProcessPoolExecutor, as_completed
-
-            with ProcessPoolExecutor(workers) as pool:
-                futures = [pool.submit(_record_or_fail, s, out) for s in specs]
-                for future in as_completed(futures):
-                    yield future.result()
-                    bar.update()
-        else:
-            from vvenv.errors import UnknownNameError
-
-            raise UnknownNameError("executor", executor, ["local", "ray"])
-    finally:
-        bar.close()
+WINDOW_PER_WORKER = 4  # tests in flight per worker: enough to keep it busy, few enough to keep memory flat
 
 
-def _run_ray(specs, out, bar):
+def _windowed(items, submit, wait_any, window: int):
+    """Run ``items`` (index, spec) with at most ``window`` in flight: ``submit(spec)`` gives a handle,
+    ``wait_any(handles)`` the finished ones as (handle, result); yields (index, result) as they finish."""
+    in_flight = {}
+    for i, spec in items:
+        in_flight[submit(spec)] = i
+        while len(in_flight) >= window:
+            for handle, result in wait_any(list(in_flight)):
+                yield in_flight.pop(handle), result
+    while in_flight:
+        for handle, result in wait_any(list(in_flight)):
+            yield in_flight.pop(handle), result
+
+
+def _run(items, out, workers: int, executor: str):
+    """(index, (entry, failure)) of each (index, spec) of ``items``, in the order they finish."""
+    if executor == "ray":
+        yield from _run_ray(items, out)
+    elif executor == "local" and workers <= 1:
+        for i, spec in items:
+            yield i, _record_or_fail(spec, out)
+    elif executor == "local":
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        def wait_any(futures):
+            done, _ = wait(futures, return_when=FIRST_COMPLETED)
+            return [(f, f.result()) for f in done]
+
+        with ProcessPoolExecutor(workers) as pool:
+            submit = lambda spec: pool.submit(_record_or_fail, spec, out)  # noqa: E731
+            yield from _windowed(items, submit, wait_any, WINDOW_PER_WORKER * workers)
+    else:
+        from vvenv.errors import UnknownNameError
+
+        raise UnknownNameError("executor", executor, ["local", "ray"])
+
+
+def _run_ray(items, out):
     try:
         import ray
     except ImportError as err:
@@ -277,11 +324,13 @@ def _run_ray(specs, out, bar):
         ray.init(log_to_driver=False, include_dashboard=False)
     try:
         task = ray.remote(_record_or_fail)
-        pending = [task.remote(s, str(out)) for s in specs]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(ready[0])
-            bar.update()
+
+        def wait_any(refs):
+            ready, _ = ray.wait(refs, num_returns=1)
+            return [(ref, ray.get(ref)) for ref in ready]
+
+        cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        yield from _windowed(items, lambda spec: task.remote(spec, str(out)), wait_any, WINDOW_PER_WORKER * cpus)
     finally:
         if started:
             ray.shutdown()

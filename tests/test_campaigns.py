@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import collections
+import dataclasses
+import itertools
 import os
 from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
-from vvenv.errors import UnknownNameError
+from vvenv.errors import InvalidParameterError, UnknownNameError
 from vvenv.scenarios.campaigns import (
     EXTENDED_FLEET_SEED,
     FAR_ROWS,
@@ -20,6 +22,7 @@ from vvenv.scenarios.campaigns import (
     enclave,
     extended_unseen,
     far_unseen,
+    fleet_cars,
     get_campaign,
     outside_range,
     random_vehicles,
@@ -129,6 +132,27 @@ def test_further_campaigns():
         j = int(s.vehicle_name.rsplit("_", 1)[1])
         assert s.speed_kph == row.speeds[j % len(row.speeds)] and s.mirror == (s.row in MIRRORED_ROWS and j == 1)
     assert len({s.test_id for s in fleet}) == len(fleet)
+
+
+def test_fleet_of_cars_gives_one_test_per_car_cycling_the_rows():
+    """``vvenv record --campaign fleet --cars N``: car j is the j-th draw of the wide population and drives row
+    j mod R at the row's speed (j // R) mod its count, mirrored on odd laps where the row leaves it open."""
+    n_rows = len(FAR_ROWS)
+    n = 2 * n_rows + 3
+    cars = list(fleet_cars(n, seed=5))
+    assert len(cars) == n and len({s.test_id for s in cars}) == n and len({s.seed for s in cars}) == n
+    drawn = random_vehicles(n, 5, WIDE)
+    for j, spec in enumerate(cars):
+        row, lap = FAR_ROWS[j % n_rows], j // n_rows
+        assert spec.row == row.name and spec.speed_kph == row.speeds[lap % len(row.speeds)]
+        assert spec.mirror == (row.name in MIRRORED_ROWS and lap % 2 == 1)
+        assert spec.vehicle == dataclasses.replace(drawn[j], name=spec.vehicle_name)  # the same draws, renamed
+    assert [s.test_id for s in fleet_cars(n, seed=5)] == [s.test_id for s in cars]  # same seed, same fleet
+    # a generator: the first tests of a million-car fleet come without making the rest
+    assert [s.test_id for s in itertools.islice(fleet_cars(1_000_000, seed=5), 2)] == [s.test_id for s in cars[:2]]
+    for bad in (0, -3, 2.5):
+        with pytest.raises(InvalidParameterError, match="number of cars"):
+            fleet_cars(bad)  # refused at once, before anything is made
 
 
 def test_far_and_outside_campaigns_span_the_stiffness_and_stay_apart_from_training():

@@ -40,7 +40,9 @@ from recorders import (
     stack,
     validate_file,
 )
+from recorders.dataset import _windowed
 from recorders.signals import columns as signal_columns
+from vvenv.cli import main
 from vvenv.scenarios.campaigns import TestSpec
 from vvenv.simulator.sensors import SensorConfig
 from vvenv.simulator.surfaces import SURFACES
@@ -370,6 +372,58 @@ def test_build_dataset_writes_manifest_and_resumes(tmp_path):
     assert {k: after[k][:2] for k in redone} == redone  # recorded again: the same bytes as the first time
     assert third["episodes"] == first["episodes"]
     check_manifest(out, third, DATASET)
+
+
+def test_build_dataset_from_a_generator_equals_the_list_and_resumes(tmp_path):
+    """A campaign given as a generator (``vvenv record --campaign fleet --cars N``) gives the files and manifest
+    of the same tests given as a list, consumed once; a second run over a new generator skips them all."""
+    pulled = []
+
+    def stream():
+        for spec in DATASET:
+            pulled.append(spec.test_id)
+            yield spec
+
+    listed = build_dataset(DATASET, tmp_path / "list", workers=2, progress=False)
+    streamed = build_dataset(stream(), tmp_path / "stream", workers=2, progress=False, total=len(DATASET))
+    assert pulled == [s.test_id for s in DATASET]
+    for spec in DATASET:
+        assert sha256(episode_path(tmp_path / "list", spec)) == sha256(episode_path(tmp_path / "stream", spec))
+    strip = lambda m: [{**e, "file": Path(e["file"]).name} for e in m["episodes"]]  # noqa: E731
+    assert strip(streamed) == strip(listed)
+    assert {**streamed["totals"], "wall_s": 0} == {**listed["totals"], "wall_s": 0}
+    again = build_dataset(iter(DATASET), tmp_path / "stream", workers=2, progress=False)
+    assert (again["totals"]["recorded_now"], again["totals"]["skipped_complete"]) == (0, len(DATASET))
+    check_manifest(tmp_path / "stream", again, DATASET)
+
+
+def test_cars_sizes_only_the_fleet_campaign(tmp_path, capsys):
+    assert main(["record", "--campaign", "table2", "--cars", "3", "--out", str(tmp_path / "x")]) == 2
+    assert "--cars sizes the fleet campaign only" in capsys.readouterr().err
+    assert main(["record", "--campaign", "fleet", "--cars", "0", "--out", str(tmp_path / "y")]) == 2
+    assert "number of cars must be an integer >= 1" in capsys.readouterr().err
+    assert recording_files(tmp_path) == []
+
+
+@pytest.mark.parametrize("window", [1, 3])
+def test_windowed_runs_every_item_with_at_most_window_in_flight(window):
+    """The scheduler of build_dataset: never more than ``window`` tests submitted and unfinished (the memory of a
+    thousand-car campaign stays flat), every item's result once, under its own index."""
+    in_flight, most = set(), [0]
+
+    def submit(spec):
+        in_flight.add(spec)
+        most[0] = max(most[0], len(in_flight))
+        return spec
+
+    def wait_any(handles):
+        first = min(handles)  # finishes in submission order here; the real pools in any order
+        in_flight.discard(first)
+        return [(first, f"result {first}")]
+
+    results = dict(_windowed(((i, 10 + i) for i in range(7)), submit, wait_any, window))
+    assert results == {i: f"result {10 + i}" for i in range(7)}
+    assert most[0] == window and not in_flight
 
 
 # ------------------------------------------------------------------------------------------------ 4. interruption

@@ -178,8 +178,8 @@ def _campaign(args: argparse.Namespace) -> int:
 
 def _record(args: argparse.Namespace) -> int:
     from recorders import RecordingError, build_dataset, record_test
-    from vvenv.errors import VvenvError
-    from vvenv.scenarios.campaigns import TestSpec, get_campaign
+    from vvenv.errors import InvalidParameterError, VvenvError
+    from vvenv.scenarios.campaigns import TestSpec, fleet_cars, get_campaign
 
     try:
         if args.env:
@@ -202,12 +202,24 @@ def _record(args: argparse.Namespace) -> int:
                 f"{'course done' if entry['completed'] else entry['termination']}"
             )
             return 0
-        specs = get_campaign(args.campaign, **({} if args.seed is None else {"seed": args.seed}))
+        seed = {} if args.seed is None else {"seed": args.seed}
+        if args.cars is not None:
+            if args.campaign != "fleet":
+                raise InvalidParameterError(f"--cars sizes the fleet campaign only, not {args.campaign!r}")
+            specs, total = fleet_cars(args.cars, **seed), args.cars  # a generator: thousands of cars, flat memory
+        else:
+            specs = get_campaign(args.campaign, **seed)
+            total = len(specs)
         if args.vehicles:
-            specs = [s for s in specs if s.vehicle_name in args.vehicles]
+            specs, total = (s for s in specs if s.vehicle_name in args.vehicles), None
         if args.limit:
-            specs = specs[: args.limit]
-        manifest = build_dataset(specs, args.out, workers=args.workers, executor=args.executor, campaign=args.campaign)
+            specs, total = (
+                (s for _, s in zip(range(args.limit), specs, strict=False)),
+                min(args.limit, total or args.limit),
+            )
+        manifest = build_dataset(
+            specs, args.out, workers=args.workers, executor=args.executor, campaign=args.campaign, total=total
+        )
     except (VvenvError, RecordingError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -519,6 +531,13 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--executor", choices=("local", "ray"), default="local", help="where tests run")
     record.add_argument("--vehicles", nargs="+", default=None, help="only these vehicles (campaign)")
     record.add_argument("--limit", type=int, default=0, help="only the first N tests (campaign)")
+    record.add_argument(
+        "--cars",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --campaign fleet: N random cars, one test each (rows cycled over the cars), made as they run",
+    )
     record.add_argument(
         "--seed", type=int, default=None, help="campaign / episode seed (default: the campaign's own, 0 for --env)"
     )

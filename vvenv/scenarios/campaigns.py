@@ -31,11 +31,12 @@ Table 2 decisions (the table is terse; these are ours, stated so they can be cha
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from vvenv.errors import UnknownNameError
+from vvenv.errors import InvalidParameterError, UnknownNameError
 from vvenv.simulator.surfaces import get_surface
 from vvenv.simulator.vehicles import (
     OUTSIDE_SOFT,
@@ -344,6 +345,36 @@ def randomized_fleet(
     and tires, ``vvenv.simulator.vehicles.WIDE``) driving every row of Table 2, the snow rows, the tight turns
     and the limit rows once (speeds cycled over the vehicles)."""
     return _each_row_once(f"fleet{seed}", random_vehicles(n_vehicles, seed, population), seed, rows)
+
+
+def fleet_cars(
+    n_cars: int, seed: int = TRAINING_FLEET_SEED, rows: tuple[Row, ...] = FAR_ROWS, population=WIDE
+) -> Iterator[TestSpec]:
+    """A fleet of ``n_cars`` random cars of ``population`` (``vvenv record --campaign fleet --cars N``), one test
+    each: car j drives row j mod len(rows) at the row's speed (j // len(rows)) mod its count, the turning
+    direction and the grade's sign alternated over the laps of the rows. Returns a generator: specs are made (and
+    their feasibility judged, ~0.07 s each) as they are consumed, so thousands of cars never sit in memory at
+    once; a bad ``n_cars`` is refused at the call. Car j is the j-th draw of ``sample_vehicle`` from ``seed``,
+    named ``car<seed>_<j:05d>``."""
+    if not (isinstance(n_cars, int) and n_cars >= 1):
+        raise InvalidParameterError(f"the number of cars must be an integer >= 1, got {n_cars!r}")
+    return _cars(n_cars, seed, rows, population)
+
+
+def _cars(n_cars: int, seed: int, rows: tuple[Row, ...], population) -> Iterator[TestSpec]:
+    """The specs of ``fleet_cars``, one car at a time."""
+    rng = np.random.default_rng(seed)
+    for j in range(n_cars):
+        vehicle = sample_vehicle(rng, name=f"car{seed}_{j:05d}", population=population)
+        row, lap = rows[j % len(rows)], j // len(rows)
+        picked = Row(
+            row.name, row.env_id, 1, (row.speeds[lap % len(row.speeds)],), row.surface, row.grade, row.env_kwargs
+        )
+        (spec,) = _specs(f"cars{seed}", (picked,), (vehicle,), seed + 100_000 * j, GRADE_ROWS_ALTERNATE)
+        flip = spec.row in MIRRORED_ROWS and lap % 2 == 1
+        grade = -spec.grade if spec.row in GRADE_ROWS_ALTERNATE and lap % 2 == 1 else spec.grade
+        test_id = f"cars{seed}/{spec.row}/{vehicle.name}"
+        yield _with_feasibility(_replace(spec, test_id=test_id, mirror=flip, grade=grade))
 
 
 def far_unseen(n_vehicles: int = 10, seed: int = FAR_FLEET_SEED) -> list[TestSpec]:
