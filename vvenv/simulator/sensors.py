@@ -206,6 +206,15 @@ class SensorConfig:
         return all(numbers) and not self.faults
 
 
+def _where(mask: np.ndarray) -> slice | np.ndarray:
+    """The channels of a boolean ``mask`` as a slice where they are contiguous (a slice indexes a small array
+    several times faster than a mask, with the same values), else the mask."""
+    (index,) = np.nonzero(mask)
+    if len(index) and index[-1] - index[0] + 1 == len(index):
+        return slice(int(index[0]), int(index[-1]) + 1)
+    return mask
+
+
 def _per_channel(groups: list[tuple[slice, float]]) -> np.ndarray:
     """A vector over all channels holding each group's value (0 elsewhere)."""
     out = np.zeros(len(CHANNEL_NAMES))
@@ -235,6 +244,7 @@ class BiasDrift:
     def __init__(self, std: np.ndarray, tau: float, sample_rate_hz: float):
         self.phi = math.exp(-1.0 / (tau * sample_rate_hz))
         self.mask = std > 0
+        self.where = _where(self.mask)
         self.scale = std[self.mask] * math.sqrt(1.0 - self.phi * self.phi)
         self.value = np.zeros(int(self.mask.sum()))
 
@@ -243,7 +253,7 @@ class BiasDrift:
 
     def apply(self, x: np.ndarray, rng: np.random.Generator) -> None:
         self.value = self.phi * self.value + self.scale * rng.standard_normal(self.value.size)
-        x[self.mask] += self.value
+        x[self.where] += self.value
 
 
 class WhiteNoise:
@@ -273,8 +283,8 @@ class Spikes:
 
     def apply(self, x: np.ndarray, rng: np.random.Generator) -> None:
         draw = rng.random(2 * self.n)
-        hit = draw[: self.n] < self.probability
-        if hit.any():
+        if min(draw[: self.n].tolist()) < self.probability:  # rare: a spike on some wheel
+            hit = draw[: self.n] < self.probability
             values = x[self.channels]
             sign = np.where(draw[self.n :] < 0.5, -1.0, 1.0)
             x[self.channels] = values + hit * sign * (self.size * np.abs(values) + 1.0)
@@ -285,13 +295,17 @@ class Quantize:
 
     def __init__(self, lsb: np.ndarray):
         self.mask = lsb > 0
+        self.where = _where(self.mask)
         self.lsb = lsb[self.mask]
 
     def reset(self, rng: np.random.Generator) -> None:
         pass
 
     def apply(self, x: np.ndarray, rng: np.random.Generator) -> None:
-        x[self.mask] = np.round(x[self.mask] / self.lsb) * self.lsb
+        steps = x[self.where] / self.lsb
+        np.rint(steps, out=steps)  # what np.round does at 0 decimals (half to even), without its wrapper
+        steps *= self.lsb
+        x[self.where] = steps
 
 
 def _derived_generator(rng: np.random.Generator) -> np.random.Generator:
@@ -397,6 +411,7 @@ class SensorModel:
         self.misalignment_std = c.imu_misalignment
         self.misalignment = (0.0, 0.0, 0.0)  # this episode's mounting angles (roll, pitch, yaw) [rad]
         self._axes = None  # rotation body -> sensor axes (rows), None when aligned
+        self._axes_rows = None  # the same as nested lists of floats
         self.rng = np.random.default_rng(0)
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -409,23 +424,30 @@ class SensorModel:
             self._axes = _rotation(*self.misalignment).T
         else:
             self.misalignment, self._axes = (0.0, 0.0, 0.0), None
+        self._axes_rows = None if self._axes is None else self._axes.tolist()
 
     def mount(self, x: np.ndarray, angular_acceleration) -> np.ndarray:
         """Move the ideal IMU channels of ``x`` (specific force and angular rate at the CG, body frame) to the
         mounted IMU, in place: f = f_cg + dw/dt x r + w x (w x r) at the lever arm r, then both vectors in the
         sensor's misaligned axes. ``angular_acceleration``: dw/dt in the body frame [rad/s^2]."""
         rx, ry, rz = self.lever
-        if rx or ry or rz:
-            wx, wy, wz = x[3], x[4], x[5]
+        lever, axes = rx or ry or rz, self._axes_rows
+        if not (lever or axes):
+            return x
+        # In Python floats: the same IEEE operations as numpy's on these 3-vectors, in a fraction of the time.
+        fx, fy, fz, wx, wy, wz = x[0:6].tolist()
+        if lever:
             ax_, ay_, az_ = angular_acceleration
             # w x r, then w x (w x r) and dw/dt x r
             cx, cy, cz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
-            x[0] += ay_ * rz - az_ * ry + wy * cz - wz * cy
-            x[1] += az_ * rx - ax_ * rz + wz * cx - wx * cz
-            x[2] += ax_ * ry - ay_ * rx + wx * cy - wy * cx
-        if self._axes is not None:
-            x[ACCEL] = self._axes @ x[ACCEL]
-            x[GYRO] = self._axes @ x[GYRO]
+            fx += ay_ * rz - az_ * ry + wy * cz - wz * cy
+            fy += az_ * rx - ax_ * rz + wz * cx - wx * cz
+            fz += ax_ * ry - ay_ * rx + wx * cy - wy * cx
+        if axes:
+            (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = axes
+            fx, fy, fz = a00 * fx + a01 * fy + a02 * fz, a10 * fx + a11 * fy + a12 * fz, a20 * fx + a21 * fy + a22 * fz
+            wx, wy, wz = a00 * wx + a01 * wy + a02 * wz, a10 * wx + a11 * wy + a12 * wz, a20 * wx + a21 * wy + a22 * wz
+        x[0:6] = (fx, fy, fz, wx, wy, wz)
         return x
 
     def apply(self, x: np.ndarray) -> np.ndarray:

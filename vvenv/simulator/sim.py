@@ -47,6 +47,15 @@ from vvenv.simulator.track import GROUND_GROUP, VEHICLE_GROUP, Track, flat_track
 from vvenv.simulator.vehicles import AIR_DENSITY, G, VehicleParams, get_vehicle
 
 STATIC_SUSPENSION_LENGTH = 0.15  # mount to wheel centre at rest [m]
+_RUNS = (  # contiguous runs of vv_car fields the hot path packs or unpacks in one struct call
+    ("state", "pos", "R"),  # written per sub-step: the chassis state
+    ("hits", "hit_body", "hit_normal"),  # written per sub-step: the four ray hits
+    ("command", "steer_target", "brake"),  # written per sample
+    ("rays", "ray_from", "ray_to"),  # read per sub-step
+    ("applied", "force", "torque"),  # read per sub-step
+    ("wheels", "radius", "road_wheel"),  # read per sample: radius, omega, locked, steer, road_wheel
+    ("outputs", "out_kappa", "out_grade"),  # read per sample: the per-wheel truth
+)
 
 
 @dataclass(frozen=True)
@@ -305,6 +314,8 @@ class VehicleSim:
             v.compliance_steer_rear / fz_rear,
         )
         self.drive_limit = tuple(v.max_drive_torque if share > 0 else 0.0 for share in v.drive_shares())
+        self._drive_floor = tuple(-limit for limit in self.drive_limit)
+        self._brake_limit = (v.max_brake_torque,) * 4
 
     def _make_kernel_car(self) -> None:
         """The kernel's ``vv_car`` with this car's constants, the tire curves per pybullet body id (NaN rows for
@@ -359,19 +370,16 @@ class VehicleSim:
         self._curves = (ctypes.c_double * (CURVE_SIZE * len(rows)))(*(x for row in rows for x in row))
         self._curves_address = ctypes.addressof(self._curves)
         self.surface_names = {body: surface.name for body, surface in self.surface_of_body.items()}
-        buffer = car.buffer
-        pack_state, at_state = car.packer("pos", "R")
-        pack_hits, at_hits = car.packer("hit_body", "hit_normal")
-        rays, at_rays = car.packer("ray_from", "ray_to")
-        applied, at_applied = car.packer("force", "torque")
-        self._pack_command = car.packer("steer_target", "brake")
-        self._unpack_wheels = car.packer("radius", "road_wheel")
-        self._unpack_outputs = car.packer("out_kappa", "out_grade")
-        # Bound once: the hot path calls them 4 times per sub-step.
-        self._write_state = lambda *x: pack_state.pack_into(buffer, at_state, *x)
-        self._write_hits = lambda *x: pack_hits.pack_into(buffer, at_hits, *x)
-        self._read_rays = lambda: rays.unpack_from(buffer, at_rays)
-        self._read_applied = lambda: applied.unpack_from(buffer, at_applied)
+        # The hot path's struct packers, each bound to its run of fields: (bound method, byte offset).
+        self._buffer = car.buffer
+        packer = {name: car.packer(first, last) for name, first, last in _RUNS}
+        self._write_state, self._at_state = packer["state"][0].pack_into, packer["state"][1]
+        self._write_hits, self._at_hits = packer["hits"][0].pack_into, packer["hits"][1]
+        self._write_command, self._at_command = packer["command"][0].pack_into, packer["command"][1]
+        self._read_rays, self._at_rays = packer["rays"][0].unpack_from, packer["rays"][1]
+        self._read_applied, self._at_applied = packer["applied"][0].unpack_from, packer["applied"][1]
+        self._read_wheels, self._at_wheels = packer["wheels"][0].unpack_from, packer["wheels"][1]
+        self._read_outputs, self._at_outputs = packer["outputs"][0].unpack_from, packer["outputs"][1]
 
     # ------------------------------------------------------------------ episode control
     def reset(
@@ -473,14 +481,13 @@ class VehicleSim:
         """Validate a command and clip it to the vehicle's limits; returns (steer, drive, brake)."""
         try:
             steer = float(command.steer)
-            drive = tuple(float(t) for t in command.drive_torque)
-            brake = tuple(float(t) for t in command.brake_torque)
+            drive = tuple(map(float, command.drive_torque))
+            brake = tuple(map(float, command.brake_torque))
         except (TypeError, ValueError, AttributeError) as err:
             raise InvalidCommandError(f"command must be a vvenv.simulator.sim.Command of numbers: {err}") from err
         if len(drive) != 4 or len(brake) != 4:
             raise InvalidCommandError("drive_torque and brake_torque need 4 values each (FL, FR, RL, RR)")
-        values = (steer, *drive, *brake)
-        if not all(math.isfinite(c) for c in values):
+        if not all(map(math.isfinite, (steer, *drive, *brake))):
             raise InvalidCommandError(f"command has NaN or infinite values: {command}")
         if min(brake) < 0:
             raise InvalidCommandError(f"brake torques must be >= 0 N m, got {brake}")
@@ -489,10 +496,11 @@ class VehicleSim:
                 raise InvalidCommandError(
                     f"wheel {('FL', 'FR', 'RL', 'RR')[i]} is not driven on this {self.vehicle.drivetrain.value} car"
                 )
-        v = self.vehicle
-        drive = tuple(max(-lim, min(lim, t)) for t, lim in zip(drive, self.drive_limit, strict=True))
-        brake = tuple(min(v.max_brake_torque, t) for t in brake)
-        return max(-v.max_road_wheel_angle, min(v.max_road_wheel_angle, steer)), drive, brake
+        # Clipped to the limits: max(-limit, min(limit, value)) per wheel (map: this runs at every step).
+        drive = tuple(map(max, self._drive_floor, map(min, self.drive_limit, drive)))
+        brake = tuple(map(min, self._brake_limit, brake))
+        angle = self.vehicle.max_road_wheel_angle
+        return max(-angle, min(angle, steer)), drive, brake
 
     def step(self, command: Command) -> Sample:
         """Hold ``command`` for one sensor period and return the sample at its end."""
@@ -506,14 +514,13 @@ class VehicleSim:
         for k in range(self.config.substeps):
             self._substep(record=k == last)
             self._read_state()
-        self.time += self.config.sample_dt
-        v_end = self._v
-        if not all(math.isfinite(c) for c in (*self._pos, *v_end, *self._w)):
-            raise SimulationDivergedError(f"non-finite chassis state at t = {self.time:.3f} s")
         dt = self.config.sample_dt
-        acc = tuple((v_end[i] - v_start[i]) / dt for i in range(3))
-        w_start, w_end = self._rate_at_sample, self._w
-        alpha = tuple((w_end[i] - w_start[i]) / dt for i in range(3))
+        self.time += dt
+        v_end, w_start, w_end = self._v, self._rate_at_sample, self._w
+        if not all(map(math.isfinite, (*self._pos, *v_end, *w_end))):
+            raise SimulationDivergedError(f"non-finite chassis state at t = {self.time:.3f} s")
+        acc = ((v_end[0] - v_start[0]) / dt, (v_end[1] - v_start[1]) / dt, (v_end[2] - v_start[2]) / dt)
+        alpha = ((w_end[0] - w_start[0]) / dt, (w_end[1] - w_start[1]) / dt, (w_end[2] - w_start[2]) / dt)
         self._velocity_at_sample, self._rate_at_sample = v_end, w_end
         return self._sample(acc, alpha)
 
@@ -521,8 +528,7 @@ class VehicleSim:
         """Hold the checked (steer, drive, brake) over the coming sub-steps."""
         self._command = command
         steer, drive, brake = command
-        pack, at = self._pack_command
-        pack.pack_into(self._car.buffer, at, steer, *drive, *brake)
+        self._write_command(self._buffer, self._at_command, steer, *drive, *brake)
 
     def _read_state(self) -> None:
         """The chassis state from pybullet, kept here and written into the kernel's car."""
@@ -530,7 +536,7 @@ class VehicleSim:
         self._pos, self._orn = p.getBasePositionAndOrientation(b, physicsClientId=c)
         self._v, self._w = p.getBaseVelocity(b, physicsClientId=c)
         self._R = p.getMatrixFromQuaternion(self._orn)
-        self._write_state(*self._pos, *self._v, *self._w, *self._R)
+        self._write_state(self._buffer, self._at_state, *self._pos, *self._v, *self._w, *self._R)
 
     def _substep(self, initialise: bool = False, record: bool = True) -> None:
         """One physics sub-step on the chassis state of the last ``_read_state``, in the stages of the module
@@ -539,10 +545,10 @@ class VehicleSim:
         ``initialise`` (``reset``): start the dampers from the current lengths; apply no force, do not step pybullet.
         ``record``: keep the per-wheel truth (slips, loads, forces, surface, grade) for the next sample.
         """
-        c, b, k = self.client, self.body, self._kernel
+        c, b, k, buffer = self.client, self.body, self._kernel, self._buffer
         # 1. Rays: one per wheel from its suspension mount along the body's -z axis.
         k.vv_rays(self._address)
-        r = self._read_rays()
+        r = self._read_rays(buffer, self._at_rays)
         h0, h1, h2, h3 = p.rayTestBatch(
             (r[0:3], r[3:6], r[6:9], r[9:12]),
             (r[12:15], r[15:18], r[18:21], r[21:24]),
@@ -551,7 +557,7 @@ class VehicleSim:
         )
         # (body id, fraction, position, normal) of the four hits, grouped by field as in ``vv_car``.
         self._write_hits(
-            h0[0], h1[0], h2[0], h3[0], h0[2], h1[2], h2[2], h3[2],
+            buffer, self._at_hits, h0[0], h1[0], h2[0], h3[0], h0[2], h1[2], h2[2], h3[2],
             *h0[3], *h1[3], *h2[3], *h3[3], *h0[4], *h1[4], *h2[4], *h3[4],
         )  # fmt: skip
         # 2.-6. Suspension loads, road-wheel angles, tire forces, aerodynamic drag, wheel spin (kernel.c).
@@ -559,7 +565,7 @@ class VehicleSim:
         if initialise:
             return
         # 7. One external force and torque on the chassis; pybullet integrates it (gravity included).
-        f = self._read_applied()
+        f = self._read_applied(buffer, self._at_applied)
         p.applyExternalForce(b, -1, f[0:3], self._pos, p.WORLD_FRAME, physicsClientId=c)
         p.applyExternalTorque(b, -1, f[3:6], p.WORLD_FRAME, physicsClientId=c)
         p.stepSimulation(physicsClientId=c)
@@ -574,8 +580,7 @@ class VehicleSim:
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R
         vx, vy, vz = self._v
         wx, wy, wz = self._w
-        pack, at = self._unpack_wheels
-        wheels = pack.unpack_from(self._car.buffer, at)  # radius, omega, locked, steer, road_wheel
+        wheels = self._read_wheels(self._buffer, self._at_wheels)  # radius, omega, locked, steer, road_wheel
         radius, omega, steer_angle, road_wheel = wheels[0:4], wheels[4:8], wheels[12], wheels[13:15]
         ax, ay, az = acceleration[0], acceleration[1], acceleration[2] + G  # specific force a - g
         body_v = (r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, r02 * vx + r12 * vy + r22 * vz)
@@ -602,8 +607,7 @@ class VehicleSim:
         model = self.sensor_model
         measured = model.apply(model.mount(ideal.copy(), body_alpha))
         roll, pitch, yaw = p.getEulerFromQuaternion(self._orn)
-        pack, at = self._unpack_outputs
-        out = pack.unpack_from(self._car.buffer, at)  # kappa, alpha, fz, fx, fy, body, grade: 4 each
+        out = self._read_outputs(self._buffer, self._at_outputs)  # kappa, alpha, fz, fx, fy, body, grade: 4 each
         names = self.surface_names
         truth = Truth(
             vx=body_v[0],
