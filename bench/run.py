@@ -31,6 +31,16 @@ that end are reset inside the timed loop, so the figures are throughput of a ste
 - ``highway_env_steps_per_s``: highway-env's highway-fast-v0 and roundabout-v0 with random actions, per env
   a dict of steps/s (best and median), its ``simulation_frequency`` and ``policy_frequency`` and the simulated
   seconds per wall second (steps/s / policy_frequency); runs and resets per run in ``details.env.highway_env``.
+
+Figures of the ``dataset`` and ``fleet`` benchmarks (2 workers, CPU pinning lifted): ``campaign_table2_wall_s``,
+``dataset_bytes_per_sample`` and ``campaign_table2_sim_s_per_wall_s_per_worker`` (the episodes' simulated
+seconds per wall second, per worker) of Table 2; ``fleet_*`` the same of ``vvenv record --campaign fleet --cars
+200`` (20 with --quick), with this process's resident memory after 25 cars and at the end (flat over the run).
+
+``ratios`` (issue 19), each between two figures of the same run: ``env_over_sim`` (env_sim_s_per_wall_s /
+sim_rtf_single_core), ``async2_over_one_env``, ``campaign_table2_per_worker_over_sim`` and
+``fleet_per_worker_over_sim`` (per-worker simulated seconds per wall second / sim_rtf_single_core); only the
+ratios whose two figures ran are written.
 """
 
 from __future__ import annotations
@@ -67,6 +77,7 @@ SPEED = 25.0  # [m/s]
 STEER_AMPLITUDE = 0.02  # mean road-wheel angle [rad]
 STEER_FREQUENCY = 0.5  # [Hz]
 TARGETS = {"sim_rtf_single_core": 50.0}
+FLEET_CARS = 200  # cars of the fleet benchmark (one test each)
 ENV_ID = "vvenv/DoubleLaneChange-v0"
 ENV_SPEED_KPH = 60.0
 ASYNC_ENV_ID = "vvenv/StepSteer-v0"
@@ -495,7 +506,9 @@ def bench_dataset(args: argparse.Namespace) -> dict:
         shutil.rmtree(out, ignore_errors=True)
     return {
         "campaign_table2_wall_s": wall,
+        "campaign_table2_sim_s_per_wall_s_per_worker": _simulated_s(manifest) / wall / 2,
         "dataset_mb": totals["bytes"] / 1e6,
+        "dataset_bytes_per_sample": totals["bytes"] / max(1, totals["samples"]),
         "dataset_samples": samples,
         "dataset_load_s": min(load_runs),
         "train_fnn_wall_s": summary["fnn_wall_s"],
@@ -516,6 +529,69 @@ def bench_dataset(args: argparse.Namespace) -> dict:
                 "train_samples": summary["samples"],
                 "train_epochs": summary["args"]["epochs"],
                 "train_fnn": "10 x 10 Leaky ReLU, vx then vy (on the vx estimate), 2 CPU threads",
+            }
+        },
+    }
+
+
+def _simulated_s(manifest: dict) -> float:
+    """Simulated seconds of a campaign's episodes (their ``duration_s``) [s]."""
+    return sum(e["duration_s"] or 0.0 for e in manifest["episodes"])
+
+
+def _rss_mb() -> float | None:
+    """This process's resident memory now [MB] (Linux /proc; None elsewhere)."""
+    try:
+        return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def bench_fleet(args: argparse.Namespace) -> dict:
+    """``vvenv record --campaign fleet --cars N`` in-process: FLEET_CARS random cars (20 with ``--quick``), one
+    test each, on 2 workers; its wall time, bytes, simulated seconds per wall second per worker, and this
+    (parent) process's resident memory every 25 cars (flat: the specs are made as they are consumed)."""
+    import shutil
+    import tempfile
+
+    from recorders import build_dataset
+    from vvenv.scenarios.campaigns import fleet_cars
+
+    n = 20 if args.quick else FLEET_CARS
+    rss = []
+
+    def cars():
+        for k, spec in enumerate(fleet_cars(n)):
+            if k % 25 == 0:
+                rss.append(_rss_mb())
+            yield spec
+
+    out = Path(tempfile.mkdtemp(prefix="vvenv_bench_fleet_"))
+    try:
+        with _Unpinned():
+            start = time.perf_counter()
+            manifest = build_dataset(cars(), out, workers=2, progress=False, campaign="fleet", total=n)
+            wall = time.perf_counter() - start
+        rss.append(_rss_mb())
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    totals = manifest["totals"]
+    return {
+        "fleet_cars": n,
+        "fleet_wall_s": wall,
+        "fleet_bytes": totals["bytes"],
+        "fleet_samples": totals["samples"],
+        "fleet_bytes_per_sample": totals["bytes"] / max(1, totals["samples"]),
+        "fleet_sim_s_per_wall_s_per_worker": _simulated_s(manifest) / wall / 2,
+        # After the first 25 cars (the imports and caches of the first tests are in) and at the end.
+        "fleet_parent_rss_mb": {"first": rss[min(1, len(rss) - 1)], "last": rss[-1]},
+        "details": {
+            "fleet": {
+                "episodes": totals["episodes"],
+                "failed": totals["failed"],
+                "workers": 2,
+                "parent_rss_mb_every_25_cars": rss,
+                "campaign": f"fleet_cars({n}): one test per random car of the WIDE population, FAR_ROWS cycled",
             }
         },
     }
@@ -744,7 +820,29 @@ def bench_estimator(args: argparse.Namespace) -> dict:
     }
 
 
-BENCHMARKS = {"sim": bench_sim, "env": bench_env, "dataset": bench_dataset, "estimator": bench_estimator}
+BENCHMARKS = {
+    "sim": bench_sim,
+    "env": bench_env,
+    "dataset": bench_dataset,
+    "fleet": bench_fleet,
+    "estimator": bench_estimator,
+}
+
+
+def ratios(new: dict) -> dict:
+    """The issue-19 figures that compare two measurements of this same run (so that the machine's speed and its
+    load cancel), where both were measured: the env with its scripted driver, the campaigns per worker and the
+    2-worker vector env, each against the bare sim (or the one env)."""
+    out = {}
+    sim = new.get("sim_rtf_single_core")
+    if sim and "env_sim_s_per_wall_s" in new:
+        out["env_over_sim"] = new["env_sim_s_per_wall_s"] / sim
+    if "env_steps_per_s_async2" in new:
+        out["async2_over_one_env"] = new["details"]["env"]["async2"]["speedup_vs_one_env"]
+    for key in ("campaign_table2_sim_s_per_wall_s_per_worker", "fleet_sim_s_per_wall_s_per_worker"):
+        if sim and key in new:
+            out[key.replace("_sim_s_per_wall_s_per_worker", "_per_worker_over_sim")] = new[key] / sim
+    return {"ratios": out} if out else {}
 
 
 def profile_sim(duration: float, top: int) -> None:
@@ -805,9 +903,25 @@ def print_summary(new: dict) -> None:
         print(f"\n{'dataset':<48}")
         print(f"{'campaign_table2_wall_s (2 workers)':<48}{new['campaign_table2_wall_s']:>10.1f}")
         print(f"{'dataset_mb':<48}{new['dataset_mb']:>10.1f}")
+        print(f"{'dataset_bytes_per_sample':<48}{new['dataset_bytes_per_sample']:>10.0f}")
+        print(
+            f"{'campaign_table2_sim_s_per_wall_s_per_worker':<48}{new['campaign_table2_sim_s_per_wall_s_per_worker']:>10.1f}"
+        )
         print(f"{'dataset_samples':<48}{new['dataset_samples']:>10d}")
         print(f"{'dataset_load_s (all episodes, CRCs checked)':<48}{new['dataset_load_s']:>10.2f}")
         print(f"{'train_fnn_wall_s (both FNNs, Table 2)':<48}{new['train_fnn_wall_s']:>10.1f}")
+    if "fleet_wall_s" in new:
+        print(f"\n{'fleet (vvenv record --campaign fleet --cars N)':<48}")
+        print(f"{'fleet_cars':<48}{new['fleet_cars']:>10d}")
+        print(f"{'fleet_wall_s (2 workers)':<48}{new['fleet_wall_s']:>10.1f}")
+        print(f"{'fleet_bytes':<48}{new['fleet_bytes']:>10d}")
+        print(f"{'fleet_bytes_per_sample':<48}{new['fleet_bytes_per_sample']:>10.0f}")
+        print(f"{'fleet_sim_s_per_wall_s_per_worker':<48}{new['fleet_sim_s_per_wall_s_per_worker']:>10.1f}")
+        rss = new["fleet_parent_rss_mb"]
+        if rss["first"] is not None:
+            print(f"{'fleet_parent_rss_mb (after 25 cars, last)':<48}{rss['first']:>10.0f}{rss['last']:>10.0f}")
+    for name, value in new.get("ratios", {}).items():
+        print(f"{'ratio ' + name:<48}{value:>10.2f}")
     if "estimator_step_us" in new:
         print(f"\n{'estimator':<48}")
         print(f"{'estimator_step_us (online step, as the envs run it)':<48}{new['estimator_step_us']:>10.2f}")
@@ -850,6 +964,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.only or BENCHMARKS:
         print(f"running {name} ({args.duration:g} s simulated x {args.repeats}) ...", flush=True)
         merge(new, BENCHMARKS[name](args))
+    merge(new, ratios(new))
 
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
     merge(results, new)

@@ -244,6 +244,37 @@ def test_vector_env_equals_single_envs_with_the_same_seeds(make_env, factory):
     assert not np.array_equal(obs["angular_rate"][0], obs["angular_rate"][1])  # the two envs differ
 
 
+def test_async_vector_env_episodes_equal_single_env_episodes_across_autoreset(make_env):
+    """``gym.make_vec(id, num_envs=2, vectorization_mode="async")`` over episodes cut at 20 steps: each worker's
+    episodes are a single env's (same seeds, same observations bit for bit), the truncation is reported on the
+    20th step and the next step is Gymnasium's next-step autoreset (the reset observation, reward 0), whose
+    unseeded reset continues the env's generator as a single env's ``reset()`` does."""
+    seeds, n_steps, limit = [31, 32], 45, 20
+    actions = np.stack([open_loop_actions(n_steps), -open_loop_actions(n_steps)], axis=1)
+    singles = [make_env("StepSteer-v0", max_episode_steps=limit) for _ in seeds]
+    envs = gym.make_vec("vvenv/StepSteer-v0", num_envs=2, vectorization_mode="async", max_episode_steps=limit)
+    try:
+        obs, _ = envs.reset(seed=seeds)
+        single = [env.reset(seed=s)[0] for env, s in zip(singles, seeds, strict=True)]
+        done = [False, False]
+        for k in range(n_steps):
+            for i, o in enumerate(single):
+                for key in OBS_SHAPES:
+                    assert np.array_equal(obs[key][i], o[key]), (k, i, key)
+            obs, reward, terminated, truncated, _ = envs.step(actions[k])
+            for i, env in enumerate(singles):
+                if done[i]:  # next-step autoreset: the action is ignored
+                    single[i], expected = env.reset()[0], (0.0, False, False)
+                else:
+                    o, r, te, tr, _ = env.step(actions[k, i])
+                    single[i], expected = o, (r, te, tr)
+                assert (reward[i], terminated[i], truncated[i]) == expected, (k, i)
+                done[i] = expected[1] or expected[2]
+            assert truncated.tolist() == [(k + 1) % (limit + 1) == limit] * 2, k  # steps 20 and 41
+    finally:
+        envs.close()
+
+
 # ---------------------------------------------------------------------------------------------- 5. spaces, contract
 @pytest.mark.parametrize("env_id", IDS)
 def test_observation_and_info_follow_the_env_card(make_env, env_id):
