@@ -148,6 +148,9 @@ class VehicleEnv(gym.Env):
             }
         )
         self.action_space = self._action_space(self.vehicle)
+        # The reward's smoothness term scales each action to [-1, 1] (the space is fixed for the env's life).
+        low, high = self.action_space.low, self.action_space.high
+        self._action_scale = np.maximum(np.maximum(np.abs(low), np.abs(high)), 1e-6)
         self._sim: VehicleSim | None = None
         self._sim_key = None
         self.course: Course | None = None
@@ -272,9 +275,8 @@ class VehicleEnv(gym.Env):
         failure = self._failure(truth, lateral)
         obs, info = self._observe(termination=failure, lateral=lateral)
         # The smoothness term sees the action the car got: clipped to the space, scaled to [-1, 1].
-        scale = np.maximum(np.maximum(np.abs(self.action_space.low), np.abs(self.action_space.high)), 1e-6)
         clipped = np.clip(np.asarray(action, np.float64), self.action_space.low, self.action_space.high)
-        action_n = (clipped / scale).astype(np.float32)
+        action_n = (clipped / self._action_scale).astype(np.float32)
         reward = TERMINAL_PENALTY if failure else self._reward(truth, lateral, action_n)
         self._prev_action = action_n
         success = not failure and info["progress"] >= 1.0

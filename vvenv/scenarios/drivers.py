@@ -72,6 +72,7 @@ class SpeedController:
         self.brake_force = 2 * vehicle.max_brake_torque / vehicle.tire_radius  # front + rear shares sum to 1 [N]
         self.integral = 0.0
         self.traction = self.antilock = 1.0  # allowed shares of the drive and brake commands [-]
+        self.driven = [i for i, share in enumerate(vehicle.drive_shares()) if share > 0]  # driven wheels
 
     def reset(self, grade_accel: float = 0.0) -> None:
         """Start an episode; ``grade_accel`` [m/s^2] presets the integrator with a known slope load
@@ -96,7 +97,7 @@ class SpeedController:
         slips = [(w * radius - speed) / speed for w in wheel_speed]
         margin = 2.0 * speed_std / speed
         if u > 0:
-            driven = max(slips[i] for i, share in enumerate(self.vehicle.drive_shares()) if share > 0)
+            driven = max(slips[i] for i in self.driven)
             spinning = driven > 0.05 + margin
             self.traction = 0.7 * self.traction if spinning else min(1.0, self.traction + 0.04)
             return u * self.traction

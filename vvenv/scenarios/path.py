@@ -135,13 +135,19 @@ class ReferencePath:
         """
         n = len(self.x)
         if s_hint is None:
-            idx = np.arange(n)
+            lo, hi = 0, n
         else:
             centre, half = int(round(s_hint / self.ds)), int(window / self.ds) + 1
-            idx = np.arange(centre - half, centre + half + 1)
-            idx = idx % n if self.closed else idx[(idx >= 0) & (idx < n)]
-        dx, dy = self.x[idx] - x, self.y[idx] - y
-        k = int(idx[np.argmin(dx * dx + dy * dy)])
+            lo, hi = centre - half, centre + half + 1
+            if not self.closed:
+                lo, hi = max(lo, 0), min(hi, n)
+        if 0 <= lo and hi <= n:  # the window as a slice: a view, no gather (this runs twice per env step)
+            dx, dy = self.x[lo:hi] - x, self.y[lo:hi] - y
+            k = lo + int(np.argmin(dx * dx + dy * dy))
+        else:  # a loop's window across its start
+            idx = np.arange(lo, hi) % n
+            dx, dy = self.x[idx] - x, self.y[idx] - y
+            k = int(idx[np.argmin(dx * dx + dy * dy)])
         h = self.heading[k]
         ch, sh = math.cos(h), math.sin(h)
         ex, ey = x - self.x[k], y - self.y[k]
