@@ -329,3 +329,33 @@ void vv_physics(vv_car *c, const double *curves, int initialise, int record) {
     aero_drag(c, c->force);
     wheel_spin(c, load, spin, c->force);
 }
+
+/* The ideal sensor sample at the current state (what a perfect IMU at the CG and the other sensors read):
+ * specific force R^T (a - g) from the mean world acceleration of the period, (v - v_sample) / sample_dt,
+ * angular rate R^T w, wheel speeds, steering-wheel angle, the applied drive and brake torques; the body-frame
+ * velocity, angular velocity and mean angular acceleration; then v_sample, w_sample move to now. first (the
+ * reset's sample): zero accelerations. */
+void vv_sample(vv_car *c, int first) {
+    const double *R = c->R, *v = c->vel, *w = c->ang;
+    double dt = c->sample_dt, acc[3], alpha[3];
+    for (int k = 0; k < 3; k++) {
+        acc[k] = first ? 0.0 : (v[k] - c->v_sample[k]) / dt;
+        alpha[k] = first ? 0.0 : (w[k] - c->w_sample[k]) / dt;
+        c->v_sample[k] = v[k];
+        c->w_sample[k] = w[k];
+    }
+    double ax = acc[0], ay = acc[1], az = acc[2] + c->gravity; /* specific force a - g */
+    for (int k = 0; k < 3; k++) { /* R^T x: column k of R */
+        c->body_v[k] = R[k] * v[0] + R[3 + k] * v[1] + R[6 + k] * v[2];
+        c->body_w[k] = R[k] * w[0] + R[3 + k] * w[1] + R[6 + k] * w[2];
+        c->body_alpha[k] = R[k] * alpha[0] + R[3 + k] * alpha[1] + R[6 + k] * alpha[2];
+        c->ideal[k] = R[k] * ax + R[3 + k] * ay + R[6 + k] * az;
+        c->ideal[3 + k] = c->body_w[k];
+    }
+    for (int i = 0; i < 4; i++) {
+        c->ideal[6 + i] = c->omega[i];
+        c->ideal[11 + i] = c->drive[i];
+        c->ideal[15 + i] = c->brake[i];
+    }
+    c->ideal[10] = c->steer * c->steering_ratio;
+}

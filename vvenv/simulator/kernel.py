@@ -5,9 +5,10 @@ declared once, in ``LAYOUT`` here: the C struct is generated from it and prepend
 ``Car`` reads and writes the same bytes through ``struct`` at the offsets it gives. ``kernel()`` builds the
 library at first use (``vvenv.compiler``, cached per machine) and returns it with its argument types set.
 
-The C code is the only implementation of stages 1 to 6 of the sub-step (``vvenv.simulator.sim``) and of the
-tire functions (``vvenv.simulator.tire`` calls them); it is built without FMA contraction or fast-math, so
-the same seed gives the same bits.
+The C code is the only implementation of stages 1 to 6 of the sub-step (``vvenv.simulator.sim``), of the
+ideal sensor sample (the kinematics at the CG in the body frame, ``vv_sample``) and of the tire functions
+(``vvenv.simulator.tire`` calls them); it is built without FMA contraction or fast-math, so the same seed
+gives the same bits.
 """
 
 from __future__ import annotations
@@ -62,6 +63,8 @@ LAYOUT: tuple[tuple[str, int], ...] = (
     ("radius_d", 1),  # DREFF [-]
     ("radius_f", 1),  # FREFF [-]
     ("radius_speed_coefficient", 1),  # Q_V1 [-]
+    ("sample_dt", 1),  # sensor period [s]
+    ("steering_ratio", 1),  # steering-wheel angle per road-wheel angle [-]
     # state of the episode (VehicleSim.reset)
     ("radius_offset", 4),  # rolling-radius offset drawn per episode [-]
     ("radius", 4),  # effective rolling radius [m]
@@ -75,6 +78,8 @@ LAYOUT: tuple[tuple[str, int], ...] = (
     ("fy_prev", 4),
     ("s_prev", 4),  # last suspension length [m], valid where s_valid is 1.0
     ("s_valid", 4),
+    ("v_sample", 3),  # CG velocity at the last sample, world [m/s]
+    ("w_sample", 3),  # angular velocity at the last sample, world [rad/s]
     # inputs of a sub-step: the chassis state (pybullet), the ray hits, the command
     ("pos", 3),  # CG position, world [m]
     ("vel", 3),  # CG velocity, world [m/s]
@@ -99,6 +104,10 @@ LAYOUT: tuple[tuple[str, int], ...] = (
     ("out_fy", 4),  # [N]
     ("out_body", 4),  # body id, -1 airborne
     ("out_grade", 4),  # grade along the wheel heading [%]
+    ("ideal", 19),  # the ideal sensor sample (vvenv.simulator.sensors.SENSOR_CHANNELS) at the CG, body frame
+    ("body_v", 3),  # CG velocity, body frame [m/s]
+    ("body_w", 3),  # angular velocity, body frame [rad/s]
+    ("body_alpha", 3),  # mean angular acceleration of the sample period, body frame [rad/s^2]
 )
 OFFSET: dict[str, int] = {}  # byte offset of each field
 SIZE: dict[str, int] = dict(LAYOUT)
@@ -124,6 +133,8 @@ def kernel() -> ctypes.CDLL:
     library.vv_rays.restype = None
     library.vv_physics.argtypes = [ptr, ptr, integer, integer]
     library.vv_physics.restype = None
+    library.vv_sample.argtypes = [ptr, integer]
+    library.vv_sample.restype = None
     array = ctypes.POINTER(dbl)
     library.vv_tire_forces.argtypes = [dbl, dbl, dbl, array, array]
     library.vv_tire_forces.restype = None

@@ -24,8 +24,9 @@ named here; Python casts the rays and applies the result:
 7. The force and moment are applied as one external force and one torque; pybullet integrates the rigid
    body (gravity included) in 3D (``stepSimulation``).
 
-Sensors are sampled every ``substeps`` sub-steps: specific force R^T (dv/dt - g) from the change of the
-world velocity over the sample period, body angular rates, wheel speeds, steering-wheel angle and torques.
+Sensors are sampled every ``substeps`` sub-steps (``vv_sample``, the ideal values at the CG, then the
+``SensorModel``): specific force R^T (dv/dt - g) from the change of the world velocity over the sample period,
+body angular rates, wheel speeds, steering-wheel angle and torques.
 Frames: world z up; body x forward, y left, z up (ISO 8855); wheels ordered FL, FR, RL, RR.
 """
 
@@ -54,7 +55,7 @@ _RUNS = (  # contiguous runs of vv_car fields the hot path packs or unpacks in o
     ("rays", "ray_from", "ray_to"),  # read per sub-step
     ("applied", "force", "torque"),  # read per sub-step
     ("wheels", "radius", "road_wheel"),  # read per sample: radius, omega, locked, steer, road_wheel
-    ("outputs", "out_kappa", "out_grade"),  # read per sample: the per-wheel truth
+    ("outputs", "out_kappa", "body_alpha"),  # read per sample: the per-wheel truth, the ideal sample
 )
 
 
@@ -361,6 +362,8 @@ class VehicleSim:
             "radius_d": tire.radius_d,
             "radius_f": tire.radius_f,
             "radius_speed_coefficient": tire.radius_speed_coefficient,
+            "sample_dt": cfg.sample_dt,
+            "steering_ratio": v.steering_ratio,
         }
         for name, value in constants.items():
             car.set(name, value)
@@ -432,10 +435,8 @@ class VehicleSim:
         self._read_state()
         self._substep(initialise=True)
         self._read_state()
-        self._velocity_at_sample = self._v
-        self._rate_at_sample = self._w
         self._state_ready = True
-        return self._sample(acceleration=(0.0, 0.0, 0.0), angular_acceleration=(0.0, 0.0, 0.0))
+        return self._sample(first=True)
 
     def _ground_plane(self, x: float, y: float, yaw: float) -> tuple[list[float], list[float]]:
         """The road plane under the car at (x, y) heading ``yaw``: the point below the CG and the unit normal,
@@ -509,20 +510,14 @@ class VehicleSim:
         if not self._state_ready:
             raise ResetNeededError("call reset() before step()")
         self._set_command(self.check_command(command))
-        v_start = self._velocity_at_sample
         last = self.config.substeps - 1
         for k in range(self.config.substeps):
             self._substep(record=k == last)
             self._read_state()
-        dt = self.config.sample_dt
-        self.time += dt
-        v_end, w_start, w_end = self._v, self._rate_at_sample, self._w
-        if not all(map(math.isfinite, (*self._pos, *v_end, *w_end))):
+        self.time += self.config.sample_dt
+        if not all(map(math.isfinite, (*self._pos, *self._v, *self._w))):
             raise SimulationDivergedError(f"non-finite chassis state at t = {self.time:.3f} s")
-        acc = ((v_end[0] - v_start[0]) / dt, (v_end[1] - v_start[1]) / dt, (v_end[2] - v_start[2]) / dt)
-        alpha = ((w_end[0] - w_start[0]) / dt, (w_end[1] - w_start[1]) / dt, (w_end[2] - w_start[2]) / dt)
-        self._velocity_at_sample, self._rate_at_sample = v_end, w_end
-        return self._sample(acc, alpha)
+        return self._sample()
 
     def _set_command(self, command: tuple[float, tuple, tuple]) -> None:
         """Hold the checked (steer, drive, brake) over the coming sub-steps."""
@@ -571,43 +566,20 @@ class VehicleSim:
         p.stepSimulation(physicsClientId=c)
 
     # ------------------------------------------------------------------ output
-    def _sample(
-        self, acceleration: tuple[float, float, float], angular_acceleration: tuple[float, float, float]
-    ) -> Sample:
-        """The sample at the current state; ``acceleration`` and ``angular_acceleration`` are the mean world
-        linear and angular accelerations of the period. ``ideal_sensors`` are the exact values at the CG in
-        the body frame; ``sensors`` what the mounted IMU and the other sensors read (``SensorModel``)."""
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R
-        vx, vy, vz = self._v
-        wx, wy, wz = self._w
+    def _sample(self, first: bool = False) -> Sample:
+        """The sample at the current state: ``vv_sample`` gives the ideal sensors (the exact values at the CG in
+        the body frame, from the mean accelerations of the period since the last sample; zero at the reset's,
+        ``first``), ``sensors`` is what the mounted IMU and the other sensors read (``SensorModel``)."""
+        self._kernel.vv_sample(self._address, first)
         wheels = self._read_wheels(self._buffer, self._at_wheels)  # radius, omega, locked, steer, road_wheel
-        radius, omega, steer_angle, road_wheel = wheels[0:4], wheels[4:8], wheels[12], wheels[13:15]
-        ax, ay, az = acceleration[0], acceleration[1], acceleration[2] + G  # specific force a - g
-        body_v = (r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, r02 * vx + r12 * vy + r22 * vz)
-        body_w = (r00 * wx + r10 * wy + r20 * wz, r01 * wx + r11 * wy + r21 * wz, r02 * wx + r12 * wy + r22 * wz)
-        steer, drive, brake = self._command
-        ideal = np.array(
-            (
-                r00 * ax + r10 * ay + r20 * az,
-                r01 * ax + r11 * ay + r21 * az,
-                r02 * ax + r12 * ay + r22 * az,
-                *body_w,
-                *omega,
-                steer_angle * self.vehicle.steering_ratio,
-                *drive,
-                *brake,
-            )
-        )
-        alpha = angular_acceleration
-        body_alpha = (
-            r00 * alpha[0] + r10 * alpha[1] + r20 * alpha[2],
-            r01 * alpha[0] + r11 * alpha[1] + r21 * alpha[2],
-            r02 * alpha[0] + r12 * alpha[1] + r22 * alpha[2],
-        )
+        radius, omega, road_wheel = wheels[0:4], wheels[4:8], wheels[13:15]
+        # kappa, alpha, fz, fx, fy, body, grade: 4 each; the ideal sample; body v, w, dw/dt
+        out = self._read_outputs(self._buffer, self._at_outputs)
+        ideal = np.array(out[28:47])
+        body_v, body_w, body_alpha = out[47:50], out[50:53], out[53:56]
         model = self.sensor_model
         measured = model.apply(model.mount(ideal.copy(), body_alpha))
         roll, pitch, yaw = p.getEulerFromQuaternion(self._orn)
-        out = self._read_outputs(self._buffer, self._at_outputs)  # kappa, alpha, fz, fx, fy, body, grade: 4 each
         names = self.surface_names
         truth = Truth(
             vx=body_v[0],
