@@ -11,9 +11,9 @@ from train.config import PAPER_FEATURES, TrainArgs
 from train.evaluate import strict
 from train.markdown import row, table
 from train.pipeline import evaluate, train
-from train.provenance import source_commit
 from train.reporting import fmt_number, fmt_summary
 from vvenv.files import write_atomic
+from vvenv.provenance import source_commit
 
 __all__ = ["ABLATIONS", "ABLATION_GROUPS", "PAPER_CONFIGURATION", "ablation_markdown", "run_ablations"]
 

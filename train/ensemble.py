@@ -32,12 +32,12 @@ from train.evaluate import naive_vx, report_groups
 from train.features import DatasetError, episode_signals, vx_features, vy_features
 from train.fit import fit, save_model
 from train.markdown import table
-from train.provenance import source_commit
 from vvenv.estimation import EnsembleArtifact, EstimatorArtifact, load_estimator
 from vvenv.estimation.ensemble import Calibration
 from vvenv.estimation.features import FeatureSpec
 from vvenv.estimation.metrics import coverage, rmse
 from vvenv.files import save_figure, write_atomic
+from vvenv.provenance import source_commit
 from vvenv.simulator.vehicles import SIMULATION_FLEET, UNSEEN_VEHICLES
 
 MEMBERS = 5

@@ -28,11 +28,11 @@ from train.features import (
 )
 from train.models import Windows, fit_fnn, fit_sequence, parameter_count, save_baselines
 from train.observer import true_stiffness, tune_ekf
-from train.provenance import source_commit
 from vvenv.estimation import EstimatorArtifact
 from vvenv.estimation.features import mirror_map, wheel_velocity
 from vvenv.estimation.metrics import nrms
 from vvenv.files import write_atomic
+from vvenv.provenance import source_commit
 
 __all__ = ["SPLIT_RULE", "TrainedModel", "fit", "save_model", "training_summary"]
 

@@ -109,6 +109,18 @@ def numpy_fnn(model, slope: float, mirror: tuple | None = None) -> NumpyFNN:
     )
 
 
+def torch_fnn(net: NumpyFNN):
+    """The torch FNN (``make_fnn``, eval mode) carrying the weights of a numpy network: the inverse of
+    ``numpy_fnn`` (the mirror is not applied: it is the network before its mirror symmetrisation)."""
+    model = make_fnn(net.weights[0].shape[1], len(net.weights) - 1, net.weights[0].shape[0], net.slope)
+    linears = [m for m in model if isinstance(m, nn.Linear)]
+    with torch.no_grad():
+        for m, w, b in zip(linears, net.weights, net.biases, strict=True):
+            m.weight.copy_(torch.as_tensor(w))
+            m.bias.copy_(torch.as_tensor(b))
+    return model.eval()
+
+
 def symmetrised(model, perm, sign, parity: float):
     """``model`` made even (parity +1) or odd (-1) under the features' mirror image x -> sign * x[perm]:
     y = (f(x) + parity f(M x)) / 2, trained as one network (what ``NumpyFNN`` with ``mirror`` computes)."""

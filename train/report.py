@@ -24,11 +24,11 @@ from train import transfer
 from train.ablations import run_ablations
 from train.markdown import row, table
 from train.pipeline import TrainArgs, evaluate, train
-from train.provenance import machine, source_commit
 from train.real_logs import evaluate_real, real_markdown
 from train.reporting import fmt_number
 from vvenv.files import write_atomic
 from vvenv.online import evaluate_online
+from vvenv.provenance import machine, source_commit
 from vvenv.scenarios.campaigns import get_campaign, on_surface, unseen_vehicles
 
 CAMPAIGNS = ("table2", "unseen", "extended", "fleet", "far", "outside")

@@ -28,13 +28,13 @@ from train.features import episode_signals, online_identification, physics_vy, v
 from train.markdown import row, table
 from train.observer import ObserverTuning
 from train.pipeline import evaluate, train
-from train.provenance import machine, source_commit
 from train.real_logs import DEFAULT_REAL, evaluate_real, load_real_logs, real_markdown
 from vvenv.estimation import EstimatorArtifact, load_estimator
 from vvenv.estimation.features import FeatureSpec
 from vvenv.estimation.identify import PhysicsSigma
 from vvenv.estimation.metrics import coverage, score_episode, summarise
 from vvenv.files import save_figure, write_atomic
+from vvenv.provenance import machine, source_commit
 from vvenv.simulator.analysis import effective_axle_stiffness
 from vvenv.simulator.vehicles import vehicle_from_dict
 

@@ -97,7 +97,8 @@ def _campaign(args: argparse.Namespace) -> int:
 
 def _record(args: argparse.Namespace) -> int:
     from recorders import build_dataset, record_test
-    from vvenv.scenarios.campaigns import TestSpec, get_campaign
+    from vvenv.errors import InvalidParameterError
+    from vvenv.scenarios.campaigns import TestSpec, fleet_cars, get_campaign
 
     if args.env:
         if not args.out.endswith(".mcap"):
@@ -119,12 +120,24 @@ def _record(args: argparse.Namespace) -> int:
             f"{'course done' if entry['completed'] else entry['termination']}"
         )
         return 0
-    specs = get_campaign(args.campaign, **({} if args.seed is None else {"seed": args.seed}))
+    seed = {} if args.seed is None else {"seed": args.seed}
+    if args.cars is not None:
+        if args.campaign != "fleet":
+            raise InvalidParameterError(f"--cars sizes the fleet campaign only, not {args.campaign!r}")
+        specs, total = fleet_cars(args.cars, **seed), args.cars  # a generator: thousands of cars, flat memory
+    else:
+        specs = get_campaign(args.campaign, **seed)
+        total = len(specs)
     if args.vehicles:
-        specs = [s for s in specs if s.vehicle_name in args.vehicles]
+        specs, total = (s for s in specs if s.vehicle_name in args.vehicles), None
     if args.limit:
-        specs = specs[: args.limit]
-    manifest = build_dataset(specs, args.out, workers=args.workers, executor=args.executor, campaign=args.campaign)
+        specs, total = (
+            (s for _, s in zip(range(args.limit), specs, strict=False)),
+            min(args.limit, total or args.limit),
+        )
+    manifest = build_dataset(
+        specs, args.out, workers=args.workers, executor=args.executor, campaign=args.campaign, total=total
+    )
     totals = manifest["totals"]
     print(
         f"{totals['episodes']} episodes in {args.out} ({totals['recorded_now']} recorded now, "
@@ -375,6 +388,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     record.add_argument("--executor", choices=("local", "ray"), default="local", help="where tests run")
     record.add_argument("--vehicles", nargs="+", default=None, help="only these vehicles (campaign)")
     record.add_argument("--limit", type=int, default=0, help="only the first N tests (campaign)")
+    record.add_argument(
+        "--cars",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --campaign fleet: N random cars, one test each (rows cycled over the cars), made as they run",
+    )
     record.add_argument(
         "--seed", type=int, default=None, help="campaign / episode seed (default: the campaign's own, 0 for --env)"
     )

@@ -44,3 +44,15 @@ class OutputError(VvenvError, OSError):
 
 class LogError(VvenvError, ValueError):
     """A log or vehicle description cannot be used; the message says what is wrong and where."""
+
+
+class CompilerError(VvenvError, RuntimeError):
+    """C code of vvenv (the simulator's kernel, the fused estimator step) could not be built (``vvenv.compiler``)."""
+
+
+class CompilerNotFoundError(CompilerError):
+    """No C compiler on the PATH (nor $CC); the message names how to install one."""
+
+
+class CompilationError(CompilerError):
+    """The C compiler failed, or the sources could not be written to build."""

@@ -16,7 +16,7 @@ estimator it returns has ``reset()``, ``step(ax, ay, r, steering_wheel_angle, om
 
 from __future__ import annotations
 
-from vvenv.errors import InvalidParameterError
+from vvenv.errors import CompilerError, InvalidParameterError
 from vvenv.estimation.export import CompiledEstimator, ExportError
 from vvenv.estimation.features import check_vehicle
 from vvenv.estimation.loading import load_estimator
@@ -73,7 +73,7 @@ def make_estimator(
     if backend != "numpy" and compiled_covers(artifact, monitor, bias_compensation):
         try:
             return CompiledEstimator(artifact, vehicle)
-        except (ExportError, OSError):  # no compiler, it failed, no cache folder: numpy computes the same
+        except (CompilerError, ExportError, OSError):  # no compiler, it failed, no cache: numpy computes the same
             if backend == "compiled":
                 raise
     check_vehicle(vehicle)

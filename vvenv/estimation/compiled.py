@@ -11,100 +11,20 @@ implementation than the one deployed.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import json
 import os
-import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from vvenv.errors import InvalidParameterError
-from vvenv.estimation.c_export import ExportError, c_source
+from vvenv.compiler import cache_dir as _cache_dir
+from vvenv.compiler import compile_shared
+from vvenv.errors import CompilerNotFoundError, InvalidParameterError
+from vvenv.estimation.c_export import c_source
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.loading import load_estimator
 
-COMPILE_FLAGS = ("-std=c99", "-O2", "-shared", "-fPIC", "-ffp-contract=off")  # no FMA: the bits of numpy
-COMPILERS = ("cc", "gcc", "clang")
-
-
-class CompilerNotFoundError(ExportError):
-    """``CompiledEstimator`` found no C compiler."""
-
-
-class CompilationError(ExportError):
-    """The C compiler failed on the generated source."""
-
-
-def _cache_dir(cache_dir=None) -> Path:
-    """``cache_dir``, else $VVENV_CACHE_DIR, else $XDG_CACHE_HOME/vvenv/compiled (~/.cache/vvenv/compiled); a
-    per-user temporary folder when that cannot be written."""
-    if cache_dir is None:
-        env = os.environ.get("VVENV_CACHE_DIR")
-        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-        cache_dir = Path(env) if env else base / "vvenv" / "compiled"
-    path = Path(cache_dir)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = tempfile.NamedTemporaryFile(dir=path, delete=True)
-        probe.close()
-        return path
-    except OSError:
-        fallback = Path(tempfile.gettempdir()) / f"vvenv-compiled-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
-        fallback.mkdir(parents=True, exist_ok=True)
-        return fallback
-
-
-def find_compiler(compiler: str | None = None) -> str:
-    """The C compiler's path: ``compiler``, else $CC, else the first of cc, gcc, clang on the PATH;
-    ``CompilerNotFoundError`` naming the fix when there is none."""
-    wanted = [compiler] if compiler else [os.environ["CC"]] if os.environ.get("CC") else list(COMPILERS)
-    for name in wanted:
-        found = shutil.which(name)
-        if found:
-            return found
-    raise CompilerNotFoundError(
-        f"no C compiler found (looked for {', '.join(wanted)} on the PATH); CompiledEstimator compiles the generated "
-        "C step at first use: install one (Debian/Ubuntu: apt-get install gcc; Fedora: dnf install gcc; macOS: "
-        "xcode-select --install; Windows: MinGW-w64 gcc), or set CC / pass compiler= to its path, or use "
-        "vvenv.estimation.OnlineEstimator (numpy, no compiler)"
-    )
-
-
-def compile_shared(header: str, source: str, cache_dir=None, compiler: str | None = None) -> Path:
-    """The shared library of the generated C (header + source), compiled once per source, compiler and flags
-    into the cache (``cc -O2 -shared -fPIC``) and reused after."""
-    folder = _cache_dir(cache_dir)
-    key_text = "\0".join((header, source, " ".join(COMPILE_FLAGS), compiler or os.environ.get("CC", "")))
-    key = hashlib.sha256(key_text.encode()).hexdigest()[:20]
-    library = folder / f"vvenv_{key}.so"
-    if library.exists():
-        return library
-    cc = find_compiler(compiler)
-    work = None
-    try:
-        work = Path(tempfile.mkdtemp(prefix="build_", dir=folder))
-        (work / "vvenv_estimator.h").write_text(header)
-        (work / "vvenv_estimator.c").write_text(source)
-    except OSError as err:
-        if work is not None:
-            shutil.rmtree(work, ignore_errors=True)
-        raise CompilationError(f"cannot write the C source to build in {folder}: {err.strerror or err}") from err
-    try:
-        built = work / library.name
-        cmd = [cc, *COMPILE_FLAGS, "-o", str(built), str(work / "vvenv_estimator.c")]
-        try:
-            done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-        except (OSError, subprocess.SubprocessError) as err:
-            raise CompilationError(f"{' '.join(cmd)} could not run: {err}") from err
-        if done.returncode != 0:
-            raise CompilationError(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr.strip()[-4000:]}")
-        os.replace(built, library)  # atomic: a concurrent process sees the whole library or none
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    return library
+COMPILE_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off")  # no FMA: the bits of numpy
 
 
 class CompiledEstimator:
@@ -117,7 +37,9 @@ class CompiledEstimator:
     Args:
         artifact: an ``EstimatorArtifact``, ``"default"`` or the path of an estimator ``.npz``.
         vehicle: the car's parameters (``VehicleParams`` or a dict), as for ``OnlineEstimator``.
-        cache_dir: where compiled libraries are kept (default ``~/.cache/vvenv/compiled``, $VVENV_CACHE_DIR).
+        cache_dir: where compiled libraries are kept (``vvenv.compiler.cache_dir``: ~/.cache/vvenv/compiled,
+            $VVENV_CACHE_DIR).
+            $VVENV_CACHE_DIR).
         compiler: the C compiler (default $CC, else cc, gcc or clang on the PATH).
 
     Raises:
@@ -143,7 +65,13 @@ class CompiledEstimator:
         )
         if key not in self._built or not self._built[key][3].exists():  # (a cache folder can be emptied)
             header, source = c_source(artifact, vehicle, real="double")  # refuses an ensemble
-            library = compile_shared(header, source, folder, compiler)
+            try:
+                library = compile_shared(
+                    "vvenv_estimator", source, COMPILE_FLAGS, folder, compiler, {"vvenv_estimator.h": header}
+                )
+            except CompilerNotFoundError as err:
+                hint = "or use vvenv.estimation.OnlineEstimator (numpy, no compiler)"
+                raise CompilerNotFoundError(f"{err}; {hint}") from err
             self._built[key] = (artifact, header, source, library)  # the artifact kept alive: its id stays its own
         _, self.header, self.source, self.library_path = self._built[key]
         self.artifact = artifact

@@ -11,15 +11,10 @@
 
 from __future__ import annotations
 
+from vvenv.compiler import compile_shared, find_compiler
+from vvenv.errors import CompilationError, CompilerNotFoundError
 from vvenv.estimation.c_export import ExportError, c_source, model_header
-from vvenv.estimation.compiled import (
-    COMPILE_FLAGS,
-    CompilationError,
-    CompiledEstimator,
-    CompilerNotFoundError,
-    compile_shared,
-    find_compiler,
-)
+from vvenv.estimation.compiled import COMPILE_FLAGS, CompiledEstimator
 from vvenv.estimation.onnx_export import onnx_model
 
 __all__ = [

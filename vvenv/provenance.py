@@ -1,5 +1,5 @@
 """Where a result comes from: the commit of the code that produced it and the machine it ran on (every report,
-training summary and ablation names both)."""
+training summary, ablation and benchmark names both)."""
 
 from __future__ import annotations
 
@@ -21,14 +21,17 @@ def source_commit() -> str:
         return "unknown"
 
 
-def machine() -> str:
-    """The CPU model, its core count and the Python version: what every report names."""
-    cpu = platform.processor() or platform.machine()
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo on Linux), else what ``platform`` knows of it."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+                return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    return platform.processor() or platform.machine()
+
+
+def machine() -> str:
+    """The CPU model, its core count and the Python version: what every report names."""
+    return f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}"
