@@ -13,8 +13,10 @@ import time
 from pathlib import Path
 
 import gymnasium as gym
+from tqdm import tqdm
 
 from recorders.mcap_io import CorruptRecordingError, EpisodeRecorder, RecordingError, validate_file
+from vvenv.errors import UnknownNameError
 from vvenv.files import write_atomic
 from vvenv.scenarios.episode import run_test
 
@@ -214,8 +216,6 @@ def build_dataset(
     ``ray.init()`` connects to ``RAY_ADDRESS`` or starts a local one). Write errors (no permission, disk full)
     stop the build with a ``RecordingError``; completed files are kept.
     """
-    from tqdm import tqdm
-
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -308,8 +308,6 @@ def _run(items, out, workers: int, executor: str):
             submit = lambda spec: pool.submit(_record_or_fail, spec, out)  # noqa: E731
             yield from _windowed(items, submit, wait_any, WINDOW_PER_WORKER * workers)
     else:
-        from vvenv.errors import UnknownNameError
-
         raise UnknownNameError("executor", executor, ["local", "ray"])
 
 
