@@ -214,11 +214,24 @@ def _sync_vector(n):
     return gym.vector.SyncVectorEnv([lambda: gym.make("vvenv/StepSteer-v0") for _ in range(n)])
 
 
-def _async_vector(n):
-    return gym.make_vec("vvenv/StepSteer-v0", num_envs=n, vectorization_mode="async")
+def _async_vector(n, **kwargs):
+    return gym.make_vec("vvenv/StepSteer-v0", num_envs=n, vectorization_mode="async", **kwargs)
 
 
-@pytest.mark.parametrize("factory", [_sync_vector, _async_vector], ids=["sync", "async"])
+def _farm_vector(n, **kwargs):
+    """The default of ``gym.make_vec``: vvenv's ``FarmVectorEnv`` (one worker per env here, at most the cores)."""
+    return gym.make_vec("vvenv/StepSteer-v0", num_envs=n, **kwargs)
+
+
+def _farm_one_worker(n, **kwargs):
+    """Every env in one worker process: the farm's loop over several envs per message."""
+    return gym.make_vec("vvenv/StepSteer-v0", num_envs=n, workers=1, **kwargs)
+
+
+VECTOR_FACTORIES = {"sync": _sync_vector, "async": _async_vector, "farm": _farm_vector, "farm_1": _farm_one_worker}
+
+
+@pytest.mark.parametrize("factory", VECTOR_FACTORIES.values(), ids=VECTOR_FACTORIES.keys())
 def test_vector_env_equals_single_envs_with_the_same_seeds(make_env, factory):
     seeds, n_steps = [11, 12], 50
     actions = np.stack([open_loop_actions(n_steps), -open_loop_actions(n_steps)], axis=1)  # (steps, env, 2)
@@ -244,15 +257,16 @@ def test_vector_env_equals_single_envs_with_the_same_seeds(make_env, factory):
     assert not np.array_equal(obs["angular_rate"][0], obs["angular_rate"][1])  # the two envs differ
 
 
-def test_async_vector_env_episodes_equal_single_env_episodes_across_autoreset(make_env):
-    """``gym.make_vec(id, num_envs=2, vectorization_mode="async")`` over episodes cut at 20 steps: each worker's
-    episodes are a single env's (same seeds, same observations bit for bit), the truncation is reported on the
-    20th step and the next step is Gymnasium's next-step autoreset (the reset observation, reward 0), whose
-    unseeded reset continues the env's generator as a single env's ``reset()`` does."""
+@pytest.mark.parametrize("factory", [_async_vector, _farm_vector, _farm_one_worker], ids=["async", "farm", "farm_1"])
+def test_async_vector_env_episodes_equal_single_env_episodes_across_autoreset(make_env, factory):
+    """``gym.make_vec(id, num_envs=2, ...)`` (Gymnasium's AsyncVectorEnv, vvenv's farm) over episodes cut at 20
+    steps: each env's episodes are a single env's (same seeds, same observations bit for bit), the truncation is
+    reported on the 20th step and the next step is Gymnasium's next-step autoreset (the reset observation,
+    reward 0), whose unseeded reset continues the env's generator as a single env's ``reset()`` does."""
     seeds, n_steps, limit = [31, 32], 45, 20
     actions = np.stack([open_loop_actions(n_steps), -open_loop_actions(n_steps)], axis=1)
     singles = [make_env("StepSteer-v0", max_episode_steps=limit) for _ in seeds]
-    envs = gym.make_vec("vvenv/StepSteer-v0", num_envs=2, vectorization_mode="async", max_episode_steps=limit)
+    envs = factory(2, max_episode_steps=limit)
     try:
         obs, _ = envs.reset(seed=seeds)
         single = [env.reset(seed=s)[0] for env, s in zip(singles, seeds, strict=True)]
@@ -271,6 +285,91 @@ def test_async_vector_env_episodes_equal_single_env_episodes_across_autoreset(ma
                 assert (reward[i], terminated[i], truncated[i]) == expected, (k, i)
                 done[i] = expected[1] or expected[2]
             assert truncated.tolist() == [(k + 1) % (limit + 1) == limit] * 2, k  # steps 20 and 41
+    finally:
+        envs.close()
+
+
+def _equal_infos(a: dict, b: dict) -> bool:
+    """Gymnasium vector infos equal key for key (arrays element-wise, object arrays by ==)."""
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_farm_infos_are_gymnasium_vector_infos():
+    """Against Gymnasium's own ``AsyncVectorEnv`` on the same seeds and actions, episodes cut at 10 steps: with
+    ``full_info=True`` the farm's infos are equal on every step (every key, every mask); by default the numeric
+    scalars are equal on every step and the other values (``termination``, ``truth``, ``maneuver``) are there,
+    equal, exactly for the envs whose episode ended or restarted on that step (their mask)."""
+    seeds, n_steps, limit = [5, 6, 7], 25, 10
+    actions = np.stack([open_loop_actions(n_steps)] * 3, axis=1) * np.array([1.0, -1.0, 0.5])[None, :, None]
+    reference = _async_vector(3, max_episode_steps=limit)
+    full = _farm_vector(3, max_episode_steps=limit, full_info=True)
+    lean = _farm_one_worker(3, max_episode_steps=limit)
+    try:
+        infos = [envs.reset(seed=seeds)[1] for envs in (reference, full, lean)]
+        assert _equal_infos(infos[0], infos[1]) and _equal_infos(infos[0], infos[2])  # resets: every value
+        restarted = np.zeros(3, bool)
+        for k in range(n_steps):
+            out = [envs.step(actions[k]) for envs in (reference, full, lean)]
+            (_, r, te, tr, ref), (_, r_full, *_, info_full), (_, r_lean, *_, info_lean) = out
+            assert np.array_equal(r, r_full) and np.array_equal(r, r_lean)
+            assert _equal_infos(ref, info_full), k
+            ends = te | tr | restarted
+            for key in ref:
+                if key.startswith("_"):
+                    continue
+                if np.issubdtype(ref[key].dtype, np.number) or ref[key].dtype == bool:
+                    assert np.array_equal(info_lean[key], ref[key]) and info_lean[f"_{key}"].all(), (k, key)
+                else:
+                    assert info_lean.get(f"_{key}", np.zeros(3, bool)).tolist() == ends.tolist(), (k, key)
+                    for i in np.flatnonzero(ends):
+                        assert info_lean[key][i] == ref[key][i], (k, key, i)
+            restarted = te | tr
+        assert restarted.sum() == 0 and k == n_steps - 1  # steps 10 and 21 ended episodes, 11 and 22 restarted
+    finally:
+        for envs in (reference, full, lean):
+            envs.close()
+
+
+def test_farm_refuses_bad_actions_and_loses_nothing(make_env):
+    """A NaN or misshapen action is an ``InvalidCommandError`` before any env steps: the next valid step gives a
+    single env's observation, as if the bad call never happened."""
+    envs = _farm_vector(2)
+    single = make_env("StepSteer-v0")
+    try:
+        envs.reset(seed=[3, 4])
+        single.reset(seed=3)
+        good = np.array([[0.1, 0.2], [0.0, 0.0]], np.float32)
+        with pytest.raises(InvalidCommandError, match=r"envs \[1\]"):
+            envs.step(np.array([[0.1, 0.2], [np.nan, 0.0]]))
+        with pytest.raises(InvalidCommandError, match="shape"):
+            envs.step(good[0])
+        obs = envs.step(good)[0]
+        expected = single.step(good[0])[0]
+        assert all(np.array_equal(obs[key][0], expected[key]) for key in OBS_SHAPES)
+    finally:
+        envs.close()
+
+
+def test_farm_errors_are_typed_and_name_the_env():
+    """An unknown vehicle fails in the parent before a worker starts (``UnknownNameError`` listing the valid
+    ones); an error raised inside a worker (a bad reset option) reaches the caller as its own type, naming the
+    env, and a reset afterwards works; a killed worker is a ``VectorEnvWorkerError`` naming the envs it ran."""
+    from vvenv.envs.vector import VectorEnvWorkerError
+
+    with pytest.raises(UnknownNameError, match="valid vehicles"):
+        gym.make_vec("vvenv/StepSteer-v0", num_envs=2, vehicle="batmobile")
+    envs = _farm_vector(2)
+    try:
+        with pytest.raises(InvalidParameterError, match="unknown reset options") as err:
+            envs.reset(seed=0, options={"colour": "red"})
+        assert any("env 0" in note for note in err.value.__notes__)
+        with pytest.raises(ResetNeededError):
+            envs.step(np.zeros((2, 2), np.float32))
+        obs, _ = envs.reset(seed=0)
+        assert obs["wheel_speed"].shape == (2, 4)
+        envs.unwrapped._processes[1].kill()
+        with pytest.raises(VectorEnvWorkerError, match=r"worker 1 .*envs 1\.\.1"):
+            envs.step(np.zeros((2, 2), np.float32))
     finally:
         envs.close()
 

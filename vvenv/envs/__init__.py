@@ -26,8 +26,12 @@ METADATA = {"render_modes": ["rgb_array"], "render_fps": 100}
 
 
 def register_envs() -> None:
-    """Register every env id (idempotent). Entry points are strings, so nothing heavy is imported here."""
+    """Register every env id (idempotent). Nothing heavy is imported here: the env entry points are strings,
+    the vector entry point (``FarmVectorEnv``, what ``gym.make_vec(id, num_envs=N)`` builds) needs gymnasium and
+    numpy only."""
     from gymnasium.envs.registration import register, registry
+
+    from vvenv.envs.vector import farm
 
     for env_id in IDS:
         full = f"{NAMESPACE}/{env_id}"
@@ -37,6 +41,7 @@ def register_envs() -> None:
             id=full,
             entry_point=f"vvenv.envs.maneuvers:create_{MANEUVER_OF[env_id]}",
             max_episode_steps=MAX_EPISODE_STEPS,
+            vector_entry_point=farm(full),
         )
 
 

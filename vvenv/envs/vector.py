@@ -1,0 +1,385 @@
+"""A vector env of many vvenv envs over a few worker processes: several envs per worker, one message per step.
+
+``gym.make_vec("vvenv/StepSteer-v0", num_envs=8)`` (no ``vectorization_mode``: every vvenv id registers this
+class as its ``vector_entry_point``) gives a ``FarmVectorEnv``; ``vectorization_mode="async"`` still gives
+Gymnasium's ``AsyncVectorEnv``, one env per process.
+
+Why a second async vector env: one vvenv step costs about 1 ms, and Gymnasium's ``AsyncVectorEnv`` adds, per env
+and step, a pipe round trip with the pickled info (a ``Truth`` object among it), a write of each of the 8
+observation keys to shared memory and the parent's merge of the infos; measured on a 2-core VM that is about as
+long as the step itself, so 2 workers ran slower than one env (README, "Vector envs"). Here, as in a
+simulation farm (EnvPool, SB3's ``SubprocVecEnv`` with several envs per process):
+
+- each of ``workers`` processes (default: one per core the process may run on) steps its slice of the envs in
+  a loop, on one message of one byte from the parent;
+- actions, observations, rewards, flags and the numeric scalars of the infos go through one block of shared
+  memory; nothing of them is pickled;
+- the other info values (strings, the ``Truth`` object) travel pickled only on the steps where an episode of
+  that env ends or restarts (where ``termination`` says why), or on every step with ``full_info=True``.
+
+Semantics are Gymnasium's: next-step autoreset (the step after an end returns the reset observation, reward 0,
+no flags, the reset info), ``reset(seed=s)`` seeds env i with ``s + i`` (or takes a list), the infos are
+Gymnasium's vector infos (``info[key]`` an array over envs, ``info["_key"]`` which envs have it). With the same
+seeds the episodes are bit for bit those of single envs (``tests/test_envs.py``).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import pickle
+import traceback
+from functools import partial
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from vvenv.errors import InvalidCommandError, InvalidParameterError, ResetNeededError, VvenvError
+
+STEP = b"s"  # the hot path's message: the actions are in shared memory already
+SCALAR_KINDS = "biuf"  # numpy kinds of the info values carried in shared memory (bool, int, float)
+MAX_INFO_SCALARS = 64  # shared slots per env for the infos' numeric scalars; more go pickled
+
+
+class VectorEnvWorkerError(VvenvError, RuntimeError):
+    """A worker process of a ``FarmVectorEnv`` died or stopped answering; make a new vector env."""
+
+
+def _scalar_dtype(value) -> np.dtype | None:
+    """The dtype of an info value carried in shared memory (a Python or numpy bool, int or float), else None."""
+    if isinstance(value, bool | int | float | np.bool_ | np.number):
+        dtype = np.asarray(value).dtype
+        return dtype if dtype.kind in SCALAR_KINDS else None
+    return None
+
+
+class _Layout:
+    """Where each array lives in the one shared block: actions, each observation key, rewards, flags, info slots."""
+
+    def __init__(self, num_envs: int, single_observation_space: gym.spaces.Dict, single_action_space: gym.spaces.Box):
+        fields = [("actions", np.float64, single_action_space.shape)]
+        fields += [(f"obs/{k}", s.dtype, s.shape) for k, s in single_observation_space.spaces.items()]
+        fields += [("reward", np.float64, ()), ("terminated", np.bool_, ()), ("truncated", np.bool_, ())]
+        fields += [("info", np.float64, (MAX_INFO_SCALARS,))]
+        self.fields, offset = {}, 0
+        for name, dtype, shape in fields:
+            offset = -(-offset // 8) * 8  # 8-byte aligned
+            shape = (num_envs, *shape)
+            self.fields[name] = (offset, np.dtype(dtype), shape)
+            offset += int(np.prod(shape)) * np.dtype(dtype).itemsize
+        self.nbytes = offset
+
+    def views(self, buffer) -> dict[str, np.ndarray]:
+        return {
+            name: np.frombuffer(buffer, dtype, int(np.prod(shape)), offset).reshape(shape)
+            for name, (offset, dtype, shape) in self.fields.items()
+        }
+
+
+class FarmVectorEnv(VectorEnv):
+    """``num_envs`` copies of one vvenv env (``gym.make(env_id, **kwargs)`` each) stepped in ``workers`` processes.
+
+    Args:
+        env_id: a registered vvenv id (``"vvenv/StepSteer-v0"``).
+        num_envs: number of envs (>= 1).
+        workers: processes (default: the cores this process may run on, at most ``num_envs``); env i runs in
+            worker ``i * workers // num_envs``.
+        full_info: send every info value of every env on every step (slower: pickled) instead of the numeric
+            scalars every step and the rest at episode ends and restarts.
+        context: the multiprocessing start method (default: the platform's).
+        **kwargs: for ``gym.make`` of each env (``max_episode_steps``, ``speed_kph``, ``estimator``, ...).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        env_id: str,
+        num_envs: int,
+        workers: int | None = None,
+        full_info: bool = False,
+        context: str | None = None,
+        **kwargs,
+    ):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise InvalidParameterError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+        workers = min(num_envs, cores) if workers is None else workers
+        if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= num_envs:
+            raise InvalidParameterError(f"workers must be an integer in [1, num_envs={num_envs}], got {workers!r}")
+        self.env_id, self.num_envs, self.full_info = env_id, num_envs, full_info
+        probe = gym.make(env_id, **kwargs)  # the spaces and metadata, as AsyncVectorEnv reads them
+        try:
+            self.single_observation_space = probe.observation_space
+            self.single_action_space = probe.action_space
+            self.render_mode = probe.render_mode
+            self.metadata = {**probe.metadata, **self.metadata}
+        finally:
+            probe.close()
+        if not isinstance(self.single_observation_space, gym.spaces.Dict):
+            raise InvalidParameterError(f"{env_id}: FarmVectorEnv needs a Dict observation space (vvenv's envs)")
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._layout = _Layout(num_envs, self.single_observation_space, self.single_action_space)
+        ctx = multiprocessing.get_context(context)
+        self._buffer = ctx.RawArray("b", self._layout.nbytes)
+        self._shared = self._layout.views(self._buffer)
+        self._obs_keys = list(self.single_observation_space.spaces)
+        self._slices = [range(w * num_envs // workers, (w + 1) * num_envs // workers) for w in range(workers)]
+        self._pipes, self._processes = [], []
+        for envs in self._slices:
+            parent, child = ctx.Pipe()
+            process = ctx.Process(
+                target=_worker,
+                args=(child, env_id, kwargs, envs, self._layout, self._buffer, full_info),
+                name=f"vvenv-farm-{envs.start}-{envs.stop - 1}",
+                daemon=True,
+            )
+            process.start()
+            child.close()
+            self._pipes.append(parent)
+            self._processes.append(process)
+        self._schema: list[tuple[str, np.dtype]] = []  # the info scalars in the shared slots, from the last reset
+        self._needs_reset = True
+        self.closed = False
+
+    # ------------------------------------------------------------------ messages
+    def _request(self, message: bytes) -> list:
+        """Send ``message`` to every worker; their replies, in worker order (every reply is read before an
+        error of one is raised, so that the pipes stay in step)."""
+        self._check_open()
+        for pipe in self._pipes:
+            pipe.send_bytes(message)
+        replies = [self._receive(w) for w in range(len(self._pipes))]
+        for reply in replies:
+            if isinstance(reply, tuple) and reply and reply[0] == "error":
+                _, env_index, error, text = reply
+                self._needs_reset = True
+                if isinstance(error, BaseException):
+                    error.add_note(f"(raised in env {env_index} of {self!r}; worker traceback:\n{text})")
+                    raise error
+                raise VectorEnvWorkerError(f"env {env_index} of {self!r} raised:\n{text}")
+        return replies
+
+    def _receive(self, w: int):
+        try:
+            return pickle.loads(self._pipes[w].recv_bytes())
+        except (EOFError, ConnectionError, OSError) as err:
+            self._processes[w].join(timeout=1)
+            envs = self._slices[w]
+            raise VectorEnvWorkerError(
+                f"worker {w} of {self.env_id} (envs {envs.start}..{envs.stop - 1}) died (exit code "
+                f"{self._processes[w].exitcode}); close() this vector env and make a new one"
+            ) from err
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise ResetNeededError(f"{self!r} is closed; make a new vector env")
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        """Reset every env; ``seed`` an int (env i gets ``seed + i``), a list of one seed per env, or None."""
+        if seed is None or isinstance(seed, int):
+            seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise InvalidParameterError(f"reset got {len(seeds)} seeds for {self.num_envs} envs")
+        if seed is not None:
+            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(seeds[0])
+        replies = self._request(pickle.dumps(("reset", seeds, options)))
+        schemas = {tuple(schema) for schema, _ in replies}
+        if len(schemas) != 1:
+            raise VectorEnvWorkerError(f"the envs of {self!r} report different info keys: {schemas}")
+        self._schema = replies[0][0]
+        infos = self._merged_infos({}, [env_infos for _, env_infos in replies])
+        self._needs_reset = False
+        return self._observations(), infos
+
+    def step(self, actions):
+        """Step every env with its row of ``actions`` (next-step autoreset after an end)."""
+        self._check_open()
+        if self._needs_reset:
+            raise ResetNeededError("call reset() before step() (or again after a worker raised)")
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != self._shared["actions"].shape:
+            raise InvalidCommandError(f"actions must have shape {self._shared['actions'].shape}, got {a.shape}")
+        if not np.isfinite(a).all():
+            bad = sorted({int(i) for i in np.argwhere(~np.isfinite(a))[:, 0]})
+            raise InvalidCommandError(f"actions of envs {bad} have NaN or infinite values; nothing was stepped")
+        self._shared["actions"][:] = a
+        extras = self._request(STEP)
+        infos = self._merged_infos(self._scalar_infos(), extras)
+        shared = self._shared
+        return (
+            self._observations(),
+            shared["reward"].copy(),
+            shared["terminated"].copy(),
+            shared["truncated"].copy(),
+            infos,
+        )
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        return {k: self._shared[f"obs/{k}"].copy() for k in self._obs_keys}
+
+    def _scalar_infos(self) -> dict[str, np.ndarray]:
+        slots = self._shared["info"]
+        infos = {}
+        every = np.ones(self.num_envs, dtype=bool)
+        for j, (key, dtype) in enumerate(self._schema):
+            infos[key] = slots[:, j].astype(dtype)
+            infos[f"_{key}"] = every.copy()
+        return infos
+
+    def _merged_infos(self, infos: dict, extras: list[list]) -> dict:
+        """The scalar infos with each worker's pickled infos ``(env, info, scalars_written)`` merged in."""
+        for worker_extras in extras:
+            for i, info, scalars_written in worker_extras:
+                if not scalars_written:  # its keys may differ from the schema: only what it has counts
+                    for key, _dtype in self._schema:
+                        if f"_{key}" in infos:
+                            infos[f"_{key}"][i] = False
+                infos = self._add_info(infos, info, i)
+        return infos
+
+    def call(self, name: str, *args, **kwargs) -> tuple:
+        """``getattr(env, name)(*args, **kwargs)`` in every env (its value if not callable), in env order."""
+        replies = self._request(pickle.dumps(("call", name, args, kwargs)))
+        return tuple(value for reply in replies for value in reply)
+
+    def get_attr(self, name: str) -> tuple:
+        """``getattr(env, name)`` of every env, in env order."""
+        return self.call(name)
+
+    def render(self):
+        """The frames of every env (``render_mode="rgb_array"``), in env order; None without a render mode."""
+        return None if self.render_mode is None else self.call("render")
+
+    def close_extras(self, **kwargs) -> None:
+        for pipe, process in zip(self._pipes, self._processes, strict=True):
+            try:
+                pipe.send_bytes(pickle.dumps(("close",)))
+            except OSError:
+                pass  # already gone
+            process.join(timeout=10)
+            if process.is_alive():
+                process.terminate()
+                process.join()
+            pipe.close()
+
+    def __repr__(self) -> str:
+        return f"FarmVectorEnv({self.env_id}, num_envs={self.num_envs}, workers={len(self._slices)})"
+
+    def __del__(self):
+        if "_pipes" in self.__dict__ and not self.closed:  # not when __init__ failed before the workers
+            self.close()
+
+
+def farm(env_id: str):
+    """The ``vector_entry_point`` of ``env_id``: ``gym.make_vec`` calls it with ``num_envs`` and the spec kwargs."""
+    return partial(FarmVectorEnv, env_id)
+
+
+# ---------------------------------------------------------------------------------------------- worker side
+def _worker(pipe, env_id: str, kwargs: dict, envs: range, layout: _Layout, buffer, full_info: bool) -> None:
+    """Run the envs ``envs`` (their indices in the shared arrays) until told to close. An exception of one
+    command is sent to the parent (which raises it) and the worker waits for the next command."""
+    import vvenv  # noqa: F401  (registers the ids in a spawned process)
+
+    shared = layout.views(buffer)
+    observations = [(name.removeprefix("obs/"), view) for name, view in shared.items() if name.startswith("obs/")]
+    local = []
+    try:
+        local = [gym.make(env_id, **kwargs) for _ in envs]
+        worker = _Worker(envs, local, shared, observations, full_info)
+        while True:
+            message = pipe.recv_bytes()
+            if message != STEP and pickle.loads(message)[0] == "close":
+                break
+            try:
+                reply = worker.step() if message == STEP else worker.command(*pickle.loads(message))
+            except Exception as err:  # sent to the parent, which raises it with this traceback
+                reply = ("error", worker.index, err, traceback.format_exc())
+            try:
+                data = pickle.dumps(reply)
+            except Exception:  # an exception that does not pickle: its traceback only
+                data = pickle.dumps(("error", worker.index, None, reply[3] if reply[0] == "error" else repr(reply)))
+            pipe.send_bytes(data)
+    except (KeyboardInterrupt, EOFError, BrokenPipeError):
+        pass  # the parent is gone or interrupted
+    finally:
+        for env in local:
+            env.close()
+        pipe.close()
+
+
+class _Worker:
+    """The envs of one worker process and what it does with each command."""
+
+    def __init__(self, envs: range, local: list, shared: dict, observations: list, full_info: bool):
+        self.envs, self.local, self.shared, self.observations = envs, local, shared, observations
+        self.full_info = full_info
+        self.ended = [False] * len(local)  # the env's episode ended on the last step: reset on the next
+        self.schema: list[tuple[str, np.dtype]] = []
+        self.index = envs.start  # the env being worked on (named in errors)
+
+    def _write(self, i: int, obs: dict) -> None:
+        for key, view in self.observations:
+            view[i] = obs[key]
+
+    def _scalars_fit(self, i: int, info: dict) -> bool:
+        """Whether ``info``'s numeric scalars are the schema's keys in order; written to env i's slots if so."""
+        row, schema, j = self.shared["info"][i], self.schema, 0
+        for key, value in info.items():
+            if _scalar_dtype(value) is None:
+                continue
+            if j >= len(schema) or schema[j][0] != key:
+                return False
+            row[j] = value
+            j += 1
+        return j == len(schema)
+
+    def step(self) -> list:
+        """Step every env (or reset it, the step after its episode ended); the infos that travel pickled."""
+        shared, extras = self.shared, []
+        for j, env in enumerate(self.local):
+            i = self.index = self.envs.start + j
+            if self.ended[j]:  # next-step autoreset
+                obs, info = env.reset()
+                reward, terminated, truncated = 0.0, False, False
+            else:
+                obs, reward, terminated, truncated, info = env.step(shared["actions"][i].copy())
+            self._write(i, obs)
+            shared["reward"][i], shared["terminated"][i], shared["truncated"][i] = reward, terminated, truncated
+            fits = self._scalars_fit(i, info)
+            if self.full_info or self.ended[j] or terminated or truncated or not fits:
+                extras.append((i, info, fits))
+            self.ended[j] = terminated or truncated
+        return extras
+
+    def command(self, name: str, *args):
+        if name == "reset":
+            seeds, options = args
+            infos = []
+            for j, env in enumerate(self.local):
+                i = self.index = self.envs.start + j
+                obs, info = env.reset(seed=seeds[i], options=options)
+                self._write(i, obs)
+                infos.append((i, info, False))
+                self.ended[j] = False
+            self.schema = [(k, d) for k, v in infos[0][1].items() if (d := _scalar_dtype(v)) is not None]
+            self.schema = self.schema[:MAX_INFO_SCALARS]
+            for i, info, _ in infos:
+                self._scalars_fit(i, info)
+            return self.schema, infos
+        if name == "call":
+            attribute, call_args, call_kwargs = args
+            values = []
+            for j, env in enumerate(self.local):
+                self.index = self.envs.start + j
+                value = env.get_wrapper_attr(attribute)
+                values.append(value(*call_args, **call_kwargs) if callable(value) else value)
+            return values
+        raise InvalidParameterError(f"unknown vector env command {name!r}")
