@@ -7,6 +7,7 @@ action mapping, observation, reward, termination, info, rendering.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, replace
 
@@ -23,6 +24,17 @@ from vvenv.simulator.sim import Command, Sample, SimConfig, VehicleSim
 from vvenv.simulator.surfaces import get_surface
 from vvenv.simulator.vehicles import VehicleParams, get_vehicle
 
+OBS_SLICES = {  # the observation keys read from the sensor vector: (first, last + 1) channel
+    key: (CHANNEL_INDEX[first], CHANNEL_INDEX[last] + 1)
+    for key, first, last in (
+        ("acceleration", "ax", "az"),
+        ("angular_rate", "roll_rate", "yaw_rate"),
+        ("wheel_speed", "omega_fl", "omega_rr"),
+        ("steering_wheel_angle", "steering_wheel_angle", "steering_wheel_angle"),
+        ("drive_torque", "drive_torque_fl", "drive_torque_rr"),
+        ("brake_torque", "brake_torque_fl", "brake_torque_rr"),
+    )
+}
 ACTION_MODES = ("normalized", "wheel_torques")
 STEER_INPUTS = ("road_wheel", "steering_wheel")
 SPIN_OUT_SIDESLIP = math.radians(45.0)  # |sideslip| beyond which the car has spun out [rad]
@@ -150,6 +162,7 @@ class VehicleEnv(gym.Env):
         self.action_space = self._action_space(self.vehicle)
         # The reward's smoothness term scales each action to [-1, 1] (the space is fixed for the env's life).
         low, high = self.action_space.low, self.action_space.high
+        self._low, self._high = low.astype(np.float64), high.astype(np.float64)
         self._action_scale = np.maximum(np.maximum(np.abs(low), np.abs(high)), 1e-6)
         self._sim: VehicleSim | None = None
         self._sim_key = None
@@ -211,6 +224,10 @@ class VehicleEnv(gym.Env):
 
     def command(self, action) -> Command:
         """Map an action of the action space to a simulator command (clipped to the space)."""
+        return self._command(self._clipped(action))
+
+    def _clipped(self, action) -> np.ndarray:
+        """The action as float64, clipped to the space; ``InvalidCommandError`` for a wrong shape, NaN or inf."""
         try:
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError) as err:  # a string, a dict, a ragged list
@@ -224,7 +241,10 @@ class VehicleEnv(gym.Env):
             )
         if not np.isfinite(a).all():
             raise InvalidCommandError(f"action has NaN or infinite values: {a}")
-        a = np.clip(a, self.action_space.low, self.action_space.high)
+        return np.minimum(np.maximum(a, self._low), self._high)  # np.clip's result, without its overhead
+
+    def _command(self, a: np.ndarray) -> Command:
+        """The simulator command of a clipped action (``_clipped``)."""
         v = self.vehicle
         if self.action_mode == "normalized":
             steer = float(a[0]) * v.max_road_wheel_angle
@@ -273,21 +293,23 @@ class VehicleEnv(gym.Env):
         self._prev_action = np.zeros(self.action_space.shape, np.float32)
         self._trace = [(x, y)]
         self.cone_hits = 0
+        order = np.argsort(self.course.cones[:, 0], kind="stable")
+        self._cones_by_x = self.course.cones[order]
+        self._cone_xs = self._cones_by_x[:, 0].tolist()
         obs, info = self._observe(termination="")
         return obs, info
 
     def step(self, action):
         if self._sim is None or self.sample is None:
             raise ResetNeededError("call reset() before step()")
-        command = self.command(action)
-        self.sample = self._sim.step(command)
+        clipped = self._clipped(action)
+        self.sample = self._sim.step(self._command(clipped))
         truth = self.sample.truth
         self._s, lateral = self.course.path.project(truth.position[0], truth.position[1], self._s)
         self._trace.append(truth.position[:2])
         failure = self._failure(truth, lateral)
         obs, info = self._observe(termination=failure, lateral=lateral)
         # The smoothness term sees the action the car got: clipped to the space, scaled to [-1, 1].
-        clipped = np.clip(np.asarray(action, np.float64), self.action_space.low, self.action_space.high)
         action_n = (clipped / self._action_scale).astype(np.float32)
         reward = TERMINAL_PENALTY if failure else self._reward(truth, lateral, action_n)
         self._prev_action = action_n
@@ -344,7 +366,13 @@ class VehicleEnv(gym.Env):
         if not course.cones_touch or not len(course.cones):
             return False
         v = self.vehicle
-        hit = cone_distance(course.cones, x, y, truth.yaw, 0.5 * v.body_length, 0.5 * v.body_width)[0] < 0.0
+        # Only a cone within the body's half diagonal of the CG can be inside the body: those, by their x.
+        reach = math.hypot(0.5 * v.body_length, 0.5 * v.body_width)
+        xs = self._cone_xs
+        near = self._cones_by_x[bisect.bisect_left(xs, x - reach) : bisect.bisect_right(xs, x + reach)]
+        if not len(near):
+            return False
+        hit = cone_distance(near, x, y, truth.yaw, 0.5 * v.body_length, 0.5 * v.body_width)[0] < 0.0
         if hit.any():
             self.cone_hits += int(hit.sum())
             return True
@@ -355,17 +383,10 @@ class VehicleEnv(gym.Env):
         x = sample.sensors
         truth = sample.truth
         position, heading = self._sim.sensor_model.gnss(truth.position[:2], truth.yaw)
-        i = CHANNEL_INDEX
-        obs = {
-            "acceleration": x[i["ax"] : i["az"] + 1].astype(np.float32),
-            "angular_rate": x[i["roll_rate"] : i["yaw_rate"] + 1].astype(np.float32),
-            "wheel_speed": x[i["omega_fl"] : i["omega_rr"] + 1].astype(np.float32),
-            "steering_wheel_angle": x[i["steering_wheel_angle"] : i["steering_wheel_angle"] + 1].astype(np.float32),
-            "drive_torque": x[i["drive_torque_fl"] : i["drive_torque_rr"] + 1].astype(np.float32),
-            "brake_torque": x[i["brake_torque_fl"] : i["brake_torque_rr"] + 1].astype(np.float32),
-            "position": position.astype(np.float32),
-            "heading": np.array([heading], np.float32),
-        }
+        x = x.astype(np.float32)  # one cast; each key a copy of its slice (no view into a shared buffer)
+        obs = {key: x[lo:hi].copy() for key, (lo, hi) in OBS_SLICES.items()}
+        obs["position"] = position.astype(np.float32)
+        obs["heading"] = np.array([heading], np.float32)
         if lateral is None:
             lateral = self.course.path.project(truth.position[0], truth.position[1], self._s)[1]
         info = {
