@@ -84,6 +84,7 @@ ENV_ID = "vvenv/DoubleLaneChange-v0"
 ENV_SPEED_KPH = 60.0
 ASYNC_ENV_ID = "vvenv/StepSteer-v0"
 ASYNC_ACTION = (0.05, 0.0)  # constant normalised [steer, longitudinal]
+FARM_NUM_ENVS = (2, 8)  # FarmVectorEnv sizes measured on 2 workers
 HIGHWAY_ENV_IDS = ("highway-fast-v0", "roundabout-v0")
 HIGHWAY_KEYS = ("steps_per_s", "steps_per_s_median", "simulation_frequency", "policy_frequency", "sim_s_per_wall_s")
 HIGHWAY_STEPS_PER_SIM_S = 10  # highway-env steps per run = this * --duration (200 by default, 40 with --quick)
@@ -399,6 +400,19 @@ def bench_env(args: argparse.Namespace) -> dict:
             vec_rates = [2 * n_steps / _vector_steps(envs, n_steps, actions, seed=r) for r in range(repeats)]
         finally:
             envs.close()
+        # vvenv's FarmVectorEnv (gym.make_vec's default for vvenv ids): 2 envs in 2 workers, and 8 envs in 2 workers
+        # (4 per worker: one message per 4 steps).
+        farm_rates = {}
+        for num_envs in FARM_NUM_ENVS:
+            envs = gym.make_vec(ASYNC_ENV_ID, num_envs=num_envs, workers=2)
+            try:
+                farm_actions = np.tile(action, (num_envs, 1))
+                _vector_steps(envs, 50, farm_actions, seed=0)
+                farm_rates[num_envs] = [
+                    num_envs * n_steps / _vector_steps(envs, n_steps, farm_actions, seed=r) for r in range(repeats)
+                ]
+            finally:
+                envs.close()
         # The IPC ceiling of the same loop: gymnasium's CartPole-v1 (microseconds per step) in 2 workers.
         envs = gym.make_vec("CartPole-v1", num_envs=2, vectorization_mode="async")
         try:
@@ -418,6 +432,7 @@ def bench_env(args: argparse.Namespace) -> dict:
         "env_sim_s_per_wall_s": single * dt,
         "env_steps_per_s_async2": async2,
         "env_steps_per_s_async2_median": statistics.median(vec_rates),
+        **{f"env_steps_per_s_farm{n}": max(rates_n) for n, rates_n in farm_rates.items()},
         "highway_env_steps_per_s": {env_id: {k: h[k] for k in HIGHWAY_KEYS} for env_id, h in highway.items()},
         "details": {
             "env": {
@@ -441,6 +456,19 @@ def bench_env(args: argparse.Namespace) -> dict:
                     "one_env_steps_per_s_runs": one_rates,
                     "speedup_vs_one_env": async2 / max(one_rates),
                     "cartpole_async2_total_steps_per_s": max(cart_rates),
+                },
+                "farm": {
+                    "env_id": ASYNC_ENV_ID,
+                    "vector_env": "gym.make_vec(id, num_envs=N, workers=2): vvenv.envs.vector.FarmVectorEnv",
+                    "workers": 2,
+                    "vector_steps_per_run": n_steps,
+                    **{
+                        f"num_envs_{n}": {
+                            "total_steps_per_s_runs": rates_n,
+                            "speedup_vs_one_env": max(rates_n) / max(one_rates),
+                        }
+                        for n, rates_n in farm_rates.items()
+                    },
                 },
                 "highway_env": highway,
                 "repeats": repeats,
@@ -875,6 +903,8 @@ def ratios(new: dict) -> dict:
         out["env_over_sim"] = new["env_sim_s_per_wall_s"] / sim
     if "env_steps_per_s_async2" in new:
         out["async2_over_one_env"] = new["details"]["env"]["async2"]["speedup_vs_one_env"]
+        for n in FARM_NUM_ENVS:
+            out[f"farm{n}_over_one_env"] = new["details"]["env"]["farm"][f"num_envs_{n}"]["speedup_vs_one_env"]
     for key in ("campaign_table2_sim_s_per_wall_s_per_worker", "fleet_sim_s_per_wall_s_per_worker"):
         if sim and key in new:
             out[key.replace("_sim_s_per_wall_s_per_worker", "_per_worker_over_sim")] = new[key] / sim
@@ -930,6 +960,9 @@ def print_summary(new: dict) -> None:
         print(f"{ASYNC_ENV_ID + ' x1 (constant action)':<48}{one:>10.0f}{one * 0.01:>14.1f}")
         async2 = new["env_steps_per_s_async2"]
         print(f"{ASYNC_ENV_ID + ' AsyncVectorEnv x2 (total)':<48}{async2:>10.0f}{async2 * 0.01:>14.1f}")
+        for n in FARM_NUM_ENVS:
+            farm = new[f"env_steps_per_s_farm{n}"]
+            print(f"{ASYNC_ENV_ID + f' FarmVectorEnv {n} envs, 2 workers':<48}{farm:>10.0f}{farm * 0.01:>14.1f}")
         cart = env["async2"]["cartpole_async2_total_steps_per_s"]
         print(f"{'CartPole-v1 AsyncVectorEnv x2 (IPC ceiling)':<48}{cart:>10.0f}")
         for env_id, h in env["highway_env"].items():

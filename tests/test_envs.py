@@ -219,16 +219,17 @@ def _async_vector(n, **kwargs):
 
 
 def _farm_vector(n, **kwargs):
-    """The default of ``gym.make_vec``: vvenv's ``FarmVectorEnv`` (one worker per env here, at most the cores)."""
-    return gym.make_vec("vvenv/StepSteer-v0", num_envs=n, **kwargs)
+    """The default of ``gym.make_vec``: vvenv's ``FarmVectorEnv``, 2 shares of the envs (the caller steps the
+    first, a worker process the other)."""
+    return gym.make_vec("vvenv/StepSteer-v0", num_envs=n, workers=2, **kwargs)
 
 
-def _farm_one_worker(n, **kwargs):
+def _farm_one_process(n, **kwargs):
     """Every env in one worker process: the farm's loop over several envs per message."""
-    return gym.make_vec("vvenv/StepSteer-v0", num_envs=n, workers=1, **kwargs)
+    return gym.make_vec("vvenv/StepSteer-v0", num_envs=n, workers=1, caller_steps=False, **kwargs)
 
 
-VECTOR_FACTORIES = {"sync": _sync_vector, "async": _async_vector, "farm": _farm_vector, "farm_1": _farm_one_worker}
+VECTOR_FACTORIES = {"sync": _sync_vector, "async": _async_vector, "farm": _farm_vector, "farm_1": _farm_one_process}
 
 
 @pytest.mark.parametrize("factory", VECTOR_FACTORIES.values(), ids=VECTOR_FACTORIES.keys())
@@ -257,7 +258,7 @@ def test_vector_env_equals_single_envs_with_the_same_seeds(make_env, factory):
     assert not np.array_equal(obs["angular_rate"][0], obs["angular_rate"][1])  # the two envs differ
 
 
-@pytest.mark.parametrize("factory", [_async_vector, _farm_vector, _farm_one_worker], ids=["async", "farm", "farm_1"])
+@pytest.mark.parametrize("factory", [_async_vector, _farm_vector, _farm_one_process], ids=["async", "farm", "farm_1"])
 def test_async_vector_env_episodes_equal_single_env_episodes_across_autoreset(make_env, factory):
     """``gym.make_vec(id, num_envs=2, ...)`` (Gymnasium's AsyncVectorEnv, vvenv's farm) over episodes cut at 20
     steps: each env's episodes are a single env's (same seeds, same observations bit for bit), the truncation is
@@ -303,7 +304,7 @@ def test_farm_infos_are_gymnasium_vector_infos():
     actions = np.stack([open_loop_actions(n_steps)] * 3, axis=1) * np.array([1.0, -1.0, 0.5])[None, :, None]
     reference = _async_vector(3, max_episode_steps=limit)
     full = _farm_vector(3, max_episode_steps=limit, full_info=True)
-    lean = _farm_one_worker(3, max_episode_steps=limit)
+    lean = _farm_one_process(3, max_episode_steps=limit)
     try:
         infos = [envs.reset(seed=seeds)[1] for envs in (reference, full, lean)]
         assert _equal_infos(infos[0], infos[1]) and _equal_infos(infos[0], infos[2])  # resets: every value
@@ -367,8 +368,8 @@ def test_farm_errors_are_typed_and_name_the_env():
             envs.step(np.zeros((2, 2), np.float32))
         obs, _ = envs.reset(seed=0)
         assert obs["wheel_speed"].shape == (2, 4)
-        envs.unwrapped._processes[1].kill()
-        with pytest.raises(VectorEnvWorkerError, match=r"worker 1 .*envs 1\.\.1"):
+        envs.unwrapped._processes[0].kill()
+        with pytest.raises(VectorEnvWorkerError, match=r"worker process 0 .*envs 1\.\.1"):
             envs.step(np.zeros((2, 2), np.float32))
     finally:
         envs.close()

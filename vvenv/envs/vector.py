@@ -84,8 +84,11 @@ class FarmVectorEnv(VectorEnv):
     Args:
         env_id: a registered vvenv id (``"vvenv/StepSteer-v0"``).
         num_envs: number of envs (>= 1).
-        workers: processes (default: the cores this process may run on, at most ``num_envs``); env i runs in
-            worker ``i * workers // num_envs``.
+        workers: shares of the envs stepped in parallel (default: the cores this process may run on, at most
+            ``num_envs``); env i is in share ``i * workers // num_envs``.
+        caller_steps: the calling process steps the first share itself while worker processes step the others
+            (``workers - 1`` processes): its core would otherwise wait, and its share skips the round trip.
+            False: one worker process per share.
         full_info: send every info value of every env on every step (slower: pickled) instead of the numeric
             scalars every step and the rest at episode ends and restarts.
         context: the multiprocessing start method (default: the platform's).
@@ -99,6 +102,7 @@ class FarmVectorEnv(VectorEnv):
         env_id: str,
         num_envs: int,
         workers: int | None = None,
+        caller_steps: bool = True,
         full_info: bool = False,
         context: str | None = None,
         **kwargs,
@@ -127,9 +131,10 @@ class FarmVectorEnv(VectorEnv):
         self._buffer = ctx.RawArray("b", self._layout.nbytes)
         self._shared = self._layout.views(self._buffer)
         self._obs_keys = list(self.single_observation_space.spaces)
-        self._slices = [range(w * num_envs // workers, (w + 1) * num_envs // workers) for w in range(workers)]
-        self._pipes, self._processes = [], []
-        for envs in self._slices:
+        shares = [range(w * num_envs // workers, (w + 1) * num_envs // workers) for w in range(workers)]
+        self._remote = shares[1:] if caller_steps else shares  # the shares of the worker processes
+        self._pipes, self._processes, self._local = [], [], None
+        for envs in self._remote:
             parent, child = ctx.Pipe()
             process = ctx.Process(
                 target=_worker,
@@ -141,6 +146,8 @@ class FarmVectorEnv(VectorEnv):
             child.close()
             self._pipes.append(parent)
             self._processes.append(process)
+        if caller_steps:
+            self._local = _Worker.make(env_id, kwargs, shares[0], self._shared, full_info)
         self._schema: list[tuple[str, np.dtype]] = []  # the info scalars in the shared slots, from the last reset
         self._needs_reset = True
         self.closed = False
@@ -152,7 +159,8 @@ class FarmVectorEnv(VectorEnv):
         self._check_open()
         for pipe in self._pipes:
             pipe.send_bytes(message)
-        replies = [self._receive(w) for w in range(len(self._pipes))]
+        replies = [] if self._local is None else [self._local.handle(message)]  # while the workers work
+        replies += [self._receive(w) for w in range(len(self._pipes))]
         for reply in replies:
             if isinstance(reply, tuple) and reply and reply[0] == "error":
                 _, env_index, error, text = reply
@@ -168,9 +176,9 @@ class FarmVectorEnv(VectorEnv):
             return pickle.loads(self._pipes[w].recv_bytes())
         except (EOFError, ConnectionError, OSError) as err:
             self._processes[w].join(timeout=1)
-            envs = self._slices[w]
+            envs = self._remote[w]
             raise VectorEnvWorkerError(
-                f"worker {w} of {self.env_id} (envs {envs.start}..{envs.stop - 1}) died (exit code "
+                f"worker process {w} of {self.env_id} (envs {envs.start}..{envs.stop - 1}) died (exit code "
                 f"{self._processes[w].exitcode}); close() this vector env and make a new one"
             ) from err
 
@@ -268,9 +276,12 @@ class FarmVectorEnv(VectorEnv):
                 process.terminate()
                 process.join()
             pipe.close()
+        if self._local is not None:
+            self._local.close()
 
     def __repr__(self) -> str:
-        return f"FarmVectorEnv({self.env_id}, num_envs={self.num_envs}, workers={len(self._slices)})"
+        processes = len(self._remote)
+        return f"FarmVectorEnv({self.env_id}, num_envs={self.num_envs}, worker_processes={processes})"
 
     def __del__(self):
         if "_pipes" in self.__dict__ and not self.closed:  # not when __init__ failed before the workers
@@ -284,24 +295,17 @@ def farm(env_id: str):
 
 # ---------------------------------------------------------------------------------------------- worker side
 def _worker(pipe, env_id: str, kwargs: dict, envs: range, layout: _Layout, buffer, full_info: bool) -> None:
-    """Run the envs ``envs`` (their indices in the shared arrays) until told to close. An exception of one
-    command is sent to the parent (which raises it) and the worker waits for the next command."""
+    """A worker process: run the envs ``envs`` (their indices in the shared arrays) until told to close."""
     import vvenv  # noqa: F401  (registers the ids in a spawned process)
 
-    shared = layout.views(buffer)
-    observations = [(name.removeprefix("obs/"), view) for name, view in shared.items() if name.startswith("obs/")]
-    local = []
+    worker = None
     try:
-        local = [gym.make(env_id, **kwargs) for _ in envs]
-        worker = _Worker(envs, local, shared, observations, full_info)
+        worker = _Worker.make(env_id, kwargs, envs, layout.views(buffer), full_info)
         while True:
             message = pipe.recv_bytes()
             if message != STEP and pickle.loads(message)[0] == "close":
                 break
-            try:
-                reply = worker.step() if message == STEP else worker.command(*pickle.loads(message))
-            except Exception as err:  # sent to the parent, which raises it with this traceback
-                reply = ("error", worker.index, err, traceback.format_exc())
+            reply = worker.handle(message)
             try:
                 data = pickle.dumps(reply)
             except Exception:  # an exception that does not pickle: its traceback only
@@ -310,20 +314,35 @@ def _worker(pipe, env_id: str, kwargs: dict, envs: range, layout: _Layout, buffe
     except (KeyboardInterrupt, EOFError, BrokenPipeError):
         pass  # the parent is gone or interrupted
     finally:
-        for env in local:
-            env.close()
+        if worker is not None:
+            worker.close()
         pipe.close()
 
 
 class _Worker:
     """The envs of one worker process and what it does with each command."""
 
-    def __init__(self, envs: range, local: list, shared: dict, observations: list, full_info: bool):
-        self.envs, self.local, self.shared, self.observations = envs, local, shared, observations
-        self.full_info = full_info
+    def __init__(self, envs: range, local: list, shared: dict, full_info: bool):
+        self.envs, self.local, self.shared, self.full_info = envs, local, shared, full_info
+        self.observations = [(k.removeprefix("obs/"), view) for k, view in shared.items() if k.startswith("obs/")]
         self.ended = [False] * len(local)  # the env's episode ended on the last step: reset on the next
         self.schema: list[tuple[str, np.dtype]] = []
         self.index = envs.start  # the env being worked on (named in errors)
+
+    @classmethod
+    def make(cls, env_id: str, kwargs: dict, envs: range, shared: dict, full_info: bool) -> _Worker:
+        return cls(envs, [gym.make(env_id, **kwargs) for _ in envs], shared, full_info)
+
+    def handle(self, message: bytes):
+        """The reply to one message; an exception is replied as ``("error", env, exception, traceback)``."""
+        try:
+            return self.step() if message == STEP else self.command(*pickle.loads(message))
+        except Exception as err:  # raised by the parent, with this traceback
+            return ("error", self.index, err, traceback.format_exc())
+
+    def close(self) -> None:
+        for env in self.local:
+            env.close()
 
     def _write(self, i: int, obs: dict) -> None:
         for key, view in self.observations:
