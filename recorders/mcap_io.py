@@ -3,9 +3,14 @@
 A file holds, for Foxglove: ``/tf`` (``foxglove.FrameTransform`` world -> base_link, protobuf) and
 ``/scene`` (``foxglove.SceneUpdate``: the car in base_link, the cones and the reference path in world) and
 own JSON channels ``/imu``, ``/wheels``, ``/steering``, ``/road``, ``/truth`` per step; for numpy: a
-batched copy of every signal (``recorders.signals``) as one zstd-compressed ``signals.npy.zst`` attachment, and metadata
-records ``episode``, ``vehicle``, ``sensors``, ``columns`` and ``vvenv`` (package version). All times are
-simulation time in integer nanoseconds, so the same episode gives the same bytes.
+batched copy of every signal (``recorders.signals``) as one zstd-compressed attachment of byte planes
+(``signals.planes.npy.zst``, ``pack_signals``), and metadata records ``episode``, ``vehicle``, ``sensors``,
+``columns`` and ``vvenv`` (package version, whether the file is compact). All times are simulation time in
+integer nanoseconds, so the same episode gives the same bytes.
+
+A compact file (``EpisodeRecorder(..., compact=True)``, ``vvenv record --compact``) holds only what the
+loader reads, the attachment and the metadata, no channels: about half the bytes (Table 2: ~385 instead of
+~770 B per sample), nothing to view in Foxglove, and ``read_episode`` gives the same arrays as from a full file.
 """
 
 from __future__ import annotations
@@ -26,8 +31,9 @@ from recorders.signals import row as signal_row
 from vvenv.errors import VvenvError
 from vvenv.simulator.vehicles import WHEELS
 
-SIGNALS_ATTACHMENT = "signals.npy.zst"  # attachments are not compressed by MCAP: zstd of the .npy bytes
+SIGNALS_ATTACHMENT = "signals.planes.npy.zst"  # attachments are not compressed by MCAP: zstd of .npy bytes
 SIGNALS_MEDIA_TYPE = "application/x-npy+zstd"
+LEGACY_SIGNALS_ATTACHMENT = "signals.npy.zst"  # files from before the byte planes: the float64 .npy itself
 LIBRARY = "vvenv"
 
 
@@ -107,6 +113,30 @@ def _ns(seconds: float) -> int:
     return int(round(seconds * 1e9))
 
 
+def pack_signals(data: np.ndarray) -> bytes:
+    """The signals attachment of (samples, columns) float64 ``data``: a .npy of uint8 (columns, 8, samples),
+    byte k (little-endian) of every value of a column in time order, zstd-compressed (level 3). Lossless; the
+    byte planes compress where row-major float64 does not (slowly varying columns, the zero low bytes of
+    float32 observations): Table 2, 383 instead of 485 B per sample."""
+    values = np.ascontiguousarray(data, dtype="<f8")
+    planes = np.ascontiguousarray(values.view(np.uint8).reshape(*values.shape, 8).transpose(1, 2, 0))
+    buffer = io.BytesIO()
+    np.save(buffer, planes, allow_pickle=False)
+    return zstandard.ZstdCompressor(level=3).compress(buffer.getvalue())
+
+
+def unpack_signals(packed: bytes, name: str = SIGNALS_ATTACHMENT) -> np.ndarray:
+    """(samples, columns) float64 of an attachment ``name`` written by ``pack_signals`` (or the legacy one).
+    Raises ``ValueError`` or ``zstandard.ZstdError`` on bytes that are not one."""
+    array = np.load(io.BytesIO(zstandard.ZstdDecompressor().decompress(packed)), allow_pickle=False)
+    if name == LEGACY_SIGNALS_ATTACHMENT:
+        return array
+    if array.dtype != np.uint8 or array.ndim != 3 or array.shape[1] != 8:
+        raise ValueError(f"signal byte planes of dtype {array.dtype}, shape {array.shape}")
+    columns, _, samples = array.shape
+    return np.ascontiguousarray(array.transpose(2, 0, 1)).view("<f8").reshape(samples, columns)
+
+
 class EpisodeRecorder:
     """Writes one episode to an MCAP file; a context manager that always finishes the file.
 
@@ -117,18 +147,21 @@ class EpisodeRecorder:
         sensors: the SensorConfig (recorded).
         course: the env's course (cones and reference path in the scene), optional.
         action_size: number of values per action.
+        compact: write only the signals attachment and the metadata (what ``read_episode`` reads), no
+            channels for Foxglove: about half the bytes, the same loaded arrays.
 
     ``record(obs, action, reward, info)`` after ``reset`` (with ``action=None``, reward 0) and each step.
     If the block raises, the file is still finished, with ``episode.status`` = "interrupted".
     """
 
-    def __init__(self, path, metadata: dict, vehicle, sensors, course=None, action_size: int = 2):
+    def __init__(self, path, metadata: dict, vehicle, sensors, course=None, action_size: int = 2, compact=False):
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
         self.metadata = dict(metadata)
         self.vehicle, self.sensors, self.course = vehicle, sensors, course
         self.action_size = action_size
+        self.compact = bool(compact)
         self.columns = signal_columns(action_size)
         self.rows: list[list[float]] = []
         try:
@@ -138,7 +171,9 @@ class EpisodeRecorder:
         self._writer = Writer(self._file, compression=CompressionType.ZSTD, enable_data_crcs=True)
         self._writer.start(profile="", library=LIBRARY)
         self._channels = {}
-        self._register()
+        self._json_topics = []
+        if not self.compact:
+            self._register()
         self._closed = False
         from vvenv.simulator.surfaces import SURFACES
 
@@ -159,7 +194,6 @@ class EpisodeRecorder:
             )
             self._channels[topic] = w.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema)
         index = {name: i for i, (name, _unit) in enumerate(self.columns)}
-        self._json_topics = []
         for topic in JSON_TOPICS:
             schema = w.register_schema(
                 name=f"vvenv.{topic.strip('/')}", encoding="jsonschema", data=_json_schema(topic)
@@ -216,12 +250,14 @@ class EpisodeRecorder:
         """Record one sample: the observation, the action that led to it (None at reset), reward, info."""
         if action is None:
             action = np.zeros(self.action_size)
-        t_ns = _ns(info["time"])
-        truth = info["truth"]
-        if not self.rows:
-            self._add("/scene", t_ns, self._scene(t_ns))
         row = signal_row(info["time"], obs, action, reward, info, self._mu)
         self.rows.append(row)
+        if self.compact:
+            return
+        t_ns = _ns(info["time"])
+        truth = info["truth"]
+        if len(self.rows) == 1:
+            self._add("/scene", t_ns, self._scene(t_ns))
         self._add("/tf", t_ns, self._transform(t_ns, truth))
         for topic, _channel, template, columns in self._json_topics:
             values = tuple(row[c] for c in columns)
@@ -242,12 +278,9 @@ class EpisodeRecorder:
         self._closed = True
         try:
             data = np.array(self.rows, dtype=np.float64).reshape(-1, len(self.columns))
-            buffer = io.BytesIO()
-            np.save(buffer, data, allow_pickle=False)
             t_ns = _ns(data[-1, 0]) if len(data) else 0
             w = self._writer
-            packed = zstandard.ZstdCompressor(level=3).compress(buffer.getvalue())
-            w.add_attachment(t_ns, t_ns, SIGNALS_ATTACHMENT, SIGNALS_MEDIA_TYPE, packed)
+            w.add_attachment(t_ns, t_ns, SIGNALS_ATTACHMENT, SIGNALS_MEDIA_TYPE, pack_signals(data))
             import vvenv
 
             episode = {**self.metadata, "status": status, "samples": len(data)}
@@ -255,7 +288,7 @@ class EpisodeRecorder:
             w.add_metadata("vehicle", {"json": json.dumps(self.vehicle.to_dict(), sort_keys=True)})
             w.add_metadata("sensors", {"json": json.dumps(asdict(self.sensors), sort_keys=True)})
             w.add_metadata("columns", {"json": json.dumps([list(c) for c in self.columns])})
-            w.add_metadata("vvenv", {"version": vvenv.__version__})
+            w.add_metadata("vvenv", {"version": vvenv.__version__, "compact": json.dumps(self.compact)})
             w.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
@@ -278,7 +311,7 @@ class Episode:
     Attributes:
         path: the file; metadata: the ``episode`` record (test id, env, surface, speed, seed, status, ...);
         vehicle: the vehicle parameters (dict); columns, units: names and units of ``data``'s columns;
-        data: (samples, columns) float64.
+        data: (samples, columns) float64; compact: the file holds no Foxglove channels (``compact=True``).
     """
 
     path: Path
@@ -288,6 +321,7 @@ class Episode:
     columns: tuple[str, ...]
     units: tuple[str, ...]
     data: np.ndarray = field(repr=False)
+    compact: bool = False
 
     def __getitem__(self, name: str) -> np.ndarray:
         """One column by name."""
@@ -322,7 +356,8 @@ def read_episode(path, validate: bool = True) -> Episode:
             if summary is None:
                 raise CorruptRecordingError(path, "no summary section (the file was not finished)")
             records = {m.name: m.metadata for m in reader.iter_metadata()}
-            attachments = [a for a in reader.iter_attachments() if a.name == SIGNALS_ATTACHMENT]
+            names = (SIGNALS_ATTACHMENT, LEGACY_SIGNALS_ATTACHMENT)
+            attachments = [a for a in reader.iter_attachments() if a.name in names]
     except CorruptRecordingError:
         raise
     except FileNotFoundError:
@@ -334,7 +369,8 @@ def read_episode(path, validate: bool = True) -> Episode:
     if not attachments or "episode" not in records or "columns" not in records:
         raise CorruptRecordingError(path, "not a vvenv recording (no signals attachment or metadata)")
     try:
-        data = np.load(io.BytesIO(zstandard.ZstdDecompressor().decompress(attachments[0].data)), allow_pickle=False)
+        data = unpack_signals(attachments[0].data, attachments[0].name)
+        compact = json.loads(records.get("vvenv", {}).get("compact", "false")) is True
         cols = json.loads(records["columns"]["json"])
         metadata = {k: json.loads(v) for k, v in records["episode"].items()}
         vehicle = json.loads(records["vehicle"]["json"])
@@ -351,6 +387,7 @@ def read_episode(path, validate: bool = True) -> Episode:
         columns=tuple(c[0] for c in cols),
         units=tuple(c[1] for c in cols),
         data=data,
+        compact=compact,
     )
 
 

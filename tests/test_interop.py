@@ -27,7 +27,7 @@ CHECK = JS_DIR / "check_mcap.mjs"
 PER_STEP_TOPICS = ("/tf", "/imu", "/wheels", "/steering", "/road", "/truth")
 JSON_TOPICS = ("/imu", "/wheels", "/steering", "/road", "/truth")
 METADATA = {"episode", "vehicle", "sensors", "columns", "vvenv"}
-ATTACHMENT = "signals.npy.zst"
+ATTACHMENT = "signals.planes.npy.zst"
 
 
 def _tool(name: str) -> str:
