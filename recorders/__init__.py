@@ -1,6 +1,6 @@
 """Episode recorders (MCAP, viewable in Foxglove), the reader into numpy, and the dataset builder."""
 
-from recorders.dataset import RecordEpisodes, build_dataset, episode_path, record_test
+from recorders.dataset import MixedRecordingModeError, RecordEpisodes, build_dataset, episode_path, record_test
 from recorders.mcap_io import (
     CorruptRecordingError,
     Episode,
@@ -17,6 +17,7 @@ __all__ = [
     "CorruptRecordingError",
     "Episode",
     "EpisodeRecorder",
+    "MixedRecordingModeError",
     "RecordEpisodes",
     "RecordingError",
     "build_dataset",

@@ -2,7 +2,9 @@
 
 Every file is written under a temporary name (``*.mcap.tmp``) and renamed when complete, so a file named
 ``*.mcap`` is always a finished recording. A re-run of a campaign keeps the files that are complete and
-valid (CRCs checked) and redoes the rest; interrupted ``.tmp`` files are removed.
+valid (CRCs checked) and redoes the rest; interrupted ``.tmp`` files are removed. ``compact=True`` records
+files without the Foxglove channels (``recorders.mcap_io``); a folder holds one kind, a resume that would mix
+them raises ``MixedRecordingModeError``.
 """
 
 from __future__ import annotations
@@ -15,12 +17,32 @@ from pathlib import Path
 import gymnasium as gym
 from tqdm import tqdm
 
-from recorders.mcap_io import CorruptRecordingError, EpisodeRecorder, RecordingError, validate_file
-from vvenv.errors import UnknownNameError
+from recorders.mcap_io import (
+    CorruptRecordingError,
+    EpisodeRecorder,
+    RecordingError,
+    read_episode,
+    recording_files,
+    validate_file,
+)
+from vvenv.errors import UnknownNameError, VvenvError
 from vvenv.files import write_atomic
 from vvenv.scenarios.episode import run_test
 
 TMP_SUFFIX = ".tmp"
+
+
+class MixedRecordingModeError(VvenvError, ValueError):
+    """A campaign resumed into a folder whose complete files were recorded in the other mode (compact or not)."""
+
+    def __init__(self, path, found: bool, wanted: bool):
+        self.path, self.found, self.wanted = Path(path), found, wanted
+        flag = lambda compact: "with --compact" if compact else "without --compact"  # noqa: E731
+        super().__init__(
+            f"{path} was recorded {flag(found)} (compact={found}), this run is {flag(wanted)}: a folder holds one "
+            f"kind of recording; resume it {flag(found)} (build_dataset(..., compact={found})) or record into "
+            "another folder"
+        )
 
 
 def _episode_metadata(env, extra: dict | None = None) -> dict:
@@ -43,7 +65,7 @@ def _episode_metadata(env, extra: dict | None = None) -> dict:
     }
 
 
-def _open_recorder(env, path: Path, metadata: dict) -> EpisodeRecorder:
+def _open_recorder(env, path: Path, metadata: dict, compact: bool) -> EpisodeRecorder:
     inner = env.unwrapped
     return EpisodeRecorder(
         path,
@@ -52,6 +74,7 @@ def _open_recorder(env, path: Path, metadata: dict) -> EpisodeRecorder:
         inner.sensor_config,
         course=inner.course,
         action_size=int(inner.action_space.shape[0]),
+        compact=compact,
     )
 
 
@@ -65,11 +88,15 @@ class RecordEpisodes(gym.Wrapper):
     """Records every episode of ``env`` (any vvenv env, e.g. an RL rollout) to
     ``folder/<prefix>_<episode:05d>.mcap``, with the same recorder as the dataset builder.
 
-    ``metadata`` is added to each episode's record; the reset seed is recorded too.
+    ``metadata`` is added to each episode's record; the reset seed is recorded too. ``compact``: files
+    without the Foxglove channels (``EpisodeRecorder``).
     """
 
-    def __init__(self, env: gym.Env, folder, prefix: str = "episode", metadata: dict | None = None):
+    def __init__(
+        self, env: gym.Env, folder, prefix: str = "episode", metadata: dict | None = None, compact: bool = False
+    ):
         super().__init__(env)
+        self.compact = compact
         self.folder = Path(folder)
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -86,7 +113,8 @@ class RecordEpisodes(gym.Wrapper):
         self.episode += 1
         self._final = self.folder / f"{self.prefix}_{self.episode:05d}.mcap"
         metadata = _episode_metadata(self.env, {**self.extra, "seed": seed, "episode": self.episode})
-        self._recorder = _open_recorder(self.env, self._final.with_name(self._final.name + TMP_SUFFIX), metadata)
+        tmp = self._final.with_name(self._final.name + TMP_SUFFIX)
+        self._recorder = _open_recorder(self.env, tmp, metadata, self.compact)
         self._recorder.record(obs, None, 0.0, info)
         return obs, info
 
@@ -112,9 +140,9 @@ def episode_path(out, spec) -> Path:
     return Path(out) / f"{spec.test_id}.mcap"
 
 
-def record_test(spec, out) -> dict:
-    """Drive one campaign test with its scripted driver (``vvenv.scenarios.episode.run_test``) and record it;
-    returns its manifest entry."""
+def record_test(spec, out, compact: bool = False) -> dict:
+    """Drive one campaign test with its scripted driver (``vvenv.scenarios.episode.run_test``) and record it
+    (``compact``: without the Foxglove channels); returns its manifest entry."""
     final = episode_path(out, spec)
     try:
         final.parent.mkdir(parents=True, exist_ok=True)
@@ -134,7 +162,7 @@ def record_test(spec, out) -> dict:
                 "marginal": spec.marginal,
             },
         )
-        recorders.append(_open_recorder(env, tmp, metadata))
+        recorders.append(_open_recorder(env, tmp, metadata, compact))
         recorders[0].record(obs, None, 0.0, info)
 
     def on_step(obs, action, reward, terminated, truncated, info):
@@ -157,9 +185,8 @@ def record_test(spec, out) -> dict:
 
 
 def _entry(spec, path: Path) -> dict:
-    from recorders.mcap_io import read_episode
-
-    meta = read_episode(path, validate=False).metadata
+    episode = read_episode(path, validate=False)
+    meta = episode.metadata
     return {
         "test_id": spec.test_id,
         "file": str(path),
@@ -174,6 +201,7 @@ def _entry(spec, path: Path) -> dict:
         "samples": meta.get("samples"),
         "duration_s": meta.get("duration_s"),
         "bytes": path.stat().st_size,
+        "compact": episode.compact,
     }
 
 
@@ -187,10 +215,23 @@ def _is_complete(path: Path) -> bool:
         return False
 
 
-def _record_or_fail(spec, out) -> tuple[dict | None, dict | None]:
+def _check_mode(out: Path, compact: bool) -> None:
+    """Raise ``MixedRecordingModeError`` before anything is recorded when the folder's recordings are of the
+    other mode: every run checks this, so the first readable file tells the folder's mode."""
+    for path in recording_files(out):
+        try:
+            found = read_episode(path, validate=False).compact
+        except CorruptRecordingError:
+            continue  # redone by the run
+        if found != compact:
+            raise MixedRecordingModeError(path, found, compact)
+        return
+
+
+def _record_or_fail(spec, out, compact: bool) -> tuple[dict | None, dict | None]:
     """(entry, None) when recorded, (None, failure) when the test raised (other than a write error)."""
     try:
-        return record_test(spec, out), None
+        return record_test(spec, out, compact), None
     except RecordingError:
         raise
     except Exception as err:  # a test that breaks must not lose the others; the reason goes in the manifest
@@ -205,6 +246,7 @@ def build_dataset(
     progress: bool = True,
     campaign: str = "",
     total: int | None = None,
+    compact: bool = False,
 ):
     """Record every test of ``specs`` under ``out`` and write ``out/manifest.json``; returns the manifest.
 
@@ -214,7 +256,9 @@ def build_dataset(
     sizes the progress bar when ``specs`` has no length. Tests whose file is already complete and valid are
     skipped (resume). ``executor`` is ``"local"`` (``workers`` processes) or ``"ray"`` (a Ray cluster;
     ``ray.init()`` connects to ``RAY_ADDRESS`` or starts a local one). Write errors (no permission, disk full)
-    stop the build with a ``RecordingError``; completed files are kept.
+    stop the build with a ``RecordingError``; completed files are kept. ``compact``: files without the Foxglove
+    channels (the same arrays for ``load_dataset``, about half the bytes); recorded in the manifest and in each
+    entry. A complete file of the other mode raises ``MixedRecordingModeError`` (a resume must not mix them).
     """
     out = Path(out)
     try:
@@ -225,6 +269,7 @@ def build_dataset(
         raise RecordingError(f"output folder {out} is not writable")
     for stale in out.rglob(f"*.mcap{TMP_SUFFIX}"):
         stale.unlink()  # an interrupted run's partial file
+    _check_mode(out, compact)
     total = len(specs) if total is None and hasattr(specs, "__len__") else total
     start = time.perf_counter()
     entries: list[tuple[int, dict]] = []  # (position in specs, manifest entry)
@@ -237,14 +282,17 @@ def build_dataset(
         for i, spec in enumerate(specs):
             path = episode_path(out, spec)
             if _is_complete(path):
-                entries.append((i, _entry(spec, path)))
+                entry = _entry(spec, path)
+                if entry["compact"] != compact:
+                    raise MixedRecordingModeError(path, entry["compact"], compact)
+                entries.append((i, entry))
                 skipped += 1
                 bar.update()
             else:
                 yield i, spec
 
     try:
-        for i, (entry, failure) in _run(todo(), out, workers, executor):
+        for i, (entry, failure) in _run(todo(), out, workers, executor, compact):
             if entry is not None:
                 entries.append((i, entry))
             else:
@@ -256,6 +304,7 @@ def build_dataset(
     episodes = [entry for _, entry in entries]
     manifest = {
         "campaign": campaign,
+        "compact": compact,
         "episodes": episodes,
         "failures": failures,
         "totals": {
@@ -290,13 +339,13 @@ def _windowed(items, submit, wait_any, window: int):
             yield in_flight.pop(handle), result
 
 
-def _run(items, out, workers: int, executor: str):
+def _run(items, out, workers: int, executor: str, compact: bool):
     """(index, (entry, failure)) of each (index, spec) of ``items``, in the order they finish."""
     if executor == "ray":
-        yield from _run_ray(items, out)
+        yield from _run_ray(items, out, compact)
     elif executor == "local" and workers <= 1:
         for i, spec in items:
-            yield i, _record_or_fail(spec, out)
+            yield i, _record_or_fail(spec, out, compact)
     elif executor == "local":
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -305,13 +354,13 @@ def _run(items, out, workers: int, executor: str):
             return [(f, f.result()) for f in done]
 
         with ProcessPoolExecutor(workers) as pool:
-            submit = lambda spec: pool.submit(_record_or_fail, spec, out)  # noqa: E731
+            submit = lambda spec: pool.submit(_record_or_fail, spec, out, compact)  # noqa: E731
             yield from _windowed(items, submit, wait_any, WINDOW_PER_WORKER * workers)
     else:
         raise UnknownNameError("executor", executor, ["local", "ray"])
 
 
-def _run_ray(items, out):
+def _run_ray(items, out, compact: bool):
     try:
         import ray
     except ImportError as err:
@@ -327,7 +376,8 @@ def _run_ray(items, out):
             return [(ref, ray.get(ref)) for ref in ready]
 
         cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
-        yield from _windowed(items, lambda spec: task.remote(spec, str(out)), wait_any, WINDOW_PER_WORKER * cpus)
+        submit = lambda spec: task.remote(spec, str(out), compact)  # noqa: E731
+        yield from _windowed(items, submit, wait_any, WINDOW_PER_WORKER * cpus)
     finally:
         if started:
             ray.shutdown()

@@ -13,6 +13,7 @@ fail with EFBIG, as writes to a full disk fail with ENOSPC).
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import re
 import signal
@@ -24,11 +25,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zstandard
 from mcap.reader import make_reader
 
 from recorders import (
     CorruptRecordingError,
     EpisodeRecorder,
+    MixedRecordingModeError,
     RecordEpisodes,
     RecordingError,
     build_dataset,
@@ -41,6 +44,7 @@ from recorders import (
     validate_file,
 )
 from recorders.dataset import _windowed
+from recorders.mcap_io import pack_signals, unpack_signals
 from recorders.signals import columns as signal_columns
 from vvenv.cli import main
 from vvenv.scenarios.campaigns import TestSpec
@@ -403,6 +407,138 @@ def test_cars_sizes_only_the_fleet_campaign(tmp_path, capsys):
     assert main(["record", "--campaign", "fleet", "--cars", "0", "--out", str(tmp_path / "y")]) == 2
     assert "number of cars must be an integer >= 1" in capsys.readouterr().err
     assert recording_files(tmp_path) == []
+
+
+# ------------------------------------------------------------------------- 4. signal byte planes, compact files
+def test_pack_signals_is_lossless_and_lays_out_byte_planes():
+    """Reference: the bytes of every float64 value (NaN payloads, -0.0, inf, subnormals included) and the
+    documented layout, planes[c, k, t] = byte k (little-endian) of column c at sample t."""
+    rng = np.random.default_rng(0)
+    data = rng.normal(size=(37, 5)) * 10.0 ** rng.integers(-300, 300, size=(37, 5))
+    data[0] = [np.nan, -0.0, np.inf, -np.inf, 5e-324]
+    data[1, 0] = np.frombuffer(b"\x01\x00\x00\x00\x00\x00\xf8\x7f", "<f8")[0]  # a NaN with a payload
+    for array in (data, data[:0], data[:1, :1]):
+        packed = pack_signals(array)
+        assert unpack_signals(packed).tobytes() == array.tobytes() and unpack_signals(packed).shape == array.shape
+    planes = np.load(io.BytesIO(zstandard.ZstdDecompressor().decompress(pack_signals(data))))
+    assert planes.dtype == np.uint8 and planes.shape == (5, 8, 37)
+    for t, c in ((0, 0), (1, 0), (36, 4), (17, 2)):
+        assert planes[c, :, t].tobytes() == data[t, c].astype("<f8").tobytes()
+    with pytest.raises(ValueError, match="byte planes"):
+        unpack_signals(zstandard.ZstdCompressor().compress(npy_bytes(data)))  # a float64 .npy is not planes
+
+
+def npy_bytes(array) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=False)
+    return buffer.getvalue()
+
+
+def mcap_records(path) -> dict:
+    """The attachments {name: bytes}, metadata {name: dict}, message counts per topic and channels of a file."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        counts: dict[str, int] = {}
+        for _schema, channel, _message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        return {
+            "attachments": {a.name: a.data for a in reader.iter_attachments()},
+            "metadata": {m.name: dict(m.metadata) for m in reader.iter_metadata()},
+            "counts": counts,
+            "channels": sorted(c.topic for c in reader.get_summary().channels.values()),
+        }
+
+
+COMPACT_OVERHEAD_BYTES = 1024  # MCAP framing of a compact file: magic, header, record headers, summary (985 here)
+
+
+def test_compact_file_loads_the_same_arrays_with_only_the_attachment_and_metadata(tmp_path):
+    """The same test recorded with and without ``compact``: bitwise equal arrays and equal records; the compact
+    file has no channels, and its size is bounded by what it keeps (the attachment and metadata payloads)."""
+    spec = short_spec("cmp/t1", steps=120, seed=7)
+    full = Path(record_test(spec, tmp_path / "full")["file"])
+    entry = record_test(spec, tmp_path / "compact", compact=True)
+    compact = Path(entry["file"])
+    a, b = read_episode(full), read_episode(compact)
+    assert (a.compact, b.compact, entry["compact"]) == (False, True, True)
+    assert b.data.dtype == a.data.dtype == np.float64 and b.data.shape == a.data.shape == (121, len(a.columns))
+    assert b.data.tobytes() == a.data.tobytes()
+    records = lambda e: (e.columns, e.units, e.metadata, e.vehicle, e.sensors)  # noqa: E731
+    assert records(b) == records(a)
+    assert validate_file(compact) == 0 and validate_file(full) == 1 + len(PER_STEP_TOPICS) * 121
+
+    kept, viewed = mcap_records(compact), mcap_records(full)
+    assert kept["channels"] == [] and kept["counts"] == {}
+    assert viewed["channels"] == sorted(("/scene", *PER_STEP_TOPICS))
+    assert kept["attachments"] == viewed["attachments"]  # the same bytes: one encoding for both
+    assert list(kept["attachments"]) == ["signals.planes.npy.zst"]
+    assert kept["metadata"]["vvenv"]["compact"] == "true" and viewed["metadata"]["vvenv"]["compact"] == "false"
+    assert {k: v for k, v in kept["metadata"].items() if k != "vvenv"} == {
+        k: v for k, v in viewed["metadata"].items() if k != "vvenv"
+    }
+    payload = sum(len(v) for v in kept["attachments"].values()) + sum(
+        len(k) + len(v) for m in kept["metadata"].values() for k, v in m.items()
+    )
+    assert payload < compact.stat().st_size <= payload + COMPACT_OVERHEAD_BYTES
+    assert full.stat().st_size > compact.stat().st_size + 121 * 16 * len(PER_STEP_TOPICS)  # message indexes alone
+    again = record_test(spec, tmp_path / "again", compact=True)  # reproducible: the same bytes
+    assert sha256(again["file"]) == sha256(compact)
+
+
+def test_files_with_the_legacy_float64_attachment_still_load(tmp_path):
+    """A file as written before the byte planes (``signals.npy.zst``: the float64 .npy, zstd) loads to the same
+    arrays: the records of a recording copied with that attachment in place of the planes."""
+    from mcap.writer import Writer
+
+    source = Path(record_test(short_spec("legacy/t1", steps=30, seed=3), tmp_path, compact=True)["file"])
+    ep, records = read_episode(source), mcap_records(source)
+    legacy = tmp_path / "legacy.mcap"
+    with open(legacy, "wb") as f:
+        writer = Writer(f, enable_data_crcs=True)
+        writer.start(profile="", library="vvenv")
+        packed = zstandard.ZstdCompressor(level=3).compress(npy_bytes(ep.data))
+        writer.add_attachment(0, 0, "signals.npy.zst", "application/x-npy+zstd", packed)
+        for name, record in records["metadata"].items():
+            writer.add_metadata(name, {k: v for k, v in record.items() if name != "vvenv" or k == "version"})
+        writer.finish()
+    old = read_episode(legacy)
+    assert old.data.tobytes() == ep.data.tobytes() and old.columns == ep.columns and old.compact is False
+
+
+def test_compact_campaign_is_in_the_manifest_and_resumes_without_mixing_modes(tmp_path, capsys):
+    """A compact campaign resumes only as compact, a full one only as full: the other flag raises
+    MixedRecordingModeError naming the file and --compact before anything is recorded."""
+    specs = DATASET[:2]
+    out = tmp_path / "compact"
+    first = build_dataset(specs, out, progress=False, campaign="mini", compact=True)
+    check_manifest(out, first, specs)
+    assert first["compact"] is True and [e["compact"] for e in first["episodes"]] == [True, True]
+    assert all(read_episode(episode_path(out, s)).compact for s in specs)
+    before = snapshot(out)
+    again = build_dataset(specs, out, progress=False, campaign="mini", compact=True)
+    assert (again["totals"]["recorded_now"], again["totals"]["skipped_complete"]) == (0, 2)
+    assert snapshot(out) == before
+
+    episode_path(out, specs[1]).unlink()  # an interrupted campaign, resumed with the other flag
+    with pytest.raises(MixedRecordingModeError, match="with --compact") as err:
+        build_dataset(specs, out, progress=False)
+    assert err.value.path == episode_path(out, specs[0]) and str(episode_path(out, specs[0])) in str(err.value)
+    assert (err.value.found, err.value.wanted) == (True, False) and "compact=True" in str(err.value)
+    assert recording_files(out) == [episode_path(out, specs[0])]  # nothing recorded in the other mode
+
+    full = tmp_path / "full"
+    build_dataset(specs[:1], full, progress=False)
+    assert main(["record", "--campaign", "table2", "--limit", "1", "--compact", "--out", str(full)]) == 2
+    assert "recorded without --compact" in capsys.readouterr().err
+    assert recording_files(full) == [episode_path(full, specs[0])]
+
+
+def test_record_env_compact_flag(tmp_path, capsys):
+    out = tmp_path / "park.mcap"
+    args = ["record", "--env", "vvenv/ParkingSteer-v0", "--speed-kph", "5", "--out", str(out), "--compact"]
+    assert main(args) == 0
+    ep = read_episode(out)
+    assert ep.compact and mcap_records(out)["channels"] == [] and len(ep.data) == ep.metadata["samples"] > 1
 
 
 @pytest.mark.parametrize("window", [1, 3])

@@ -114,7 +114,7 @@ def _record(args: argparse.Namespace) -> int:
             speed_kph=args.speed_kph,
             seed=args.seed or 0,
         )
-        entry = record_test(spec, out.parent)
+        entry = record_test(spec, out.parent, compact=args.compact)
         print(
             f"wrote {entry['file']}: {entry['samples']} samples, {entry['duration_s']:.2f} s, "
             f"{'course done' if entry['completed'] else entry['termination']}"
@@ -136,7 +136,13 @@ def _record(args: argparse.Namespace) -> int:
             min(args.limit, total or args.limit),
         )
     manifest = build_dataset(
-        specs, args.out, workers=args.workers, executor=args.executor, campaign=args.campaign, total=total
+        specs,
+        args.out,
+        workers=args.workers,
+        executor=args.executor,
+        campaign=args.campaign,
+        total=total,
+        compact=args.compact,
     )
     totals = manifest["totals"]
     print(
@@ -397,6 +403,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     )
     record.add_argument(
         "--seed", type=int, default=None, help="campaign / episode seed (default: the campaign's own, 0 for --env)"
+    )
+    record.add_argument(
+        "--compact",
+        action="store_true",
+        help="write only what load_dataset reads (the signals and the metadata), no Foxglove channels (/tf, /scene, "
+        "/imu, ...): about half the bytes (Table 2: ~385 instead of ~770 B/sample), the same loaded arrays; a "
+        "resumed campaign needs the same choice",
     )
     record.add_argument("--vehicle", default=None, choices=sorted(CATALOG), help="vehicle (--env)")
     record.add_argument("--surface", default="dry", choices=sorted(SURFACES), help="surface (--env)")
