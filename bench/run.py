@@ -34,7 +34,8 @@ that end are reset inside the timed loop, so the figures are throughput of a ste
 
 Figures of the ``dataset`` and ``fleet`` benchmarks (2 workers, CPU pinning lifted): ``campaign_table2_wall_s``,
 ``dataset_bytes_per_sample`` and ``campaign_table2_sim_s_per_wall_s_per_worker`` (the episodes' simulated
-seconds per wall second, per worker) of Table 2; ``fleet_*`` the same of ``vvenv record --campaign fleet --cars
+seconds per wall second, per worker) of Table 2, ``dataset_compact_bytes_per_sample`` of the same tests recorded
+with ``--compact`` (target 400); ``fleet_*`` the same of ``vvenv record --campaign fleet --cars
 200`` (20 with --quick), with this process's resident memory after 25 cars and at the end (flat over the run).
 
 ``ratios`` (issue 19), each between two figures of the same run: ``env_over_sim`` (env_sim_s_per_wall_s /
@@ -452,8 +453,12 @@ def bench_env(args: argparse.Namespace) -> dict:
 
 
 def bench_dataset(args: argparse.Namespace) -> dict:
-    """The whole Table 2 campaign recorded on 2 workers, loading it all into numpy, and training both FNNs.
+    """The whole Table 2 campaign recorded on 2 workers, loading it all into numpy, and training both FNNs;
+    the same tests recorded again with ``compact=True`` (``vvenv record --compact``: no Foxglove channels).
 
+    ``dataset_bytes_per_sample`` [B] is the default's (Foxglove channels kept), ``dataset_compact_bytes_per_sample``
+    the compact one's (target 400, issue 19), both file bytes over samples of the same tests; ``details.dataset.
+    compact_loads_identical``: every compact episode loads to the bitwise same array as the default one.
     ``--quick`` records only the first 20 tests (the figures are then not the campaign's)."""
     import shutil
     import tempfile
@@ -468,20 +473,35 @@ def bench_dataset(args: argparse.Namespace) -> dict:
     try:
         with _Unpinned():
             start = time.perf_counter()
-            manifest = build_dataset(specs, out, workers=2, progress=False, campaign="table2")
+            manifest = build_dataset(specs, out / "default", workers=2, progress=False, campaign="table2")
             wall = time.perf_counter() - start
         load_runs = []
         for _ in range(max(1, args.repeats)):
             start = time.perf_counter()
-            episodes = load_dataset(out)
+            episodes = load_dataset(out / "default")
             load_runs.append(time.perf_counter() - start)
         samples = sum(len(e.data) for e in episodes)
         totals = manifest["totals"]
+        with _Unpinned():
+            start = time.perf_counter()
+            compact = build_dataset(specs, out / "compact", workers=2, progress=False, campaign="table2", compact=True)
+            compact_wall = time.perf_counter() - start
+        start = time.perf_counter()
+        compact_episodes = load_dataset(out / "compact")
+        compact_load = time.perf_counter() - start
+        identical = len(compact_episodes) == len(episodes) and all(
+            c.data.tobytes() == e.data.tobytes() and c.columns == e.columns
+            for c, e in zip(compact_episodes, episodes, strict=True)
+        )
+        del compact_episodes
+        compact_bytes_per_sample = compact["totals"]["bytes"] / max(1, compact["totals"]["samples"])
         # Both FNNs of the paper on this campaign (the paper: 2 hours on a GPU).
         from train.pipeline import TrainArgs, train
 
         with _Unpinned():
-            summary = train(TrainArgs(data=[str(out)], out=str(out / "model"), baselines=(), progress=False))
+            summary = train(
+                TrainArgs(data=[str(out / "default")], out=str(out / "model"), baselines=(), progress=False)
+            )
     finally:
         shutil.rmtree(out, ignore_errors=True)
     return {
@@ -489,14 +509,23 @@ def bench_dataset(args: argparse.Namespace) -> dict:
         "campaign_table2_sim_s_per_wall_s_per_worker": _simulated_s(manifest) / wall / 2,
         "dataset_mb": totals["bytes"] / 1e6,
         "dataset_bytes_per_sample": totals["bytes"] / max(1, totals["samples"]),
+        "dataset_compact_mb": compact["totals"]["bytes"] / 1e6,
+        "dataset_compact_bytes_per_sample": compact_bytes_per_sample,
+        "campaign_table2_compact_wall_s": compact_wall,
         "dataset_samples": samples,
         "dataset_load_s": min(load_runs),
         "train_fnn_wall_s": summary["fnn_wall_s"],
-        "targets": {"campaign_table2_wall_s_max": 120.0, "dataset_load_s_max": 2.0, "train_fnn_wall_s_max": 300.0},
+        "targets": {
+            "campaign_table2_wall_s_max": 120.0,
+            "dataset_load_s_max": 2.0,
+            "train_fnn_wall_s_max": 300.0,
+            "dataset_compact_bytes_per_sample_max": 400.0,
+        },
         "pass": {
             "campaign_table2_wall_s_max": wall < 120.0,
             "dataset_load_s_max": min(load_runs) < 2.0,
             "train_fnn_wall_s_max": summary["fnn_wall_s"] < 300.0,
+            "dataset_compact_bytes_per_sample_max": compact_bytes_per_sample <= 400.0,
         },
         "details": {
             "dataset": {
@@ -506,6 +535,11 @@ def bench_dataset(args: argparse.Namespace) -> dict:
                 "quick_subset": args.quick,
                 "load_s_runs": load_runs,
                 "load_validates_crcs": True,
+                "compact_samples": compact["totals"]["samples"],
+                "compact_load_s": compact_load,
+                "compact_loads_identical": identical,
+                "bytes_target_400": "for the compact mode: the default holds the same lossless signals plus the "
+                "Foxglove channels",
                 "train_samples": summary["samples"],
                 "train_epochs": summary["args"]["epochs"],
                 "train_fnn": "10 x 10 Leaky ReLU, vx then vy (on the vx estimate), 2 CPU threads",
@@ -939,7 +973,10 @@ def print_summary(new: dict) -> None:
         print(f"\n{'dataset':<48}")
         print(f"{'campaign_table2_wall_s (2 workers)':<48}{new['campaign_table2_wall_s']:>10.1f}")
         print(f"{'dataset_mb':<48}{new['dataset_mb']:>10.1f}")
-        print(f"{'dataset_bytes_per_sample':<48}{new['dataset_bytes_per_sample']:>10.0f}")
+        print(f"{'dataset_bytes_per_sample (Foxglove channels)':<48}{new['dataset_bytes_per_sample']:>10.0f}")
+        if "dataset_compact_bytes_per_sample" in new:
+            compact = new["dataset_compact_bytes_per_sample"]
+            print(f"{'dataset_compact_bytes_per_sample (--compact)':<48}{compact:>10.0f}")
         print(
             f"{'campaign_table2_sim_s_per_wall_s_per_worker':<48}{new['campaign_table2_sim_s_per_wall_s_per_worker']:>10.1f}"
         )
