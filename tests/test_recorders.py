@@ -533,12 +533,19 @@ def test_compact_campaign_is_in_the_manifest_and_resumes_without_mixing_modes(tm
     assert recording_files(full) == [episode_path(full, specs[0])]
 
 
-def test_record_env_compact_flag(tmp_path, capsys):
+def test_record_env_flag_and_record_episodes_write_compact_files(tmp_path):
     out = tmp_path / "park.mcap"
     args = ["record", "--env", "vvenv/ParkingSteer-v0", "--speed-kph", "5", "--out", str(out), "--compact"]
     assert main(args) == 0
     ep = read_episode(out)
     assert ep.compact and mcap_records(out)["channels"] == [] and len(ep.data) == ep.metadata["samples"] > 1
+
+    env = RecordEpisodes(STEP_ENV.make_env(max_episode_steps=15), tmp_path / "rl", compact=True)
+    samples = drive(env, seed=3)
+    env.close()
+    ep = read_episode(tmp_path / "rl" / "episode_00000.mcap")
+    assert ep.compact and validate_file(ep.path) == 0
+    assert np.array_equal(ep["vx"], expected_columns(samples)["vx"]) and len(ep.data) == 16
 
 
 @pytest.mark.parametrize("window", [1, 3])
