@@ -578,6 +578,39 @@ def bench_fleet(args: argparse.Namespace) -> dict:
 
 
 C_LOOP_SAMPLES = 10_000  # samples of the one CompiledEstimator.run call timed
+BATCH_ROWS = 1_000_000  # feature rows of each network in the batch figures
+BATCH_TARGET = 2e6  # issue 19: samples per second of both networks
+
+
+def measure_batch(artifact, rng, repeats: int) -> dict:
+    """Batch inference of both heads on BATCH_ROWS random feature rows each: through ``BatchEstimator`` on every
+    CPU (pinning lifted) and on this pinned core, and the old figure, both FNNs alone in numpy float64, pinned."""
+    from vvenv.estimation.batch import BatchEstimator, usable_cpus
+
+    bx = rng.normal(size=(BATCH_ROWS, len(artifact.vx_maxima)))
+    by = rng.normal(size=(BATCH_ROWS, len(artifact.vy_maxima)))
+    # (OpenBLAS sized its pool, 2 threads here, before the pinning: they share the pinned core, ~2x slower than
+    # one thread would be, measured; kept as it was, the figure of the earlier runs.)
+    start = time.perf_counter()
+    artifact.vx(bx)
+    artifact.vy(by)
+    out = {"numpy_samples_per_s": BATCH_ROWS / (time.perf_counter() - start)}
+    fast = BatchEstimator(artifact)  # (built here, before the timing)
+
+    def best() -> float:
+        fast.estimate("vx", bx[:1000])  # warm: the libraries loaded, the threads' code paged in
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            fast.estimate("vx", bx)
+            fast.estimate("vy", by)
+            times.append(time.perf_counter() - start)
+        return BATCH_ROWS / min(times)
+
+    out["samples_per_s_pinned_one_thread"] = best()
+    with _Unpinned():
+        out |= {"samples_per_s": best(), "threads": usable_cpus()}
+    return out | {"backend": fast.backend, "dtype": fast.dtype, "rows": BATCH_ROWS}
 
 
 def measure_compiled_estimator(artifact, vehicle, inputs, repeats: int) -> dict:
@@ -724,13 +757,7 @@ def bench_estimator(args: argparse.Namespace) -> dict:
             nets[0](a[None])
             nets[1](b[None])
         torch_us = (time.perf_counter() - start) / n * 1e6
-    big = 1_000_000
-    bx = rng.normal(size=(big, len(artifact.vx_maxima)))
-    by = rng.normal(size=(big, len(artifact.vy_maxima)))
-    start = time.perf_counter()
-    artifact.vx(bx)
-    artifact.vy(by)
-    batch = big / (time.perf_counter() - start)
+    batch = measure_batch(artifact, rng, args.repeats)
     compiled = measure_compiled_estimator(artifact, get_vehicle("e_class_suv"), inputs, args.repeats)
     export = measure_c_export(artifact, get_vehicle("e_class_suv"))
     # The shipped physics hybrid with the stiffness identification inside (issue 17: still < 10 us compiled).
@@ -752,19 +779,20 @@ def bench_estimator(args: argparse.Namespace) -> dict:
         "estimator_c_code_bytes": export.get("code_bytes"),
         "estimator_c_const_bytes": export.get("const_bytes"),
         "estimator_c_state_bytes": export.get("state_bytes"),
-        "estimator_batch_samples_per_s": batch,
+        "estimator_batch_samples_per_s": batch["samples_per_s"],
+        "estimator_batch_samples_per_s_numpy": batch["numpy_samples_per_s"],
         # The online step against torch in the same run (issue 12: at most 1/20), and under 10 us.
         "estimator_step_us_over_torch": default_us / torch_us,
         "targets": {
             "estimator_step_us_max": 10.0,
             "estimator_step_us_over_torch_max": 1 / 20,
-            "estimator_batch_samples_per_s": 1e6,
+            "estimator_batch_samples_per_s": BATCH_TARGET,
             "estimator_step_us_physics_max": 10.0,
         },
         "pass": {
             "estimator_step_us_max": default_us < 10.0,
             "estimator_step_us_over_torch_max": default_us <= torch_us / 20,
-            "estimator_batch_samples_per_s": batch >= 1e6,
+            "estimator_batch_samples_per_s": batch["samples_per_s"] >= BATCH_TARGET,
             "estimator_step_us_physics_max": physics_us < 10.0,
         },
         "details": {
@@ -783,7 +811,17 @@ def bench_estimator(args: argparse.Namespace) -> dict:
                 "estimator_step_us_physics": "the shipped physics hybrid's step with the online stiffness "
                 "identification and the physics prior in it: CompiledEstimator.step where a C compiler is found",
                 "estimator_step_us_physics_numpy": "the same, OnlineEstimator.step (numpy), the same inputs",
-                "batch": "both FNNs (numpy float64) on 1e6 samples each",
+                "estimator_batch_samples_per_s": (
+                    f"both heads (Eq. 7 scaling, clip, mirrored FNN, prior) on {BATCH_ROWS:.0e} rows each through "
+                    f"BatchEstimator: {batch['backend']}, {batch['dtype']} layers, {batch['threads']} threads (CPU "
+                    "pinning lifted), blocks of 256 rows, best of the repeats; batch.samples_per_s_pinned_one_thread "
+                    "the same on the pinned core"
+                ),
+                "estimator_batch_samples_per_s_numpy": (
+                    f"both FNNs alone (NumpyFNN, numpy float64, {artifact.vx.CHUNK}-row chunks, no scaling or "
+                    "prior), the same rows, pinned to one core, one run"
+                ),
+                "batch": batch,
                 "estimator_step_us_c_loop": f"CompiledEstimator.run over {C_LOOP_SAMPLES} samples in one C call, per "
                 "sample (best of the repeats)",
                 "estimator_c_code_bytes": "float32 C export (e_class_suv) compiled with cc -c -O2: .text of the object",
@@ -964,8 +1002,9 @@ def print_summary(new: dict) -> None:
         print(f"{'estimator_step_us_numpy (the reference)':<48}{new['estimator_step_us_numpy']:>10.1f}")
         print(f"{'estimator_step_us_torch (networks, eager)':<48}{new['estimator_step_us_torch']:>10.1f}")
         print(f"{'estimator_step_us_ensemble (5 members + sigma)':<48}{new['estimator_step_us_ensemble']:>10.1f}")
-        print(f"{'estimator_batch_samples_per_s':<48}{new['estimator_batch_samples_per_s']:>10.0f}")
+        print(f"{'estimator_batch_samples_per_s (BatchEstimator)':<48}{new['estimator_batch_samples_per_s']:>10.0f}")
         for key, label, fmt in (
+            ("estimator_batch_samples_per_s_numpy", "estimator_batch_samples_per_s_numpy (float64)", ".0f"),
             ("estimator_step_us_c_loop", "estimator_step_us_c_loop (run(), per sample)", ".3f"),
             ("estimator_c_code_bytes", "estimator_c_code_bytes (float32, .text)", ".0f"),
             ("estimator_c_const_bytes", "estimator_c_const_bytes (weights, .rodata)", ".0f"),
