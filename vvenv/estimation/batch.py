@@ -11,10 +11,11 @@ use (one thread per CPU, each a contiguous share of the rows; ctypes releases th
 clip, the mirrored combination and the prior are computed in float64 from the float64 rows either way.
 
 Agreement with the float64 numpy heads (tested): float64 to ~1e-15 relative (the order of the sums of a BLAS
-product differs); float32 to the rounding of the weights and of 11 layers in float32 (about 1e-6 of the output's
-scale, the tests allow 1e-4 m/s on outputs of order 10 m/s). Results are deterministic: the same rows give the
-same bits whatever the thread count, block or the CPU's vector width (each sample's arithmetic is the same
-sequence of IEEE operations; built without -ffast-math and without FMA contraction).
+product differs); float32 to the rounding of the weights and of 11 layers in float32 (measured ~8 float32 eps of
+the output's scale, 5e-6 m/s on outputs of ~10 m/s; the tests allow 256 eps, 1.5e-4 m/s at 10 m/s). Results
+are deterministic: the same rows give the same bits whatever the thread count, the block a row falls in or the
+CPU's vector width (SSE2, AVX2, AVX-512F: each sample's arithmetic is the same sequence of IEEE operations; built
+without -ffast-math and without FMA contraction, no -march=native).
 
 No C compiler (or a failed build): the numpy heads themselves (float64), ``backend == "numpy"``.
 """
@@ -52,6 +53,7 @@ def usable_cpus() -> int:
 
 
 def _c_file(name: str) -> str:
+    """The text of a C file shipped with the package (``vvenv/estimation/c``)."""
     return resources.files("vvenv.estimation").joinpath("c", name).read_text()
 
 
