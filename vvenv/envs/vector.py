@@ -326,7 +326,9 @@ class _Worker:
         self.envs, self.local, self.shared, self.full_info = envs, local, shared, full_info
         self.observations = [(k.removeprefix("obs/"), view) for k, view in shared.items() if k.startswith("obs/")]
         self.ended = [False] * len(local)  # the env's episode ended on the last step: reset on the next
-        self.schema: list[tuple[str, np.dtype]] = []
+        self.schema: list[tuple[str, np.dtype]] = []  # (key, dtype) of the numeric scalars of the reset info
+        self.scalars: list[str] = []  # their keys
+        self.keys: tuple | None = None  # every key of the reset info, in order
         self.index = envs.start  # the env being worked on (named in errors)
 
     @classmethod
@@ -349,16 +351,15 @@ class _Worker:
             view[i] = obs[key]
 
     def _scalars_fit(self, i: int, info: dict) -> bool:
-        """Whether ``info``'s numeric scalars are the schema's keys in order; written to env i's slots if so."""
-        row, schema, j = self.shared["info"][i], self.schema, 0
-        for key, value in info.items():
-            if _scalar_dtype(value) is None:
-                continue
-            if j >= len(schema) or schema[j][0] != key:
-                return False
-            row[j] = value
-            j += 1
-        return j == len(schema)
+        """Whether ``info`` has the reset info's keys (in order, so the same numeric scalars); those are then
+        written to env i's slots."""
+        if tuple(info) != self.keys:
+            return False
+        try:
+            self.shared["info"][i, : len(self.scalars)] = [info[k] for k in self.scalars]
+        except (TypeError, ValueError):  # a value that is no longer a number
+            return False
+        return True
 
     def step(self) -> list:
         """Step every env (or reset it, the step after its episode ended); the infos that travel pickled."""
@@ -388,8 +389,11 @@ class _Worker:
                 self._write(i, obs)
                 infos.append((i, info, False))
                 self.ended[j] = False
-            self.schema = [(k, d) for k, v in infos[0][1].items() if (d := _scalar_dtype(v)) is not None]
-            self.schema = self.schema[:MAX_INFO_SCALARS]
+            first = infos[0][1]
+            self.schema = [(k, d) for k, v in first.items() if (d := _scalar_dtype(v)) is not None]
+            if len(self.schema) > MAX_INFO_SCALARS:  # more than the slots: every info travels pickled
+                self.schema = []
+            self.scalars, self.keys = [k for k, _ in self.schema], tuple(first) if self.schema else None
             for i, info, _ in infos:
                 self._scalars_fit(i, info)
             return self.schema, infos
