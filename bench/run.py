@@ -540,6 +540,7 @@ def bench_dataset(args: argparse.Namespace) -> dict:
         "dataset_compact_mb": compact["totals"]["bytes"] / 1e6,
         "dataset_compact_bytes_per_sample": compact_bytes_per_sample,
         "campaign_table2_compact_wall_s": compact_wall,
+        "campaign_table2_compact_sim_s_per_wall_s_per_worker": _simulated_s(compact) / compact_wall / 2,
         "dataset_samples": samples,
         "dataset_load_s": min(load_runs),
         "train_fnn_wall_s": summary["fnn_wall_s"],
@@ -977,7 +978,11 @@ def ratios(new: dict) -> dict:
         out["async2_over_one_env"] = new["details"]["env"]["async2"]["speedup_vs_one_env"]
         for n in FARM_NUM_ENVS:
             out[f"farm{n}_over_one_env"] = new["details"]["env"]["farm"][f"num_envs_{n}"]["speedup_vs_one_env"]
-    for key in ("campaign_table2_sim_s_per_wall_s_per_worker", "fleet_sim_s_per_wall_s_per_worker"):
+    for key in (
+        "campaign_table2_sim_s_per_wall_s_per_worker",
+        "campaign_table2_compact_sim_s_per_wall_s_per_worker",
+        "fleet_sim_s_per_wall_s_per_worker",
+    ):
         if sim and key in new:
             out[key.replace("_sim_s_per_wall_s_per_worker", "_per_worker_over_sim")] = new[key] / sim
     return {"ratios": out} if out else {}
