@@ -300,6 +300,34 @@ def _constant_steps(env, n_steps: int, action, seed: int) -> float:
     return time.perf_counter() - start
 
 
+def _one_env_process(n_steps: int, action, seed: int, queue) -> None:
+    import gymnasium as gym
+
+    import vvenv  # noqa: F401  (registers the ids)
+
+    env = gym.make(ASYNC_ENV_ID)
+    _constant_steps(env, 50, action, seed)
+    queue.put(_constant_steps(env, n_steps, action, seed))
+    env.close()
+
+
+def _side_by_side_steps(n_steps: int, action, seed: int) -> float:
+    """Total steps/s of two independent one-env processes run at the same time: what the 2 cores give this env
+    with no vector env at all (the ceiling of any 2-worker vector env on this machine)."""
+    import multiprocessing
+
+    queue = multiprocessing.Queue()
+    processes = [
+        multiprocessing.Process(target=_one_env_process, args=(n_steps, action, seed + i, queue)) for i in (0, 1)
+    ]
+    for process in processes:
+        process.start()
+    walls = [queue.get() for _ in processes]
+    for process in processes:
+        process.join()
+    return sum(n_steps / wall for wall in walls)
+
+
 def _vector_steps(envs, n_steps: int, actions, seed: int) -> float:
     """Wall time [s] of ``n_steps`` batched steps of a vector env (its autoreset handles episode ends)."""
     start = time.perf_counter()
@@ -386,34 +414,33 @@ def bench_env(args: argparse.Namespace) -> dict:
     single = max(rates)
 
     action = np.array(ASYNC_ACTION, np.float32)
-    env = gym.make(ASYNC_ENV_ID)
-    try:
-        _constant_steps(env, 50, action, seed=0)
-        one_rates = [n_steps / _constant_steps(env, n_steps, action, seed=r) for r in range(repeats)]
-    finally:
-        env.close()
     with _Unpinned():
         affinity = sorted(os.sched_getaffinity(0)) if START_AFFINITY is not None else None
-        envs = gym.make_vec(ASYNC_ENV_ID, num_envs=2, vectorization_mode="async")
-        try:
-            actions = np.tile(action, (2, 1))
-            _vector_steps(envs, 50, actions, seed=0)
-            vec_rates = [2 * n_steps / _vector_steps(envs, n_steps, actions, seed=r) for r in range(repeats)]
-        finally:
-            envs.close()
-        # vvenv's FarmVectorEnv (gym.make_vec's default for vvenv ids): 2 envs in 2 workers, and 8 envs in 2 workers
-        # (4 per worker: one message per 4 steps).
-        farm_rates = {}
+        # One env, Gymnasium's AsyncVectorEnv of 2 and vvenv's FarmVectorEnv (gym.make_vec's default for vvenv
+        # ids) of 2 envs and of 8 envs on 2 shares (4 per message), run in turn within each repeat so that the
+        # machine's drifting speed falls on all of them alike.
+        contenders = {
+            "one": (gym.make(ASYNC_ENV_ID), 1),
+            "async2": (gym.make_vec(ASYNC_ENV_ID, num_envs=2, vectorization_mode="async"), 2),
+        }
         for num_envs in FARM_NUM_ENVS:
-            envs = gym.make_vec(ASYNC_ENV_ID, num_envs=num_envs, workers=2)
-            try:
-                farm_actions = np.tile(action, (num_envs, 1))
-                _vector_steps(envs, 50, farm_actions, seed=0)
-                farm_rates[num_envs] = [
-                    num_envs * n_steps / _vector_steps(envs, n_steps, farm_actions, seed=r) for r in range(repeats)
-                ]
-            finally:
+            contenders[f"farm{num_envs}"] = (gym.make_vec(ASYNC_ENV_ID, num_envs=num_envs, workers=2), num_envs)
+        turn_rates = {name: [] for name in contenders}
+        try:
+            for r in range(repeats + 1):  # the first round warms up
+                for name, (envs, n) in contenders.items():
+                    if n == 1:
+                        wall = _constant_steps(envs, n_steps if r else 50, action, seed=r)
+                    else:
+                        wall = _vector_steps(envs, n_steps if r else 50, np.tile(action, (n, 1)), seed=r)
+                    if r:
+                        turn_rates[name].append(n * n_steps / wall)
+        finally:
+            for envs, _ in contenders.values():
                 envs.close()
+        one_rates, vec_rates = turn_rates["one"], turn_rates["async2"]
+        farm_rates = {n: turn_rates[f"farm{n}"] for n in FARM_NUM_ENVS}
+        pair_rates = [_side_by_side_steps(n_steps, action, seed=r) for r in range(repeats)]
         # The IPC ceiling of the same loop: gymnasium's CartPole-v1 (microseconds per step) in 2 workers.
         envs = gym.make_vec("CartPole-v1", num_envs=2, vectorization_mode="async")
         try:
@@ -457,6 +484,8 @@ def bench_env(args: argparse.Namespace) -> dict:
                     "one_env_steps_per_s_runs": one_rates,
                     "speedup_vs_one_env": async2 / max(one_rates),
                     "cartpole_async2_total_steps_per_s": max(cart_rates),
+                    "two_one_env_processes_total_steps_per_s_runs": pair_rates,
+                    "two_one_env_processes_over_one_env": max(pair_rates) / max(one_rates),
                 },
                 "farm": {
                     "env_id": ASYNC_ENV_ID,
@@ -978,6 +1007,8 @@ def ratios(new: dict) -> dict:
         out["async2_over_one_env"] = new["details"]["env"]["async2"]["speedup_vs_one_env"]
         for n in FARM_NUM_ENVS:
             out[f"farm{n}_over_one_env"] = new["details"]["env"]["farm"][f"num_envs_{n}"]["speedup_vs_one_env"]
+        pair = new["details"]["env"]["async2"]["two_one_env_processes_over_one_env"]
+        out["two_one_env_processes_over_one_env"] = pair
     for key in (
         "campaign_table2_sim_s_per_wall_s_per_worker",
         "campaign_table2_compact_sim_s_per_wall_s_per_worker",
@@ -1040,6 +1071,8 @@ def print_summary(new: dict) -> None:
         for n in FARM_NUM_ENVS:
             farm = new[f"env_steps_per_s_farm{n}"]
             print(f"{ASYNC_ENV_ID + f' FarmVectorEnv {n} envs, 2 workers':<48}{farm:>10.0f}{farm * 0.01:>14.1f}")
+        pair = max(env["async2"]["two_one_env_processes_total_steps_per_s_runs"])
+        print(f"{ASYNC_ENV_ID + ' two one-env processes (total)':<48}{pair:>10.0f}{pair * 0.01:>14.1f}")
         cart = env["async2"]["cartpole_async2_total_steps_per_s"]
         print(f"{'CartPole-v1 AsyncVectorEnv x2 (IPC ceiling)':<48}{cart:>10.0f}")
         for env_id, h in env["highway_env"].items():
