@@ -164,17 +164,17 @@ def summarize(walls: list[float], sim_seconds: float, substeps: int) -> dict:
     }
 
 
-def measure_sim(sensors: SensorConfig | None, duration: float, repeats: int) -> dict:
-    """RTF of the full VehicleSim.step loop."""
+def sim_runner(sensors: SensorConfig | None, duration: float):
+    """(sim, run(r) -> wall [s] of one drive of the full VehicleSim.step loop, simulated s, sub-steps)."""
     sim = VehicleSim(VEHICLE, sensors=sensors)
-    try:
-        drive(sim, manoeuvre(sim, 0.5), seed=0)  # warm-up
-        commands = manoeuvre(sim, duration)
-        walls = [drive(sim, commands, seed=r) for r in range(repeats)]
-        substeps = len(commands) * sim.config.substeps
-        return summarize(walls, len(commands) * sim.config.sample_dt, substeps)
-    finally:
-        sim.close()
+    drive(sim, manoeuvre(sim, 0.5), seed=0)  # warm-up
+    commands = manoeuvre(sim, duration)
+    return (
+        sim,
+        lambda r: drive(sim, commands, seed=r),
+        len(commands) * sim.config.sample_dt,
+        len(commands) * sim.config.substeps,
+    )
 
 
 def floor_run(sim: VehicleSim, n_samples: int) -> float:
@@ -214,25 +214,38 @@ def floor_run(sim: VehicleSim, n_samples: int) -> float:
     return time.perf_counter() - start
 
 
-def measure_floor(duration: float, repeats: int) -> dict:
-    """RTF of the pybullet calls alone, same bodies in the same client as measure_sim."""
+def floor_runner(duration: float):
+    """(sim, run(r) -> wall [s] of the pybullet calls alone on the same bodies and client, simulated s, sub-steps)."""
     sim = VehicleSim(VEHICLE)
+    floor_run(sim, 50)  # warm-up
+    n_samples = round(duration * sim.config.sensor_rate_hz)
+    return sim, lambda r: floor_run(sim, n_samples), n_samples * sim.config.sample_dt, n_samples * sim.config.substeps
+
+
+def measure_in_turn(runners: dict, repeats: int) -> dict:
+    """``summarize`` of each runner, their runs taken in turn within each repeat (the VM's speed drifts)."""
+    walls = {name: [] for name in runners}
     try:
-        floor_run(sim, 50)  # warm-up
-        n_samples = round(duration * sim.config.sensor_rate_hz)
-        walls = [floor_run(sim, n_samples) for _ in range(repeats)]
-        return summarize(walls, n_samples * sim.config.sample_dt, n_samples * sim.config.substeps)
+        for r in range(repeats):
+            for name, (_sim, run, _seconds, _substeps) in runners.items():
+                walls[name].append(run(r))
     finally:
-        sim.close()
+        for sim, *_ in runners.values():
+            sim.close()
+    return {name: summarize(walls[name], seconds, substeps) for name, (_, _, seconds, substeps) in runners.items()}
 
 
 # ---------------------------------------------------------------------------------------------- benchmarks
 def bench_sim(args: argparse.Namespace) -> dict:
     """Single-car RTF with noisy and ideal sensors, beside the pybullet floor."""
     duration, repeats = args.duration, args.repeats
-    noisy = measure_sim(SensorConfig(), duration, repeats)
-    ideal = measure_sim(SensorConfig.ideal(), duration, repeats)
-    floor = measure_floor(duration, repeats)
+    runners = {
+        "noisy": sim_runner(SensorConfig(), duration),
+        "ideal": sim_runner(SensorConfig.ideal(), duration),
+        "floor": floor_runner(duration),
+    }
+    measured = measure_in_turn(runners, repeats)
+    noisy, ideal, floor = measured["noisy"], measured["ideal"], measured["floor"]
     value = noisy["rtf_best"]
     return {
         "sim_rtf_single_core": value,
@@ -242,6 +255,10 @@ def bench_sim(args: argparse.Namespace) -> dict:
         "pybullet_floor_rtf": floor["rtf_best"],
         "pybullet_floor_rtf_median": floor["rtf_median"],
         "sim_overhead_ratio": floor["rtf_best"] / value,
+        # The same ratio within each turn (a floor run and a sim run a second apart), their median.
+        "sim_overhead_ratio_per_turn": statistics.median(
+            f / n for f, n in zip(floor["rtf_runs"], noisy["rtf_runs"], strict=True)
+        ),
         "us_per_substep": {
             "sim": noisy["us_per_substep"],
             "sim_ideal_sensors": ideal["us_per_substep"],
@@ -1060,6 +1077,7 @@ def print_summary(new: dict) -> None:
         for name, best, median, per in rows:
             print(f"{name:<34}{best:>10.1f}{median:>10.1f}{per:>12.1f}")
         print(f"{'sim_overhead_ratio (floor / sim)':<34}{new['sim_overhead_ratio']:>10.2f}")
+        print(f"{'  the same, median within a turn':<34}{new['sim_overhead_ratio_per_turn']:>10.2f}")
     if "env_steps_per_s" in new:
         env = new["details"]["env"]
         print(f"\n{'env throughput':<48}{'steps/s':>10}{'sim s/wall s':>14}")
