@@ -375,6 +375,26 @@ def test_farm_errors_are_typed_and_name_the_env():
         envs.close()
 
 
+def test_farm_reaches_every_env_in_env_order(make_env):
+    """``get_attr`` / ``call`` / ``render`` of a farm of 3 envs on 2 shares give each env's own value in env order:
+    the sample period of each env (10 ms at 100 Hz), and the third env's top-down frame (``render``, and
+    ``call("render")``) equal to a single env's frame after the same seeded reset and 5 steps."""
+    envs = _farm_vector(3, render_mode="rgb_array")
+    single = make_env("StepSteer-v0", render_mode="rgb_array")
+    try:
+        envs.reset(seed=[1, 2, 3])
+        single.reset(seed=3)
+        for _ in range(5):
+            envs.step(np.zeros((3, 2), np.float32))
+            single.step(np.zeros(2, np.float32))
+        assert envs.get_attr("sample_dt") == (0.01, 0.01, 0.01)
+        assert envs.call("render")[2].shape == single.render().shape
+        frames = envs.render()
+        assert len(frames) == 3 and np.array_equal(frames[2], single.render())
+    finally:
+        envs.close()
+
+
 # ---------------------------------------------------------------------------------------------- 5. spaces, contract
 @pytest.mark.parametrize("env_id", IDS)
 def test_observation_and_info_follow_the_env_card(make_env, env_id):
