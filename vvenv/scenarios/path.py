@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -112,10 +113,16 @@ class ReferencePath:
             return float(self.s[-1] + math.hypot(self.x[0] - self.x[-1], self.y[0] - self.y[-1]))
         return float(self.s[-1])
 
-    @property
+    @cached_property
     def ds(self) -> float:
         """Spacing of the points [m]."""
         return float(self.s[1] - self.s[0])
+
+    @cached_property
+    def _points(self) -> tuple[list[float], list[float], list[float], list[float]]:
+        """x, y, s, heading as Python floats: ``project`` does its scalar arithmetic on them (the same IEEE
+        operations as on numpy scalars, several times faster)."""
+        return self.x.tolist(), self.y.tolist(), self.s.tolist(), self.heading.tolist()
 
     def index_at(self, s: float) -> int:
         """Index of the point nearest to arc length ``s`` [m] (wrapped on loops, clipped on open paths)."""
@@ -148,12 +155,13 @@ class ReferencePath:
             idx = np.arange(lo, hi) % n
             dx, dy = self.x[idx] - x, self.y[idx] - y
             k = int(idx[np.argmin(dx * dx + dy * dy)])
-        h = self.heading[k]
+        xs, ys, ss, hs = self._points
+        h = hs[k]
         ch, sh = math.cos(h), math.sin(h)
-        ex, ey = x - self.x[k], y - self.y[k]
+        ex, ey = x - xs[k], y - ys[k]
         along = ex * ch + ey * sh
         lateral = -ex * sh + ey * ch
-        s = self.s[k] + along
+        s = ss[k] + along
         if s_hint is not None and self.closed:
             # Keep a loop's progress continuous over laps.
             lap = self.length
