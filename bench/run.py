@@ -421,13 +421,19 @@ def bench_env(args: argparse.Namespace) -> dict:
     n_steps = round(args.duration * 100)  # 100 Hz env steps
 
     env = gym.make(ENV_ID, speed_kph=ENV_SPEED_KPH)
+    bare, bare_run, bare_seconds, _ = sim_runner(SensorConfig(), args.duration)  # bench_sim's loop
     try:
         dt = 1.0 / env.unwrapped.sensor_config.rate_hz
         _driven_steps(env, 50, seed=0)  # warm-up
-        runs = [_driven_steps(env, n_steps, seed=r) for r in range(repeats)]
+        runs, bare_rtfs = [], []
+        for r in range(repeats):  # the env and the bare sim in turn: the ratio within a turn
+            runs.append(_driven_steps(env, n_steps, seed=r))
+            bare_rtfs.append(bare_seconds / bare_run(r))
     finally:
         env.close()
+        bare.close()
     rates = [n_steps / wall for wall, _ in runs]
+    per_turn = statistics.median(rate * dt / rtf for rate, rtf in zip(rates, bare_rtfs, strict=True))
     single = max(rates)
 
     action = np.array(ASYNC_ACTION, np.float32)
@@ -475,6 +481,7 @@ def bench_env(args: argparse.Namespace) -> dict:
         "env_steps_per_s": single,
         "env_steps_per_s_median": statistics.median(rates),
         "env_sim_s_per_wall_s": single * dt,
+        "env_over_sim_per_turn": per_turn,
         "env_steps_per_s_async2": async2,
         "env_steps_per_s_async2_median": statistics.median(vec_rates),
         **{f"env_steps_per_s_farm{n}": max(rates_n) for n, rates_n in farm_rates.items()},
@@ -489,6 +496,7 @@ def bench_env(args: argparse.Namespace) -> dict:
                     "step_dt_s": dt,
                     "episodes_per_run": [episodes for _, episodes in runs],
                     "steps_per_s_runs": rates,
+                    "bare_sim_rtf_runs": bare_rtfs,
                 },
                 "async2": {
                     "env_id": ASYNC_ENV_ID,
@@ -1020,6 +1028,8 @@ def ratios(new: dict) -> dict:
     sim = new.get("sim_rtf_single_core")
     if sim and "env_sim_s_per_wall_s" in new:
         out["env_over_sim"] = new["env_sim_s_per_wall_s"] / sim
+    if "env_over_sim_per_turn" in new:  # the env and bench_sim's loop run in turn within each repeat
+        out["env_over_sim_per_turn"] = new["env_over_sim_per_turn"]
     if "env_steps_per_s_async2" in new:
         out["async2_over_one_env"] = new["details"]["env"]["async2"]["speedup_vs_one_env"]
         for n in FARM_NUM_ENVS:
