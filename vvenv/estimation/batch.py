@@ -26,13 +26,13 @@ import ctypes
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
-from importlib import resources
 
 import numpy as np
 
 from vvenv.compiler import cache_dir as _cache_dir
 from vvenv.compiler import compile_shared
 from vvenv.errors import CompilerError, InvalidParameterError
+from vvenv.estimation.c_files import c_file
 from vvenv.estimation.head import Head
 from vvenv.estimation.loading import load_estimator
 
@@ -52,18 +52,13 @@ def usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
-def _c_file(name: str) -> str:
-    """The text of a C file shipped with the package (``vvenv/estimation/c``)."""
-    return resources.files("vvenv.estimation").joinpath("c", name).read_text()
-
-
 def vector_flags(cache_dir=None, compiler: str | None = None) -> tuple[str, ...]:
     """The flags that build the kernel for this CPU's widest vectors (``VECTOR_FLAGS`` of ``c/vvenv_cpu.c``'s
     level; the build cache is keyed by them, so machines sharing a cache folder each get their own build)."""
     folder = _cache_dir(cache_dir)
     key = (str(folder), compiler, os.environ.get("CC"))
     if key not in _LEVELS:
-        path = compile_shared("vvenv_cpu", _c_file("vvenv_cpu.c"), ("-std=c99", "-O2"), folder, compiler)
+        path = compile_shared("vvenv_cpu", c_file("vvenv_cpu.c"), ("-std=c99", "-O2"), folder, compiler)
         _LEVELS[key] = int(ctypes.CDLL(str(path)).vvenv_vector_level())
     return VECTOR_FLAGS.get(_LEVELS[key], ())
 
@@ -107,7 +102,7 @@ class _Kernel:
         key = (header, flags, str(folder), compiler, os.environ.get("CC"))
         if key not in self._libraries:
             path = compile_shared(
-                "vvenv_batch", _c_file("vvenv_batch.c"), flags, folder, compiler, {"vvenv_batch_net.h": header}
+                "vvenv_batch", c_file("vvenv_batch.c"), flags, folder, compiler, {"vvenv_batch_net.h": header}
             )
             lib = ctypes.CDLL(str(path))
             lib.vvenv_batch.restype = None

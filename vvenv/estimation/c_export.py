@@ -24,7 +24,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from importlib import resources
 from string import Template
 
 import numpy as np
@@ -32,6 +31,7 @@ import numpy as np
 import vvenv
 from vvenv.errors import InvalidParameterError, VvenvError
 from vvenv.estimation import identify
+from vvenv.estimation.c_files import c_file
 from vvenv.estimation.ensemble import EnsembleArtifact
 from vvenv.estimation.features import (
     AXLE_STIFFNESS,
@@ -77,11 +77,6 @@ POOL = (
 
 class ExportError(VvenvError, RuntimeError):
     """The estimator cannot be exported or compiled."""
-
-
-def _c_file(name: str) -> str:
-    """The text of a C file shipped with the package (``vvenv/estimation/c``)."""
-    return resources.files("vvenv.estimation").joinpath("c", name).read_text()
 
 
 def pool_offsets(spec: FeatureSpec) -> dict[str, int]:
@@ -320,7 +315,7 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
         raise InvalidParameterError(f"real must be one of {', '.join(REALS)}, got {real!r}")
     artifact, name, provenance = _artifact_and_name(artifact, model_name)
     header = api_header(artifact, vehicle, real, name, provenance)
-    step = _c_file("vvenv_estimator.c")
+    step = c_file("vvenv_estimator.c")
     if MODEL_INCLUDE not in step:
         raise ExportError(f"the fixed step lacks its line {MODEL_INCLUDE.strip()}")  # a damaged installation
     return header, step.replace(MODEL_INCLUDE, model_header(artifact, vehicle, real) + "\n", 1)
@@ -372,6 +367,6 @@ def api_header(artifact: EstimatorArtifact, vehicle, real: str, name: str, prove
             "   Static RAM: sizeof(vvenv_state) per estimated vehicle. */",
         ]
     )
-    return Template(_c_file("vvenv_estimator.h")).substitute(
+    return Template(c_file("vvenv_estimator.h")).substitute(
         comment=comment, real=real, rate_hz=repr(spec.rate_hz), depth=spec.depth, physics=int(spec.physics)
     )
