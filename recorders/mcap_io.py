@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import operator
 import os
 import struct
 from dataclasses import asdict, dataclass, field
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import zstandard
 
+from recorders.mcap_writer import ChunkedWriter
 from recorders.signals import columns as signal_columns
 from recorders.signals import row as signal_row
 from vvenv.errors import VvenvError
@@ -155,8 +157,6 @@ class EpisodeRecorder:
     """
 
     def __init__(self, path, metadata: dict, vehicle, sensors, course=None, action_size: int = 2, compact=False):
-        from mcap.writer import CompressionType, Writer
-
         self.path = Path(path)
         self.metadata = dict(metadata)
         self.vehicle, self.sensors, self.course = vehicle, sensors, course
@@ -168,7 +168,7 @@ class EpisodeRecorder:
             self._file = open(self.path, "wb")  # noqa: SIM115 (closed in close())
         except OSError as err:
             raise RecordingError(f"cannot create {self.path}: {err.strerror or err}") from err
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        self._writer = ChunkedWriter(self._file)  # mcap's Writer(compression=ZSTD, enable_data_crcs=True) bytes
         self._writer.start(profile="", library=LIBRARY)
         self._channels = {}
         self._json_topics = []
@@ -200,8 +200,11 @@ class EpisodeRecorder:
             )
             channel = w.register_channel(topic=topic, message_encoding="json", schema_id=schema)
             self._channels[topic] = channel
-            columns = [index[c] for _name, cols in JSON_TOPICS[topic] for c in cols]
+            columns = operator.itemgetter(*(index[c] for _name, cols in JSON_TOPICS[topic] for c in cols))
             self._json_topics.append((topic, channel, _json_template(topic), columns))
+        # One FrameTransform for every step: each step sets all its fields, so its bytes equal a new one's.
+        self._tf = FrameTransform(parent_frame_id="world", child_frame_id="base_link")
+        self._surfaces_json: dict[tuple[str, ...], str] = {}  # the /road "surface" JSON of each combination
 
     def _scene(self, t_ns: int) -> bytes:
         from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
@@ -236,13 +239,10 @@ class EpisodeRecorder:
         return update.SerializeToString(deterministic=True)
 
     def _transform(self, t_ns: int, truth) -> bytes:
-        from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-
-        tf = FrameTransform(parent_frame_id="world", child_frame_id="base_link")
+        tf = self._tf
         tf.timestamp.FromNanoseconds(t_ns)
         tf.translation.x, tf.translation.y, tf.translation.z = truth.position
-        q = _quaternion(truth.roll, truth.pitch, truth.yaw)
-        tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = q
+        tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = _quaternion(truth.roll, truth.pitch, truth.yaw)
         return tf.SerializeToString(deterministic=True)
 
     # ---------------------------------------------------------------- recording
@@ -256,18 +256,22 @@ class EpisodeRecorder:
             return
         t_ns = _ns(info["time"])
         truth = info["truth"]
+        messages = []
         if len(self.rows) == 1:
-            self._add("/scene", t_ns, self._scene(t_ns))
-        self._add("/tf", t_ns, self._transform(t_ns, truth))
-        for topic, _channel, template, columns in self._json_topics:
-            values = tuple(row[c] for c in columns)
+            messages.append((self._channels["/scene"], self._scene(t_ns)))
+        messages.append((self._channels["/tf"], self._transform(t_ns, truth)))
+        for topic, channel, template, columns in self._json_topics:
+            values = columns(row)
             if topic == "/road":
-                values += (json.dumps(list(truth.surface)),)
-            self._add(topic, t_ns, (template % values).encode())
-
-    def _add(self, topic: str, t_ns: int, data: bytes) -> None:
+                surfaces = self._surfaces_json.get(truth.surface)
+                if surfaces is None:
+                    surfaces = self._surfaces_json[truth.surface] = json.dumps(list(truth.surface))
+                values += (surfaces,)
+            messages.append((channel, (template % values).encode()))
+        add = self._writer.add_message
         try:
-            self._writer.add_message(self._channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
+            for channel, data in messages:
+                add(channel, t_ns, data, t_ns)
         except OSError as err:
             raise RecordingError(f"cannot write {self.path}: {err.strerror or err}") from err
 

@@ -62,20 +62,11 @@ def columns(action_size: int) -> tuple[tuple[str, str], ...]:
 def row(time: float, obs: dict, action, reward: float, info: dict, mu_of: dict[str, float]) -> list[float]:
     """One step as a flat list of floats in ``columns`` order; ``mu_of`` maps surface names to mu."""
     t = info["truth"]
-    values = [time]
-    for key in OBS_KEYS:
-        values.extend(float(v) for v in obs[key])
-    values.extend(float(a) for a in np.asarray(action, dtype=np.float64).ravel())
-    values.extend((float(reward), info["progress"], info["lateral_error"], info["target_speed"]))
-    values.extend((t.vx, t.vy, t.vz, *t.angular_velocity, *t.position, t.roll, t.pitch, t.yaw, t.sideslip))
-    values.extend(t.road_wheel_angle)
-    values.extend(t.slip_ratio)
-    values.extend(t.slip_angle)
-    values.extend(t.normal_load)
-    values.extend(t.fx)
-    values.extend(t.fy)
-    values.extend(t.wheel_speed)
-    values.extend(t.rolling_radius)
-    values.extend(mu_of.get(s, 0.0) for s in t.surface)
-    values.extend(t.grade)
+    # tolist(): the Python float of each float32 or float64 value, exactly (as float(v) gives)
+    values = [time, *np.concatenate([obs[key] for key in OBS_KEYS], axis=None).tolist()]
+    values += np.asarray(action, dtype=np.float64).ravel().tolist()
+    values += (float(reward), info["progress"], info["lateral_error"], info["target_speed"])
+    values += (t.vx, t.vy, t.vz, *t.angular_velocity, *t.position, t.roll, t.pitch, t.yaw, t.sideslip)
+    values += (*t.road_wheel_angle, *t.slip_ratio, *t.slip_angle, *t.normal_load, *t.fx, *t.fy)
+    values += (*t.wheel_speed, *t.rolling_radius, *[mu_of.get(s, 0.0) for s in t.surface], *t.grade)
     return values

@@ -37,6 +37,7 @@ from recorders import (
     build_dataset,
     episode_path,
     load_dataset,
+    mcap_io,
     read_episode,
     record_test,
     recording_files,
@@ -45,6 +46,7 @@ from recorders import (
 )
 from recorders.dataset import _windowed
 from recorders.mcap_io import pack_signals, unpack_signals
+from recorders.mcap_writer import ChunkedWriter
 from recorders.signals import columns as signal_columns
 from vvenv.cli import main
 from vvenv.scenarios.campaigns import TestSpec
@@ -310,6 +312,49 @@ def test_same_test_gives_the_same_bytes_and_sim_time_log_times(tmp_path):
     # the JSON channels carry the same values, to 6 significant digits
     assert [m["vx"] for m in truth_json] == [float(f"{v:.6g}") for v in ep["vx"]]
     assert [m["normal_load"][2] for m in truth_json] == [float(f"{v:.6g}") for v in ep["normal_load_rl"]]
+
+
+class _BothWriters:
+    """The recorder's writer calls, made on our ``ChunkedWriter`` and on mcap's own ``Writer`` side by side."""
+
+    def __init__(self, stream, chunk_size):
+        from mcap.writer import CompressionType, Writer
+
+        self.ours, self.theirs = io.BytesIO(), io.BytesIO()
+        self.stream = stream  # the recorder's file: gets our bytes at finish
+        self.writers = (
+            ChunkedWriter(self.ours, chunk_size=chunk_size),
+            Writer(self.theirs, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_data_crcs=True),
+        )
+        _BothWriters.made.append(self)
+
+    def __getattr__(self, name):
+        def both(*args, **kwargs):
+            results = [getattr(w, name)(*args, **kwargs) for w in self.writers]
+            assert results[0] == results[1], name  # the same schema and channel ids
+            if name == "finish":
+                self.stream.write(self.ours.getvalue())
+            return results[0]
+
+        return both
+
+
+@pytest.mark.parametrize("chunk_size", [1024 * 1024, 4096])
+def test_chunked_writer_writes_the_bytes_of_mcaps_writer(tmp_path, monkeypatch, chunk_size):
+    """Reference: mcap's own ``Writer`` with the same calls, byte for byte (one chunk, and many: 4 KiB chunks
+    cut an 80-step episode into 19, with the attachment written while a chunk is open); the file reads back."""
+    _BothWriters.made = []
+    monkeypatch.setattr(mcap_io, "ChunkedWriter", lambda stream: _BothWriters(stream, chunk_size))
+    entry = record_test(short_spec("writer/t1", steps=80, seed=5), tmp_path)
+    (both,) = _BothWriters.made
+    assert both.ours.getvalue() == both.theirs.getvalue()
+    with open(entry["file"], "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == 1 + 81 * len(PER_STEP_TOPICS)
+        assert (summary.statistics.chunk_count > 10) == (chunk_size == 4096)
+        assert len(list(reader.iter_messages())) == summary.statistics.message_count
+    assert validate_file(entry["file"]) == summary.statistics.message_count  # every CRC checked
 
 
 # ------------------------------------------------------------------------------------------ 3. dataset builder
