@@ -126,3 +126,55 @@ def test_parking_steer_at_standstill_stays_put():
         env.close()
     assert np.linalg.norm(np.array(info["truth"].position[:2]) - start) < 0.05
     assert term and not trunc and info["is_success"] and info["progress"] == 1.0
+
+
+def _brute_force_projection(path: ReferencePath, x: float, y: float, s_hint, window: float = 30.0) -> int:
+    """Index of the nearest path point by numpy over the window of ``ReferencePath.project`` (its reference)."""
+    n = len(path.x)
+    if s_hint is None:
+        idx = np.arange(n)
+    else:
+        centre, half = int(round(s_hint / path.ds)), int(window / path.ds) + 1
+        idx = np.arange(centre - half, centre + half + 1)
+        idx = idx % n if path.closed else idx[(idx >= 0) & (idx < n)]
+    if not len(idx):  # a hint beyond an open path's end: the whole path
+        idx = np.arange(n)
+    d = (path.x[idx] - x) ** 2 + (path.y[idx] - y) ** 2
+    return int(idx[np.argmin(d)])
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_project_finds_the_nearest_point_of_its_window(closed):
+    """Reference: numpy's argmin over the same window (first index of the least distance); loops whose window
+    crosses the start, hints beyond an open path's end; the offset is the point's along/lateral decomposition."""
+    t = np.linspace(0.0, 1.5 * np.pi, 400, endpoint=False)
+    path = ReferencePath.from_points(40.0 * np.cos(t), 25.0 * np.sin(t), ds=0.5, closed=closed)
+    rng = np.random.default_rng(3)
+    for i in range(400):
+        x, y = rng.normal(0.0, 30.0, 2)
+        hint = None if i % 3 == 0 else float(rng.uniform(-60.0, path.length + 80.0))
+        s, lateral = path.project(x, y, hint)
+        k = _brute_force_projection(path, x, y, hint)
+        h = path.heading[k]
+        ex, ey = x - path.x[k], y - path.y[k]
+        assert lateral == pytest.approx(-ex * np.sin(h) + ey * np.cos(h), abs=1e-12)
+        along = ex * np.cos(h) + ey * np.sin(h)
+        lap = path.length if closed and hint is not None else 0.0
+        assert min(abs(s - path.s[k] - along - m * lap) for m in (-2, -1, 0, 1, 2)) < 1e-9
+    assert path.project(np.float32(1.0), np.float32(2.0)) == path.project(1.0, 2.0)  # numpy scalars work
+
+
+def test_a_nan_velocity_is_refused_by_the_env_not_clipped_away():
+    """A driver that gets a NaN vy from its velocity source (a failed estimator) steers NaN, and the env raises
+    InvalidCommandError: np.clip's behaviour, kept by the driver's scalar clipping."""
+    from vvenv.errors import InvalidCommandError
+
+    env = make("vvenv/DoubleLaneChange-v0", sensors=IDEAL)
+    obs, info = env.reset(seed=0)
+    driver = env.unwrapped.make_driver(lambda obs, info: (info["vx"], float("nan")))
+    driver.reset(obs, info)
+    action = driver(obs, info, 0.01)
+    assert np.isnan(action).any()
+    with pytest.raises(InvalidCommandError, match="NaN"):
+        env.step(action)
+    env.close()

@@ -549,6 +549,28 @@ def _half_body(v):
     return 0.5 * v.body_length, 0.5 * v.body_width
 
 
+def test_cone_contact_equals_the_footprint_distance_to_every_cone(make_env):
+    """Reference: ``cone_distance`` to all the course's cones (< 0: touched) for 3000 poses around the cones of
+    the double lane change; the env's step test (cones near the CG by x, then inside the body's rectangle, then
+    ``cone_distance``) must decide the same for each, gates aside."""
+    import types
+
+    env = make_env("DoubleLaneChange-v0", speed_kph=60.0)
+    env.reset(seed=0)
+    u = env.unwrapped
+    cones, rng = u.course.cones, np.random.default_rng(7)
+    hits = 0
+    for _ in range(3000):
+        cx, cy = cones[rng.integers(len(cones))]
+        x, y, yaw = cx + rng.uniform(-3.0, 3.0), cy + rng.uniform(-1.5, 1.5), rng.uniform(-0.6, 0.6)
+        touched = bool((cone_distance(cones, x, y, yaw, *_half_body(u.vehicle)) < 0.0).any())
+        in_gates = all(not g.x0 <= x <= g.x1 or g.y_right <= y <= g.y_left for g in u.course.gates)
+        if in_gates:
+            assert u._outside_cones(types.SimpleNamespace(position=(x, y, 0.0), yaw=yaw)) == touched
+            hits += touched
+    assert 100 < hits  # both outcomes were tested
+
+
 def test_hard_steer_with_throttle_on_ice_spins_out(make_env):
     env = make_env("StepSteer-v0", surface="ice", speed_kph=100.0)
     steps, (_obs, reward, terminated, truncated, info) = drive_constant(env, [1.0, 1.0])

@@ -24,16 +24,20 @@ from vvenv.simulator.sim import Command, Sample, SimConfig, VehicleSim
 from vvenv.simulator.surfaces import get_surface
 from vvenv.simulator.vehicles import VehicleParams, get_vehicle
 
-OBS_SLICES = {  # the observation keys read from the sensor vector: (first, last + 1) channel
-    key: (CHANNEL_INDEX[first], CHANNEL_INDEX[last] + 1)
-    for key, first, last in (
-        ("acceleration", "ax", "az"),
-        ("angular_rate", "roll_rate", "yaw_rate"),
-        ("wheel_speed", "omega_fl", "omega_rr"),
-        ("steering_wheel_angle", "steering_wheel_angle", "steering_wheel_angle"),
-        ("drive_torque", "drive_torque_fl", "drive_torque_rr"),
-        ("brake_torque", "brake_torque_fl", "brake_torque_rr"),
-    )
+OBS_SLICES = {  # the observation keys in the sensor vector followed by GNSS x, y, heading: (first, last + 1)
+    **{
+        key: (CHANNEL_INDEX[first], CHANNEL_INDEX[last] + 1)
+        for key, first, last in (
+            ("acceleration", "ax", "az"),
+            ("angular_rate", "roll_rate", "yaw_rate"),
+            ("wheel_speed", "omega_fl", "omega_rr"),
+            ("steering_wheel_angle", "steering_wheel_angle", "steering_wheel_angle"),
+            ("drive_torque", "drive_torque_fl", "drive_torque_rr"),
+            ("brake_torque", "brake_torque_fl", "brake_torque_rr"),
+        )
+    },
+    "position": (len(CHANNEL_INDEX), len(CHANNEL_INDEX) + 2),
+    "heading": (len(CHANNEL_INDEX) + 2, len(CHANNEL_INDEX) + 3),
 }
 ACTION_MODES = ("normalized", "wheel_torques")
 STEER_INPUTS = ("road_wheel", "steering_wheel")
@@ -296,6 +300,7 @@ class VehicleEnv(gym.Env):
         order = np.argsort(self.course.cones[:, 0], kind="stable")
         self._cones_by_x = self.course.cones[order]
         self._cone_xs = self._cones_by_x[:, 0].tolist()
+        self._cone_points = self._cones_by_x.tolist()  # [x, y] of each, for the step's scalar pre-test
         obs, info = self._observe(termination="")
         return obs, info
 
@@ -311,7 +316,7 @@ class VehicleEnv(gym.Env):
         obs, info = self._observe(termination=failure, lateral=lateral)
         # The smoothness term sees the action the car got: clipped to the space, scaled to [-1, 1].
         action_n = (clipped / self._action_scale).astype(np.float32)
-        reward = TERMINAL_PENALTY if failure else self._reward(truth, lateral, action_n)
+        reward = TERMINAL_PENALTY if failure else self._reward(truth, lateral, action_n, info["target_speed"])
         self._prev_action = action_n
         success = not failure and info["progress"] >= 1.0
         info["is_success"] = success
@@ -329,12 +334,13 @@ class VehicleEnv(gym.Env):
             return min(1.0, max(0.0, self._s / self.course.finish))
         return min(1.0, self.sample.time / self.duration())
 
-    def _reward(self, truth, lateral: float, action: np.ndarray) -> float:
-        v_ref = self.target_speed(self._s)
+    def _reward(self, truth, lateral: float, action: np.ndarray, v_ref: float) -> float:
+        """The step's reward (class docstring) for the reference speed ``v_ref`` [m/s] at the car's arc length."""
         speed = math.hypot(truth.vx, truth.vy)
         path = 0.5 * lateral * lateral if self.tracks_path else 0.0
         speed_term = 0.5 * ((speed - v_ref) / max(v_ref, 5.0)) ** 2
-        smooth = 0.1 * float(np.sum((action - self._prev_action) ** 2))
+        change = action - self._prev_action
+        smooth = 0.1 * float((change * change).sum())  # in float32, as the actions are
         return 1.0 - path - speed_term - smooth
 
     def _failure(self, truth, lateral: float) -> str:
@@ -366,13 +372,24 @@ class VehicleEnv(gym.Env):
         if not course.cones_touch or not len(course.cones):
             return False
         v = self.vehicle
-        # Only a cone within the body's half diagonal of the CG can be inside the body: those, by their x.
-        reach = math.hypot(0.5 * v.body_length, 0.5 * v.body_width)
+        half_length, half_width = 0.5 * v.body_length, 0.5 * v.body_width
+        # Only a cone within the body's half diagonal of the CG can be inside the body: those, by their x;
+        # of them only one within the body's rectangle (|along| <= half length, |across| <= half width: outside
+        # it cone_distance is >= 0) goes to cone_distance, which decides.
+        reach = math.hypot(half_length, half_width)
         xs = self._cone_xs
-        near = self._cones_by_x[bisect.bisect_left(xs, x - reach) : bisect.bisect_right(xs, x + reach)]
-        if not len(near):
+        first, last = bisect.bisect_left(xs, x - reach), bisect.bisect_right(xs, x + reach)
+        if first == last:
             return False
-        hit = cone_distance(near, x, y, truth.yaw, 0.5 * v.body_length, 0.5 * v.body_width)[0] < 0.0
+        c, s = math.cos(truth.yaw), math.sin(truth.yaw)
+        near = [
+            i
+            for i, (cx, cy) in enumerate(self._cone_points[first:last], first)
+            if abs((cx - x) * c + (cy - y) * s) <= half_length and abs(-(cx - x) * s + (cy - y) * c) <= half_width
+        ]
+        if not near:
+            return False
+        hit = cone_distance(self._cones_by_x[near], x, y, truth.yaw, half_length, half_width)[0] < 0.0
         if hit.any():
             self.cone_hits += int(hit.sum())
             return True
@@ -383,10 +400,9 @@ class VehicleEnv(gym.Env):
         x = sample.sensors
         truth = sample.truth
         position, heading = self._sim.sensor_model.gnss(truth.position[:2], truth.yaw)
-        x = x.astype(np.float32)  # one cast; each key a copy of its slice (no view into a shared buffer)
-        obs = {key: x[lo:hi].copy() for key, (lo, hi) in OBS_SLICES.items()}
-        obs["position"] = position.astype(np.float32)
-        obs["heading"] = np.array([heading], np.float32)
+        # One cast into this step's own array (nothing else holds or writes it); the keys are views of its slices.
+        x = np.concatenate((x, position, (heading,))).astype(np.float32)
+        obs = {key: x[lo:hi] for key, (lo, hi) in OBS_SLICES.items()}
         if lateral is None:
             lateral = self.course.path.project(truth.position[0], truth.position[1], self._s)[1]
         info = {

@@ -55,6 +55,17 @@ def speed_profile(path: ReferencePath, speed: float, lateral_limit: float, decel
     return v
 
 
+def _unit(value: float) -> float:
+    """``value`` clipped to [-1, 1]; NaN stays NaN (the env then refuses the action, as np.clip would leave it)."""
+    return value if value != value else min(1.0, max(-1.0, value))
+
+
+def _action(steer: float, longitudinal: float) -> np.ndarray:
+    """The env's normalised action [steer, longitudinal], each clipped to [-1, 1], as float32 (clipping before
+    the cast gives the same values as after: -1 and 1 are float32 numbers)."""
+    return np.array([_unit(steer), _unit(longitudinal)], dtype=np.float32)
+
+
 class SpeedController:
     """Speed hold: a PI law on the speed error gives an acceleration demand, turned into the normalised
     longitudinal command through the vehicle's mass and its full-throttle and full-brake forces.
@@ -94,7 +105,7 @@ class SpeedController:
         if wheel_speed is None or speed < 1.0:
             return u
         radius = self.vehicle.tire_radius
-        slips = [(w * radius - speed) / speed for w in wheel_speed]
+        slips = [(w * radius - speed) / speed for w in np.asarray(wheel_speed, dtype=np.float64).tolist()]
         margin = 2.0 * speed_std / speed
         if u > 0:
             driven = max(slips[i] for i in self.driven)
@@ -155,7 +166,7 @@ class PathFollower:
 
     def __call__(self, obs: dict, info: dict, dt: float) -> np.ndarray:
         v = self.vehicle
-        x, y = (float(c) for c in obs["position"])
+        x, y = np.asarray(obs["position"], dtype=np.float64).tolist()
         heading = float(obs["heading"][0])
         vx, vy, *sigma = self.velocity_source(obs, info)
         vx_std = sigma[0] if sigma else 0.0
@@ -172,7 +183,7 @@ class PathFollower:
         kappa += 2.0 * (-lateral - lookahead * math.sin(heading_error)) / (lookahead * lookahead)
         steer = (v.wheelbase + self.understeer * speed * speed) * kappa
         longitudinal = self.speed(vx, float(self.target_speed[i]), dt, obs["wheel_speed"], vx_std)
-        return np.array([steer / v.max_road_wheel_angle, longitudinal], dtype=np.float32).clip(-1, 1)
+        return _action(steer / v.max_road_wheel_angle, longitudinal)
 
 
 class SteerProfileDriver:
@@ -198,7 +209,7 @@ class SteerProfileDriver:
         steer = self.profile(self.time)
         self.time += dt
         longitudinal = self.speed(vx, self.target, dt, obs["wheel_speed"], sigma[0] if sigma else 0.0)
-        return np.array([steer / self.vehicle.max_road_wheel_angle, longitudinal], dtype=np.float32).clip(-1, 1)
+        return _action(steer / self.vehicle.max_road_wheel_angle, longitudinal)
 
 
 def step_profile(amplitude: float, start: float = 1.0, ramp: float = 0.15, hold: float = 4.0) -> Callable:

@@ -8,13 +8,32 @@ and curvature from the resampled points.
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 
 import numpy as np
 
 from vvenv.errors import InvalidParameterError
+
+_NEAREST_SOURCE = Path(__file__).with_name("path.c")
+
+
+@functools.cache
+def _nearest():
+    """``vv_nearest`` of ``path.c``, built at first use with the simulator kernel's flags (``vvenv.compiler``)."""
+    from vvenv.compiler import compile_shared
+    from vvenv.simulator.kernel import FLAGS
+
+    library = ctypes.CDLL(str(compile_shared("vvenv_path", _NEAREST_SOURCE.read_text(), FLAGS)))
+    function = library.vv_nearest
+    function.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_int]
+    function.argtypes += [ctypes.c_double, ctypes.c_double]
+    function.restype = ctypes.c_int
+    return function
 
 
 def _resample(x: np.ndarray, y: np.ndarray, ds: float, closed: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -124,6 +143,12 @@ class ReferencePath:
         operations as on numpy scalars, several times faster)."""
         return self.x.tolist(), self.y.tolist(), self.s.tolist(), self.heading.tolist()
 
+    @cached_property
+    def _c_points(self) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """x, y as contiguous float64 arrays (kept alive here) and their addresses, for ``vv_nearest``."""
+        x, y = np.ascontiguousarray(self.x, np.float64), np.ascontiguousarray(self.y, np.float64)
+        return x, y, x.ctypes.data, y.ctypes.data
+
     def index_at(self, s: float) -> int:
         """Index of the point nearest to arc length ``s`` [m] (wrapped on loops, clipped on open paths)."""
         i = int(round(s / self.ds))
@@ -140,7 +165,7 @@ class ReferencePath:
         With ``s_hint`` only points within ``window`` metres of it are searched (a driver's progress is
         local; a loop or a roundabout passes near itself).
         """
-        n = len(self.x)
+        n, x, y = len(self.x), float(x), float(y)
         if s_hint is None:
             lo, hi = 0, n
         else:
@@ -148,13 +173,10 @@ class ReferencePath:
             lo, hi = centre - half, centre + half + 1
             if not self.closed:
                 lo, hi = max(lo, 0), min(hi, n)
-        if 0 <= lo and hi <= n:  # the window as a slice: a view, no gather (this runs twice per env step)
-            dx, dy = self.x[lo:hi] - x, self.y[lo:hi] - y
-            k = lo + int(np.argmin(dx * dx + dy * dy))
-        else:  # a loop's window across its start
-            idx = np.arange(lo, hi) % n
-            dx, dy = self.x[idx] - x, self.y[idx] - y
-            k = int(idx[np.argmin(dx * dx + dy * dy)])
+        _x, _y, x_address, y_address = self._c_points
+        k = _nearest()(x_address, y_address, n, lo, hi, x, y)  # the first nearest point of the window (path.c)
+        if k < 0:  # a hint beyond an open path's end by more than the window: search it all
+            k = _nearest()(x_address, y_address, n, 0, n, x, y)
         xs, ys, ss, hs = self._points
         h = hs[k]
         ch, sh = math.cos(h), math.sin(h)
