@@ -229,7 +229,18 @@ def _farm_one_process(n, **kwargs):
     return gym.make_vec("vvenv/StepSteer-v0", num_envs=n, workers=1, caller_steps=False, **kwargs)
 
 
-VECTOR_FACTORIES = {"sync": _sync_vector, "async": _async_vector, "farm": _farm_vector, "farm_1": _farm_one_process}
+def _farm_blocking(n, **kwargs):
+    """A farm whose processes block on their pipes at once (``spin_s=0``) instead of polling first."""
+    return _farm_vector(n, spin_s=0.0, **kwargs)
+
+
+VECTOR_FACTORIES = {
+    "sync": _sync_vector,
+    "async": _async_vector,
+    "farm": _farm_vector,
+    "farm_1": _farm_one_process,
+    "farm_blocking": _farm_blocking,
+}
 
 
 @pytest.mark.parametrize("factory", VECTOR_FACTORIES.values(), ids=VECTOR_FACTORIES.keys())
@@ -373,6 +384,26 @@ def test_farm_errors_are_typed_and_name_the_env():
             envs.step(np.zeros((2, 2), np.float32))
     finally:
         envs.close()
+
+
+def test_farm_polls_only_when_its_processes_fit_the_cores():
+    """``spin_s`` defaults to ``SPIN_S`` when the shares fit the usable cores and to 0 when they do not (polling
+    would take a core another process needs); a value outside [0, 1] s is refused before any process starts."""
+    import os
+
+    from vvenv.envs.vector import SPIN_S
+
+    cores = len(os.sched_getaffinity(0))
+    fits = gym.make_vec("vvenv/StepSteer-v0", num_envs=1, workers=1)
+    more = gym.make_vec("vvenv/StepSteer-v0", num_envs=cores + 1, workers=cores + 1, caller_steps=False)
+    try:
+        assert fits.unwrapped.spin_s == SPIN_S and more.unwrapped.spin_s == 0.0
+    finally:
+        fits.close()
+        more.close()
+    for bad in (-1e-3, 2.0, "fast", True):
+        with pytest.raises(InvalidParameterError, match="spin_s"):
+            gym.make_vec("vvenv/StepSteer-v0", num_envs=2, spin_s=bad)
 
 
 def test_farm_reaches_every_env_in_env_order(make_env):

@@ -28,6 +28,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import pickle
+import time
 import traceback
 from functools import partial
 
@@ -41,6 +42,7 @@ from vvenv.errors import InvalidCommandError, InvalidParameterError, ResetNeeded
 STEP = b"s"  # the hot path's message: the actions are in shared memory already
 SCALAR_KINDS = "biuf"  # numpy kinds of the info values carried in shared memory (bool, int, float)
 MAX_INFO_SCALARS = 64  # shared slots per env for the infos' numeric scalars; more go pickled
+SPIN_S = 1e-3  # default polling before a process blocks [s]: a step of a vvenv env takes 0.2-0.5 ms
 
 
 class VectorEnvWorkerError(VvenvError, RuntimeError):
@@ -92,6 +94,11 @@ class FarmVectorEnv(VectorEnv):
         full_info: send every info value of every env on every step (slower: pickled) instead of the numeric
             scalars every step and the rest at episode ends and restarts.
         context: the multiprocessing start method (default: the platform's).
+        spin_s: how long [s] a process polls for its next message before it blocks on the pipe (the parent
+            waiting for a worker's reply, a worker for its next command). A process that blocks for a step's
+            time is slow to wake on a VM (30-60 us per wake-up measured on the bench's 2-vCPU VM, each step
+            has two); polling keeps its CPU hot. Default ``SPIN_S`` when the processes fit the usable cores
+            (``workers`` <= cores), else 0: polling would take a core that another process needs.
         **kwargs: for ``gym.make`` of each env (``max_episode_steps``, ``speed_kph``, ``estimator``, ...).
     """
 
@@ -105,6 +112,7 @@ class FarmVectorEnv(VectorEnv):
         caller_steps: bool = True,
         full_info: bool = False,
         context: str | None = None,
+        spin_s: float | None = None,
         **kwargs,
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -113,7 +121,11 @@ class FarmVectorEnv(VectorEnv):
         workers = min(num_envs, cores) if workers is None else workers
         if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= num_envs:
             raise InvalidParameterError(f"workers must be an integer in [1, num_envs={num_envs}], got {workers!r}")
-        self.env_id, self.num_envs, self.full_info = env_id, num_envs, full_info
+        if spin_s is None:
+            spin_s = SPIN_S if workers <= cores else 0.0
+        if isinstance(spin_s, bool) or not isinstance(spin_s, int | float) or not 0.0 <= spin_s <= 1.0:
+            raise InvalidParameterError(f"spin_s must be a number of seconds in [0, 1], got {spin_s!r}")
+        self.env_id, self.num_envs, self.full_info, self.spin_s = env_id, num_envs, full_info, float(spin_s)
         probe = gym.make(env_id, **kwargs)  # the spaces and metadata, as AsyncVectorEnv reads them
         try:
             self.single_observation_space = probe.observation_space
@@ -138,7 +150,7 @@ class FarmVectorEnv(VectorEnv):
             parent, child = ctx.Pipe()
             process = ctx.Process(
                 target=_worker,
-                args=(child, env_id, kwargs, envs, self._layout, self._buffer, full_info),
+                args=(child, env_id, kwargs, envs, self._layout, self._buffer, full_info, self.spin_s),
                 name=f"vvenv-farm-{envs.start}-{envs.stop - 1}",
                 daemon=True,
             )
@@ -173,6 +185,7 @@ class FarmVectorEnv(VectorEnv):
 
     def _receive(self, w: int):
         try:
+            _poll(self._pipes[w], self.spin_s)
             return pickle.loads(self._pipes[w].recv_bytes())
         except (EOFError, ConnectionError, OSError) as err:
             self._processes[w].join(timeout=1)
@@ -233,12 +246,13 @@ class FarmVectorEnv(VectorEnv):
         return {k: self._shared[f"obs/{k}"].copy() for k in self._obs_keys}
 
     def _scalar_infos(self) -> dict[str, np.ndarray]:
-        slots = self._shared["info"]
+        # One copy of the slots in use and one block of masks: each key a row of them (this step's own arrays).
+        values = self._shared["info"][:, : len(self._schema)].T.copy()
+        masks = np.ones((len(self._schema), self.num_envs), dtype=bool)
         infos = {}
-        every = np.ones(self.num_envs, dtype=bool)
         for j, (key, dtype) in enumerate(self._schema):
-            infos[key] = slots[:, j].astype(dtype)
-            infos[f"_{key}"] = every.copy()
+            infos[key] = values[j] if dtype == values.dtype else values[j].astype(dtype)
+            infos[f"_{key}"] = masks[j]
         return infos
 
     def _merged_infos(self, infos: dict, extras: list[list]) -> dict:
@@ -294,7 +308,18 @@ def farm(env_id: str):
 
 
 # ---------------------------------------------------------------------------------------------- worker side
-def _worker(pipe, env_id: str, kwargs: dict, envs: range, layout: _Layout, buffer, full_info: bool) -> None:
+def _poll(pipe, spin_s: float) -> None:
+    """Poll ``pipe`` for up to ``spin_s`` seconds (returns as soon as a message is there; the caller then reads it,
+    blocking if the time ran out)."""
+    if spin_s > 0.0 and not pipe.poll(0):
+        end = time.perf_counter() + spin_s
+        while not pipe.poll(0) and time.perf_counter() < end:
+            pass
+
+
+def _worker(
+    pipe, env_id: str, kwargs: dict, envs: range, layout: _Layout, buffer, full_info: bool, spin_s: float
+) -> None:
     """A worker process: run the envs ``envs`` (their indices in the shared arrays) until told to close."""
     import vvenv  # noqa: F401  (registers the ids in a spawned process)
 
@@ -302,6 +327,7 @@ def _worker(pipe, env_id: str, kwargs: dict, envs: range, layout: _Layout, buffe
     try:
         worker = _Worker.make(env_id, kwargs, envs, layout.views(buffer), full_info)
         while True:
+            _poll(pipe, spin_s)
             message = pipe.recv_bytes()
             if message != STEP and pickle.loads(message)[0] == "close":
                 break
