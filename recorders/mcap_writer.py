@@ -90,6 +90,10 @@ class ChunkedWriter:
     def _finish_chunk(self) -> None:
         if self._chunk_messages == 0:
             return
+        # The file's message time range is that of its chunks (every message is in one).
+        first = self._chunk_count == 0
+        self._start_time = self._chunk_start if first else min(self._start_time, self._chunk_start)
+        self._end_time = max(self._end_time, self._chunk_end)
         self._chunk_count += 1
         data = b"".join(self._chunk)
         compressed = zstandard.compress(data)
@@ -156,12 +160,6 @@ class ChunkedWriter:
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
         """One message (times in ns) into the open chunk."""
-        if self._message_count == 0:
-            self._start_time = log_time
-        elif log_time < self._start_time:
-            self._start_time = log_time
-        if log_time > self._end_time:
-            self._end_time = log_time
         self._message_counts[channel_id] = self._message_counts.get(channel_id, 0) + 1
         self._message_count += 1
         if self._chunk_messages == 0:
