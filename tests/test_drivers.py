@@ -164,14 +164,16 @@ def test_project_finds_the_nearest_point_of_its_window(closed):
     assert path.project(np.float32(1.0), np.float32(2.0)) == path.project(1.0, 2.0)  # numpy scalars work
 
 
-def test_a_nan_velocity_is_refused_by_the_env_not_clipped_away():
-    """A driver that gets a NaN vy from its velocity source (a failed estimator) steers NaN, and the env raises
-    InvalidCommandError: np.clip's behaviour, kept by the driver's scalar clipping."""
+@pytest.mark.parametrize("bad", ["vx", "vy"])
+def test_a_nan_velocity_is_refused_by_the_env_not_clipped_away(bad):
+    """A path follower that gets a NaN vx or vy from its velocity source (a failed estimator) returns a NaN
+    action, and the env raises InvalidCommandError (min/max clipping alone would turn a NaN steer into full lock)."""
     from vvenv.errors import InvalidCommandError
 
     env = make("vvenv/DoubleLaneChange-v0", sensors=IDEAL)
     obs, info = env.reset(seed=0)
-    driver = env.unwrapped.make_driver(lambda obs, info: (info["vx"], float("nan")))
+    nan = float("nan")
+    driver = env.unwrapped.make_driver(lambda obs, info: (nan, info["vy"]) if bad == "vx" else (info["vx"], nan))
     driver.reset(obs, info)
     action = driver(obs, info, 0.01)
     assert np.isnan(action).any()

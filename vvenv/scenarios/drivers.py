@@ -169,6 +169,8 @@ class PathFollower:
         x, y = np.asarray(obs["position"], dtype=np.float64).tolist()
         heading = float(obs["heading"][0])
         vx, vy, *sigma = self.velocity_source(obs, info)
+        if not math.isfinite(vx):  # a failed estimate: a NaN action, which the env refuses (InvalidCommandError)
+            return _action(math.nan, math.nan)
         vx_std = sigma[0] if sigma else 0.0
         if sigma:
             vy = trusted_vy(vy, sigma[1])
