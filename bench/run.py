@@ -317,32 +317,35 @@ def _constant_steps(env, n_steps: int, action, seed: int) -> float:
     return time.perf_counter() - start
 
 
-def _one_env_process(n_steps: int, action, seed: int, queue) -> None:
+def _one_env_process(n_steps: int, action, seed: int, queue, barrier) -> None:
     import gymnasium as gym
 
     import vvenv  # noqa: F401  (registers the ids)
 
     env = gym.make(ASYNC_ENV_ID)
     _constant_steps(env, 50, action, seed)
+    barrier.wait()  # both processes built and warm: they step at the same time
     queue.put(_constant_steps(env, n_steps, action, seed))
     env.close()
 
 
 def _side_by_side_steps(n_steps: int, action, seed: int) -> float:
-    """Total steps/s of two independent one-env processes run at the same time: what the 2 cores give this env
-    with no vector env at all (the ceiling of any 2-worker vector env on this machine)."""
+    """Total steps/s of two independent one-env processes stepping at the same time (both start at a barrier,
+    after their imports and warm-up; total = all steps over the slower one's wall time): what the 2 cores give
+    this env with no vector env at all (the ceiling of any 2-worker vector env on this machine)."""
     import multiprocessing
 
-    queue = multiprocessing.Queue()
+    queue, barrier = multiprocessing.Queue(), multiprocessing.Barrier(2)
     processes = [
-        multiprocessing.Process(target=_one_env_process, args=(n_steps, action, seed + i, queue)) for i in (0, 1)
+        multiprocessing.Process(target=_one_env_process, args=(n_steps, action, seed + i, queue, barrier))
+        for i in (0, 1)
     ]
     for process in processes:
         process.start()
     walls = [queue.get() for _ in processes]
     for process in processes:
         process.join()
-    return sum(n_steps / wall for wall in walls)
+    return 2 * n_steps / max(walls)
 
 
 def _vector_steps(envs, n_steps: int, actions, seed: int) -> float:
