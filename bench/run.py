@@ -39,7 +39,9 @@ with ``--compact`` (target 400); ``fleet_*`` the same of ``vvenv record --campai
 200`` (20 with --quick), with this process's resident memory after 25 cars and at the end (flat over the run).
 
 ``ratios`` (issue 19), each between two figures of the same run: ``env_over_sim`` (env_sim_s_per_wall_s /
-sim_rtf_single_core), ``async2_over_one_env``, ``campaign_table2_per_worker_over_sim`` and
+sim_rtf_single_core), ``async2_over_one_env``, ``farm{2,8}_over_one_env`` and ``farm{2,8}_over_two_one_env_processes``
+(the farm against two independent one-env processes stepping at once: the share of the 2-core ceiling it
+reaches), ``campaign_table2_per_worker_over_sim`` and
 ``fleet_per_worker_over_sim`` (per-worker simulated seconds per wall second / sim_rtf_single_core); only the
 ratios whose two figures ran are written.
 """
@@ -1039,6 +1041,8 @@ def ratios(new: dict) -> dict:
             out[f"farm{n}_over_one_env"] = new["details"]["env"]["farm"][f"num_envs_{n}"]["speedup_vs_one_env"]
         pair = new["details"]["env"]["async2"]["two_one_env_processes_over_one_env"]
         out["two_one_env_processes_over_one_env"] = pair
+        for n in FARM_NUM_ENVS:  # the share of the machine's own 2-core ceiling that the farm reaches
+            out[f"farm{n}_over_two_one_env_processes"] = out[f"farm{n}_over_one_env"] / pair
     for key in (
         "campaign_table2_sim_s_per_wall_s_per_worker",
         "campaign_table2_compact_sim_s_per_wall_s_per_worker",
