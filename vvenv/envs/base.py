@@ -373,9 +373,9 @@ class VehicleEnv(gym.Env):
             return False
         v = self.vehicle
         half_length, half_width = 0.5 * v.body_length, 0.5 * v.body_width
-        # Only a cone within the body's half diagonal of the CG can be inside the body: those, by their x;
-        # of them only one within the body's rectangle (|along| <= half length, |across| <= half width: outside
-        # it cone_distance is >= 0) goes to cone_distance, which decides.
+        # Only a cone within the body's half diagonal of the CG can be inside the body: those, by their x; of them
+        # only those inside the body's rectangle (|along| <= half length, |across| <= half width: outside it
+        # cone_distance is >= 0) go to cone_distance, which decides.
         reach = math.hypot(half_length, half_width)
         xs = self._cone_xs
         first, last = bisect.bisect_left(xs, x - reach), bisect.bisect_right(xs, x + reach)

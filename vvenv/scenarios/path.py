@@ -17,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from vvenv.compiler import compile_shared
 from vvenv.errors import InvalidParameterError
+from vvenv.simulator.kernel import FLAGS
 
 _NEAREST_SOURCE = Path(__file__).with_name("path.c")
 
@@ -25,13 +27,10 @@ _NEAREST_SOURCE = Path(__file__).with_name("path.c")
 @functools.cache
 def _nearest():
     """``vv_nearest`` of ``path.c``, built at first use with the simulator kernel's flags (``vvenv.compiler``)."""
-    from vvenv.compiler import compile_shared
-    from vvenv.simulator.kernel import FLAGS
-
     library = ctypes.CDLL(str(compile_shared("vvenv_path", _NEAREST_SOURCE.read_text(), FLAGS)))
     function = library.vv_nearest
-    function.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_int]
-    function.argtypes += [ctypes.c_double, ctypes.c_double]
+    pointer, integer, double = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+    function.argtypes = [pointer, pointer, integer, integer, integer, double, double]  # x, y, n, lo, hi, px, py
     function.restype = ctypes.c_int
     return function
 
