@@ -387,8 +387,9 @@ def test_farm_errors_are_typed_and_name_the_env():
 
 
 def test_farm_polls_only_when_its_processes_fit_the_cores():
-    """``spin_s`` defaults to ``SPIN_S`` when the shares fit the usable cores and to 0 when they do not (polling
-    would take a core another process needs); a value outside [0, 1] s is refused before any process starts."""
+    """``spin_s`` defaults to ``SPIN_S`` when the busy processes fit the usable cores (the shares, and the caller
+    too when it only waits, ``caller_steps=False``) and to 0 when they do not (polling would take a core another
+    process needs); a value outside [0, 1] s is refused before any process starts."""
     import os
 
     from vvenv.envs.vector import SPIN_S
@@ -396,11 +397,14 @@ def test_farm_polls_only_when_its_processes_fit_the_cores():
     cores = len(os.sched_getaffinity(0))
     fits = gym.make_vec("vvenv/StepSteer-v0", num_envs=1, workers=1)
     more = gym.make_vec("vvenv/StepSteer-v0", num_envs=cores + 1, workers=cores + 1, caller_steps=False)
+    waiting = gym.make_vec("vvenv/StepSteer-v0", num_envs=cores, workers=cores, caller_steps=False)
     try:
         assert fits.unwrapped.spin_s == SPIN_S and more.unwrapped.spin_s == 0.0
+        assert waiting.unwrapped.spin_s == 0.0  # cores workers and a polling caller: one process too many
     finally:
         fits.close()
         more.close()
+        waiting.close()
     for bad in (-1e-3, 2.0, "fast", True):
         with pytest.raises(InvalidParameterError, match="spin_s"):
             gym.make_vec("vvenv/StepSteer-v0", num_envs=2, spin_s=bad)

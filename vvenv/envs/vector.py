@@ -97,8 +97,9 @@ class FarmVectorEnv(VectorEnv):
         spin_s: how long [s] a process polls for its next message before it blocks on the pipe (the parent
             waiting for a worker's reply, a worker for its next command). A process that blocks for a step's
             time is slow to wake on a VM (30-60 us per wake-up measured on the bench's 2-vCPU VM, each step
-            has two); polling keeps its CPU hot. Default ``SPIN_S`` when the processes fit the usable cores
-            (``workers`` <= cores), else 0: polling would take a core that another process needs.
+            has two); polling keeps its CPU hot. Default ``SPIN_S`` when the busy processes fit the usable cores
+            (``workers``, plus the caller with ``caller_steps=False``: it then polls while every worker steps),
+            else 0: polling would take a core that another process needs.
         **kwargs: for ``gym.make`` of each env (``max_episode_steps``, ``speed_kph``, ``estimator``, ...).
     """
 
@@ -122,7 +123,8 @@ class FarmVectorEnv(VectorEnv):
         if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= num_envs:
             raise InvalidParameterError(f"workers must be an integer in [1, num_envs={num_envs}], got {workers!r}")
         if spin_s is None:
-            spin_s = SPIN_S if workers <= cores else 0.0
+            busy = workers + (0 if caller_steps else 1)  # processes at work or polling while the workers step
+            spin_s = SPIN_S if busy <= cores else 0.0
         if isinstance(spin_s, bool) or not isinstance(spin_s, int | float) or not 0.0 <= spin_s <= 1.0:
             raise InvalidParameterError(f"spin_s must be a number of seconds in [0, 1], got {spin_s!r}")
         self.env_id, self.num_envs, self.full_info, self.spin_s = env_id, num_envs, full_info, float(spin_s)
