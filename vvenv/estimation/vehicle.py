@@ -1,0 +1,90 @@
+"""What an estimator knows of the car: ``EstimatorVehicle``, one frozen, typed record, read and checked once.
+
+A stiffness is never taken from the simulator's truth: it is a field the user sets (a params.json's
+``front_axle_stiffness`` / ``rear_axle_stiffness``, from a skidpad test, a published model or ``vvenv identify``);
+left out, the estimator uses its own prior (``vvenv.estimation.identify.start_stiffness``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from vvenv.errors import InvalidParameterError, LogError
+from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
+from vvenv.estimation.vehicle_file import vehicle_params
+
+
+@dataclass(frozen=True)
+class EstimatorVehicle:
+    """The car's parameters an estimator may use.
+
+    Attributes:
+        mass: [kg]; yaw_inertia: about the vertical axis through the CG [kg m^2];
+        lf, lr: CG to front / rear axle [m]; track_front, track_rear: [m]; tire_radius: effective rolling [m];
+        steering_ratio: steering-wheel angle per road-wheel angle [-];
+        front_axle_stiffness, rear_axle_stiffness: cornering stiffness of each axle (both tires, compliance
+            included) [N/rad] when the user gives them, else None; ``*_std``: their std [N/rad] (0: exact).
+    """
+
+    mass: float
+    yaw_inertia: float
+    lf: float
+    lr: float
+    track_front: float
+    track_rear: float
+    tire_radius: float
+    steering_ratio: float
+    front_axle_stiffness: float | None = None
+    rear_axle_stiffness: float | None = None
+    front_axle_stiffness_std: float = 0.0
+    rear_axle_stiffness_std: float = 0.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is None and f.name in (FRONT_KEY, REAR_KEY):
+                continue
+            ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+            if not ok or value < 0 or (value == 0 and not f.name.endswith("_std")):
+                raise InvalidParameterError(f"EstimatorVehicle.{f.name} must be a positive finite number: {value!r}")
+        if (self.front_axle_stiffness is None) != (self.rear_axle_stiffness is None):
+            raise InvalidParameterError(
+                "give both front_axle_stiffness and rear_axle_stiffness [N/rad], or neither (then the estimator "
+                "uses its prior); one alone cannot set the car's balance"
+            )
+        for key in (FRONT_KEY, REAR_KEY):
+            value, std = getattr(self, key), getattr(self, key + "_std")
+            if value is not None and std > value:
+                raise InvalidParameterError(f"{key}_std = {std:g} N/rad is larger than {key} = {value:g} N/rad")
+
+    @property
+    def wheelbase(self) -> float:
+        """lf + lr [m]."""
+        return self.lf + self.lr
+
+    @property
+    def stiffness_given(self) -> bool:
+        """Whether the user gave the axle stiffnesses."""
+        return self.rear_axle_stiffness is not None
+
+    @classmethod
+    def load(cls, arg) -> EstimatorVehicle:
+        """From a catalog name, a params.json path, a dict or a ``VehicleParams`` (``vehicle_file.vehicle_params``
+        reads and range-checks them). A catalog car's simulator stiffness is not read: give it to use it.
+
+        Raises:
+            LogError: unknown name, unreadable file, missing or non-physical parameters, one stiffness alone or a
+                std larger than its value.
+        """
+        if isinstance(arg, EstimatorVehicle):
+            return arg
+        params = vehicle_params(arg)
+        try:
+            return cls(**{f.name: params[f.name] for f in fields(cls) if f.name in params})
+        except InvalidParameterError as err:
+            raise LogError(str(err)) from err
+
+    def to_dict(self) -> dict[str, float]:
+        """The parameters as a dict (the stiffness keys only where given)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
