@@ -1,0 +1,156 @@
+"""The single-track Kalman filter on real-car logs, one log at a time from a cold start, beside what trivial
+methods get (``vvenv evaluate-real --filters``; ``make report`` writes docs/real.md from it).
+
+Rows, every one on the same pieces of a real-log folder (``train.real_logs.load_real_logs``):
+- VY0: vy = 0 (vx from the mean of the four wheel speeds).
+- LR_R: vy = l_r r, the kinematic single-track model's lateral velocity (no tire slip).
+- TEXTBOOK_GIVEN: the linear single-track Kalman filter of ``../shared/real/README.md`` (states vy, r;
+  measurements r and a_y; ``kalman.TEXTBOOK``) given the published axle stiffness.
+- KF_GIVEN: ``kalman.SingleTrackKF`` (default tuning) given the published stiffness.
+- KF: the same without it: the per-load prior stiffness, nothing learnt from the logs (what ``vvenv estimate
+  --model kf`` does on one log of a car whose params.json has no stiffness).
+- KF_AY: KF with the a_y measurement and its offset state (``ay_std`` = 1 m/s^2): the ablation of a_y.
+- DEFAULT: the shipped FNN estimator (``vvenv estimate --model default``).
+
+Scores: pooled vy RMSE [m/s] over all samples, NRMS per piece (mean) [%], sideslip error RMS [deg] where
+vx > 5 m/s, vx RMSE [m/s], and for the filters the share of samples within 1 and 2 of their sigma.
+
+The published stiffnesses (only the *_GIVEN rows read them):
+- ferrari_250lm: C_f = 0.7e5, C_r = 1.2e5 N/rad, the published estimators of MBDS/sideslip-angle-vehicle-
+  estimation (MIT licence), as ``../shared/real/README.md`` cites them;
+- hyundai_genesis: C_f = 152,838, C_r = 269,702 N/rad, "Genesis parameters from HCE" of
+  MPC-Berkeley/genesis_path_follower (MIT licence), as ``../shared/real/README.md`` cites them.
+A folder's ``stiffness.json`` overrides them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from recorders.logs import SIGNALS, run_estimator
+from train.markdown import table
+from train.real_logs import load_real_logs
+from vvenv.estimation import load_estimator
+from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
+from vvenv.estimation.kalman import TEXTBOOK, KalmanTuning, filter_log, wheel_vx, with_stiffness
+from vvenv.estimation.metrics import SIDESLIP_MIN_SPEED, nrms
+from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.simulator.vehicles import WHEELS
+
+PUBLISHED_STIFFNESS = {"ferrari_250lm": (0.7e5, 1.2e5), "hyundai_genesis": (152_838.0, 269_702.0)}  # module doc
+ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "KF_AY", "DEFAULT")
+SHARED_REAL = Path(__file__).resolve().parent.parent.parent / "shared" / "real"
+
+
+def published(folder, name: str, stiffness_file: dict | None) -> tuple[float, float] | None:
+    """(C_f, C_r) [N/rad] published for the car, or None."""
+    if stiffness_file:
+        return float(stiffness_file[FRONT_KEY]), float(stiffness_file[REAR_KEY])
+    return PUBLISHED_STIFFNESS.get(name)
+
+
+def score_folder(folder, default_model: bool = True) -> dict:
+    """{row: scores} of the module docstring for one real-log folder, plus "vehicle", "pieces", "published"."""
+    episodes, stiffness_file = load_real_logs(folder)
+    name = episodes[0].vehicle["name"]
+    vehicle = EstimatorVehicle.load({k: v for k, v in episodes[0].vehicle.items() if k != "name"})
+    given = published(folder, name, stiffness_file)
+    variants = {"KF": (vehicle, None), "KF_AY": (vehicle, KalmanTuning(ay_std=1.0))}
+    if given:
+        variants["TEXTBOOK_GIVEN"] = (with_stiffness(vehicle, *given), TEXTBOOK)
+        variants["KF_GIVEN"] = (with_stiffness(vehicle, *given), None)
+    estimates: dict[str, list] = {row: [] for row in ROWS}
+    truths = []
+    artifact = load_estimator("default") if default_model else None
+    for e in episodes:
+        c = {col: e.data[:, i] for i, col in enumerate(e.columns)}
+        truths.append((c["vx"], c["vy"]))
+        vx = wheel_vx(np.stack([c[f"omega_{w}"] for w in WHEELS], axis=1), vehicle.tire_radius)
+        estimates["VY0"].append((vx, np.zeros_like(vx), None))
+        estimates["LR_R"].append((vx, vehicle.lr * c["yaw_rate"], None))
+        for row, (v, tuning) in variants.items():
+            out = filter_log(v, c, tuning)
+            estimates[row].append((out["vx"], out["vy"], out["vy_std"]))
+        if artifact is not None:
+            out, _masked, _backend = run_estimator(artifact, episodes[0].vehicle, {s: c[s] for s in SIGNALS})
+            estimates["DEFAULT"].append((out[:, 0], out[:, 1], None))
+    result = {row: _scores(truths, est) for row, est in estimates.items() if est}
+    result.update(vehicle=name, pieces=[e.metadata["test_id"] for e in episodes], published=given)
+    return result
+
+
+def _scores(truths, estimates) -> dict:
+    err_vx, err_vy, beta, z, per_piece = [], [], [], [], []
+    for (vx, vy), (vx_hat, vy_hat, vy_std) in zip(truths, estimates, strict=True):
+        err_vx.append(vx_hat - vx)
+        err_vy.append(vy_hat - vy)
+        per_piece.append(nrms(vy, vy_hat))
+        moving = vx > SIDESLIP_MIN_SPEED
+        beta.append(np.degrees(np.arctan2(vy_hat[moving], vx_hat[moving]) - np.arctan2(vy[moving], vx[moving])))
+        if vy_std is not None:
+            z.append(np.abs(vy_hat - vy) / vy_std)
+    rms = lambda parts: float(np.sqrt(np.mean(np.concatenate(parts) ** 2)))  # noqa: E731
+    finite = [v for v in per_piece if math.isfinite(v)]
+    out = {
+        "vy_rmse": rms(err_vy),
+        "vy_nrms": float(np.mean(finite)) if finite else None,
+        "beta_rms_deg": rms(beta),
+        "vx_rmse": rms(err_vx),
+        "vy_rmse_pieces": [float(np.sqrt(np.mean(e**2))) for e in err_vy],
+    }
+    if z:
+        zz = np.concatenate(z)
+        out.update(within_1_sigma=float(np.mean(zz < 1.0)), within_2_sigma=float(np.mean(zz < 2.0)))
+    return out
+
+
+def filters_markdown(result: dict) -> list[str]:
+    """One folder's table (Markdown lines), rows as in the module docstring."""
+    header = [f"{result['vehicle']} ({len(result['pieces'])} logs, cold start each)", "vy RMSE [m/s]",
+              "vy NRMS mean [%]", "sideslip RMS [deg]", "vx RMSE [m/s]", "within 1 / 2 sigma"]  # fmt: skip
+    rows = []
+    for row in ROWS:
+        if row not in result:
+            continue
+        r = result[row]
+        cover = f"{r['within_1_sigma']:.2f} / {r['within_2_sigma']:.2f}" if "within_1_sigma" in r else "-"
+        nrms_text = "-" if r["vy_nrms"] is None else f"{r['vy_nrms']:.1f}"
+        rows.append((row, f"{r['vy_rmse']:.3f}", nrms_text, f"{r['beta_rms_deg']:.2f}", f"{r['vx_rmse']:.3f}", cover))
+    return table(header, rows)
+
+
+def real_folders(root=SHARED_REAL) -> list[Path]:
+    """The real-log folders under ``root`` (each with one vehicle .json and *.csv.gz pieces)."""
+    return sorted(p for p in Path(root).iterdir() if p.is_dir() and any(p.glob("*.csv*")))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m train.real_filters",
+        description="Score the single-track Kalman filter on real-car logs beside vy = 0, l_r r, the textbook "
+        "filter given the published stiffness and the shipped network; one log at a time from a cold start.",
+    )
+    parser.add_argument(
+        "--logs", nargs="*", default=None, help="real-log folders (default: every one under ../shared/real)"
+    )
+    parser.add_argument("--out", default=None, help="also write the scores as JSON here")
+    parser.add_argument("--no-default", action="store_true", help="leave out the shipped network's row")
+    args = parser.parse_args(argv)
+    folders = [Path(f) for f in args.logs] if args.logs else real_folders()
+    results = {}
+    for folder in folders:
+        result = score_folder(folder, default_model=not args.no_default)
+        results[result["vehicle"]] = result
+        print("\n".join(filters_markdown(result)) + "\n")
+    if args.out:
+        Path(args.out).write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
