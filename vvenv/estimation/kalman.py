@@ -17,7 +17,7 @@ alpha_f = delta - (vy + l_f r) / vx, alpha_r = -(vy - l_r r) / vx:
 
 Predict: Phi, Gamma of the zero-order hold from e^([A B; 0 0] dt) (``expm3``: Taylor series with scaling and
 squaring), F = blkdiag(Phi, 1), P <- F P F^T + Q, Q = dt diag(q_vy^2, q_r^2, q_bias^2) (white-noise densities
-of the model's errors). vx is floored at ``v_min`` in A (the model's 1/vx).
+of the model's errors). vx is floored at ``v_floor`` in A (the model's 1/vx).
 
 Update, one scalar measurement at a time (sequential updates with a diagonal R):
     the gyro: z = r, H = [0, 1, 0], R = r_std^2;
@@ -64,7 +64,9 @@ class KalmanTuning:
         ay_std: the accelerometer measurement's std [m/s^2], or 0: not used. Off by default: on both real cars
             of ``../shared/real`` it made vy worse (the measured ablation in docs/real.md); a real a_y lags,
             is biased and is read against the linear tires' force, whose error is already q_vy.
-        v_min: [m/s] the dynamic model's speed floor and the kinematic model's upper end: 3.
+        v_min: [m/s] the kinematic model's upper end: 3 (below it slip angles are noise against the wheels').
+        v_floor: [m/s] the dynamic model's speed floor (its 1/vx): 0.5; A's -vx r term keeps the kinematics
+            right down to it, which a floor at v_min would not (the model would see 3 m/s at 1 m/s).
         kinematic_std: [m/s] scale of the kinematic vy = l_r r pseudo-measurement's std below v_min: 0.05.
         vy0_std, bias0_std: the start's std of vy [m/s] and b [m/s^2].
         gate: innovation gate of the a_y update [standard deviations].
@@ -76,6 +78,7 @@ class KalmanTuning:
     r_std: float = 0.01
     ay_std: float = 0.0
     v_min: float = 3.0
+    v_floor: float = 0.5
     kinematic_std: float = 0.05
     vy0_std: float = 0.3
     bias0_std: float = 0.5
@@ -86,8 +89,8 @@ class KalmanTuning:
             value = getattr(self, f.name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise InvalidParameterError(f"KalmanTuning.{f.name} must be finite and >= 0, got {value!r}")
-        if self.r_std <= 0 or self.v_min <= 0:
-            raise InvalidParameterError("KalmanTuning.r_std and v_min must be > 0")
+        if self.r_std <= 0 or self.v_min <= 0 or self.v_floor <= 0:
+            raise InvalidParameterError("KalmanTuning.r_std, v_min and v_floor must be > 0")
 
 
 # The textbook filter of ``../shared/real/README.md``: measurements r and a_y, no bias state.
@@ -163,7 +166,7 @@ class SingleTrackKF:
         m, iz, lf, lr = v_.mass, v_.yaw_inertia, v_.lf, v_.lr
         cf, cr = self.stiffness
         t, dt = self.tuning, self.dt
-        v = max(vx, t.v_min)
+        v = max(vx, t.v_floor)
         a00, a01 = -(cf + cr) / (m * v), -(lf * cf - lr * cr) / (m * v) - v
         a10, a11 = -(lf * cf - lr * cr) / (iz * v), -(lf * lf * cf + lr * lr * cr) / (iz * v)
         b0, b1 = cf / m, lf * cf / iz

@@ -15,7 +15,7 @@ typedef struct {
     double mass, yaw_inertia, lf, lr, steering_ratio, tire_radius, c_front, c_rear;
 } vv_car;
 typedef struct {
-    double q_vy, q_r, q_bias, r_std, ay_std, v_min, kinematic_std, vy0_std, bias0_std, gate;
+    double q_vy, q_r, q_bias, r_std, ay_std, v_min, v_floor, kinematic_std, vy0_std, bias0_std, gate;
 } vv_tuning;
 typedef struct {
     double x[NX], P[NX * NX];
@@ -87,7 +87,7 @@ void vv_kf_reset(vv_kf *f, const vv_tuning *t, double r0) {
 void vv_kf_step(vv_kf *f, const vv_car *c, const vv_tuning *t, double vx, double swa, double r, double ay,
                 double dt, double *out) {
     double m = c->mass, iz = c->yaw_inertia, lf = c->lf, lr = c->lr, cf = c->c_front, cr = c->c_rear;
-    double delta = swa / c->steering_ratio, v = fmax(vx, t->v_min);
+    double delta = swa / c->steering_ratio, v = fmax(vx, t->v_floor);
     double a00 = -(cf + cr) / (m * v), a01 = -(lf * cf - lr * cr) / (m * v) - v;
     double a10 = -(lf * cf - lr * cr) / (iz * v), a11 = -(lf * lf * cf + lr * lr * cr) / (iz * v);
     double b0 = cf / m, b1 = lf * cf / iz;
