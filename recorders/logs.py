@@ -39,12 +39,14 @@ import numpy as np
 from tqdm import tqdm
 
 from recorders.mcap_io import read_episode
-from vvenv.errors import LogError
+from vvenv.errors import InvalidParameterError, LogError
 from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.backends import BACKENDS, make_estimator
 from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
 from vvenv.estimation.identify import FRONT_KEY, MIN_UPDATES, REAR_KEY
+from vvenv.estimation.kalman import filter_log
 from vvenv.estimation.online import carries_sigma
+from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.vehicle_file import STIFFNESS_KEYS, vehicle_params
 from vvenv.files import atomic_open, write_atomic
 
@@ -299,7 +301,8 @@ def estimate_log(
             c_front_std,c_rear_std``, the axle stiffness in use (given, or identified so far) [N/rad] with 1.
             Written to a temporary file and renamed when complete.
         model: ``"default"`` (the shipped estimator), ``"ensemble"`` (the shipped ensemble), ``"physics"`` (the
-            shipped hybrid) or the path of a trained ``estimator.npz`` / ``ensemble.npz``.
+            shipped hybrid), ``"kf"`` (the single-track Kalman filter, ``vvenv.estimation.kalman``: columns
+            time,vx_hat,vy_hat,vy_std) or the path of a trained ``estimator.npz`` / ``ensemble.npz``.
         info: if given, filled with ``rate_hz`` (the log's), ``estimator_rate_hz``, ``resampled``, ``sigma``
             (whether the CSV has the std columns), ``backend`` (which ran), ``masked`` (the inputs the
             plausibility gate masked, per channel) and ``warnings``.
@@ -319,6 +322,8 @@ def estimate_log(
         raise LogError(f"{out_path}: the output would overwrite the input log; give another --out")
     if backend not in BACKENDS:  # checked before the log is read
         raise LogError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+    if str(model) == FILTER_MODEL:
+        return _estimate_with_filter(in_path, vehicle, out_path, info)
     artifact = load_estimator(model)
     rate_hz = float(artifact.spec["rate_hz"])
     time, signals, recorded = read_log_and_vehicle(in_path)
@@ -346,6 +351,36 @@ def estimate_log(
             block = zip(time[k : k + CHUNK], *(c[k : k + CHUNK] for c in columns), strict=True)
             f.write("".join(row.format(*values) for values in block))
     return len(time)
+
+
+FILTER_MODEL = "kf"  # vvenv.estimation.kalman's single-track Kalman filter: no artifact, the car's params
+FILTER_COLUMNS = ("time", "vx_hat", "vy_hat", "vy_std")
+
+
+def _estimate_with_filter(in_path, vehicle, out_path, info: dict | None) -> int:
+    """``estimate_log`` with the single-track Kalman filter (``--model kf``): columns ``FILTER_COLUMNS``, the
+    filter's own std of vy [m/s]; the axle stiffness from the params.json where given, else its prior."""
+    time, signals, recorded = read_log_and_vehicle(in_path)
+    params = _vehicle_of(in_path, vehicle, recorded, info)
+    source_rate = log_rate(time)
+    time, signals, resampled = resample(time, signals, FILTER_RATE_HZ, path=in_path)
+    try:
+        out = filter_log(EstimatorVehicle.load(params), signals, rate_hz=FILTER_RATE_HZ)
+    except InvalidParameterError as err:
+        raise LogError(f"{in_path}: {err}") from err
+    if info is not None:
+        info.update(rate_hz=source_rate, estimator_rate_hz=FILTER_RATE_HZ, resampled=resampled, sigma=True,
+                    backend="compiled", masked=out["masked"], columns=FILTER_COLUMNS)  # fmt: skip
+    row = "{:.6f},{:.5f},{:.5f},{:.5f}\n"
+    with atomic_open(out_path) as f:
+        f.write(",".join(FILTER_COLUMNS) + "\n")
+        for k in range(0, len(time), CHUNK):
+            block = zip(*(c[k : k + CHUNK] for c in (time, out["vx"], out["vy"], out["vy_std"])), strict=True)
+            f.write("".join(row.format(*values) for values in block))
+    return len(time)
+
+
+FILTER_RATE_HZ = 100.0  # [Hz]: the filter's step (the logs' usual rate; any rate works, the model is continuous)
 
 
 def run_estimator(artifact, params: dict, signals: dict[str, np.ndarray], backend="auto", progress=False):

@@ -263,6 +263,8 @@ def _estimate(args: argparse.Namespace) -> int:
         else f"at {info['estimator_rate_hz']:g} Hz"
     )
     columns = "vx_hat, vy_hat, vx_std, vy_std" if info.get("sigma") else "vx_hat, vy_hat"
+    if "columns" in info:
+        columns = ", ".join(info["columns"][1:])
     print(f"wrote {rows} rows (time [s], {columns} [m/s]; {how}; {info['backend']} step) to {args.out}")
     return 0
 
@@ -509,7 +511,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "--model",
         default="default",
         help="'default' (shipped estimator), 'ensemble' (shipped ensemble: adds vx_std, vy_std), 'physics' (shipped "
-        "hybrid that knows the car's axle stiffness: adds c_front, c_rear and their std) or a trained "
+        "hybrid that knows the car's axle stiffness: adds c_front, c_rear and their std), 'kf' (the single-track "
+        "Kalman filter: adds vy_std; the params.json's front/rear_axle_stiffness where given) or a trained "
         "estimator.npz / ensemble.npz",
     )
     est.set_defaults(func=_estimate)

@@ -132,3 +132,48 @@ def test_estimator_vehicle_takes_a_stiffness_only_when_given():
         EstimatorVehicle(**{**SEDAN, "mass": "1500"})
     with pytest.raises(InvalidParameterError, match="non-finite"):
         CompiledKF(SEDAN).run([np.nan], [0.0], [0.0], [0.0])
+
+
+def test_gate_log_equals_the_gate_sample_by_sample():
+    """The whole-log gate against ``PlausibilityGate`` called per sample on a real log with a 1e30 wheel speed,
+    a 3 rad steering glitch and a CAN invalid marker on the yaw rate: equal bits, equal counts (3 masked)."""
+    from vvenv.estimation.features import INPUT_SIGNALS
+    from vvenv.estimation.gate import PlausibilityGate, gate_log
+
+    c = _real_log()
+    u = np.stack([c[s] for s in INPUT_SIGNALS], axis=1)[:3000].copy()
+    u[500, 4], u[1200, 3], u[2000, 2] = 1e30, u[1199, 3] + 3.0, 4294967295.0
+    gated, masked = gate_log(u, 0.30875, 100.0)
+    gate = PlausibilityGate(0.30875, 100.0)
+    np.testing.assert_array_equal(gated, np.array([gate(row) for row in u]))
+    np.testing.assert_array_equal(masked, gate.masked)
+    assert masked.sum() == 3
+
+
+def test_vvenv_estimate_model_kf_writes_the_filter(tmp_path):
+    """``vvenv estimate --model kf`` on a real lap (CSV): the filter's values to the CSV's 5 decimals, and vy
+    closer to the GNSS-INS truth than vy = 0 and than l_r r."""
+    import csv
+    import json
+
+    from recorders.logs import estimate_log
+
+    c = _real_log()
+    log = tmp_path / "lap.csv"
+    columns = ["time", *[k for k in c if k not in ("t", "vx", "vy")]]
+    np.savetxt(log, np.stack([c["t"], *[c[k] for k in columns[1:]]], axis=1), delimiter=",", fmt="%.9g",
+               header=",".join(columns), comments="")  # fmt: skip
+    vehicle = json.loads(next(DEFAULT_REAL.glob("ferrari_250lm.json")).read_text())
+    vehicle.pop("cg_height", None)
+    out = tmp_path / "kf.csv"
+    info: dict = {}
+    rows = estimate_log(log, vehicle, out, model="kf", info=info)
+    with open(out) as f:
+        table = list(csv.DictReader(f))
+    assert rows == len(c["t"]) == len(table) and list(table[0]) == ["time", "vx_hat", "vy_hat", "vy_std"]
+    vy = np.array([float(r["vy_hat"]) for r in table])
+    written = np.loadtxt(log, delimiter=",", skiprows=1)  # the filter's own run on the log as written
+    ref = filter_log(vehicle, {k: written[:, i] for i, k in enumerate(columns)})
+    assert np.abs(vy - ref["vy"]).max() <= 5.1e-6  # the CSV's 5 decimals
+    rmse = lambda e: np.sqrt(np.mean(e**2))  # noqa: E731
+    assert rmse(vy - c["vy"]) < min(rmse(c["vy"]), rmse(vehicle["lr"] * c["yaw_rate"] - c["vy"]))

@@ -154,3 +154,24 @@ class PlausibilityGate:
             "masked": {n: int(c) for n, c in zip(INPUT_SIGNALS, self.masked, strict=True) if c},
             "now": list(self.last_masked),
         }
+
+
+def gate_log(inputs: np.ndarray, tire_radius: float, rate_hz: float, limits: PlausibilityLimits | None = None):
+    """``PlausibilityGate`` over a whole log: (gated inputs, masked samples per channel) for (n, 8) finite
+    inputs in ``INPUT_SIGNALS`` order. Equal to calling the gate on each sample in turn: up to the first sample
+    that any check fails the gate passes every sample unchanged (all channels known, none masked), so that
+    prefix is checked at once and the gate runs sample by sample only from there."""
+    gate = PlausibilityGate(tire_radius, rate_hz, limits)
+    x = np.asarray(inputs, dtype=np.float64)
+    bad = np.abs(x) > gate.range
+    bad[1:] |= np.abs(np.diff(x, axis=0)) > gate.step
+    rows = np.flatnonzero(bad.any(axis=1))
+    if len(rows) == 0:
+        return x, gate.masked
+    first = int(rows[0])
+    out = x.copy()
+    if first > 0:
+        gate.last, gate.known[:] = x[first - 1].copy(), True
+    for k in range(first, len(x)):
+        out[k] = gate(x[k])
+    return out, gate.masked

@@ -43,9 +43,10 @@ import numpy as np
 from vvenv.compiler import compile_shared
 from vvenv.errors import InvalidParameterError
 from vvenv.estimation.c_files import c_file
+from vvenv.estimation.features import INPUT_SIGNALS
+from vvenv.estimation.gate import gate_log
 from vvenv.estimation.identify import start_stiffness
 from vvenv.estimation.vehicle import EstimatorVehicle
-from vvenv.simulator.vehicles import WHEELS
 
 COMPILE_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off")  # no FMA: numpy's rounding
 
@@ -285,14 +286,20 @@ class CompiledKF:
 
 
 def filter_log(vehicle, signals: dict, tuning: KalmanTuning | None = None, rate_hz: float = 100.0) -> dict:
-    """The filter over one log from a cold start: {"vx", "vy", "vy_std"} [m/s] arrays from ``signals`` (the
-    columns of ``vvenv.estimation.features.INPUT_SIGNALS``), in C."""
+    """The filter over one log from a cold start, in C, behind the plausibility gate (``gate.gate_log``):
+    {"vx", "vy", "vy_std"} [m/s] arrays and "masked" (samples masked per input) from ``signals`` (the columns
+    of ``features.INPUT_SIGNALS``, finite)."""
     kf = CompiledKF(vehicle, tuning, rate_hz)
-    omega = np.stack([signals[f"omega_{w}"] for w in WHEELS], axis=1)
-    vx = wheel_vx(omega, kf.vehicle.tire_radius)
-    kf.reset(float(signals["yaw_rate"][0]))
-    vy, vy_std = kf.run(vx, signals["steering_wheel_angle"], signals["yaw_rate"], signals["ay"])
-    return {"vx": vx, "vy": vy, "vy_std": vy_std}
+    raw = np.stack([np.asarray(signals[c], dtype=np.float64) for c in INPUT_SIGNALS], axis=1)
+    if not np.isfinite(raw).all():
+        bad = int(np.flatnonzero(~np.isfinite(raw).all(axis=1))[0])
+        raise InvalidParameterError(f"non-finite sensor values in sample {bad}: {raw[bad]}")
+    u, masked = gate_log(raw, kf.vehicle.tire_radius, rate_hz)
+    vx = wheel_vx(u[:, 4:8], kf.vehicle.tire_radius)
+    kf.reset(float(u[0, 2]))
+    vy, vy_std = kf.run(vx, u[:, 3], u[:, 2], u[:, 1])
+    counts = {name: int(c) for name, c in zip(INPUT_SIGNALS, masked, strict=True) if c}
+    return {"vx": vx, "vy": vy, "vy_std": vy_std, "masked": counts}
 
 
 def with_stiffness(vehicle, front: float, rear: float) -> EstimatorVehicle:
