@@ -915,8 +915,8 @@ def test_evaluate_report_contract(trained, unseen, extended):
     first = [g.split("/")[0] == "heldout" for g in report["groups"]]  # the Table 2 groups come first
     assert first == sorted(first, reverse=True)
     assert ESTIMATORS == (
-        "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "naive_undriven", "obs", "obs_id", "rnn", "gru",
-        "cnn",
+        "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "naive_undriven", "lr_r", "kf", "kf_given",
+        "obs", "obs_id", "rnn", "gru", "cnn",
     )  # fmt: skip
     assert set(report["scores"]) == RUN
     identified = _identifiable(trained)

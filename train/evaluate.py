@@ -29,8 +29,9 @@ from train.features import (
 from train.models import load_baselines, predict_sequence, sequence_latency_us
 from train.observer import ObserverTuning, identify_stiffness, run_ekf, true_stiffness
 from vvenv.estimation import EstimatorArtifact
-from vvenv.estimation.features import AXLE_STIFFNESS, physics_prior, wheel_velocity
+from vvenv.estimation.features import AXLE_STIFFNESS, INPUT_SIGNALS, VEHICLE_PARAMS, physics_prior, wheel_velocity
 from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
+from vvenv.estimation.kalman import filter_log, with_stiffness
 from vvenv.estimation.metrics import score_episode, summarise
 from vvenv.provenance import source_commit
 from vvenv.simulator.analysis import effective_axle_stiffness
@@ -45,7 +46,8 @@ from vvenv.simulator.vehicles import UNSEEN_VEHICLES, vehicle_from_dict
 # naive_undriven: vx from the undriven axle's wheels (the rear of a front-drive car, the front of a rear-drive
 # one; all four of an all-wheel drive), vy = 0: the trivial vx a vehicle team would try first.
 ESTIMATORS = (
-    "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "naive_undriven", "obs", "obs_id", "rnn", "gru", "cnn"
+    "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "naive_undriven", "lr_r", "kf", "kf_given", "obs",
+    "obs_id", "rnn", "gru", "cnn"
 )  # fmt: skip
 
 
@@ -77,6 +79,8 @@ def estimate_episode(
     out["fnn"] = (vx_hat, artifact.estimate_vy(fy))
     out["naive"] = (naive_vx(episode), np.zeros_like(s.vy))
     out["naive_undriven"] = (undriven_vx(episode), np.zeros_like(s.vy))
+    out["lr_r"] = (out["naive"][0], s.vehicle["lr"] * episode.select(["yaw_rate"])[:, 0])  # the raw gyro
+    out.update(kalman_rows(episode, s))
     # the baselines learn what the FNN does: the same residuals
     prior = wheel_velocity(fx) if artifact.spec.get("residual") else 0.0
     prior_y = physics_prior(fy) if spec.physics else 0.0
@@ -93,6 +97,22 @@ def estimate_episode(
                 s_id = replace(s, vehicle={**s.vehicle, AXLE_STIFFNESS: identified[1]})
                 out["fnn_id"] = (vx_hat, artifact.estimate_vy(vy_features(s_id, vx_hat, spec)))
     return out, s
+
+
+def kalman_rows(episode, s) -> dict:
+    """The single-track Kalman filter's rows (``vvenv.estimation.kalman``) of one episode: "kf" from its prior
+    stiffness, as ``vvenv estimate --model kf`` on a params.json without one, and "kf_given" with the car's true
+    dry effective axle stiffness (as OBS; ``train.observer.true_stiffness``), where the car has one."""
+    car = {k: s.vehicle[k] for k in VEHICLE_PARAMS}
+    signals = {c: episode.select([c])[:, 0] for c in INPUT_SIGNALS}
+    kf = filter_log(car, signals)
+    out = {"kf": (kf["vx"], kf["vy"])}
+    try:
+        given = filter_log(with_stiffness(car, *true_stiffness(s.vehicle)), signals)
+    except (KeyError, TypeError, ValueError):  # a car without a simulator model (a real log): no truth
+        return out
+    out["kf_given"] = (given["vx"], given["vy"])
+    return out
 
 
 def naive_vx(episode) -> np.ndarray:
@@ -317,7 +337,9 @@ def evaluate_model(
         if key not in traces:
             traces[key] = (episode, s, estimates)
     # The estimators this evaluation runs; any episode one of them could not score is reported.
-    applicable = {"fnn", "naive", "naive_undriven", *baselines} | ({"obs", "obs_id"} if observer else set())
+    applicable = {"fnn", "naive", "naive_undriven", "lr_r", "kf", "kf_given", *baselines} | (
+        {"obs", "obs_id"} if observer else set()
+    )
     applicable |= {"fnn_id"} if observer and artifact.spec.get("axle_stiffness") else set()
     applicable |= {"fnn_given", "phys", "phys_given"} if artifact.spec.get("physics") else set()
     order = {g: i for i, g in enumerate(dict.fromkeys(g for r in per_episode for g in r["groups"]))}
