@@ -125,7 +125,10 @@ def filters_markdown(result: dict) -> list[str]:
 
 
 def real_folders(root=SHARED_REAL) -> list[Path]:
-    """The real-log folders under ``root`` (each with one vehicle .json and *.csv.gz pieces)."""
+    """The real-log folders under ``root`` (each with one vehicle .json and *.csv.gz pieces); none if it is not
+    there."""
+    if not Path(root).is_dir():
+        return []
     return sorted(p for p in Path(root).iterdir() if p.is_dir() and any(p.glob("*.csv*")))
 
 

@@ -7,7 +7,7 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from vvenv.errors import VvenvError
+from vvenv.errors import LogError, VvenvError
 from vvenv.files import write_atomic, write_files
 
 
@@ -285,8 +285,20 @@ def _identify(args: argparse.Namespace) -> int:
 def _evaluate_real(args: argparse.Namespace) -> int:
     import json
 
+    from train.real_filters import filters_markdown, real_folders, score_folder
     from train.real_logs import DEFAULT_REAL, evaluate_real, real_markdown
 
+    if args.filters:
+        folders = [Path(args.logs)] if args.logs else real_folders()
+        if not folders:
+            raise LogError("no real-log folders under ../shared/real: give --logs FOLDER")
+        results = {}
+        for folder in folders:
+            results[folder.name] = result = score_folder(folder)
+            print("\n".join(filters_markdown(result)) + "\n")
+        if args.out:
+            write_atomic(Path(args.out), json.dumps(results, indent=1))
+        return 0
     result = evaluate_real(args.model, args.logs or DEFAULT_REAL)
     print("\n".join(real_markdown(result)))
     if args.out:
@@ -548,6 +560,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     real.add_argument("--model", default="physics", help="'default', 'physics' or a trained estimator.npz")
     real.add_argument("--logs", default=None, help="the real-log folder (default: the shipped Ferrari 250 LM log)")
     real.add_argument("--out", default=None, help="also write the scores as JSON here")
+    real.add_argument(
+        "--filters",
+        action="store_true",
+        help="the single-track Kalman filter (vvenv estimate --model kf) one log at a time from a cold start, beside "
+        "vy = 0, l_r r, the textbook filter and the filter given the published stiffness, and the shipped network; "
+        "every folder under ../shared/real unless --logs",
+    )
     real.set_defaults(func=_evaluate_real)
 
     exp = sub.add_parser(

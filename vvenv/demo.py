@@ -1,7 +1,7 @@
 """The whole chain on a small campaign (``vvenv demo``, ``make demo``): a step steer on each surface, the first two
 tests of each Table 2 row recorded to MCAP, the paper's two FNNs trained and evaluated on them, the controllers
-on the shipped default estimator beside the truth on the unseen cars, and the shipped estimators on the real
-race-car log. Needs the training extra (``pip install 'vvenv[train]'``)."""
+on the shipped default estimator beside the truth on the unseen cars, the single-track Kalman filter on the real
+cars of ../shared/real and the shipped estimators on the real race-car log. Needs the training extra (``pip install 'vvenv[train]'``)."""
 
 from __future__ import annotations
 
@@ -77,7 +77,8 @@ def run_demo(args: DemoArgs) -> int:
     """The demo (the module docstring), printing as it goes; writes into ``args.out``. Returns 0."""
     # here, not at the top: training needs torch (the train extra), ``drive_png`` (vvenv drive --png) does not
     from train.pipeline import TrainArgs, evaluate, train
-    from train.real_logs import evaluate_real
+    from train.real_filters import filters_markdown, real_folders, score_folder
+    from train.real_logs import DEFAULT_REAL, evaluate_real
 
     step_steer_table(args)
     out = Path(args.out)
@@ -103,7 +104,12 @@ def run_demo(args: DemoArgs) -> int:
     print("\n3. Online: the controllers on the shipped default estimator vs on the truth, unseen vehicles")
     online = evaluate_online(unseen_vehicles()[::3], model="default", out=out / "online")
     print_table(online)
-    print("\n4. A real race car (Ferrari 250 LM, GNSS-INS truth): the shipped estimators on logs never simulated")
+    print("\n4. Real cars (GNSS-INS truth), one log at a time from a cold start: the single-track Kalman filter")
+    print("   (vvenv estimate --model kf) beside vy = 0, l_r r, the textbook filter given the published stiffness and")
+    print("   the shipped network")
+    for folder in real_folders() or [DEFAULT_REAL]:
+        print("\n".join("   " + line for line in filters_markdown(score_folder(folder))) + "\n")
+    print("   The race car's logs, the shipped networks beside the EKF observer:")
     for name in ("default", "physics"):
         real = evaluate_real(name, obs_id=False)
         print(
