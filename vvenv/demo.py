@@ -1,7 +1,8 @@
 """The whole chain on a small campaign (``vvenv demo``, ``make demo``): a step steer on each surface, the first two
 tests of each Table 2 row recorded to MCAP, the paper's two FNNs trained and evaluated on them, the controllers
 on the shipped default estimator beside the truth on the unseen cars, the single-track Kalman filter on the real
-cars of ../shared/real and the shipped estimators on the real race-car log. Needs the training extra (``pip install 'vvenv[train]'``)."""
+cars of ../shared/real and the shipped estimators on the real race-car log. Needs the training extra
+(``pip install 'vvenv[train]'``)."""
 
 from __future__ import annotations
 
