@@ -94,7 +94,7 @@ def run_demo(args: DemoArgs) -> int:
     print(f"   {summary['samples']} samples, FNNs trained in {summary['fnn_wall_s']:.0f} s")
     report = evaluate(out / "model", [str(out / "data")], plots=True, progress=False)
     print("   held-out NRMS [%] (a small demo campaign; `vvenv train` on all 203 tests does far better):")
-    for est in ("fnn", "naive", "obs"):
+    for est in ("fnn", "naive", "lr_r", "kf", "kf_given", "obs"):
         group = report["scores"].get(est, {}).get("heldout")
         if group:
             vx, vy = group["vx"], group["vy"]
