@@ -43,12 +43,12 @@ from vvenv.errors import InvalidParameterError, LogError
 from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.backends import BACKENDS, make_estimator
 from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
-from vvenv.estimation.identify import FRONT_KEY, MIN_UPDATES, REAR_KEY
+from vvenv.estimation.identify import FRONT_KEY, MIN_UPDATES, REAR_KEY, START_REL_STD, start_stiffness
 from vvenv.estimation.kalman import filter_log
 from vvenv.estimation.online import carries_sigma
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.vehicle_file import STIFFNESS_KEYS, vehicle_params
-from vvenv.files import atomic_open, write_atomic
+from vvenv.files import atomic_open, same_file, write_atomic
 
 # name -> (unit, meaning); the order of the signals given to the estimator.
 CSV_COLUMNS: dict[str, tuple[str, str]] = {
@@ -318,8 +318,7 @@ def estimate_log(
         LogError: bad log or vehicle (see :func:`read_log`, :func:`vehicle_params`, :func:`resample`);
             OutputError: the output cannot be written; other ``VvenvError`` for a missing or incompatible model.
     """
-    if Path(out_path).resolve() == Path(in_path).resolve():
-        raise LogError(f"{out_path}: the output would overwrite the input log; give another --out")
+    refuse_input_as_output(out_path, [in_path])
     if backend not in BACKENDS:  # checked before the log is read
         raise LogError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
     if str(model) == FILTER_MODEL:
@@ -454,6 +453,62 @@ def _vehicle_of(in_path, vehicle, recorded: dict | None, info: dict | None) -> d
     return params
 
 
+CORNERING_SPEED = 5.0  # [m/s] and
+CORNERING_AY = 2.0  # [m/s^2]: samples where r vx ~ a_y holds (steady cornering; a 0.5 m/s^2 bias is small)
+CONSISTENT_RATIO = (1 / 3, 3.0)  # r vx / a_y: 1 in steady cornering (the real sedan: 0.58-0.89); deg/s: 57, flipped: -1
+MIN_CORNERING_SAMPLES = 100
+
+
+def check_channels(path, signals: dict, vehicle: dict) -> None:
+    """``LogError`` when a log's channels contradict each other in its cornering (vx > 5 m/s from the wheels,
+    |a_y| > 2 m/s^2): the median of r vx / a_y outside 1/3-3 (1 in steady cornering, whatever the car: a yaw rate
+    in deg/s reads 57, a flipped sign -1) or a steering-wheel angle whose sign is opposite to the yaw rate in
+    most of it (both are positive turning left). A log with too little cornering is not judged here."""
+    vx = vehicle["tire_radius"] * np.mean([signals[f"omega_{w}"] for w in ("fl", "fr", "rl", "rr")], axis=0)
+    ay, r, swa = signals["ay"], signals["yaw_rate"], signals["steering_wheel_angle"]
+    turning = (vx > CORNERING_SPEED) & (np.abs(ay) > CORNERING_AY)
+    if turning.sum() < MIN_CORNERING_SAMPLES:
+        return
+    ratio = float(np.median(r[turning] * vx[turning] / ay[turning]))
+    if not CONSISTENT_RATIO[0] <= ratio <= CONSISTENT_RATIO[1]:
+        raise LogError(
+            f"{path}: yaw_rate x vx / ay is {ratio:.3g} in its cornering, where physics gives about 1: is the yaw "
+            "rate in rad/s, with the sign of ay (both positive turning left)? (deg/s reads about 57)"
+        )
+    agree = float(np.mean(np.sign(swa[turning]) == np.sign(r[turning])))
+    if agree < 0.5:
+        raise LogError(
+            f"{path}: the steering-wheel angle has the opposite sign of the yaw rate in {100 * (1 - agree):.0f} % of "
+            "its cornering: both must be positive turning left"
+        )
+
+
+def untrustworthy(found, vehicle: dict) -> str | None:
+    """Why an identified ``Stiffness`` must not be written, or None: an axle at the identification's bound
+    (20x its start value: the logs pulled it as far as it goes, not to a value), or an std above half the value
+    (``START_REL_STD``, the prior's own: the logs did not pin it down)."""
+    start = dict(zip((FRONT_KEY, REAR_KEY), start_stiffness(vehicle), strict=True))
+    for key, value, std in ((FRONT_KEY, found.front, found.front_std), (REAR_KEY, found.rear, found.rear_std)):
+        if value >= 0.99 * 20.0 * start[key]:
+            return (
+                f"{key} ran to the identification's bound ({value:.0f} N/rad, 20x its start): the logs cannot tell "
+                "it; give logs with curves and lane changes above 5 m/s (or the axle stiffness from a skidpad test)"
+            )
+        if std > START_REL_STD * value:
+            return (
+                f"{key} = {value:.0f} +- {std:.0f} N/rad: the logs do not pin it down (std above {START_REL_STD:.0%} "
+                "of the value); give more logs with curves and lane changes above 5 m/s"
+            )
+    return None
+
+
+def refuse_input_as_output(out_path, in_paths) -> None:
+    """``LogError`` when ``out_path`` is one of the input logs (any spelling, a symlink or a hard link)."""
+    for path in in_paths:
+        if same_file(out_path, path):
+            raise LogError(f"{out_path}: the output would overwrite the input log {path}; give another --out")
+
+
 def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | None = None) -> dict:
     """Identify a car's axle cornering stiffness from its ordinary logs (``vvenv identify``): the online
     identifier of a physics estimator (``vvenv.estimation.identify.StiffnessIdentifier``: IMU, steering and the
@@ -474,6 +529,7 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
         LogError: bad logs or vehicle, too little lateral excitation to identify anything, or the output cannot
             be written; other ``VvenvError`` for a missing or non-physics model.
     """
+    refuse_input_as_output(out_path, in_paths)
     params = vehicle_params(vehicle)
     artifact = load_estimator(model)
     if not artifact.feature_spec.physics:
@@ -485,6 +541,7 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
     seconds = 0.0
     for i, path in enumerate(in_paths):
         time, signals = read_log(path)
+        check_channels(path, signals, params)
         time, signals, _ = resample(time, signals, rate_hz, path=path)
         estimator.reset(keep_stiffness=i > 0)
         for u in np.stack([signals[c] for c in SIGNALS], axis=1):
@@ -497,6 +554,9 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
             f"{MIN_UPDATES} needed); the logs do not excite the lateral dynamics: give logs with curves, lane changes "
             "or steering above 5 m/s"
         )
+    problem = untrustworthy(found, params)
+    if problem:
+        raise LogError(f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: {problem}")
     source = {}
     if not (hasattr(vehicle, "to_dict") or isinstance(vehicle, dict)) and str(vehicle).lower().endswith(".json"):
         source = json.loads(Path(str(vehicle)).read_text())  # keep every key of the user's file

@@ -163,3 +163,77 @@ def test_vvenv_identify_refuses_logs_without_excitation(tmp_path):
         identify_logs([log], VEHICLE, tmp_path / "out.json")
     assert not (tmp_path / "out.json").exists()
     assert math.isfinite(StiffnessIdentifier(VEHICLE).value.rear)
+
+
+def _noisy(s, seed=0, ay_std=0.05, r_std=0.002):
+    """``s`` with the sensor noise of a production IMU (a_y 0.05 m/s^2, r 0.002 rad/s, white)."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(seed)
+    return replace(s, ay=s.ay + ay_std * rng.normal(size=len(s.ay)), r=s.r + r_std * rng.normal(size=len(s.r)))
+
+
+def test_vvenv_identify_refuses_noisy_straight_logs_and_never_writes_a_bound(tmp_path):
+    """Two straight 20 s logs with realistic noise: refused with what driving is missing, no file (before, the
+    identification's bound of 20x the start value was written with exit 0)."""
+    logs = []
+    for i in range(2):
+        logs.append(tmp_path / f"straight{i}.csv")
+        _write_csv(logs[-1], _noisy(bicycle_episode(20.0, lambda t: 0.0, 20.0), seed=i))
+    with pytest.raises(LogError, match="curves"):
+        identify_logs(logs, VEHICLE, tmp_path / "out.json")
+    assert not (tmp_path / "out.json").exists()
+
+
+def test_vvenv_identify_refuses_a_yaw_rate_in_deg_per_s_and_a_flipped_steering(tmp_path, bicycle_drive):
+    """r vx / a_y is 1 in steady cornering on any car; a yaw rate logged in deg/s reads 57 and is refused; a
+    steering-wheel angle of the wrong sign too. The same logs as they are identify (the reference)."""
+    from dataclasses import replace
+
+    for name, change, message in (
+        ("degrees", lambda s: replace(s, r=np.degrees(s.r)), "deg/s"),
+        ("flipped", lambda s: replace(s, swa=-s.swa), "opposite sign"),
+    ):
+        log = tmp_path / f"{name}.csv"
+        _write_csv(log, change(bicycle_episode(20.0, sine_steer(4.0, 0.3), 20.0)))
+        with pytest.raises(LogError, match=message):
+            identify_logs([log], VEHICLE, tmp_path / f"{name}.json")
+        assert not (tmp_path / f"{name}.json").exists()
+    ok = tmp_path / "ok.csv"
+    _write_csv(ok, bicycle_episode(20.0, sine_steer(4.0, 0.3), 20.0))
+    from recorders.logs import check_channels, read_log
+
+    check_channels(ok, read_log(ok)[1], VEHICLE)  # passes
+
+
+def test_no_command_overwrites_an_input_log(tmp_path, bicycle_drive):
+    """``identify`` and ``estimate`` refuse an output that is an input log: the same path spelt another way, a
+    symlink to it, a hard link to it; the log is unchanged."""
+    import os
+
+    log = tmp_path / "run.csv"
+    _write_csv(log, bicycle_drive[0])
+    before = log.read_bytes()
+    (tmp_path / "link.csv").symlink_to(log)
+    os.link(log, tmp_path / "hard.csv")
+    (tmp_path / "sub").mkdir()
+    for out in (log, tmp_path / "sub" / ".." / "run.csv", tmp_path / "link.csv", tmp_path / "hard.csv"):
+        with pytest.raises(LogError, match="overwrite"):
+            identify_logs([log], VEHICLE, out)
+        with pytest.raises(LogError, match="overwrite"):
+            from recorders.logs import estimate_log
+
+            estimate_log(log, VEHICLE, out, model="kf")
+    assert log.read_bytes() == before
+
+
+def test_given_stiffness_std_and_a_lone_front_stiffness_are_refused():
+    """A std larger than its stiffness (1e30: before, vy_hat of 76 m/s) and a front stiffness without the rear
+    one (before, ignored without a word) are typed errors of the one vehicle loader."""
+    from vvenv.estimation.vehicle_file import vehicle_params
+
+    with pytest.raises(LogError, match="larger"):
+        vehicle_params({**VEHICLE, REAR_KEY: 1e5, REAR_KEY + "_std": 1e30})
+    with pytest.raises(LogError, match="without"):
+        vehicle_params({**VEHICLE, FRONT_KEY: 1e5})
+    assert vehicle_params({**VEHICLE, REAR_KEY: 1e5, REAR_KEY + "_std": 2e4})[REAR_KEY] == 1e5

@@ -79,6 +79,17 @@ def vehicle_params(arg) -> dict[str, float]:
     problem = out_of_range(out)
     if problem:
         raise LogError(f"{where}: vehicle parameter {problem}")
+    if FRONT_KEY in out and REAR_KEY not in out:
+        raise LogError(
+            f"{where}: {FRONT_KEY} without {REAR_KEY}: give the rear axle's too (the lateral velocity needs the rear "
+            "one; alone it is used with the front from the per-load ratio), or neither (then it is identified)"
+        )
+    for key in (FRONT_KEY, REAR_KEY):
+        if key + "_std" in out and (key not in out or out[key + "_std"] > out[key]):
+            raise LogError(
+                f"{where}: {key}_std = {out[key + '_std']:g} N/rad without {key} or larger than it: a std above the "
+                "value says the stiffness is unknown; leave both out to have it identified"
+            )
     return out
 
 
