@@ -990,15 +990,19 @@ def bench_logs(args: argparse.Namespace) -> dict:
         np.savetxt(log, np.column_stack(columns), delimiter=",", header=header, comments="", fmt="%.6f")
         del columns, t, speed, swa, r
         cmd = [sys.executable, "-c", PEAK_WRAPPER, "estimate", "--in", str(log), "--vehicle", "e_class_suv"]
-        start = time.perf_counter()
-        done = subprocess.run([*cmd, "--out", str(out)], capture_output=True, text=True, timeout=3600)
-        wall = time.perf_counter() - start
-        if done.returncode != 0:
-            raise RuntimeError(f"vvenv estimate failed: {done.stderr[-2000:]}")
-        peak_mb = float(done.stdout.rsplit("peak_kb ", 1)[1]) / 1024
-        backend = "compiled" if "compiled step" in done.stdout else "numpy"
-    targets = {"estimate_1e6_rows_s_max": 30.0, "estimate_1e6_rows_peak_mb_max": 200.0}
-    result = {"estimate_1e6_rows_s": round(wall, 2), "estimate_1e6_rows_peak_mb": round(peak_mb, 1)}
+        result, backend = {}, {}
+        for model, key in (("default", "estimate_1e6_rows"), ("kf", "estimate_kf_1e6_rows")):
+            start = time.perf_counter()
+            done = subprocess.run([*cmd, "--out", str(out), "--model", model], capture_output=True, text=True,
+                                  timeout=3600)  # fmt: skip
+            wall = time.perf_counter() - start
+            if done.returncode != 0:
+                raise RuntimeError(f"vvenv estimate --model {model} failed: {done.stderr[-2000:]}")
+            result[f"{key}_s"] = round(wall, 2)
+            result[f"{key}_peak_mb"] = round(float(done.stdout.rsplit("peak_kb ", 1)[1]) / 1024, 1)
+            backend[model] = "compiled" if "compiled step" in done.stdout else "numpy"
+    targets = {"estimate_1e6_rows_s_max": 30.0, "estimate_1e6_rows_peak_mb_max": 200.0,
+               "estimate_kf_1e6_rows_s_max": 30.0, "estimate_kf_1e6_rows_peak_mb_max": 200.0}  # fmt: skip
     return {
         **result,
         "targets": targets,
@@ -1006,12 +1010,49 @@ def bench_logs(args: argparse.Namespace) -> dict:
         "details": {
             "logs": {
                 "rows": LOG_ROWS,
-                "backend": backend,
+                "backend": backend,  # per model
                 "estimate_1e6_rows_s": "wall time of `vvenv estimate` (child process: imports, CSV parse, the step, "
                 "the CSV written) on a synthetic 1e6-row 100 Hz log, e_class_suv, default model",
                 "estimate_1e6_rows_peak_mb": "peak resident memory of that process [MiB]",
+                "estimate_kf_1e6_rows_s": "the same with --model kf (the single-track Kalman filter)",
             }
         },
+    }
+
+
+def bench_kalman(args: argparse.Namespace) -> dict:
+    """The single-track Kalman filter's step: the C (``CompiledKF.run``, a whole log in one call, per sample)
+    beside the numpy reference (``SingleTrackKF.step``, per call), on a synthetic drive of e_class_suv."""
+    from vvenv.estimation.kalman import CompiledKF, SingleTrackKF
+
+    n = 200_000
+    t = np.arange(n) / 100.0
+    vx, swa = 20.0 + 5.0 * np.sin(t / 60.0), 0.8 * np.sin(2 * np.pi * t / 7.0)
+    r, ay = vx * swa / 16.0 / 2.9, vx * vx * swa / 16.0 / 2.9
+    compiled, reference = CompiledKF("e_class_suv"), SingleTrackKF("e_class_suv")
+    c_us = []
+    for _ in range(args.repeats):
+        compiled.reset()
+        start = time.perf_counter()
+        compiled.run(vx, swa, r, ay)
+        c_us.append((time.perf_counter() - start) / n * 1e6)
+    m = 5000
+    start = time.perf_counter()
+    for k in range(m):
+        reference.step(vx[k], swa[k], r[k], ay[k])
+    numpy_us = (time.perf_counter() - start) / m * 1e6
+    result = {"kf_step_c_us": round(min(c_us), 3), "kf_step_numpy_us": round(numpy_us, 1)}
+    result["kf_numpy_over_c"] = round(numpy_us / min(c_us), 1)
+    return {
+        **result,
+        "targets": {"kf_step_c_us_max": 10.0},
+        "pass": {"kf_step_c_us_max": result["kf_step_c_us"] < 10.0},
+        "details": {
+            "kalman": {
+                "kf_step_c_us": f"best of {args.repeats} runs of {n} samples in one C call, per sample",
+                "kf_step_numpy_us": f"{m} calls of the numpy reference's step",
+            }
+        },  # fmt: skip
     }
 
 
@@ -1022,6 +1063,7 @@ BENCHMARKS = {
     "fleet": bench_fleet,
     "estimator": bench_estimator,
     "logs": bench_logs,
+    "kalman": bench_kalman,
 }
 
 
@@ -1156,9 +1198,14 @@ def print_summary(new: dict) -> None:
             if new.get(key) is not None:
                 print(f"{label:<48}{new[key]:>10{fmt}}")
     if "estimate_1e6_rows_s" in new:
-        print(f"\n{'vvenv estimate, 1e6-row log (' + new['details']['logs']['backend'] + ' step)':<48}")
-        print(f"{'estimate_1e6_rows_s':<48}{new['estimate_1e6_rows_s']:>10.1f}")
-        print(f"{'estimate_1e6_rows_peak_mb':<48}{new['estimate_1e6_rows_peak_mb']:>10.0f}")
+        print(f"\n{'vvenv estimate, 1e6-row log (' + new['details']['logs']['backend']['default'] + ' step)':<48}")
+        for key in ("estimate_1e6_rows_s", "estimate_1e6_rows_peak_mb", "estimate_kf_1e6_rows_s",
+                    "estimate_kf_1e6_rows_peak_mb"):  # fmt: skip
+            print(f"{key:<48}{new[key]:>10.1f}")
+    if "kf_step_c_us" in new:
+        print(f"\n{'single-track Kalman filter':<48}")
+        for key in ("kf_step_c_us", "kf_step_numpy_us", "kf_numpy_over_c"):
+            print(f"{key:<48}{new[key]:>10.3f}")
     for name, target in new.get("targets", {}).items():
         verdict = "PASS" if new["pass"][name] else "FAIL"
         if name.endswith("_max"):

@@ -383,3 +383,24 @@ def test_estimate_runs_the_compiled_step_equal_to_numpy(artifact, recording):
     numpy_out, masked_n, used_n = run_estimator(artifact, params, signals, "numpy")
     assert (used_c, used_n) == ("compiled", "numpy") and masked_c == masked_n == {"omega_fl": 1}
     np.testing.assert_allclose(compiled, numpy_out, rtol=0, atol=1e-9)
+
+
+def test_an_estimator_file_that_unpacks_to_hundreds_of_megabytes_is_refused_unread(tmp_path):
+    """A small .npz whose member unpacks to 300 MiB of zeros (a zip bomb; the 1 GiB of the hostile-input review
+    costs too long to write in a test): refused from the zip directory with ArtifactError naming the member,
+    and the process's peak memory grows by far less than the member (under 64 MiB)."""
+    import zipfile
+
+    path = tmp_path / "bomb.npz"
+    header = np.lib.format.header_data_from_array_1_0(np.zeros(1))
+    header["shape"] = (300 * 2**20 // 8,)
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z, z.open("w.npy", "w", force_zip64=True) as f:
+        np.lib.format.write_array_header_1_0(f, header)
+        block = bytes(2**20)
+        for _ in range(300):
+            f.write(block)
+    assert path.stat().st_size < 2 * 2**20
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(ArtifactError, match="w.npy unpacks to"):
+        read_npz(path)
+    assert (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) * 1024 < 64 * 2**20

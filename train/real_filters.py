@@ -40,6 +40,8 @@ from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
 from vvenv.estimation.kalman import TEXTBOOK, KalmanTuning, filter_log, wheel_vx, with_stiffness
 from vvenv.estimation.metrics import SIDESLIP_MIN_SPEED, nrms
 from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.files import write_atomic
+from vvenv.provenance import machine, source_commit
 from vvenv.simulator.vehicles import WHEELS
 
 PUBLISHED_STIFFNESS = {"ferrari_250lm": (0.7e5, 1.2e5), "hyundai_genesis": (152_838.0, 269_702.0)}  # module doc
@@ -143,6 +145,7 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--out", default=None, help="also write the scores as JSON here")
     parser.add_argument("--no-default", action="store_true", help="leave out the shipped network's row")
+    parser.add_argument("--md", default=None, help="also write the tables as Markdown here (e.g. docs/real.md)")
     args = parser.parse_args(argv)
     folders = [Path(f) for f in args.logs] if args.logs else real_folders()
     results = {}
@@ -151,8 +154,25 @@ def main(argv=None) -> int:
         results[result["vehicle"]] = result
         print("\n".join(filters_markdown(result)) + "\n")
     if args.out:
-        Path(args.out).write_text(json.dumps(results, indent=1))
+        write_atomic(args.out, json.dumps(results, indent=1) + "\n")
+    if args.md:
+        write_atomic(args.md, real_report(results))
     return 0
+
+
+def real_report(results: dict) -> str:
+    """docs/real.md: the tables of ``results`` (vehicle -> ``score_folder``), naming the commit and the machine."""
+    lines = [
+        "# The single-track Kalman filter on real cars",
+        "",
+        f"Written by `python -m train.real_filters --md docs/real.md` (`make report`) at commit {source_commit()} on "
+        f"{machine()}. Each log from a cold start; the rows are described in `train/real_filters.py`. NRMS = "
+        "100 RMSE / max |vy| per log; sigma: the filter's own std of vy (P[0, 0]).",
+        "",
+    ]
+    for result in results.values():
+        lines += [*filters_markdown(result), ""]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

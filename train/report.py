@@ -6,8 +6,8 @@ unseen-vehicle protocol and the extended unseen campaign, runs the ablations (in
 main training), compares the paper's FNN, the shipped configuration and the physics hybrid on every campaign
 (``far``, ``outside`` too) and the real race-car log (``train.transfer``), drives the online loop on ice and
 snow at the near-limit speeds, and writes ``docs/report.md`` (headed by the commit and the machine, with the
-real-log table), ``docs/report.json``, ``docs/ablations.json``, ``docs/transfer.md`` / ``.json``, the
-identification and trace PNGs.
+real-log table), ``docs/real.md`` (the single-track Kalman filter on both real cars), ``docs/report.json``,
+``docs/ablations.json``, ``docs/transfer.md`` / ``.json``, the identification and trace PNGs.
 """
 
 from __future__ import annotations
@@ -24,7 +24,8 @@ from train import transfer
 from train.ablations import run_ablations
 from train.markdown import row, table
 from train.pipeline import TrainArgs, evaluate, train
-from train.real_logs import evaluate_real, real_markdown
+from train.real_filters import real_folders, real_report, score_folder
+from train.real_logs import DEFAULT_REAL, evaluate_real, real_markdown
 from train.reporting import fmt_number
 from vvenv.files import write_atomic
 from vvenv.online import evaluate_online
@@ -104,6 +105,8 @@ def write_docs(work: Path, docs: Path, online_results: dict, started: float) -> 
     lines += real_markdown(real)
     lines += ["", "The physics hybrid and the other variants on every campaign and this log: `transfer.md`.", ""]
     write_atomic(docs / "report.md", "\n".join(lines) + "\n")
+    filters = {r["vehicle"]: r for r in (score_folder(f) for f in real_folders() or [DEFAULT_REAL])}
+    write_atomic(docs / "real.md", real_report(filters))
     for name in ("transfer.md", "transfer.json", *(p.name for p in (work / "transfer").glob("identification*.png"))):
         if (work / "transfer" / name).exists():
             shutil.copy(work / "transfer" / name, docs / name)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +36,11 @@ def write_npz(path, arrays: dict[str, np.ndarray]) -> None:
 
 
 ZIP_MAGIC = b"PK\x03\x04"  # an .npz is a zip archive
+# Unpacked size limits of an estimator file, checked from the zip directory before any array is read: the shipped
+# ensemble (5 members, the largest file) unpacks to under 1 MB, so 64 MiB per array and 256 MiB in all leave two
+# orders of magnitude for larger networks while a 1 MB file that unpacks to 1 GiB is refused unread.
+MAX_MEMBER_BYTES = 64 * 2**20
+MAX_ARTIFACT_BYTES = 256 * 2**20
 KNOWN_MAGIC = {
     b"\x89PNG": "a PNG image",
     b"%PDF": "a PDF",
@@ -58,6 +64,17 @@ def read_npz(path) -> dict[str, np.ndarray]:
         raise ArtifactError(
             f"{path}: not an estimator file (an estimator .npz is a zip archive; this file is {what}); give the "
             "estimator.npz / ensemble.npz that vvenv train / vvenv ensemble wrote"
+        )
+    try:
+        with zipfile.ZipFile(path) as archive:
+            sizes = {info.filename: info.file_size for info in archive.infolist()}
+    except (zipfile.BadZipFile, OSError) as err:
+        raise ArtifactError(f"{path}: not a readable estimator file ({type(err).__name__}: {err})") from err
+    if sizes and (max(sizes.values()) > MAX_MEMBER_BYTES or sum(sizes.values()) > MAX_ARTIFACT_BYTES):
+        name = max(sizes, key=sizes.get)
+        raise ArtifactError(
+            f"{path}: its member {name} unpacks to {sizes[name]} bytes ({sum(sizes.values())} in all): more than an "
+            f"estimator holds (at most {MAX_MEMBER_BYTES} per array, {MAX_ARTIFACT_BYTES} in all); not read"
         )
     try:
         with np.load(path, allow_pickle=False) as z:
