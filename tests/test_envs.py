@@ -365,7 +365,8 @@ def test_farm_refuses_bad_actions_and_loses_nothing(make_env):
 def test_farm_errors_are_typed_and_name_the_env():
     """An unknown vehicle fails in the parent before a worker starts (``UnknownNameError`` listing the valid
     ones); an error raised inside a worker (a bad reset option) reaches the caller as its own type, naming the
-    env, and a reset afterwards works; a killed worker is a ``VectorEnvWorkerError`` naming the envs it ran."""
+    env, and a reset afterwards works; a killed worker is a ``VectorEnvWorkerError`` naming the envs it ran, and so
+    is every later step, reset and get_attr; close() still works."""
     from vvenv.envs.vector import VectorEnvWorkerError
 
     with pytest.raises(UnknownNameError, match="valid vehicles"):
@@ -382,6 +383,11 @@ def test_farm_errors_are_typed_and_name_the_env():
         envs.unwrapped._processes[0].kill()
         with pytest.raises(VectorEnvWorkerError, match=r"worker process 0 .*envs 1\.\.1"):
             envs.step(np.zeros((2, 2), np.float32))
+        # every later call too (before, a raw BrokenPipeError), and close() still works
+        for call in (lambda: envs.step(np.zeros((2, 2), np.float32)), lambda: envs.reset(seed=0),
+                     lambda: envs.unwrapped.get_attr("vehicle")):  # fmt: skip
+            with pytest.raises(VectorEnvWorkerError, match="died"):
+                call()
     finally:
         envs.close()
 

@@ -395,3 +395,19 @@ def test_unloaded_tire_gives_no_force():
     s = SURFACES["dry"]
     assert tire_forces(0.2, 0.1, 0.0, curves(s, TIRE)) == (0.0, 0.0, 0.0, 0.0)
     assert tire_forces(0.2, 0.1, -100.0, curves(s, TIRE)) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_wrong_types_of_vehicle_parameters_are_typed_errors():
+    """A string mass in ``dataclasses.replace`` and a dict for ``gym.make(..., vehicle=...)``: InvalidParameterError
+    naming the parameter or what to give (before, raw TypeErrors from a comparison and a hash)."""
+    import dataclasses
+
+    import gymnasium as gym
+
+    from vvenv.errors import InvalidParameterError
+    from vvenv.simulator.vehicles import get_vehicle
+
+    with pytest.raises(InvalidParameterError, match="mass must be a number"):
+        dataclasses.replace(get_vehicle("e_class_sedan"), mass="1500")
+    with pytest.raises(InvalidParameterError, match="catalog name"):
+        gym.make("vvenv/StepSteer-v0", vehicle={"mass": 1500})

@@ -164,6 +164,7 @@ class FarmVectorEnv(VectorEnv):
             self._local = _Worker.make(env_id, kwargs, shares[0], self._shared, full_info)
         self._schema: list[tuple[str, np.dtype]] = []  # the info scalars in the shared slots, from the last reset
         self._needs_reset = True
+        self._dead: str | None = None  # why a worker died, once one has
         self.closed = False
 
     # ------------------------------------------------------------------ messages
@@ -171,8 +172,11 @@ class FarmVectorEnv(VectorEnv):
         """Send ``message`` to every worker; their replies, in worker order (every reply is read before an
         error of one is raised, so that the pipes stay in step)."""
         self._check_open()
-        for pipe in self._pipes:
-            pipe.send_bytes(message)
+        for w, pipe in enumerate(self._pipes):
+            try:
+                pipe.send_bytes(message)
+            except OSError as err:  # BrokenPipeError: the worker is gone
+                raise self._died(w) from err
         replies = [] if self._local is None else [self._local.handle(message)]  # while the workers work
         replies += [self._receive(w) for w in range(len(self._pipes))]
         for reply in replies:
@@ -190,16 +194,23 @@ class FarmVectorEnv(VectorEnv):
             _poll(self._pipes[w], self.spin_s)
             return pickle.loads(self._pipes[w].recv_bytes())
         except (EOFError, ConnectionError, OSError) as err:
-            self._processes[w].join(timeout=1)
-            envs = self._remote[w]
-            raise VectorEnvWorkerError(
-                f"worker process {w} of {self.env_id} (envs {envs.start}..{envs.stop - 1}) died (exit code "
-                f"{self._processes[w].exitcode}); close() this vector env and make a new one"
-            ) from err
+            raise self._died(w) from err
+
+    def _died(self, w: int) -> VectorEnvWorkerError:
+        """The error of worker ``w``'s death, kept: every later call raises it again (its pipes are out of step)."""
+        self._processes[w].join(timeout=1)
+        envs = self._remote[w]
+        self._dead = (
+            f"worker process {w} of {self.env_id} (envs {envs.start}..{envs.stop - 1}) died (exit code "
+            f"{self._processes[w].exitcode}); close() this vector env and make a new one"
+        )
+        return VectorEnvWorkerError(self._dead)
 
     def _check_open(self) -> None:
         if self.closed:
             raise ResetNeededError(f"{self!r} is closed; make a new vector env")
+        if self._dead:
+            raise VectorEnvWorkerError(self._dead)
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):

@@ -164,6 +164,8 @@ class VehicleParams:
     def __post_init__(self):
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.type in (float, "float") and (isinstance(value, bool) or not isinstance(value, float | int)):
+                raise InvalidParameterError(f"vehicle {self.name!r}: {f.name} must be a number, got {value!r}")
             if isinstance(value, float | int) and not isinstance(value, bool) and not math.isfinite(value):
                 raise InvalidParameterError(f"vehicle {self.name!r}: {f.name} must be finite, got {value}")
         positive = (
@@ -545,6 +547,11 @@ def get_vehicle(name: str | VehicleParams) -> VehicleParams:
     """Return the catalog vehicle ``name``, or a VehicleParams unchanged."""
     if isinstance(name, VehicleParams):
         return name
+    if not isinstance(name, str):
+        raise InvalidParameterError(
+            f"vehicle must be a catalog name ({', '.join(sorted(CATALOG))}) or a VehicleParams, got a "
+            f"{type(name).__name__} (a dict of parameters: vehicle_from_dict(params))"
+        )
     if name not in CATALOG:
         raise unknown("vehicle", name, CATALOG)
     return CATALOG[name]
