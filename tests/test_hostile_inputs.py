@@ -404,3 +404,19 @@ def test_an_estimator_file_that_unpacks_to_hundreds_of_megabytes_is_refused_unre
     with pytest.raises(ArtifactError, match="w.npy unpacks to"):
         read_npz(path)
     assert (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) * 1024 < 64 * 2**20
+
+
+def test_a_killed_writer_leaves_no_temporary_file_behind_the_next_write(tmp_path):
+    """A writer killed mid-write leaves its hidden ``.NAME.PID.tmp``; the next write of NAME removes it (its
+    process is gone) and keeps a live process's one (a concurrent writer)."""
+    import os
+
+    from vvenv.files import write_atomic
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = tmp_path / f".out.csv.{int(dead.stdout)}.tmp"
+    stale.write_text("half a file")
+    live = tmp_path / f".out.csv.{os.getppid()}.tmp"
+    live.write_text("another writer's")
+    write_atomic(tmp_path / "out.csv", "a,b\n")
+    assert not stale.exists() and live.exists() and (tmp_path / "out.csv").read_text() == "a,b\n"
