@@ -119,12 +119,17 @@ def test_a_biased_accelerometer_does_not_move_vy():
 
 
 def test_estimator_vehicle_takes_a_stiffness_only_when_given():
-    """A catalog car loads without its simulator's stiffness (the estimator must not read the truth); one axle's
-    stiffness alone, a std larger than its value, a string mass: typed errors."""
+    """A catalog car loads without its simulator's stiffness (the estimator must not read the truth); a front
+    stiffness alone, a std larger than its value, a string mass: typed errors; a rear one alone takes the front
+    at the prior's per-load ratio (C_f / C_r = l_r / l_f)."""
     assert not EstimatorVehicle.load("e_class_sedan").stiffness_given
     assert CompiledKF("e_class_sedan").given is False
-    with pytest.raises(LogError, match="both"):
+    with pytest.raises(LogError, match="without rear_axle_stiffness"):
         EstimatorVehicle.load({**SEDAN, "front_axle_stiffness": 1e5})
+    with pytest.raises(InvalidParameterError, match="both"):
+        EstimatorVehicle(**SEDAN, front_axle_stiffness=1e5)
+    rear_only = EstimatorVehicle.load({**SEDAN, "rear_axle_stiffness": 2e5})  # the front at the prior's ratio
+    assert rear_only.front_axle_stiffness == pytest.approx(2e5 * SEDAN["lr"] / SEDAN["lf"], rel=1e-12)
     with pytest.raises(LogError, match="larger"):
         EstimatorVehicle.load({**SEDAN, "front_axle_stiffness": 1e5, "rear_axle_stiffness": 1e5,
                                "rear_axle_stiffness_std": 1e30})  # fmt: skip

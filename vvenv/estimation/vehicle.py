@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, fields
 
 from vvenv.errors import InvalidParameterError, LogError
-from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
+from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, start_stiffness
 from vvenv.estimation.vehicle_file import vehicle_params
 
 
@@ -71,15 +71,19 @@ class EstimatorVehicle:
     @classmethod
     def load(cls, arg) -> EstimatorVehicle:
         """From a catalog name, a params.json path, a dict or a ``VehicleParams`` (``vehicle_file.vehicle_params``
-        reads and range-checks them). A catalog car's simulator stiffness is not read: give it to use it.
+        reads and range-checks them). A catalog car's simulator stiffness is not read: give it to use it. A rear
+        axle stiffness alone takes the front at the prior's ratio (``identify.given_stiffness``).
 
         Raises:
-            LogError: unknown name, unreadable file, missing or non-physical parameters, one stiffness alone or a
-                std larger than its value.
+            LogError: unknown name, unreadable file, missing or non-physical parameters, a front stiffness alone
+                or a std larger than its value.
         """
         if isinstance(arg, EstimatorVehicle):
             return arg
         params = vehicle_params(arg)
+        if REAR_KEY in params and FRONT_KEY not in params:  # the front at the prior's ratio, as given_stiffness
+            start_f, start_r = start_stiffness(params)
+            params[FRONT_KEY] = params[REAR_KEY] * start_f / start_r
         try:
             return cls(**{f.name: params[f.name] for f in fields(cls) if f.name in params})
         except InvalidParameterError as err:
