@@ -141,7 +141,8 @@ def test_estimator_vehicle_takes_a_stiffness_only_when_given():
 
 def test_gate_log_equals_the_gate_sample_by_sample():
     """The whole-log gate against ``PlausibilityGate`` called per sample on a real log with a 1e30 wheel speed,
-    a 3 rad steering glitch and a CAN invalid marker on the yaw rate: equal bits, equal counts (3 masked)."""
+    a 3 rad steering glitch and a CAN invalid marker on the yaw rate: equal bits, equal counts (3 masked); the
+    same in blocks split at, next to and after the faults."""
     from vvenv.estimation.features import INPUT_SIGNALS
     from vvenv.estimation.gate import PlausibilityGate, gate_log
 
@@ -150,9 +151,15 @@ def test_gate_log_equals_the_gate_sample_by_sample():
     u[500, 4], u[1200, 3], u[2000, 2] = 1e30, u[1199, 3] + 3.0, 4294967295.0
     gated, masked = gate_log(u, 0.30875, 100.0)
     gate = PlausibilityGate(0.30875, 100.0)
-    np.testing.assert_array_equal(gated, np.array([gate(row) for row in u]))
+    reference = np.array([gate(row) for row in u])
+    np.testing.assert_array_equal(gated, reference)
     np.testing.assert_array_equal(masked, gate.masked)
     assert masked.sum() == 3
+    blocks = PlausibilityGate(0.30875, 100.0)  # in blocks (as filter_log runs it): a fault across a boundary
+    np.testing.assert_array_equal(
+        np.concatenate([blocks.run(b) for b in np.split(u, [499, 500, 1300, 2001])]), reference
+    )
+    np.testing.assert_array_equal(blocks.masked, gate.masked)
 
 
 def test_vvenv_estimate_model_kf_writes_the_filter(tmp_path):

@@ -146,6 +146,34 @@ class PlausibilityGate:
         self.last_masked = tuple(n for n, good in zip(INPUT_SIGNALS, ok, strict=True) if not good)
         return out
 
+    def run(self, block: np.ndarray) -> np.ndarray:
+        """The gate over (n, 8) finite samples in ``INPUT_SIGNALS`` order, continuing from its state: equal to
+        calling it on each sample in turn. While every channel is known and none is masked the gate passes
+        samples unchanged, so after the first sample the run up to the first one that fails a check is checked
+        at once, and only from there is the gate called sample by sample. Returns ``block`` or a gated copy."""
+        x = np.asarray(block, dtype=np.float64)
+        if len(x) == 0:
+            return x
+        row = x[0]
+        first = self(row)
+        out = x if first is row else x.copy()
+        out[0] = first
+        start = 1
+        if self.known.all() and not self.since.any():
+            bad = np.abs(x[1:]) > self.range
+            bad |= np.abs(np.diff(x, axis=0)) > self.step
+            rows = np.flatnonzero(bad.any(axis=1))
+            if len(rows) == 0:
+                self.last, self.last_masked = x[-1].copy(), ()
+                return out
+            start = int(rows[0]) + 1
+            self.last = x[start - 1].copy()
+        if out is x:
+            out = x.copy()
+        for k in range(start, len(x)):
+            out[k] = self(x[k])
+        return out
+
     @property
     def status(self) -> dict:
         """{"masked": {channel: samples masked since reset} (channels with none left out), "now": the channels
@@ -157,21 +185,6 @@ class PlausibilityGate:
 
 
 def gate_log(inputs: np.ndarray, tire_radius: float, rate_hz: float, limits: PlausibilityLimits | None = None):
-    """``PlausibilityGate`` over a whole log: (gated inputs, masked samples per channel) for (n, 8) finite
-    inputs in ``INPUT_SIGNALS`` order. Equal to calling the gate on each sample in turn: up to the first sample
-    that any check fails the gate passes every sample unchanged (all channels known, none masked), so that
-    prefix is checked at once and the gate runs sample by sample only from there."""
+    """``PlausibilityGate.run`` over a whole log from a fresh gate: (gated inputs, masked samples per channel)."""
     gate = PlausibilityGate(tire_radius, rate_hz, limits)
-    x = np.asarray(inputs, dtype=np.float64)
-    bad = np.abs(x) > gate.range
-    bad[1:] |= np.abs(np.diff(x, axis=0)) > gate.step
-    rows = np.flatnonzero(bad.any(axis=1))
-    if len(rows) == 0:
-        return x, gate.masked
-    first = int(rows[0])
-    out = x.copy()
-    if first > 0:
-        gate.last, gate.known[:] = x[first - 1].copy(), True
-    for k in range(first, len(x)):
-        out[k] = gate(x[k])
-    return out, gate.masked
+    return gate.run(inputs), gate.masked
