@@ -136,7 +136,19 @@ def _matmul(a: list[float], b: list[float]) -> list[float]:
     return out
 
 
-class SingleTrackKF:
+class _FilterCar:
+    """What both implementations of the filter hold: ``vehicle`` (``EstimatorVehicle``), ``tuning``, ``dt`` [s],
+    ``stiffness`` (C_f, C_r) [N/rad] and whether it was ``given``."""
+
+    def __init__(self, vehicle, tuning: KalmanTuning | None = None, rate_hz: float = 100.0):
+        self.vehicle = EstimatorVehicle.load(vehicle)
+        self.tuning = tuning or KalmanTuning()
+        self.dt = 1.0 / rate_hz
+        c_f, c_r, self.given = axle_stiffness(self.vehicle)
+        self.stiffness = (c_f, c_r)
+
+
+class SingleTrackKF(_FilterCar):
     """The filter of the module docstring, in numpy floats (the reference of the C step).
 
     Args:
@@ -148,11 +160,7 @@ class SingleTrackKF:
     """
 
     def __init__(self, vehicle, tuning: KalmanTuning | None = None, rate_hz: float = 100.0):
-        self.vehicle = EstimatorVehicle.load(vehicle)
-        self.tuning = tuning or KalmanTuning()
-        self.dt = 1.0 / rate_hz
-        c_f, c_r, self.given = axle_stiffness(self.vehicle)
-        self.stiffness = (c_f, c_r)
+        super().__init__(vehicle, tuning, rate_hz)
         self.reset()
 
     def reset(self, r0: float = 0.0) -> None:
@@ -239,17 +247,14 @@ class _Tuning(ctypes.Structure):
     _fields_ = [(f.name, ctypes.c_double) for f in fields(KalmanTuning)]
 
 
-class CompiledKF:
+class CompiledKF(_FilterCar):
     """``SingleTrackKF`` as compiled C (``c/single_track_kf.c``): ``run`` filters a whole log in one call."""
 
     _library = None
 
     def __init__(self, vehicle, tuning: KalmanTuning | None = None, rate_hz: float = 100.0):
-        self.vehicle = EstimatorVehicle.load(vehicle)
-        self.tuning = tuning or KalmanTuning()
-        self.dt = 1.0 / rate_hz
-        c_f, c_r, self.given = axle_stiffness(self.vehicle)
-        self.stiffness = (c_f, c_r)
+        super().__init__(vehicle, tuning, rate_hz)
+        c_f, c_r = self.stiffness
         if CompiledKF._library is None:
             path = compile_shared("single_track_kf", c_file("single_track_kf.c"), COMPILE_FLAGS)
             lib = ctypes.CDLL(str(path))
