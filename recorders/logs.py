@@ -327,6 +327,7 @@ def estimate_log(
     rate_hz = float(artifact.spec["rate_hz"])
     time, signals, recorded = read_log_and_vehicle(in_path)
     params = _vehicle_of(in_path, vehicle, recorded, info)
+    _warn_inconsistent(in_path, signals, params, info)
     source_rate = log_rate(time)
     time, signals, resampled = resample(time, signals, rate_hz, path=in_path)
     sigma, physics = carries_sigma(artifact), artifact.feature_spec.physics
@@ -361,6 +362,7 @@ def _estimate_with_filter(in_path, vehicle, out_path, info: dict | None) -> int:
     filter's own std of vy [m/s]; the axle stiffness from the params.json where given, else its prior."""
     time, signals, recorded = read_log_and_vehicle(in_path)
     params = _vehicle_of(in_path, vehicle, recorded, info)
+    _warn_inconsistent(in_path, signals, params, info)
     source_rate = log_rate(time)
     time, signals, resampled = resample(time, signals, FILTER_RATE_HZ, path=in_path)
     try:
@@ -464,7 +466,7 @@ def check_channels(path, signals: dict, vehicle: dict) -> None:
     |a_y| > 2 m/s^2): the median of r vx / a_y outside 1/3-3 (1 in steady cornering, whatever the car: a yaw rate
     in deg/s reads 57, a flipped sign -1) or a steering-wheel angle whose sign is opposite to the yaw rate in
     most of it (both are positive turning left). A log with too little cornering is not judged here."""
-    vx = vehicle["tire_radius"] * np.mean([signals[f"omega_{w}"] for w in ("fl", "fr", "rl", "rr")], axis=0)
+    vx = vehicle["tire_radius"] * np.mean([signals[c] for c in SIGNALS[4:8]], axis=0)  # the wheel speeds
     ay, r, swa = signals["ay"], signals["yaw_rate"], signals["steering_wheel_angle"]
     turning = (vx > CORNERING_SPEED) & (np.abs(ay) > CORNERING_AY)
     if turning.sum() < MIN_CORNERING_SAMPLES:
@@ -481,6 +483,21 @@ def check_channels(path, signals: dict, vehicle: dict) -> None:
             f"{path}: the steering-wheel angle has the opposite sign of the yaw rate in {100 * (1 - agree):.0f} % of "
             "its cornering: both must be positive turning left"
         )
+
+
+class InconsistentLogWarning(UserWarning):
+    """``vvenv estimate`` was given a log whose channels contradict each other (``check_channels``)."""
+
+
+def _warn_inconsistent(path, signals: dict, vehicle: dict, info: dict | None) -> None:
+    """``check_channels`` as a warning (``vvenv estimate`` still estimates; ``identify`` refuses)."""
+    try:
+        check_channels(path, signals, vehicle)
+    except LogError as err:
+        message = f"{err}; the estimates of this log are not to be trusted"
+        warnings.warn(message, InconsistentLogWarning, stacklevel=3)
+        if info is not None:
+            info.setdefault("warnings", []).append(message)
 
 
 def untrustworthy(found, vehicle: dict) -> str | None:

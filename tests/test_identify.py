@@ -199,6 +199,10 @@ def test_vvenv_identify_refuses_a_yaw_rate_in_deg_per_s_and_a_flipped_steering(t
         with pytest.raises(LogError, match=message):
             identify_logs([log], VEHICLE, tmp_path / f"{name}.json")
         assert not (tmp_path / f"{name}.json").exists()
+        from recorders.logs import InconsistentLogWarning, estimate_log
+
+        with pytest.warns(InconsistentLogWarning, match=message):  # estimate warns and still estimates
+            estimate_log(log, VEHICLE, tmp_path / f"{name}_kf.csv", model="kf")
     ok = tmp_path / "ok.csv"
     _write_csv(ok, bicycle_episode(20.0, sine_steer(4.0, 0.3), 20.0))
     from recorders.logs import check_channels, read_log

@@ -241,11 +241,12 @@ def _fault_costs(args: argparse.Namespace) -> int:
 def _estimate(args: argparse.Namespace) -> int:
     import warnings
 
-    from recorders.logs import VehicleMismatchWarning, estimate_log
+    from recorders.logs import InconsistentLogWarning, VehicleMismatchWarning, estimate_log
 
     info: dict = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", VehicleMismatchWarning)  # printed below, in the user's terms
+        warnings.simplefilter("ignore", InconsistentLogWarning)
         rows = estimate_log(
             args.input, args.vehicle, args.out, model=args.model, info=info, backend=args.backend, progress=True
         )
