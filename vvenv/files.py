@@ -16,10 +16,13 @@ from vvenv.errors import OutputError
 def _temporary(path: Path) -> Path:
     """The hidden temporary name of ``path`` for this process (concurrent writers do not clash); those that a
     killed writer left beside it are removed first (their process is gone)."""
-    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
-        pid = stale.name[len(path.name) + 2 : -4]
-        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
-            stale.unlink(missing_ok=True)
+    try:
+        for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+            pid = stale.name[len(path.name) + 2 : -4]
+            if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+                stale.unlink(missing_ok=True)
+    except OSError:  # a folder that cannot be listed or a file that cannot go: the write itself will tell
+        pass
     return path.with_name(f".{path.name}.{os.getpid()}.tmp")
 
 
