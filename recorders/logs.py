@@ -500,6 +500,33 @@ def _warn_inconsistent(path, signals: dict, vehicle: dict, info: dict | None) ->
             info.setdefault("warnings", []).append(message)
 
 
+class LogsDisagreeWarning(UserWarning):
+    """``vvenv identify`` was given logs whose stiffness disagree (two cars, a changed tire, a changed load)."""
+
+
+JUMP_SIGMA = 4.0  # a log that moves C_r by more than this many of its std before it disagrees with the earlier logs
+
+
+def _warn_disagreement(earlier, path, before, after, info: dict | None) -> None:
+    """``LogsDisagreeWarning`` when the log ``path`` moved the identified C_r by more than ``JUMP_SIGMA`` of the
+    std the ``earlier`` logs had left it with (measured: within 2 std from log to log on the real race car's 11
+    laps and on one synthetic car's 3 logs, 6-18 std on a tire 1.4-2x stiffer); judged once the earlier logs
+    gave at least ``MIN_UPDATES`` updates."""
+    if not earlier or before.updates < MIN_UPDATES or before.rear_std <= 0:
+        return
+    moved = (after.rear - before.rear) / before.rear_std
+    if abs(moved) > JUMP_SIGMA:
+        message = (
+            f"{path} moved the rear axle stiffness from {before.rear:.0f} +- {before.rear_std:.0f} to {after.rear:.0f} "
+            f"N/rad ({moved:+.0f} std): it disagrees with the {len(earlier)} log(s) before it ({earlier[0]}"
+            f"{'' if len(earlier) == 1 else ' ... ' + str(earlier[-1])}); are they one car with the same tires? "
+            "identify each car's logs apart"
+        )
+        warnings.warn(message, LogsDisagreeWarning, stacklevel=3)
+        if info is not None:
+            info.setdefault("warnings", []).append(message)
+
+
 def untrustworthy(found, vehicle: dict) -> str | None:
     """Why an identified ``Stiffness`` must not be written, or None: an axle at the identification's bound
     (20x its start value: the logs pulled it as far as it goes, not to a value), or an std above half the value
@@ -537,7 +564,8 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
         vehicle: params.json path, catalog name, dict or VehicleParams (:func:`vehicle_params`).
         out_path: the params.json to write (may be the input params.json: it is replaced once complete).
         model: a physics estimator (``"physics"``, the shipped one, or the path of one trained with --physics).
-        info: if given, filled with ``seconds`` (of driving), ``updates`` (identification updates), ``logs``.
+        info: if given, filled with ``seconds`` (of driving), ``updates`` (identification updates), ``logs`` and
+            ``warnings`` (``LogsDisagreeWarning``'s messages).
 
     Returns:
         the parameters written.
@@ -560,10 +588,12 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
         time, signals = read_log(path)
         check_channels(path, signals, params)
         time, signals, _ = resample(time, signals, rate_hz, path=path)
+        before = estimator.stiffness
         estimator.reset(keep_stiffness=i > 0)
         for u in np.stack([signals[c] for c in SIGNALS], axis=1):
             estimator.step(u[0], u[1], u[2], u[3], u[4:8])
         seconds += len(time) / rate_hz
+        _warn_disagreement(in_paths[:i], path, before, estimator.stiffness, info)
     found = estimator.stiffness
     if found.updates < MIN_UPDATES:
         raise LogError(

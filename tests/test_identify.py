@@ -241,3 +241,25 @@ def test_given_stiffness_std_and_a_lone_front_stiffness_are_refused():
     with pytest.raises(LogError, match="without"):
         vehicle_params({**VEHICLE, FRONT_KEY: 1e5})
     assert vehicle_params({**VEHICLE, REAR_KEY: 1e5, REAR_KEY + "_std": 2e4})[REAR_KEY] == 1e5
+
+
+def test_vvenv_identify_warns_naming_the_log_where_two_tires_meet(tmp_path, bicycle_drive):
+    """Three logs of the model's car, then three of the same car on tires 1.4x / 2x stiffer (another car, a
+    changed tire): a LogsDisagreeWarning naming the first log of the second set; the first three alone warn of
+    nothing (their C_r moves by < 1 std from log to log)."""
+    import warnings
+
+    from recorders.logs import LogsDisagreeWarning
+
+    one, other = [], []
+    for i, (v, hz) in enumerate(((15.0, 0.3), (20.0, 0.5), (25.0, 0.8))):
+        one.append(tmp_path / f"a{i}.csv")
+        _write_csv(one[-1], bicycle_drive[i])
+        other.append(tmp_path / f"b{i}.csv")
+        _write_csv(other[-1], bicycle_episode(v, sine_steer(1.5, hz), 20.0, stiffness=(150_000.0, 220_000.0)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LogsDisagreeWarning)
+        identify_logs(one, VEHICLE, tmp_path / "one.json")
+    with pytest.warns(LogsDisagreeWarning, match=r"b0\.csv moved the rear axle stiffness") as caught:
+        identify_logs(one + other, VEHICLE, tmp_path / "two.json")
+    assert "a0.csv" in str(caught[0].message)

@@ -271,10 +271,16 @@ def _estimate(args: argparse.Namespace) -> int:
 
 
 def _identify(args: argparse.Namespace) -> int:
-    from recorders.logs import identify_logs
+    import warnings
+
+    from recorders.logs import LogsDisagreeWarning, identify_logs
 
     info: dict = {}
-    out = identify_logs(args.inputs, args.vehicle, args.out, model=args.model, info=info)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogsDisagreeWarning)  # printed below
+        out = identify_logs(args.inputs, args.vehicle, args.out, model=args.model, info=info)
+    for message in info.get("warnings", []):
+        print(f"warning: {message}", file=sys.stderr)
     print(
         f"identified from {info['logs']} log(s), {info['seconds']:.0f} s of driving, {info['updates']} updates: "
         f"C_f = {out['front_axle_stiffness']:.0f} +- {out['front_axle_stiffness_std']:.0f} N/rad, "
