@@ -203,3 +203,52 @@ def test_online_physics_sigma_equals_offline(sine):
         stds.append(online.sigma)
     stds = np.array(stds)
     assert np.abs(stds[:, 1] - offline).max() < 1e-9 and np.all(stds[:, 0] == 0.04)
+
+
+@pytest.mark.parametrize(
+    "fault, end, reason",
+    [
+        (lambda u: u.__setitem__((slice(1500, 1700), slice(4, 8)), 0.0), 1700, "wheel dropout"),  # 2 s, all wheels
+        (lambda u: u.__setitem__((slice(1500, 2500), 2), u[1500, 2]), 2500, "yaw rate stuck"),  # 10 s
+    ],
+    ids=["wheels_dropped_2s", "yaw_rate_stuck_10s"],
+)
+def test_a_sensor_fault_does_not_corrupt_the_identified_stiffness(fault, end, reason):
+    """The physics model on the first real race-car lap (identified from a cold start) with all wheel speeds at 0
+    for 2 s, or the yaw rate stuck for 10 s, from t = 15 s: the guard holds the identification (status names
+    the reason) and keeps its last trusted value (C_r at the fault's end within 2 % of its value before: the
+    hold plus the 1 s roll-back); at the lap's end C_r is within 10 % of the clean run's (before: 284,557 and
+    1.6e6 N/rad against 106,900), and from 5 s after the fault vy differs from the clean run by less than the
+    model's own error on the clean lap (RMS; before: up to 1.15 and 1.36 m/s for the rest of the lap). The clean
+    lap holds nothing."""
+    import gzip
+    import json
+
+    from train.real_logs import DEFAULT_REAL
+    from vvenv.estimation import OnlineEstimator, load_estimator
+    from vvenv.estimation.features import INPUT_SIGNALS
+
+    with gzip.open(DEFAULT_REAL / "ferrari_250lm__lap_00.csv.gz", "rt") as f:
+        header = f.readline().strip().split(",")
+        data = np.loadtxt(f, delimiter=",")
+    c = {k: data[:, i] for i, k in enumerate(header)}
+    vehicle = json.loads((DEFAULT_REAL / "ferrari_250lm.json").read_text())
+    artifact = load_estimator("physics")
+
+    def run(u):
+        est = OnlineEstimator(artifact, vehicle)
+        out = [(*est.step(row[0], row[1], row[2], row[3], row[4:8]), est.stiffness.rear) for row in u]
+        return np.array(out), est.status["identification"]
+
+    u = np.stack([c[s] for s in INPUT_SIGNALS], axis=1)
+    clean, clean_status = run(u)
+    assert clean_status["faults"] == {}
+    faulty_u = u.copy()
+    fault(faulty_u)
+    faulty, status = run(faulty_u)
+    assert status["faults"].get(reason, 0) > 0
+    assert faulty[end - 1, 2] == pytest.approx(clean[1499, 2], rel=0.02)
+    assert faulty[-1, 2] == pytest.approx(clean[-1, 2], rel=0.10)
+    after = slice(end + 500, None)
+    own_error = np.sqrt(np.mean((clean[:, 1] - c["vy"]) ** 2))
+    assert np.sqrt(np.mean((faulty[after, 1] - clean[after, 1]) ** 2)) < own_error

@@ -56,6 +56,7 @@ Scalar maths per sample (a few microseconds in Python); numpy only for ``Physics
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -132,6 +133,14 @@ class _JointRLS:
         """var(theta_i)."""
         return self.p[i][i] * self.noise
 
+    def snapshot(self) -> tuple:
+        """The state (theta, P, noise, updates), to go back to with ``restore``."""
+        return list(self.theta), [list(row) for row in self.p], self.noise, self.updates
+
+    def restore(self, state: tuple) -> None:
+        theta, p, self.noise, self.updates = state
+        self.theta, self.p = list(theta), [list(row) for row in p]
+
     def update(self, y: float, h: tuple) -> None:
         lam, n, p = self.forgetting, len(self.theta), self.p
         # forgetting, P / lambda, parameter by parameter as D P D (D diagonal: P stays positive semi-definite);
@@ -153,6 +162,56 @@ class _JointRLS:
 
 
 ROLL_STD = 0.05  # prior std of the roll term g k [-]: 0-10 deg/g of body roll within 1 std of 5 deg/g
+# The identification is held while a channel it needs is faulty (``IdentificationGuard``), and for SETTLE_S after:
+# three time constants of the leaky integrator and high-passes of (5)/(6), whose state the fault has polluted.
+SETTLE_S = 3.0 / (2.0 * math.pi * IDENTIFY_CUTOFF_HZ)  # [s]: 4.8 s
+ROLLBACK_S = 1.0  # [s]: a fault detected late (a stuck channel) sends the identification back this far
+DROPOUT_SHARE = 0.1  # a wheel below this share of the car's speed, while it drives above ...
+DROPOUT_SPEED = 5.0  # [m/s]: ... this, is dropped out or locked: no slip-free vx from it
+MAX_DECELERATION = 15.0  # [m/s^2]: 1.5 g, beyond any tire: the car's speed falls no faster (all wheels at 0)
+STUCK_S = 0.5  # [s]: a yaw rate that has not changed for this long while ...
+STUCK_STEER = 0.1  # [rad]: ... the steering wheel moved by this much is stuck (a CAN value is held ~10-50 ms)
+
+
+class IdentificationGuard:
+    """Which samples the stiffness identification must not learn from, beyond the plausibility gate: a channel
+    the gate masked, a wheel speed dropped out (or locked) while the car drives, a yaw rate stuck while the
+    steering moves. The car's speed is the fastest wheel's, falling no faster than ``MAX_DECELERATION`` (so
+    all four wheels at 0 at once are a drop-out, not a stop). ``step`` returns the reason of a fault in this
+    sample ("" if none); ``faults`` counts the samples per reason since ``reset``."""
+
+    def __init__(self, tire_radius: float, rate_hz: float = 100.0):
+        self.radius = float(tire_radius)
+        self.stuck_samples = max(1, round(STUCK_S * rate_hz))
+        self.max_drop = MAX_DECELERATION / rate_hz  # [m/s] per sample
+        self.reset()
+
+    def reset(self) -> None:
+        self.speed = 0.0  # [m/s]
+        self.r_last = None
+        self.unchanged = 0
+        self.steer_low = self.steer_high = 0.0
+        self.faults: dict[str, int] = {}
+
+    def step(self, r: float, steering_wheel_angle: float, omega, gate_masked: bool) -> str:
+        reason = "gate" if gate_masked else ""
+        self.speed = max(max(omega) * self.radius, self.speed - self.max_drop)
+        if not reason and self.speed > DROPOUT_SPEED and min(omega) * self.radius < DROPOUT_SHARE * self.speed:
+            reason = "wheel dropout"
+        if r != self.r_last:
+            self.r_last, self.unchanged = r, 0
+            self.steer_low = self.steer_high = steering_wheel_angle
+        else:
+            self.unchanged += 1
+            self.steer_low = min(self.steer_low, steering_wheel_angle)
+            self.steer_high = max(self.steer_high, steering_wheel_angle)
+        if not reason and self.unchanged >= self.stuck_samples and self.steer_high - self.steer_low > STUCK_STEER:
+            reason = "yaw rate stuck"
+        if reason:
+            self.faults[reason] = self.faults.get(reason, 0) + 1
+        return reason
+
+
 REAR, FRONT, ROLL = 0, 1, 2  # the parameters of _JointRLS
 
 
@@ -202,6 +261,8 @@ class StiffnessIdentifier:
         if not keep_stiffness:
             self.rls.reset()
         self.k = 0
+        self.hold_until = 0  # no update before this sample (a fault and its settling)
+        self.trusted: deque = deque(maxlen=round(ROLLBACK_S / (DECIMATION * self.dt)) + 1)  # RLS snapshots
         self.prev = None  # (r, lr r, vx delta - lf r, vx F_yr, vx F_yf) of the previous sample
         self.integral = 0.0  # LI[a_y - r vx]
         self.hp = [0.0, 0.0, 0.0, 0.0]  # HP of lr r, vx delta - lf r, vx F_yr, vx F_yf
@@ -215,8 +276,11 @@ class StiffnessIdentifier:
             self.lf * self.m * ay - self.iz * r_dot
         ) / wheelbase
 
-    def step(self, ay: float, r: float, steering_wheel_angle: float, vx: float) -> None:
-        """Advance one sample; update the estimates every ``DECIMATION``-th sample when excited."""
+    def step(self, ay: float, r: float, steering_wheel_angle: float, vx: float, fault: bool = False) -> None:
+        """Advance one sample; update the estimates every ``DECIMATION``-th sample when excited. ``fault``: a
+        channel of this sample is faulty (``IdentificationGuard``): no update now nor for ``SETTLE_S`` after, and
+        at the start of a fault the estimates go back to where they were ``ROLLBACK_S`` before (a fault is seen
+        late), the last trusted value."""
         r_prev = r if self.prev is None else self.prev[0]
         f_front, f_rear = self.forces(ay, r, r_prev)
         delta = steering_wheel_angle / self.ratio
@@ -230,7 +294,16 @@ class StiffnessIdentifier:
             self.hp[i] = a * self.hp[i] + (now[i + 1] - self.prev[i + 1])
         self.prev = now
         self.k += 1
-        if self.k % DECIMATION or vx < IDENTIFY_MIN_SPEED:
+        if fault:
+            if self.k >= self.hold_until and self.trusted:  # a new fault: back to the last trusted value
+                self.rls.restore(self.trusted[0])
+            self.trusted.clear()
+            self.hold_until = self.k + round(SETTLE_S / self.dt)
+            return
+        if self.k < self.hold_until or self.k % DECIMATION:
+            return
+        self.trusted.append(self.rls.snapshot())
+        if vx < IDENTIFY_MIN_SPEED:
             return
         theta0 = self.rls.theta0
         rear_phi, front_phi = -self.hp[2], -self.hp[3]

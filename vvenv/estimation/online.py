@@ -37,7 +37,14 @@ from vvenv.estimation.features import (
     vy_features,
 )
 from vvenv.estimation.gate import PlausibilityGate, PlausibilityLimits
-from vvenv.estimation.identify import ROLL, PhysicsSigma, PhysicsVy, Stiffness, StiffnessIdentifier
+from vvenv.estimation.identify import (
+    ROLL,
+    IdentificationGuard,
+    PhysicsSigma,
+    PhysicsVy,
+    Stiffness,
+    StiffnessIdentifier,
+)
 from vvenv.estimation.loading import load_estimator
 from vvenv.estimation.monitor import BiasEstimator, MonitorThresholds, SensorMonitor
 
@@ -108,10 +115,11 @@ class OnlineEstimator:
         self.gate = PlausibilityGate(radius, spec.rate_hz, limits) if gate else None
         self.monitor = SensorMonitor(vehicle, spec.rate_hz, thresholds) if monitor else None
         self.bias = BiasEstimator(vehicle, spec.rate_hz, flat_road=flat_road) if bias_compensation else None
-        self.identifier = self.physics = self.physics_sigma = None
+        self.identifier = self.guard = self.physics = self.physics_sigma = None
         if spec.physics:  # the stiffness given is the identification's prior (held without a std)
             params = vehicle.to_dict() if hasattr(vehicle, "to_dict") else dict(vehicle)
             self.identifier = StiffnessIdentifier(params, spec.rate_hz)
+            self.guard = IdentificationGuard(radius, spec.rate_hz)
             self.physics = PhysicsVy(params, spec.rate_hz)
             calibration = (artifact.info or {}).get("sigma") if artifact.calibration is None else None
             self.physics_sigma = PhysicsSigma(**calibration) if calibration else None
@@ -129,7 +137,9 @@ class OnlineEstimator:
             self.identifier.reset(keep_stiffness)
         if self.physics is not None:
             self.physics.reset()
+            self.guard.reset()
         self.k = 0
+        self.fault = ""  # the identification guard's reason in the last sample
         self.x0 = None
         self.z = np.zeros((2, 8))  # filter state per input channel (direct form II transposed)
         self.past = np.zeros((self.spec.depth, 3))  # ring of filtered (a_x, a_y, r)
@@ -155,6 +165,9 @@ class OnlineEstimator:
             out["active"] = dict(self.monitor.active)
         if self.bias is not None:
             out["bias"] = self.bias.status
+        if self.guard is not None:  # a physics model: what held its identification
+            held = self.identifier.k < self.identifier.hold_until
+            out["identification"] = {"faults": dict(self.guard.faults), "now": self.fault, "held": held}
         return out
 
     def _safeguard(self, u: np.ndarray) -> np.ndarray:
@@ -195,6 +208,9 @@ class OnlineEstimator:
             u = self.gate(u)
         if self.monitor is not None or self.bias is not None:
             u = self._safeguard(u)
+        if self.guard is not None:
+            masked = self.gate is not None and bool(self.gate.last_masked)
+            self.fault = self.guard.step(float(u[2]), float(u[3]), u[4:8].tolist(), masked)
         f = self._filter(u)
         ax, ay, r, swa, w = f[0], f[1], f[2], f[3], f[4:8]
         self.past[self.k % self.spec.depth] = (ax, ay, r)
@@ -212,7 +228,7 @@ class OnlineEstimator:
         vy_phys = None
         if self.physics is not None:
             ident = self.identifier
-            ident.step(float(ay), float(r), float(swa), vx_hat)
+            ident.step(float(ay), float(r), float(swa), vx_hat, fault=bool(self.fault))
             vy_phys = self.physics.step(float(ay), float(r), vx_hat, ident.rear_stiffness, ident.rls.theta[ROLL])
         y = vy_features(
             ax,
