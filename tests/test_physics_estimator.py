@@ -252,3 +252,31 @@ def test_a_sensor_fault_does_not_corrupt_the_identified_stiffness(fault, end, re
     after = slice(end + 500, None)
     own_error = np.sqrt(np.mean((clean[:, 1] - c["vy"]) ** 2))
     assert np.sqrt(np.mean((faulty[after, 1] - clean[after, 1]) ** 2)) < own_error
+
+
+def test_the_c_step_holds_the_identification_as_numpy_does(tmp_path):
+    """The generated C step (double) of the shipped physics model with its guard, on the real race-car lap with
+    the wheel drop-out and then a stuck yaw rate: equal to the numpy estimator within 1e-9 m/s (the same
+    operations; the healthy case is tests/test_export.py's)."""
+    import gzip
+    import json
+
+    from train.real_logs import DEFAULT_REAL
+    from vvenv.estimation import OnlineEstimator, load_estimator
+    from vvenv.estimation.export import CompiledEstimator
+    from vvenv.estimation.features import INPUT_SIGNALS
+
+    with gzip.open(DEFAULT_REAL / "ferrari_250lm__lap_00.csv.gz", "rt") as f:
+        header = f.readline().strip().split(",")
+        data = np.loadtxt(f, delimiter=",")
+    c = {k: data[:, i] for i, k in enumerate(header)}
+    vehicle = json.loads((DEFAULT_REAL / "ferrari_250lm.json").read_text())
+    u = np.stack([c[s] for s in INPUT_SIGNALS], axis=1)
+    u[1500:1700, 4:8] = 0.0
+    u[3000:3600, 2] = u[3000, 2]
+    artifact = load_estimator("physics")
+    numpy_est = OnlineEstimator(artifact, vehicle)
+    ref = np.array([numpy_est.step(row[0], row[1], row[2], row[3], row[4:8]) for row in u])
+    assert set(numpy_est.status["identification"]["faults"]) >= {"wheel dropout", "yaw rate stuck"}
+    compiled = CompiledEstimator(artifact, vehicle, cache_dir=tmp_path)
+    np.testing.assert_allclose(compiled.run(u), ref, rtol=0, atol=1e-9)

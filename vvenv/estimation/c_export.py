@@ -171,6 +171,7 @@ def _physics_constants(spec: FeatureSpec, params: dict, literal) -> list[str]:
     L = literal
     m, iz, lf, lr = (float(params[k]) for k in ("mass", "yaw_inertia", "lf", "lr"))
     ident = identify.StiffnessIdentifier(params, spec.rate_hz)
+    guard = identify.IdentificationGuard(float(params["tire_radius"]), spec.rate_hz)
     rls = ident.rls
     held = "" if ident.given is None else " (given)"
     return [
@@ -187,6 +188,14 @@ def _physics_constants(spec: FeatureSpec, params: dict, literal) -> list[str]:
         f"static const vvenv_real ID_MIN_SPEED = {L(identify.IDENTIFY_MIN_SPEED)}; /* [m/s] */",
         f"static const vvenv_real ID_MIN_EXCITATION = {L(identify.MIN_EXCITATION)}; /* [m/s] */",
         f"#define ID_DECIMATION {identify.DECIMATION}",
+        f"#define ID_SETTLE {ident.settle_samples}UL /* samples held after a fault */",
+        "/* IdentificationGuard */",
+        f"static const vvenv_real GUARD_RADIUS = {L(float(params['tire_radius']))}; /* [m] */",
+        f"static const vvenv_real GUARD_MAX_DROP = {L(guard.max_drop)}; /* [m/s] per sample */",
+        f"static const vvenv_real GUARD_DROPOUT_SPEED = {L(identify.DROPOUT_SPEED)}; /* [m/s] */",
+        f"static const vvenv_real GUARD_DROPOUT_SHARE = {L(identify.DROPOUT_SHARE)};",
+        f"static const vvenv_real GUARD_STUCK_STEER = {L(identify.STUCK_STEER)}; /* [rad] */",
+        f"#define GUARD_STUCK_SAMPLES {guard.stuck_samples}UL",
     ]
 
 
@@ -368,5 +377,10 @@ def api_header(artifact: EstimatorArtifact, vehicle, real: str, name: str, prove
         ]
     )
     return Template(c_file("vvenv_estimator.h")).substitute(
-        comment=comment, real=real, rate_hz=repr(spec.rate_hz), depth=spec.depth, physics=int(spec.physics)
+        comment=comment,
+        real=real,
+        rate_hz=repr(spec.rate_hz),
+        depth=spec.depth,
+        physics=int(spec.physics),
+        trusted=identify.trusted_snapshots(spec.rate_hz),
     )

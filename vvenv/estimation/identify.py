@@ -173,6 +173,11 @@ STUCK_S = 0.5  # [s]: a yaw rate that has not changed for this long while ...
 STUCK_STEER = 0.1  # [rad]: ... the steering wheel moved by this much is stuck (a CAN value is held ~10-50 ms)
 
 
+def trusted_snapshots(rate_hz: float) -> int:
+    """How many RLS snapshots (one per update slot) cover ``ROLLBACK_S`` at ``rate_hz``, the oldest included."""
+    return round(ROLLBACK_S * rate_hz / DECIMATION) + 1
+
+
 class IdentificationGuard:
     """Which samples the stiffness identification must not learn from, beyond the plausibility gate: a channel
     the gate masked, a wheel speed dropped out (or locked) while the car drives, a yaw rate stuck while the
@@ -238,6 +243,7 @@ class StiffnessIdentifier:
         self.lf, self.lr, self.ratio = float(vehicle["lf"]), float(vehicle["lr"]), float(vehicle["steering_ratio"])
         self.dt = 1.0 / rate_hz
         self.decay = math.exp(-2.0 * math.pi * IDENTIFY_CUTOFF_HZ * self.dt)
+        self.settle_samples = round(SETTLE_S / self.dt)
         self.given = given_stiffness(vehicle)
         if self.given is None:
             c_f, c_r = start_stiffness(vehicle)
@@ -262,7 +268,7 @@ class StiffnessIdentifier:
             self.rls.reset()
         self.k = 0
         self.hold_until = 0  # no update before this sample (a fault and its settling)
-        self.trusted: deque = deque(maxlen=round(ROLLBACK_S / (DECIMATION * self.dt)) + 1)  # RLS snapshots
+        self.trusted: deque = deque(maxlen=trusted_snapshots(1.0 / self.dt))  # RLS snapshots of the last second
         self.prev = None  # (r, lr r, vx delta - lf r, vx F_yr, vx F_yf) of the previous sample
         self.integral = 0.0  # LI[a_y - r vx]
         self.hp = [0.0, 0.0, 0.0, 0.0]  # HP of lr r, vx delta - lf r, vx F_yr, vx F_yf
@@ -298,7 +304,7 @@ class StiffnessIdentifier:
             if self.k >= self.hold_until and self.trusted:  # a new fault: back to the last trusted value
                 self.rls.restore(self.trusted[0])
             self.trusted.clear()
-            self.hold_until = self.k + round(SETTLE_S / self.dt)
+            self.hold_until = self.k + self.settle_samples
             return
         if self.k < self.hold_until or self.k % DECIMATION:
             return

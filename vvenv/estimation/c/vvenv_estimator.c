@@ -112,8 +112,37 @@ static void rls_update(vvenv_state *s, vvenv_real y, const vvenv_real h[3])
         for (j = 0; j < 3; j++) s->p[i][j] -= ph[i] * ph[j] / den;
 }
 
-/* StiffnessIdentifier.step: Eqs. (5) and (6) of vvenv.estimation.identify with the roll term. */
-static void identify_step(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_real swa, vvenv_real vx)
+/* IdentificationGuard.step: nonzero when the identification must not learn from this sample (a masked input, a
+   wheel dropped out while the car drives, a yaw rate stuck while the steering moves); g: the gated inputs. */
+static int guard(vvenv_state *s, const vvenv_real g[8], int masked)
+{
+    vvenv_real fastest = g[4], slowest = g[4];
+    int i, fault = masked > 0;
+    for (i = 5; i < 8; i++) {
+        if (g[i] > fastest) fastest = g[i];
+        if (g[i] < slowest) slowest = g[i];
+    }
+    fastest *= GUARD_RADIUS;
+    if (s->count == 0) s->guard_speed = 0;
+    s->guard_speed = fastest > s->guard_speed - GUARD_MAX_DROP ? fastest : s->guard_speed - GUARD_MAX_DROP;
+    if (!fault && s->guard_speed > GUARD_DROPOUT_SPEED && slowest * GUARD_RADIUS < GUARD_DROPOUT_SHARE * s->guard_speed)
+        fault = 1;
+    if (s->count == 0 || g[2] != s->guard_r) {
+        s->guard_r = g[2];
+        s->guard_unchanged = 0;
+        s->guard_lo = s->guard_hi = g[3];
+    } else {
+        s->guard_unchanged++;
+        if (g[3] < s->guard_lo) s->guard_lo = g[3];
+        if (g[3] > s->guard_hi) s->guard_hi = g[3];
+    }
+    if (!fault && s->guard_unchanged >= GUARD_STUCK_SAMPLES && s->guard_hi - s->guard_lo > GUARD_STUCK_STEER) fault = 1;
+    return fault;
+}
+
+/* StiffnessIdentifier.step: Eqs. (5) and (6) of vvenv.estimation.identify with the roll term; fault: hold the
+   updates for ID_SETTLE samples and, at a fault's start, go back to the oldest snapshot of the last second. */
+static void identify_step(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_real swa, vvenv_real vx, int fault)
 {
     vvenv_real now[5], h[3], rp, rdot, ff, fr, delta, phi;
     int i, j;
@@ -125,6 +154,8 @@ static void identify_step(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_rea
         s->id_int = 0; s->id_roll = 0;
         for (i = 0; i < 4; i++) s->id_hp[i] = 0;
         s->id_k = 0;
+        s->id_hold_until = 0;
+        s->trusted_n = s->trusted_head = 0;
     }
     rp = s->count ? s->id_prev[0] : r;
     rdot = (r - rp) / DT;
@@ -138,7 +169,25 @@ static void identify_step(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_rea
     for (i = 0; i < 4; i++) s->id_hp[i] = ID_DECAY * s->id_hp[i] + (now[i + 1] - s->id_prev[i + 1]);
     for (i = 0; i < 5; i++) s->id_prev[i] = now[i];
     s->id_k++;
-    if (s->id_k % ID_DECIMATION || vx < ID_MIN_SPEED) return;
+    if (fault) {
+        if (s->id_k >= s->id_hold_until && s->trusted_n) { /* a new fault: back to the last trusted value */
+            const vvenv_real *t = s->trusted[(s->trusted_head + VVENV_TRUSTED - s->trusted_n) % VVENV_TRUSTED];
+            for (i = 0; i < 3; i++) s->theta[i] = t[i];
+            for (i = 0; i < 9; i++) s->p[i / 3][i % 3] = t[3 + i];
+        }
+        s->trusted_n = 0;
+        s->id_hold_until = s->id_k + ID_SETTLE;
+        return;
+    }
+    if (s->id_k < s->id_hold_until || s->id_k % ID_DECIMATION) return;
+    {
+        vvenv_real *t = s->trusted[s->trusted_head];
+        for (i = 0; i < 3; i++) t[i] = s->theta[i];
+        for (i = 0; i < 9; i++) t[3 + i] = s->p[i / 3][i % 3];
+        s->trusted_head = (s->trusted_head + 1) % VVENV_TRUSTED;
+        if (s->trusted_n < VVENV_TRUSTED) s->trusted_n++;
+    }
+    if (vx < ID_MIN_SPEED) return;
     phi = -s->id_hp[2]; /* rear */
     if ((phi < 0 ? -phi : phi) * ID_THETA0[0] >= ID_MIN_EXCITATION) {
         h[0] = phi; h[1] = 0; h[2] = s->id_roll;
@@ -152,10 +201,10 @@ static void identify_step(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_rea
 }
 
 /* PhysicsVy.step: Eq. (7) of vvenv.estimation.identify, with C_r and the roll term identified so far. */
-static vvenv_real physics_vy(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_real swa, vvenv_real vx)
+static vvenv_real physics_vy(vvenv_state *s, vvenv_real ay, vvenv_real r, vvenv_real swa, vvenv_real vx, int fault)
 {
     vvenv_real c_rear, roll, rp, fr, qs;
-    identify_step(s, ay, r, swa, vx);
+    identify_step(s, ay, r, swa, vx, fault);
     c_rear = 1 / (s->theta[0] > 0.05 * ID_THETA0[0] ? s->theta[0] : 0.05 * ID_THETA0[0]);
     roll = s->theta[2];
     rp = s->count ? s->phys_r : r;
@@ -228,9 +277,15 @@ int vvenv_step(vvenv_state *s, const vvenv_real in[8], vvenv_real out[2])
     const vvenv_real *p, *w = f + 4;
     vvenv_real ax, ay, r, swa, delta;
     int i, masked;
+#if VVENV_PHYSICS
+    int fault;
+#endif
     for (i = 0; i < 8; i++)
         if (!is_finite(in[i])) return 1;
     masked = gate(s, in, g);
+#if VVENV_PHYSICS
+    fault = guard(s, g, masked);
+#endif
 #if VVENV_FILTER
     if (s->count == 0) for (i = 0; i < 8; i++) s->x0[i] = g[i];
     for (i = 0; i < 8; i++) { /* causal Butterworth on the deviation from the first sample */
@@ -288,7 +343,7 @@ int vvenv_step(vvenv_state *s, const vvenv_real in[8], vvenv_real out[2])
     pool[F_VY_AXLE] = 0;
 #endif
 #if VVENV_PHYSICS /* the physics prior (vvenv.estimation.identify) */
-    pool[F_VY_PHYS] = physics_vy(s, ay, r, swa, vx);
+    pool[F_VY_PHYS] = physics_vy(s, ay, r, swa, vx, fault);
 #else
     pool[F_VY_PHYS] = 0;
 #endif

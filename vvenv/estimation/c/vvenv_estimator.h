@@ -13,6 +13,7 @@ typedef $real vvenv_real;
 #define VVENV_RATE_HZ $rate_hz
 #define VVENV_DEPTH $depth /* samples of the past the features reach back, plus the current one */
 #define VVENV_PHYSICS $physics /* 1: the physics prior and the online stiffness identification are in the step */
+#define VVENV_TRUSTED $trusted /* RLS snapshots kept for the identification's roll-back after a fault */
 
 typedef struct {
     vvenv_real x0[8];                /* the first sample: the filter runs on the deviation from it */
@@ -32,6 +33,12 @@ typedef struct {
     vvenv_real id_hp[4];             /* the high-passed id_prev[1..4] */
     vvenv_real theta[3], p[3][3];    /* RLS of 1 / C_r, 1 / C_f [rad/N], g k [-]; its P */
     unsigned long id_k;              /* samples the identification saw */
+    unsigned long id_hold_until;     /* no update before this sample (a fault and its settling) */
+    vvenv_real trusted[VVENV_TRUSTED][12]; /* ring of RLS snapshots (theta, P) of the last second */
+    unsigned int trusted_n, trusted_head; /* ... how many, where the next goes */
+    vvenv_real guard_speed, guard_r; /* IdentificationGuard: the car's speed [m/s], the last yaw rate [rad/s] */
+    vvenv_real guard_lo, guard_hi;   /* ... the steering's range while the yaw rate has not changed [rad] */
+    unsigned long guard_unchanged;   /* ... samples the yaw rate has not changed */
     vvenv_real phys_vy, phys_r;      /* the physics vy [m/s] and the previous r [rad/s] */
 #endif
 } vvenv_state;
