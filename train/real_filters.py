@@ -9,6 +9,8 @@ Rows, every one on the same pieces of a real-log folder (``train.real_logs.load_
 - KF_GIVEN: ``kalman.SingleTrackKF`` (default tuning) given the published stiffness.
 - KF: the same without it: the per-load prior stiffness, nothing learnt from the logs (what ``vvenv estimate
   --model kf`` does on one log of a car whose params.json has no stiffness).
+- KF_LOO (``--loo``): KF given what ``vvenv identify`` finds on the car's other logs (leave one out; the prior
+  where it refuses).
 - KF_AY: KF with the a_y measurement and its offset state (``ay_std`` = 1 m/s^2): the ablation of a_y.
 - DEFAULT: the shipped FNN estimator (``vvenv estimate --model default``).
 
@@ -28,13 +30,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from recorders.logs import SIGNALS, run_estimator
+from recorders.logs import SIGNALS, identify_logs, run_estimator
 from train.markdown import table
 from train.real_logs import load_real_logs
+from vvenv.errors import LogError
 from vvenv.estimation import load_estimator
 from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
 from vvenv.estimation.kalman import TEXTBOOK, KalmanTuning, filter_log, wheel_vx, with_stiffness
@@ -45,7 +50,7 @@ from vvenv.provenance import machine, source_commit
 from vvenv.simulator.vehicles import WHEELS
 
 PUBLISHED_STIFFNESS = {"ferrari_250lm": (0.7e5, 1.2e5), "hyundai_genesis": (152_838.0, 269_702.0)}  # module doc
-ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "KF_AY", "DEFAULT")
+ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "KF_LOO", "KF_AY", "DEFAULT")
 SHARED_REAL = Path(__file__).resolve().parent.parent.parent / "shared" / "real"
 
 
@@ -84,6 +89,41 @@ def score_folder(folder, default_model: bool = True) -> dict:
     result = {row: _scores(truths, est) for row, est in estimates.items() if est}
     result.update(vehicle=name, pieces=[e.metadata["test_id"] for e in episodes], published=given)
     return result
+
+
+def leave_one_out(folder) -> dict:
+    """The second protocol: for each log, ``vvenv identify`` on the car's other logs (``recorders.logs.
+    identify_logs``, the shipped physics model's identification), then the filter with the stiffness it wrote; a
+    log whose others identify is refused with falls back to the prior (what a user then has). Returns
+    {"KF_LOO": scores, "identified": [(C_f, C_r) or the refusal per log]}. Slow: one identification per log
+    (about 30 s per log of the race car's, 3.5 min per log of the sedan's, on 2 cores)."""
+    episodes, _ = load_real_logs(folder)
+    vehicle = EstimatorVehicle.load({k: v for k, v in episodes[0].vehicle.items() if k != "name"})
+    columns = ["time", *SIGNALS]
+    truths, estimates, identified = [], [], []
+    with tempfile.TemporaryDirectory() as work:
+        paths = []
+        for i, e in enumerate(episodes):
+            c = {col: e.data[:, j] for j, col in enumerate(e.columns)}
+            paths.append(Path(work) / f"log{i:02d}.csv")
+            np.savetxt(paths[-1], np.stack([c[k] for k in columns], axis=1), delimiter=",", fmt="%.9g",
+                       header=",".join(columns), comments="")  # fmt: skip
+            truths.append((c["vx"], c["vy"]))
+        for i, e in enumerate(episodes):
+            others = [p for j, p in enumerate(paths) if j != i]
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    found = identify_logs(others, vehicle.to_dict(), Path(work) / "params.json")
+                car = with_stiffness(vehicle, found[FRONT_KEY], found[REAR_KEY])
+                identified.append((found[FRONT_KEY], found[REAR_KEY]))
+            except LogError as err:
+                car = vehicle
+                identified.append(str(err))
+            c = {col: e.data[:, j] for j, col in enumerate(e.columns)}
+            out = filter_log(car, c)
+            estimates.append((out["vx"], out["vy"], out["vy_std"]))
+    return {"KF_LOO": _scores(truths, estimates), "identified": identified}
 
 
 def _scores(truths, estimates) -> dict:
@@ -146,11 +186,18 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=None, help="also write the scores as JSON here")
     parser.add_argument("--no-default", action="store_true", help="leave out the shipped network's row")
     parser.add_argument("--md", default=None, help="also write the tables as Markdown here (e.g. docs/real.md)")
+    parser.add_argument(
+        "--loo", action="store_true",
+        help="also the leave-one-out protocol: vvenv identify on the other logs, then the filter (minutes per log)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     folders = [Path(f) for f in args.logs] if args.logs else real_folders()
     results = {}
     for folder in folders:
         result = score_folder(folder, default_model=not args.no_default)
+        if args.loo:
+            loo = leave_one_out(folder)
+            result["KF_LOO"], result["loo_identified"] = loo["KF_LOO"], loo["identified"]
         results[result["vehicle"]] = result
         print("\n".join(filters_markdown(result)) + "\n")
     if args.out:

@@ -128,6 +128,8 @@ def test_estimator_vehicle_takes_a_stiffness_only_when_given():
         EstimatorVehicle.load({**SEDAN, "front_axle_stiffness": 1e5})
     with pytest.raises(InvalidParameterError, match="both"):
         EstimatorVehicle(**SEDAN, front_axle_stiffness=1e5)
+    for car in (EstimatorVehicle.load(SEDAN), with_stiffness(SEDAN, C_F, C_R)):  # to_dict reads back as itself
+        assert EstimatorVehicle.load(car.to_dict()) == car
     rear_only = EstimatorVehicle.load({**SEDAN, "rear_axle_stiffness": 2e5})  # the front at the prior's ratio
     assert rear_only.front_axle_stiffness == pytest.approx(2e5 * SEDAN["lr"] / SEDAN["lf"], rel=1e-12)
     with pytest.raises(LogError, match="larger"):

@@ -90,5 +90,7 @@ class EstimatorVehicle:
             raise LogError(str(err)) from err
 
     def to_dict(self) -> dict[str, float]:
-        """The parameters as a dict (the stiffness keys only where given)."""
-        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+        """The parameters as a dict, as ``load`` reads them back: the stiffness keys only where given, their std
+        only where not 0."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {k: v for k, v in out.items() if v is not None and not (k.endswith("_std") and v == 0)}
