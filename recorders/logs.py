@@ -44,7 +44,7 @@ from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.backends import BACKENDS, make_estimator
 from vvenv.estimation.features import INPUT_SIGNALS, VEHICLE_PARAMS
 from vvenv.estimation.identify import FRONT_KEY, MIN_UPDATES, REAR_KEY, START_REL_STD, start_stiffness
-from vvenv.estimation.kalman import filter_log
+from vvenv.estimation.kalman import filter_log, wheel_vx
 from vvenv.estimation.online import carries_sigma
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.vehicle_file import STIFFNESS_KEYS, vehicle_params
@@ -466,7 +466,7 @@ def check_channels(path, signals: dict, vehicle: dict) -> None:
     |a_y| > 2 m/s^2): the median of r vx / a_y outside 1/3-3 (1 in steady cornering, whatever the car: a yaw rate
     in deg/s reads 57, a flipped sign -1) or a steering-wheel angle whose sign is opposite to the yaw rate in
     most of it (both are positive turning left). A log with too little cornering is not judged here."""
-    vx = vehicle["tire_radius"] * np.mean([signals[c] for c in SIGNALS[4:8]], axis=0)  # the wheel speeds
+    vx = wheel_vx(np.stack([signals[c] for c in SIGNALS[4:8]], axis=1), vehicle["tire_radius"])
     ay, r, swa = signals["ay"], signals["yaw_rate"], signals["steering_wheel_angle"]
     turning = (vx > CORNERING_SPEED) & (np.abs(ay) > CORNERING_AY)
     if turning.sum() < MIN_CORNERING_SAMPLES:

@@ -387,8 +387,9 @@ def test_estimate_runs_the_compiled_step_equal_to_numpy(artifact, recording):
 
 def test_an_estimator_file_that_unpacks_to_hundreds_of_megabytes_is_refused_unread(tmp_path):
     """A small .npz whose member unpacks to 300 MiB of zeros (a zip bomb; the 1 GiB of the hostile-input review
-    costs too long to write in a test): refused from the zip directory with ArtifactError naming the member,
-    and the process's peak memory grows by far less than the member (under 64 MiB)."""
+    costs too long to write in a test): refused from the zip directory with ArtifactError naming the member, in a
+    fresh process whose peak memory stays below 300 MiB (its imports take ~40 MiB; reading the member would take
+    300 MiB more). Linux (/proc)."""
     import zipfile
 
     path = tmp_path / "bomb.npz"
@@ -400,10 +401,18 @@ def test_an_estimator_file_that_unpacks_to_hundreds_of_megabytes_is_refused_unre
         for _ in range(300):
             f.write(block)
     assert path.stat().st_size < 2 * 2**20
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     with pytest.raises(ArtifactError, match="w.npy unpacks to"):
         read_npz(path)
-    assert (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) * 1024 < 64 * 2**20
+    # the child's own peak: VmHWM of its memory map (ru_maxrss would carry the forking test process's peak over)
+    child = (
+        "import sys\n"
+        "from vvenv.estimation.fnn import ArtifactError, read_npz\n"
+        "try:\n    read_npz(sys.argv[1])\nexcept ArtifactError:\n    pass\n"
+        "print(next(l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')))"
+    )
+    done = subprocess.run([sys.executable, "-c", child, str(path)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert int(done.stdout.split()[-1]) * 1024 < 300 * 2**20  # [kB]
 
 
 def test_a_killed_writer_leaves_no_temporary_file_behind_the_next_write(tmp_path):

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import tempfile
 import warnings
 from pathlib import Path
@@ -38,12 +37,11 @@ import numpy as np
 
 from recorders.logs import SIGNALS, identify_logs, run_estimator
 from train.markdown import table
-from train.real_logs import load_real_logs
+from train.real_logs import load_real_logs, scores
 from vvenv.errors import LogError
 from vvenv.estimation import load_estimator
 from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
 from vvenv.estimation.kalman import TEXTBOOK, KalmanTuning, filter_log, wheel_vx, with_stiffness
-from vvenv.estimation.metrics import SIDESLIP_MIN_SPEED, nrms
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.files import write_atomic
 from vvenv.provenance import machine, source_commit
@@ -54,29 +52,32 @@ ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "KF_LOO", "KF_AY", "D
 SHARED_REAL = Path(__file__).resolve().parent.parent.parent / "shared" / "real"
 
 
-def published(folder, name: str, stiffness_file: dict | None) -> tuple[float, float] | None:
+def published(name: str, stiffness_file: dict | None) -> tuple[float, float] | None:
     """(C_f, C_r) [N/rad] published for the car, or None."""
     if stiffness_file:
         return float(stiffness_file[FRONT_KEY]), float(stiffness_file[REAR_KEY])
     return PUBLISHED_STIFFNESS.get(name)
 
 
-def score_folder(folder, default_model: bool = True) -> dict:
-    """{row: scores} of the module docstring for one real-log folder, plus "vehicle", "pieces", "published"."""
+def _pieces(folder):
+    """The car (its name, ``EstimatorVehicle``, published stiffness or None) and each piece's columns (dicts)."""
     episodes, stiffness_file = load_real_logs(folder)
     name = episodes[0].vehicle["name"]
     vehicle = EstimatorVehicle.load({k: v for k, v in episodes[0].vehicle.items() if k != "name"})
-    given = published(folder, name, stiffness_file)
+    pieces = [{col: e.data[:, i] for i, col in enumerate(e.columns)} for e in episodes]
+    return name, vehicle, published(name, stiffness_file), pieces, [e.metadata["test_id"] for e in episodes]
+
+
+def score_folder(folder, default_model: bool = True) -> dict:
+    """{row: scores} of the module docstring for one real-log folder, plus "vehicle", "pieces", "published"."""
+    name, vehicle, given, pieces, ids = _pieces(folder)
     variants = {"KF": (vehicle, None), "KF_AY": (vehicle, KalmanTuning(ay_std=1.0))}
     if given:
         variants["TEXTBOOK_GIVEN"] = (with_stiffness(vehicle, *given), TEXTBOOK)
         variants["KF_GIVEN"] = (with_stiffness(vehicle, *given), None)
     estimates: dict[str, list] = {row: [] for row in ROWS}
-    truths = []
     artifact = load_estimator("default") if default_model else None
-    for e in episodes:
-        c = {col: e.data[:, i] for i, col in enumerate(e.columns)}
-        truths.append((c["vx"], c["vy"]))
+    for c in pieces:
         vx = wheel_vx(np.stack([c[f"omega_{w}"] for w in WHEELS], axis=1), vehicle.tire_radius)
         estimates["VY0"].append((vx, np.zeros_like(vx), None))
         estimates["LR_R"].append((vx, vehicle.lr * c["yaw_rate"], None))
@@ -84,32 +85,29 @@ def score_folder(folder, default_model: bool = True) -> dict:
             out = filter_log(v, c, tuning)
             estimates[row].append((out["vx"], out["vy"], out["vy_std"]))
         if artifact is not None:
-            out, _masked, _backend = run_estimator(artifact, episodes[0].vehicle, {s: c[s] for s in SIGNALS})
+            out, _masked, _backend = run_estimator(artifact, vehicle.to_dict(), {s: c[s] for s in SIGNALS})
             estimates["DEFAULT"].append((out[:, 0], out[:, 1], None))
+    truths = [(c["vx"], c["vy"]) for c in pieces]
     result = {row: _scores(truths, est) for row, est in estimates.items() if est}
-    result.update(vehicle=name, pieces=[e.metadata["test_id"] for e in episodes], published=given)
+    result.update(vehicle=name, pieces=ids, published=given)
     return result
 
 
 def leave_one_out(folder) -> dict:
     """The second protocol: for each log, ``vvenv identify`` on the car's other logs (``recorders.logs.
-    identify_logs``, the shipped physics model's identification), then the filter with the stiffness it wrote; a
-    log whose others identify is refused with falls back to the prior (what a user then has). Returns
-    {"KF_LOO": scores, "identified": [(C_f, C_r) or the refusal per log]}. Slow: one identification per log
-    (about 30 s per log of the race car's, 3.5 min per log of the sedan's, on 2 cores)."""
-    episodes, _ = load_real_logs(folder)
-    vehicle = EstimatorVehicle.load({k: v for k, v in episodes[0].vehicle.items() if k != "name"})
+    identify_logs``, the shipped physics model's identification), then the filter with the stiffness it wrote;
+    where identify refuses, the filter keeps its prior (what a user then has). Returns {"KF_LOO": scores,
+    "identified": [(C_f, C_r) or the refusal per log]}. Slow: one identification per log (about 30 s per log of
+    the race car's, 3.5 min per log of the sedan's, on 2 cores)."""
+    _name, vehicle, _given, pieces, _ids = _pieces(folder)
     columns = ["time", *SIGNALS]
-    truths, estimates, identified = [], [], []
+    estimates, identified = [], []
     with tempfile.TemporaryDirectory() as work:
-        paths = []
-        for i, e in enumerate(episodes):
-            c = {col: e.data[:, j] for j, col in enumerate(e.columns)}
-            paths.append(Path(work) / f"log{i:02d}.csv")
-            np.savetxt(paths[-1], np.stack([c[k] for k in columns], axis=1), delimiter=",", fmt="%.9g",
+        paths = [Path(work) / f"log{i:02d}.csv" for i in range(len(pieces))]
+        for path, c in zip(paths, pieces, strict=True):
+            np.savetxt(path, np.stack([c[k] for k in columns], axis=1), delimiter=",", fmt="%.9g",
                        header=",".join(columns), comments="")  # fmt: skip
-            truths.append((c["vx"], c["vy"]))
-        for i, e in enumerate(episodes):
+        for i, c in enumerate(pieces):
             others = [p for j, p in enumerate(paths) if j != i]
             try:
                 with warnings.catch_warnings():
@@ -120,31 +118,20 @@ def leave_one_out(folder) -> dict:
             except LogError as err:
                 car = vehicle
                 identified.append(str(err))
-            c = {col: e.data[:, j] for j, col in enumerate(e.columns)}
             out = filter_log(car, c)
             estimates.append((out["vx"], out["vy"], out["vy_std"]))
-    return {"KF_LOO": _scores(truths, estimates), "identified": identified}
+    return {"KF_LOO": _scores([(c["vx"], c["vy"]) for c in pieces], estimates), "identified": identified}
 
 
 def _scores(truths, estimates) -> dict:
-    err_vx, err_vy, beta, z, per_piece = [], [], [], [], []
-    for (vx, vy), (vx_hat, vy_hat, vy_std) in zip(truths, estimates, strict=True):
-        err_vx.append(vx_hat - vx)
-        err_vy.append(vy_hat - vy)
-        per_piece.append(nrms(vy, vy_hat))
-        moving = vx > SIDESLIP_MIN_SPEED
-        beta.append(np.degrees(np.arctan2(vy_hat[moving], vx_hat[moving]) - np.arctan2(vy[moving], vx[moving])))
-        if vy_std is not None:
-            z.append(np.abs(vy_hat - vy) / vy_std)
-    rms = lambda parts: float(np.sqrt(np.mean(np.concatenate(parts) ** 2)))  # noqa: E731
-    finite = [v for v in per_piece if math.isfinite(v)]
-    out = {
-        "vy_rmse": rms(err_vy),
-        "vy_nrms": float(np.mean(finite)) if finite else None,
-        "beta_rms_deg": rms(beta),
-        "vx_rmse": rms(err_vx),
-        "vy_rmse_pieces": [float(np.sqrt(np.mean(e**2))) for e in err_vy],
-    }
+    """``train.real_logs.scores`` of (vx_hat, vy_hat, vy_std or None) per piece, plus the share of samples within
+    1 and 2 of the filter's sigma where it gives one."""
+    out = scores(truths, [(vx_hat, vy_hat) for vx_hat, vy_hat, _std in estimates])
+    z = [
+        np.abs(vy_hat - vy) / std
+        for (_vx, vy), (_, vy_hat, std) in zip(truths, estimates, strict=True)
+        if std is not None
+    ]
     if z:
         zz = np.concatenate(z)
         out.update(within_1_sigma=float(np.mean(zz < 1.0)), within_2_sigma=float(np.mean(zz < 2.0)))

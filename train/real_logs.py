@@ -130,7 +130,7 @@ def evaluate_real(model="default", folder=DEFAULT_REAL, tuning: ObserverTuning |
     for est in ESTIMATORS:
         if not all(est in out for out in estimates):
             continue
-        result[est] = _scores([s.truth for s in signals], [out[est] for out in estimates])
+        result[est] = scores([s.truth for s in signals], [out[est] for out in estimates])
     result["identified"] = [float(i["identified"][0][-1]) for i in identification.values()]
     result["obs_id_stiffness"] = [list(map(float, c)) for c in obs_id_stiffness]
     result["left_out_stiffness"] = loo_stiffness
@@ -140,7 +140,9 @@ def evaluate_real(model="default", folder=DEFAULT_REAL, tuning: ObserverTuning |
     return result
 
 
-def _scores(truths, estimates) -> dict:
+def scores(truths, estimates) -> dict:
+    """Pooled vy / vx RMSE [m/s], per-piece vy NRMS [%], sideslip error RMS [deg] of (vx_hat, vy_hat) per piece
+    against its (vx, vy) truth."""
     err_vx, err_vy, beta, per_piece = [], [], [], []
     for (vx, vy), (vx_hat, vy_hat) in zip(truths, estimates, strict=True):
         err_vx.append(np.asarray(vx_hat) - vx)
