@@ -31,10 +31,9 @@ from train.observer import ObserverTuning, identify_stiffness, run_ekf, true_sti
 from vvenv.estimation import EstimatorArtifact
 from vvenv.estimation.features import AXLE_STIFFNESS, INPUT_SIGNALS, physics_prior, wheel_velocity
 from vvenv.estimation.filter_estimator import filter_log
-from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
 from vvenv.estimation.kalman import with_stiffness
 from vvenv.estimation.metrics import score_episode, summarise
-from vvenv.estimation.vehicle_file import VEHICLE_PARAMS
+from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY, VEHICLE_PARAMS
 from vvenv.provenance import source_commit
 from vvenv.simulator.analysis import effective_axle_stiffness
 from vvenv.simulator.vehicles import UNSEEN_VEHICLES, vehicle_from_dict

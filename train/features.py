@@ -23,8 +23,8 @@ from vvenv.estimation.features import (
 )
 from vvenv.estimation.features import vx_features as _vx_features
 from vvenv.estimation.features import vy_features as _vy_features
-from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, StiffnessIdentifier, identify_signals, physics_signals
-from vvenv.estimation.vehicle_file import VEHICLE_PARAMS
+from vvenv.estimation.identify import StiffnessIdentifier, identify_signals, physics_signals
+from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY, VEHICLE_PARAMS
 from vvenv.simulator.analysis import effective_axle_stiffness
 from vvenv.simulator.vehicles import WHEELS, vehicle_from_dict
 

@@ -40,9 +40,9 @@ from train.real_logs import load_real_logs, scores
 from vvenv.errors import LogError
 from vvenv.estimation import load_estimator
 from vvenv.estimation.filter_estimator import filter_log
-from vvenv.estimation.identify import FRONT_KEY, REAR_KEY
 from vvenv.estimation.kalman import TEXTBOOK, KalmanTuning, wheel_vx, with_stiffness
 from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY
 from vvenv.files import write_atomic
 from vvenv.logs import SIGNALS, identify_logs, run_estimator
 from vvenv.provenance import machine, source_commit
@@ -64,7 +64,7 @@ def _pieces(folder):
     """The car (its name, ``EstimatorVehicle``, published stiffness or None) and each piece's columns (dicts)."""
     episodes, stiffness_file = load_real_logs(folder)
     name = episodes[0].vehicle["name"]
-    vehicle = EstimatorVehicle.load({k: v for k, v in episodes[0].vehicle.items() if k != "name"})
+    vehicle = EstimatorVehicle.load(episodes[0].vehicle)
     pieces = [{col: e.data[:, i] for i, col in enumerate(e.columns)} for e in episodes]
     return name, vehicle, published(name, stiffness_file), pieces, [e.metadata["test_id"] for e in episodes]
 
@@ -86,7 +86,7 @@ def score_folder(folder, default_model: bool = True) -> dict:
             out = filter_log(v, c, tuning)
             estimates[row].append((out["vx"], out["vy"], out["vy_std"]))
         if artifact is not None:
-            out, _masked, _backend, _fault = run_estimator(artifact, vehicle.to_dict(), {s: c[s] for s in SIGNALS})
+            out, _masked, _backend, _fault = run_estimator(artifact, vehicle, {s: c[s] for s in SIGNALS})
             estimates["DEFAULT"].append((out[:, 0], out[:, 1], None))
     truths = [(c["vx"], c["vy"]) for c in pieces]
     result = {row: _scores(truths, est) for row, est in estimates.items() if est}

@@ -4,7 +4,7 @@ EKF observer (OBS) with the stiffness given and identified.
 A real-log folder (``tests/fixtures/real/revs_ferrari_250lm``, its README: source, licence, what is
 synthesized) holds pieces ``*.csv.gz`` of one car with the columns ``t`` (or ``time``) [s], the estimator's
 inputs (``vvenv.logs.SIGNALS``) and the GNSS-INS truth ``vx``, ``vy`` [m/s], and one ``*.json`` with the
-car's parameters (``vvenv.logs.vehicle_params``); ``stiffness.json`` beside them, when present, holds the
+car's parameters (``EstimatorVehicle.load``); ``stiffness.json`` beside them, when present, holds the
 published axle stiffness {"front_axle_stiffness": ..., "rear_axle_stiffness": ...} [N/rad] (the "given" rows).
 
 Estimators (pooled over all samples, per-piece NRMS, sideslip error):
@@ -36,9 +36,9 @@ from train.markdown import table
 from train.observer import ObserverTuning, identify_stiffness, run_ekf
 from vvenv.estimation import EstimatorArtifact, load_estimator
 from vvenv.estimation.features import FeatureSpec
-from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, ROLL_KEY
 from vvenv.estimation.metrics import DYNAMIC_PEAK, SIDESLIP_MIN_SPEED, nrms
-from vvenv.logs import SIGNALS, vehicle_params
+from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY, ROLL_KEY, vehicle_params
+from vvenv.logs import SIGNALS
 
 DEFAULT_REAL = Path(__file__).resolve().parent.parent / "tests" / "fixtures" / "real" / "revs_ferrari_250lm"
 

@@ -48,16 +48,14 @@ from vvenv.estimation.identify import (
     CONSISTENT_RATIO,
     CORNERING_AY,
     CORNERING_SPEED,
-    FRONT_KEY,
     GUARD_REASONS,
     MIN_UPDATES,
-    REAR_KEY,
     START_REL_STD,
-    start_stiffness,
 )
 from vvenv.estimation.kalman import wheel_vx
 from vvenv.estimation.protocol import BACKENDS, STIFFNESS_COLUMNS
-from vvenv.estimation.vehicle_file import STIFFNESS_KEYS, VEHICLE_PARAMS, vehicle_params
+from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY, ROLL_KEY, VEHICLE_PARAMS
 from vvenv.files import atomic_open, same_file, write_atomic
 
 # name -> (unit, meaning); the order of the signals given to the estimator.
@@ -310,7 +308,7 @@ def estimate_log(
 
     Args:
         in_path: a ``.mcap`` recording or a ``.csv`` log (:data:`CSV_COLUMNS`).
-        vehicle: catalog name, params.json path, dict or VehicleParams (:func:`vehicle_params`); None for a
+        vehicle: catalog name, params.json path, dict or VehicleParams (``EstimatorVehicle.load``); None for a
             recording: the car it stores. Given for a recording of another car, the given one is used and a
             ``VehicleMismatchWarning`` names the parameters that differ.
         out_path: the CSV to write: header ``time,vx_hat,vy_hat``; time [s] with 6 decimals, vx_hat and
@@ -335,7 +333,7 @@ def estimate_log(
         the number of rows written (without the header).
 
     Raises:
-        LogError: bad log or vehicle (see :func:`read_log`, :func:`vehicle_params`, :func:`resample`);
+        LogError: bad log or vehicle (see :func:`read_log`, ``EstimatorVehicle.load``, :func:`resample`);
             OutputError: the output cannot be written; other ``VvenvError`` for a missing or incompatible model.
     """
     refuse_input_as_output(out_path, [in_path])
@@ -343,12 +341,12 @@ def estimate_log(
         raise LogError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
     rate_hz = FILTER_RATE_HZ if str(model) == FILTER_MODEL else float(load_estimator(model).spec["rate_hz"])
     time, signals, recorded = read_log_and_vehicle(in_path)
-    params = _vehicle_of(in_path, vehicle, recorded, info)
-    _warn_inconsistent(in_path, signals, params, info)
+    car = _vehicle_of(in_path, vehicle, recorded, info)
+    _warn_inconsistent(in_path, signals, car, info)
     source_rate = log_rate(time)
     time, signals, resampled = resample(time, signals, rate_hz, path=in_path)
     try:
-        estimator = make_estimator(model, params, backend)
+        estimator = make_estimator(model, car, backend)
     except InvalidParameterError as err:  # the car's parameters do not fit the model (the filter's own checks)
         raise LogError(f"{in_path}: {err}") from err
     outputs = estimator.outputs
@@ -390,13 +388,13 @@ def reason_counts(counts: np.ndarray) -> dict[str, int]:
 FILTER_RATE_HZ = 100.0  # [Hz]: the filter's step (the logs' usual rate; any rate works, the model is continuous)
 
 
-def run_estimator(model, params: dict, signals: dict[str, np.ndarray], backend="auto", progress=False):
+def run_estimator(model, vehicle, signals: dict[str, np.ndarray], backend="auto", progress=False):
     """The estimator of ``model`` (what ``make_estimator`` takes) over a log's signals (on its grid), causally:
     ``(out, masked, backend, fault)``: out (samples, 2 + k) vx_hat, vy_hat [m/s] and the k columns the estimator
     declares (``outputs.columns``: the stds [m/s], the stiffness and its std [N/rad]); masked: the inputs the
     plausibility gate masked per channel; backend: "compiled" or "numpy" (see :func:`estimate_log`); fault: the
     guard's code per sample (0: none, else ``GUARD_REASONS[code - 1]``)."""
-    estimator = make_estimator(model, params, backend)
+    estimator = make_estimator(model, vehicle, backend)
     blocks = list(estimate_blocks(estimator, signals, progress))
     width = 2 + len(estimator.outputs.columns)
     out = np.concatenate([b[1] for b in blocks]) if blocks else np.empty((0, width))
@@ -429,21 +427,24 @@ class VehicleMismatchWarning(UserWarning):
     """``vvenv estimate`` was given another car than the one a recording stores."""
 
 
-def _vehicle_of(in_path, vehicle, recorded: dict | None, info: dict | None) -> dict:
-    """The vehicle parameters to estimate with: ``vehicle`` if given (warning when a recording stores another
-    car), else the recording's own; a CSV log needs ``vehicle``."""
+def _vehicle_of(in_path, vehicle, recorded: dict | None, info: dict | None) -> EstimatorVehicle:
+    """The car to estimate with (the one loader of the log commands): ``vehicle`` if given (a catalog name, a
+    params.json, a dict; warning when a recording stores another car), else the recording's own; a CSV log needs
+    ``vehicle``."""
     if vehicle is None:
         if recorded is None:
             raise LogError(
                 f"{in_path}: a CSV log does not name its car: give --vehicle (a catalog name or a params.json)"
             )
-        return vehicle_params(recorded)
-    params = vehicle_params(vehicle)
+        return EstimatorVehicle.load(recorded)
+    car = EstimatorVehicle.load(vehicle)
     if recorded is not None:
-        own = vehicle_params(recorded)
-        differ = [k for k in VEHICLE_PARAMS if not math.isclose(own[k], params[k], rel_tol=1e-6)]
+        own = EstimatorVehicle.load(recorded)
+        differ = [k for k in VEHICLE_PARAMS if not math.isclose(getattr(own, k), getattr(car, k), rel_tol=1e-6)]
         if differ:
-            text = ", ".join(f"{k} {params[k]:.6g} (recorded {own[k]:.6g} {VEHICLE_PARAMS[k]})" for k in differ)
+            text = ", ".join(
+                f"{k} {getattr(car, k):.6g} (recorded {getattr(own, k):.6g} {VEHICLE_PARAMS[k]})" for k in differ
+            )
             message = (
                 f"{in_path} was recorded with {recorded.get('name', 'another car')!r}, not the vehicle given: {text}; "
                 "the estimates use the vehicle given (leave --vehicle out to use the recording's own)"
@@ -451,18 +452,18 @@ def _vehicle_of(in_path, vehicle, recorded: dict | None, info: dict | None) -> d
             warnings.warn(message, VehicleMismatchWarning, stacklevel=3)
             if info is not None:
                 info.setdefault("warnings", []).append(message)
-    return params
+    return car
 
 
 MIN_CORNERING_SAMPLES = 100
 
 
-def check_channels(path, signals: dict, vehicle: dict) -> None:
+def check_channels(path, signals: dict, vehicle: EstimatorVehicle) -> None:
     """``LogError`` when a log's channels contradict each other in its cornering (vx > 5 m/s from the wheels,
     |a_y| > 2 m/s^2): the median of r vx / a_y outside 1/3-3 (1 in steady cornering, whatever the car: a yaw rate
     in deg/s reads 57, a flipped sign -1) or a steering-wheel angle whose sign is opposite to the yaw rate in
     most of it (both are positive turning left). A log with too little cornering is not judged here."""
-    vx = wheel_vx(np.stack([signals[c] for c in SIGNALS[4:8]], axis=1), vehicle["tire_radius"])
+    vx = wheel_vx(np.stack([signals[c] for c in SIGNALS[4:8]], axis=1), vehicle.tire_radius)
     ay, r, swa = signals["ay"], signals["yaw_rate"], signals["steering_wheel_angle"]
     turning = (vx > CORNERING_SPEED) & (np.abs(ay) > CORNERING_AY)
     if turning.sum() < MIN_CORNERING_SAMPLES:
@@ -485,7 +486,7 @@ class InconsistentLogWarning(UserWarning):
     """``vvenv estimate`` was given a log whose channels contradict each other (``check_channels``)."""
 
 
-def _warn_inconsistent(path, signals: dict, vehicle: dict, info: dict | None) -> None:
+def _warn_inconsistent(path, signals: dict, vehicle: EstimatorVehicle, info: dict | None) -> None:
     """``check_channels`` as a warning (``vvenv estimate`` still estimates; ``identify`` refuses)."""
     try:
         check_channels(path, signals, vehicle)
@@ -523,11 +524,11 @@ def _warn_disagreement(earlier, path, before, after, info: dict | None) -> None:
             info.setdefault("warnings", []).append(message)
 
 
-def untrustworthy(found, vehicle: dict) -> str | None:
+def untrustworthy(found, vehicle: EstimatorVehicle) -> str | None:
     """Why an identified ``Stiffness`` must not be written, or None: an axle at the identification's bound
     (20x its start value: the logs pulled it as far as it goes, not to a value), or an std above half the value
     (``START_REL_STD``, the prior's own: the logs did not pin it down)."""
-    start = dict(zip((FRONT_KEY, REAR_KEY), start_stiffness(vehicle), strict=True))
+    start = dict(zip((FRONT_KEY, REAR_KEY), vehicle.prior_stiffness, strict=True))
     for key, value, std in ((FRONT_KEY, found.front, found.front_std), (REAR_KEY, found.rear, found.rear_std)):
         if value >= 0.99 * 20.0 * start[key]:
             return (
@@ -557,7 +558,7 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
 
     Args:
         in_paths: ``.mcap`` recordings or ``.csv`` logs (:data:`CSV_COLUMNS`) of the car.
-        vehicle: params.json path, catalog name, dict or VehicleParams (:func:`vehicle_params`).
+        vehicle: params.json path, catalog name, dict or VehicleParams (``EstimatorVehicle.load``).
         out_path: the params.json to write (may be the input params.json: it is replaced once complete).
         model: a physics estimator (``"physics"``, the shipped one, or the path of one trained with --physics).
         info: if given, filled with ``seconds`` (of driving), ``updates`` (identification updates), ``logs`` and
@@ -571,18 +572,17 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
             be written; other ``VvenvError`` for a missing or non-physics model.
     """
     refuse_input_as_output(out_path, in_paths)
-    params = vehicle_params(vehicle)
+    car = EstimatorVehicle.load(vehicle)
     artifact = load_estimator(model)
     if not artifact.feature_spec.physics:
         raise LogError(f"vvenv identify needs a physics estimator (trained with --physics), not {model!r}")
-    for k in STIFFNESS_KEYS:  # identify afresh, never from a given value
-        params.pop(k, None)
-    estimator = OnlineEstimator(artifact, params)
+    car = car.without_stiffness()  # identify afresh, never from a given value
+    estimator = OnlineEstimator(artifact, car)
     rate_hz = float(artifact.spec["rate_hz"])
     seconds = 0.0
     for i, path in enumerate(in_paths):
         time, signals = read_log(path)
-        check_channels(path, signals, params)
+        check_channels(path, signals, car)
         time, signals, _ = resample(time, signals, rate_hz, path=path)
         before = estimator.stiffness
         estimator.reset(keep_stiffness=i > 0)
@@ -597,12 +597,15 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
             f"{MIN_UPDATES} needed); the logs do not excite the lateral dynamics: give logs with curves, lane changes "
             "or steering above 5 m/s"
         )
-    problem = untrustworthy(found, params)
+    problem = untrustworthy(found, car)
     if problem:
         raise LogError(f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: {problem}")
     source = {}
     if not (hasattr(vehicle, "to_dict") or isinstance(vehicle, dict)) and str(vehicle).lower().endswith(".json"):
         source = json.loads(Path(str(vehicle)).read_text())  # keep every key of the user's file
+    params = {k: getattr(car, k) for k in VEHICLE_PARAMS}
+    if car.roll_gradient_deg_per_g is not None:
+        params[ROLL_KEY] = car.roll_gradient_deg_per_g
     out = {**source, **params}
     out.update(
         {

@@ -16,7 +16,7 @@ from toolchain import CC, needs_cc
 from vvenv.errors import InvalidParameterError, VvenvError
 from vvenv.estimation import DEFAULT_ESTIMATOR, OnlineEstimator, load_estimator
 from vvenv.estimation.export import CompiledEstimator, CompilerNotFoundError, c_source, onnx_model
-from vvenv.estimation.identify import REAR_KEY
+from vvenv.estimation.vehicle_file import REAR_KEY
 from vvenv.simulator.vehicles import get_vehicle
 
 

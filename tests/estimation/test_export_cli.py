@@ -25,8 +25,7 @@ from vvenv.estimation.features import (
     vy_feature_names,
     vy_features,
 )
-from vvenv.estimation.identify import REAR_KEY
-from vvenv.estimation.vehicle_file import VEHICLE_PARAMS
+from vvenv.estimation.vehicle_file import REAR_KEY, VEHICLE_PARAMS
 from vvenv.simulator.vehicles import get_vehicle
 
 

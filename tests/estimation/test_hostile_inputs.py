@@ -24,7 +24,7 @@ from vvenv.estimation.export import CompiledEstimator
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.fnn import read_npz, write_npz
 from vvenv.estimation.gate import PlausibilityGate, PlausibilityLimits
-from vvenv.estimation.vehicle_file import VEHICLE_PARAMS
+from vvenv.estimation.vehicle_file import VEHICLE_PARAMS, vehicle_params
 from vvenv.files import write_files
 from vvenv.logs import (
     LogError,
@@ -32,7 +32,6 @@ from vvenv.logs import (
     estimate_log,
     read_log_and_vehicle,
     run_estimator,
-    vehicle_params,
 )
 from vvenv.simulator.vehicles import get_vehicle
 

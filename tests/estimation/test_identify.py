@@ -14,8 +14,6 @@ from single_track import STIFFNESS, VEHICLE, bicycle_episode, sine_steer
 
 from vvenv.cli import main
 from vvenv.estimation.identify import (
-    FRONT_KEY,
-    REAR_KEY,
     PhysicsVy,
     StiffnessIdentifier,
     _JointRLS,
@@ -23,6 +21,8 @@ from vvenv.estimation.identify import (
     identify_signals,
     physics_signals,
 )
+from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY
 from vvenv.logs import LogError, identify_logs
 
 
@@ -207,7 +207,7 @@ def test_vvenv_identify_refuses_a_yaw_rate_in_deg_per_s_and_a_flipped_steering(t
     _write_csv(ok, bicycle_episode(20.0, sine_steer(4.0, 0.3), 20.0))
     from vvenv.logs import check_channels, read_log
 
-    check_channels(ok, read_log(ok)[1], VEHICLE)  # passes
+    check_channels(ok, read_log(ok)[1], EstimatorVehicle.load(VEHICLE))  # passes
 
 
 def test_no_command_overwrites_an_input_log(tmp_path, bicycle_drive):

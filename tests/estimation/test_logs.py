@@ -12,7 +12,8 @@ from recorders import read_episode, record_test
 from vvenv import cli
 from vvenv.errors import VvenvError
 from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, OnlineEstimator
-from vvenv.logs import CSV_COLUMNS, SIGNALS, LogError, estimate_log, read_log, vehicle_params
+from vvenv.estimation.vehicle_file import vehicle_params
+from vvenv.logs import CSV_COLUMNS, SIGNALS, LogError, estimate_log, read_log
 from vvenv.scenarios.campaigns import TestSpec
 
 COLUMNS = list(CSV_COLUMNS)

@@ -24,8 +24,9 @@ from train.models import make_fnn, numpy_fnn
 from train.real_logs import evaluate_real
 from train.transfer import fit_physics_sigma, physics_errors
 from vvenv.estimation import EstimatorArtifact, OnlineEstimator, load_estimator
-from vvenv.estimation.identify import REAR_KEY, PhysicsSigma
+from vvenv.estimation.identify import PhysicsSigma
 from vvenv.estimation.online import carries_sigma
+from vvenv.estimation.vehicle_file import REAR_KEY
 from vvenv.scenarios.campaigns import TestSpec
 from vvenv.scenarios.episode import run_test
 from vvenv.simulator.analysis import effective_axle_stiffness

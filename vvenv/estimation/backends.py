@@ -23,7 +23,7 @@ from vvenv.estimation.filter_estimator import FILTER_MODEL, FilterEstimator
 from vvenv.estimation.loading import load_estimator
 from vvenv.estimation.online import OnlineEstimator, outputs_of_artifact
 from vvenv.estimation.protocol import Outputs, check_backend_name
-from vvenv.estimation.vehicle_file import check_vehicle
+from vvenv.estimation.vehicle import EstimatorVehicle
 
 
 def compiled_covers(monitor: bool = False, bias_compensation: bool = False) -> bool:
@@ -55,7 +55,8 @@ def make_estimator(
     Args:
         model: an artifact or what ``load_estimator`` takes (``"default"``, ``"ensemble"``, ``"physics"``, a path),
             or ``"kf"``: the single-track Kalman filter (``FilterEstimator``: no artifact, the car's parameters).
-        vehicle: the car's parameters (``VehicleParams`` or a dict, as ``OnlineEstimator`` takes).
+        vehicle: an ``EstimatorVehicle`` or what ``EstimatorVehicle.load`` takes (a catalog name, a params.json, a
+            dict, a ``VehicleParams``).
         backend: ``"auto"``, ``"numpy"`` or ``"compiled"`` (see the module docstring).
         monitor, bias_compensation, flat_road: the safeguards of ``OnlineEstimator`` (numpy only).
 
@@ -64,6 +65,7 @@ def make_estimator(
         CompilerNotFoundError / CompilationError: ``"compiled"`` and no compiler, or it failed.
     """
     check_backend(backend, monitor, bias_compensation)
+    vehicle = EstimatorVehicle.load(vehicle)  # read and checked once: every part takes this record
     if str(model) == FILTER_MODEL:
         if monitor or bias_compensation:
             raise InvalidParameterError("the monitor and the bias compensation run with a trained model, not 'kf'")
@@ -75,7 +77,6 @@ def make_estimator(
         except (CompilerError, ExportError, OSError):  # no compiler, it failed, no cache: numpy computes the same
             if backend == "compiled":
                 raise
-    check_vehicle(vehicle)
     return OnlineEstimator(artifact, vehicle, monitor, bias_compensation, flat_road=flat_road)
 
 

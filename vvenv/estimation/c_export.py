@@ -46,7 +46,8 @@ from vvenv.estimation.features import (
 from vvenv.estimation.fnn import ArtifactError, EstimatorArtifact, NumpyFNN
 from vvenv.estimation.gate import PlausibilityLimits
 from vvenv.estimation.loading import load_estimator, resolve_estimator
-from vvenv.estimation.vehicle_file import VEHICLE_PARAMS, check_vehicle
+from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.estimation.vehicle_file import VEHICLE_PARAMS
 from vvenv.simulator.vehicles import WHEEL_SIDE
 
 REALS = ("float", "double")
@@ -126,14 +127,13 @@ def _ints(name: str, c_type: str, values) -> str:
     return f"static const {c_type} {name}[{len(values)}] = {{{', '.join(str(int(v)) for v in values)}}};"
 
 
-def _vehicle_lines(vehicle, spec: FeatureSpec) -> tuple[list[str], dict]:
-    params = check_vehicle(vehicle)
+def _vehicle_lines(car: EstimatorVehicle, spec: FeatureSpec) -> list[str]:
     units = dict(VEHICLE_PARAMS)
+    values = {k: getattr(car, k) for k in units}
     if spec.axle_stiffness:
-        params = {**params, AXLE_STIFFNESS: rear_axle_stiffness(params)}
+        values[AXLE_STIFFNESS] = rear_axle_stiffness(car)
         units[AXLE_STIFFNESS] = "N/rad"
-    lines = [f"   {k:20} {float(params[k]):.10g} [{u}]" for k, u in units.items()]
-    return lines, params
+    return [f"   {k:20} {values[k]:.10g} [{u}]" for k, u in units.items()]
 
 
 def _shape(net: NumpyFNN) -> str:
@@ -142,21 +142,21 @@ def _shape(net: NumpyFNN) -> str:
     return f"{' x '.join(map(str, dims))}, Leaky ReLU {net.slope:g}{mirror}"
 
 
-def _physics_constants(spec: FeatureSpec, params: dict, literal) -> list[str]:
+def _physics_constants(spec: FeatureSpec, car: EstimatorVehicle, literal) -> list[str]:
     """The constants of ``vvenv.estimation.identify`` for this car, read off its own objects (the same bits)."""
     if not spec.physics:
         return []
     L = literal
-    m, iz, lf, lr = (float(params[k]) for k in ("mass", "yaw_inertia", "lf", "lr"))
-    ident = identify.StiffnessIdentifier(params, spec.rate_hz)
+    m, iz, lf, lr = car.mass, car.yaw_inertia, car.lf, car.lr
+    ident = identify.StiffnessIdentifier(car, spec.rate_hz)
     rls = ident.rls
     held = "" if ident.given is None else " (given)"
     return [
         "/* the physics prior and the online identification (vvenv.estimation.identify) for this car */",
         f"static const vvenv_real PHYS_M = {L(m)}, PHYS_IZ = {L(iz)}; /* [kg], [kg m^2] */",
         f"static const vvenv_real PHYS_LF = {L(lf)}, PHYS_LR = {L(lr)}, PHYS_L = {L(lf + lr)}; /* [m] */",
-        f"static const vvenv_real PHYS_RATIO = {L(float(params['steering_ratio']))};",
-        f"static const vvenv_real PHYS_DECAY = {L(identify.PhysicsVy(params, spec.rate_hz).decay)};",
+        f"static const vvenv_real PHYS_RATIO = {L(car.steering_ratio)};",
+        f"static const vvenv_real PHYS_DECAY = {L(identify.PhysicsVy(car, spec.rate_hz).decay)};",
         f"static const vvenv_real ID_DECAY = {L(ident.decay)};",
         f"static const vvenv_real ID_THETA0[3] = {{{', '.join(L(t) for t in rls.theta0)}}};"
         f" /* 1/C_r, 1/C_f{held}, g k */",
@@ -170,10 +170,10 @@ def _physics_constants(spec: FeatureSpec, params: dict, literal) -> list[str]:
     ]
 
 
-def _guard_constants(params: dict, rate_hz: float, literal) -> list[str]:
+def _guard_constants(car: EstimatorVehicle, rate_hz: float, literal) -> list[str]:
     """The constants of ``vvenv.estimation.identify.IdentificationGuard`` for this car (its own attributes)."""
     L = literal
-    guard = identify.IdentificationGuard(float(params["tire_radius"]), rate_hz)
+    guard = identify.IdentificationGuard(car.tire_radius, rate_hz)
     low, high = identify.CONSISTENT_RATIO
     return [
         "/* IdentificationGuard: the channels against each other */",
@@ -236,11 +236,11 @@ def _network_lines(tag: str, head, slots: dict[str, int], L, real: str) -> list[
 def model_header(artifact: EstimatorArtifact, vehicle, real: str) -> str:
     """``vvenv_model.h``: the constants of one model for one car that the fixed step reads (see the module)."""
     spec = artifact.feature_spec
-    _, params = _vehicle_lines(vehicle, spec)
-    s = FeatureScales.of(params, spec.normalized, spec.axle_stiffness)
+    car = EstimatorVehicle.load(vehicle)
+    s = FeatureScales.of(car, spec.normalized, spec.axle_stiffness)
     b, a = butterworth2(spec.cutoff_hz, spec.rate_hz)
     L = lambda x: _literal(x, real)  # noqa: E731
-    gate_range, gate_step = PlausibilityLimits().per_channel(params["tire_radius"], spec.rate_hz)
+    gate_range, gate_step = PlausibilityLimits().per_channel(car.tire_radius, spec.rate_hz)
     heads = _members(artifact)[0].heads
     width = max(max(w.shape[0] for w in m.heads[n].net.weights) for m in _members(artifact) for n in ("vx", "vy"))
     clip = heads["vx"].clip
@@ -285,7 +285,7 @@ def model_header(artifact: EstimatorArtifact, vehicle, real: str) -> str:
     if spec.axle_stiffness:
         lines.append(f"static const vvenv_real LF = {L(s.wheelbase - s.lr)};          /* CG to front axle [m] */")
         lines.append(f"static const vvenv_real AXLE_DEN = {L(s.wheelbase * s.c_rear)}; /* L C_r [m N/rad] */")
-    lines += _physics_constants(spec, params, L) + _guard_constants(params, spec.rate_hz, L)
+    lines += _physics_constants(spec, car, L) + _guard_constants(car, spec.rate_hz, L)
     lines += [
         "/* plausibility gate (vvenv.estimation.gate.PlausibilityLimits): largest |input|, change/sample */",
         _array("GATE_RANGE", gate_range, real),
@@ -320,8 +320,8 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
 
     Args:
         artifact: an ``EstimatorArtifact``, ``"default"`` or the path of an estimator ``.npz``.
-        vehicle: the car's parameters (``VehicleParams`` or a dict with ``features.VEHICLE_PARAMS``, and
-            ``rear_axle_stiffness`` [N/rad] for a model with ``axle_stiffness``), baked in as constants.
+        vehicle: an ``EstimatorVehicle`` or what ``EstimatorVehicle.load`` takes (its ``rear_axle_stiffness``
+            [N/rad] given for a model with ``axle_stiffness``), baked in as constants.
         real: ``"float"`` (the ECU export) or ``"double"`` (what ``CompiledEstimator`` runs).
         model_name: the model file named in the header's provenance (default: the file's name).
 
@@ -344,14 +344,14 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
 def api_header(artifact: EstimatorArtifact, vehicle, real: str, name: str, provenance: str | None) -> str:
     """``vvenv_estimator.h``: ``c/vvenv_estimator.h`` filled with this model's state size, rate and provenance."""
     spec = artifact.feature_spec
-    vehicle_lines, params = _vehicle_lines(vehicle, spec)
-    gate_range, gate_step = PlausibilityLimits().per_channel(params["tire_radius"], spec.rate_hz)
+    car = EstimatorVehicle.load(vehicle)
+    vehicle_lines = _vehicle_lines(car, spec)
+    gate_range, gate_step = PlausibilityLimits().per_channel(car.tire_radius, spec.rate_hz)
     gate_lines = [
         f"   in[{i}] |x| <= {lim:.6g}, |x - last| <= {st:.6g}"
         for i, (lim, st) in enumerate(zip(gate_range, gate_step, strict=True))
     ]
-    vehicle_name = getattr(vehicle, "name", None) or (vehicle.get("name") if isinstance(vehicle, dict) else None)
-    car = f" ({vehicle_name})" if vehicle_name else ""
+    car_name = f" ({car.name})" if car.name else ""
     spec_text = json.dumps({k: v for k, v in artifact.spec.items() if not k.endswith("_features")}, sort_keys=True)
     members = _members(artifact)
     trained_on = ", ".join(members[0].info.get("training_vehicles", [])) or "(not recorded)"
@@ -370,7 +370,7 @@ def api_header(artifact: EstimatorArtifact, vehicle, real: str, name: str, prove
             + (f"; {len(members)} members (the estimates are their mean)" if len(members) > 1 else ""),
             *_calibration_lines(artifact),
             "",
-            f"   One model for ONE car{car}: its parameters are constants here;",
+            f"   One model for ONE car{car_name}: its parameters are constants here;",
             "   another car needs another export (vvenv export --vehicle ...):",
             *vehicle_lines,
             "",

@@ -27,6 +27,7 @@ from vvenv.estimation.identify import PhysicsSigma, Stiffness, StiffnessIdentifi
 from vvenv.estimation.loading import load_estimator
 from vvenv.estimation.online import outputs_of_artifact
 from vvenv.estimation.protocol import Estimate
+from vvenv.estimation.vehicle import EstimatorVehicle
 
 COMPILE_FLAGS = ("-std=c99", "-O3", "-ffp-contract=off")  # no FMA: the bits of numpy
 
@@ -40,7 +41,7 @@ class CompiledEstimator:
 
     Args:
         artifact: an ``EstimatorArtifact``, ``"default"`` or the path of an estimator ``.npz``.
-        vehicle: the car's parameters (``VehicleParams`` or a dict), as for ``OnlineEstimator``.
+        vehicle: an ``EstimatorVehicle`` or what ``EstimatorVehicle.load`` takes, as for ``OnlineEstimator``.
         cache_dir: where compiled libraries are kept (``vvenv.compiler.cache_dir``: ~/.cache/vvenv/compiled,
             $VVENV_CACHE_DIR).
             $VVENV_CACHE_DIR).
@@ -56,11 +57,11 @@ class CompiledEstimator:
     def __init__(self, artifact, vehicle, cache_dir=None, compiler: str | None = None):
         if isinstance(artifact, str | Path):
             artifact = load_estimator(artifact)
-        params = vehicle.to_dict() if hasattr(vehicle, "to_dict") else dict(vehicle)
+        self.vehicle = vehicle = EstimatorVehicle.load(vehicle)
         folder = _cache_dir(cache_dir)  # (resolved now: $VVENV_CACHE_DIR may have changed since)
         key = (
             id(artifact),
-            json.dumps(params, sort_keys=True, default=str),
+            json.dumps(vehicle.to_dict(), sort_keys=True),
             str(folder),
             compiler,
             os.environ.get("CC"),
@@ -78,7 +79,7 @@ class CompiledEstimator:
         _, self.header, self.source, self.library_path = self._built[key]
         self.artifact = artifact
         self.spec = artifact.feature_spec
-        self._extras = ExtraOutputs(artifact, params)
+        self._extras = ExtraOutputs(artifact, vehicle)
         self.outputs = outputs_of_artifact(artifact)
         lib = ctypes.CDLL(str(self.library_path))
         state_p, real_p = ctypes.c_void_p, ctypes.POINTER(ctypes.c_double)
@@ -184,7 +185,7 @@ class ExtraOutputs:
     """What the C step's ``vvenv_extra`` gives, turned into what ``OnlineEstimator`` reports (its formulas:
     ``Calibration.sigma`` of the members' std, ``StiffnessIdentifier.value``, ``PhysicsSigma``)."""
 
-    def __init__(self, artifact, params: dict):
+    def __init__(self, artifact, vehicle: EstimatorVehicle):
         self.physics = artifact.feature_spec.physics
         self.width = 3 + 10 * self.physics
         self.calibration = artifact.calibration
@@ -193,11 +194,11 @@ class ExtraOutputs:
         self.sigma = self.calibration is not None or self.physics_sigma is not None
         self.names = outputs_of_artifact(artifact).columns
         if self.physics:
-            ident = StiffnessIdentifier(params, artifact.feature_spec.rate_hz)
+            ident = StiffnessIdentifier(vehicle, artifact.feature_spec.rate_hz)
             self.theta_floor = 0.05 * np.asarray(ident.rls.theta0[:2])  # never infinite stiffness (value's floor)
             self.floor = self.theta_floor.tolist()
             self.source = "identified" if ident.given is None else "given"
-            self.lr = float(params["lr"])
+            self.lr = vehicle.lr
 
     def columns(self, extra: np.ndarray) -> dict[str, np.ndarray]:
         """The columns of ``names`` for rows of ``vvenv_extra``."""

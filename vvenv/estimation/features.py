@@ -38,8 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from vvenv.errors import InvalidParameterError
-from vvenv.estimation.identify import REAR_KEY
-from vvenv.estimation.vehicle_file import check_vehicle
+from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.estimation.vehicle_file import REAR_KEY
 from vvenv.simulator.analysis import effective_axle_stiffness
 from vvenv.simulator.vehicles import WHEEL_SIDE, WHEELS, vehicle_from_dict
 
@@ -253,16 +253,17 @@ def mirror_map(names: list[str]) -> tuple[np.ndarray, np.ndarray]:
 AXLE_STIFFNESS = REAR_KEY  # "rear_axle_stiffness" [N/rad]: both rear tires, compliance included, on dry
 
 
-def rear_axle_stiffness(params: dict, truth: bool = False) -> float:
-    """C_r [N/rad] of a vehicle's parameters: the ``rear_axle_stiffness`` given (a skidpad test, a published model,
-    ``vvenv identify``); with ``truth`` (training on simulated cars only, said where it is done) the simulator's
-    true dry effective value of a full vehicle record (``vvenv.simulator.analysis.effective_axle_stiffness``).
-    Never the truth implicitly: a model that needs C_r on a catalog car or a recording gets it given, or an
-    ``InvalidParameterError``."""
-    if AXLE_STIFFNESS in params:
-        return float(params[AXLE_STIFFNESS])
-    if truth and "tire" in params:
-        return float(effective_axle_stiffness(vehicle_from_dict(params), "dry")[1])
+def rear_axle_stiffness(vehicle, truth: bool = False) -> float:
+    """C_r [N/rad] of a vehicle: the ``rear_axle_stiffness`` given (``EstimatorVehicle``: a skidpad test, a published
+    model, ``vvenv identify``); with ``truth`` (training on simulated cars only, said where it is done) the
+    simulator's true dry effective value of a full vehicle record (a dict with its ``tire``,
+    ``vvenv.simulator.analysis.effective_axle_stiffness``). Never the truth implicitly: a model that needs C_r on a
+    catalog car or a recording gets it given, or an ``InvalidParameterError``."""
+    car = EstimatorVehicle.load(vehicle)
+    if car.stiffness_given:
+        return car.rear_axle_stiffness
+    if truth and isinstance(vehicle, dict) and "tire" in vehicle:
+        return float(effective_axle_stiffness(vehicle_from_dict(vehicle), "dry")[1])
     raise InvalidParameterError(
         f"this model needs the car's {AXLE_STIFFNESS} [N/rad] in its vehicle parameters (a skidpad test, a published "
         "model or vvenv identify); the simulator's true value is never taken without being asked for"
@@ -291,20 +292,12 @@ class FeatureScales:
     @classmethod
     def of(cls, vehicle, normalized: bool, axle_stiffness: bool = False, truth: bool = False) -> FeatureScales:
         """The scales of ``vehicle``; C_r (``axle_stiffness``) as ``rear_axle_stiffness`` gives it (``truth``)."""
-        v = check_vehicle(vehicle)
-        c_rear = rear_axle_stiffness(v, truth) if axle_stiffness else math.nan
+        c_rear = rear_axle_stiffness(vehicle, truth) if axle_stiffness else math.nan
         if not normalized:
             return cls(1.0, 1.0, 1.0, 1.0, 0.5, c_rear=c_rear)
-        return cls(
-            v["mass"],
-            v["yaw_inertia"],
-            v["steering_ratio"],
-            v["tire_radius"],
-            0.25 * (v["track_front"] + v["track_rear"]),
-            v["lr"],
-            v["lf"] + v["lr"],
-            c_rear,
-        )
+        v = EstimatorVehicle.load(vehicle)
+        half_track = 0.25 * (v.track_front + v.track_rear)
+        return cls(v.mass, v.yaw_inertia, v.steering_ratio, v.tire_radius, half_track, v.lr, v.wheelbase, c_rear)
 
 
 def vx_features(ax, ax_q, r, omega, d_omega, d_r, scales: FeatureScales, dt: float) -> np.ndarray:

@@ -62,12 +62,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from vvenv.errors import InvalidParameterError
+from vvenv.estimation.vehicle import EstimatorVehicle, G
 
-G = 9.81  # [m/s^2]
-# Cornering stiffness per unit of static axle load where the identification starts [1/rad]: 15 /rad, the
-# middle of the 7-25 /rad of real tires (Gillespie's radial passenger tires 6-11 /rad, the TNO 205/60R15
-# passenger tire 13.3 /rad (Pacejka 2012, appendix 3), identified axle stiffnesses of performance cars ~21 /rad).
-START_PER_LOAD = 15.0
 START_REL_STD = 0.5  # prior std of theta = 1/C relative to its start value [-]: a factor ~2 either way
 IDENTIFY_CUTOFF_HZ = 0.1  # [Hz]: w_c of (5)/(6): a 1.6 s memory, long against tire lag, short against bias drift
 IDENTIFY_MIN_SPEED = 5.0  # [m/s]: below it the slip terms vx F / C vanish against noise (parking)
@@ -79,9 +75,6 @@ FORGETTING = 0.999  # per update at 10 Hz: a memory of ~1000 updates = 100 s of 
 DECIMATION = 10  # one update per 10 samples (10 Hz at 100 Hz)
 MIN_UPDATES = 100  # ``vvenv identify`` refuses fewer updates (10 s of exciting driving): nothing identified
 ROLL_GRADIENT = math.radians(5.0) / G  # [rad per m/s^2]: 5 deg/g, a typical passenger car's body roll
-ROLL_KEY = "roll_gradient_deg_per_g"  # [deg/g], optional in the vehicle parameters
-FRONT_KEY = "front_axle_stiffness"  # [N/rad], both front tires, compliance included
-REAR_KEY = "rear_axle_stiffness"  # [N/rad], both rear tires, compliance included
 PHYSICS_CUTOFF_HZ = 0.5  # [Hz]: f_c of (7); of 0.2-5 Hz the least vy RMSE on Table 2 (the training campaign)
 
 
@@ -100,13 +93,6 @@ class Stiffness:
     source: str = "identified"
     roll: float = G * ROLL_GRADIENT
     roll_std: float = 0.0
-
-
-def start_stiffness(vehicle: dict) -> tuple[float, float]:
-    """(C_f, C_r) [N/rad] where identification starts: ``START_PER_LOAD`` times each axle's static load."""
-    wheelbase = vehicle["lf"] + vehicle["lr"]
-    weight = vehicle["mass"] * G
-    return START_PER_LOAD * weight * vehicle["lr"] / wheelbase, START_PER_LOAD * weight * vehicle["lf"] / wheelbase
 
 
 class _JointRLS:
@@ -293,29 +279,24 @@ class StiffnessIdentifier:
     """Online identification of C_f, C_r [N/rad] and the roll term by Eqs. (5) and (6) of the module docstring.
 
     Args:
-        vehicle: a dict with mass [kg], yaw_inertia [kg m^2], lf, lr [m], steering_ratio [-]; optionally the
-            given ``rear_axle_stiffness`` / ``front_axle_stiffness`` [N/rad] (``given_stiffness``: held, with the
-            roll term at its typical value, or adapted from there when their ``_std`` is given) and
-            ``roll_gradient_deg_per_g`` (held).
+        vehicle: an ``EstimatorVehicle`` (or what ``EstimatorVehicle.load`` takes); its given axle stiffnesses
+            [N/rad] (``given_stiffness``: held, with the roll term at its typical value, or adapted from there when
+            their std is given) and ``roll_gradient_deg_per_g`` (held) where set.
         rate_hz: the sample rate [Hz] of ``step``.
 
     Call ``step`` once per sample with the (low-pass filtered) measured a_y [m/s^2], r [rad/s], steering-wheel
     angle [rad] and the vx estimate [m/s]; ``value`` is the current ``Stiffness``.
     """
 
-    def __init__(self, vehicle: dict, rate_hz: float = 100.0):
-        for key in ("mass", "yaw_inertia", "lf", "lr", "steering_ratio"):
-            value = vehicle.get(key)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise InvalidParameterError(f"stiffness identification needs {key} > 0, got {value!r}")
-        self.m, self.iz = float(vehicle["mass"]), float(vehicle["yaw_inertia"])
-        self.lf, self.lr, self.ratio = float(vehicle["lf"]), float(vehicle["lr"]), float(vehicle["steering_ratio"])
+    def __init__(self, vehicle, rate_hz: float = 100.0):
+        v = EstimatorVehicle.load(vehicle)
+        self.m, self.iz, self.lf, self.lr, self.ratio = v.mass, v.yaw_inertia, v.lf, v.lr, v.steering_ratio
         self.dt = 1.0 / rate_hz
         self.decay = math.exp(-2.0 * math.pi * IDENTIFY_CUTOFF_HZ * self.dt)
         self.settle_samples = round(SETTLE_S / self.dt)
-        self.given = given_stiffness(vehicle)
+        self.given = given_stiffness(v)
         if self.given is None:
-            c_f, c_r = start_stiffness(vehicle)
+            c_f, c_r = v.prior_stiffness
             std_f, std_r = START_REL_STD / c_f, START_REL_STD / c_r
         else:  # the given value and its std (0: held) as the prior; std of 1/C = std of C / C^2
             c_f, c_r = self.given.front, self.given.rear
@@ -323,8 +304,8 @@ class StiffnessIdentifier:
         # the roll term: held at the vehicle parameters' roll gradient, and at the typical one where a stiffness is
         # given to be held (a fixed physics prior: the roll term would absorb any error of the held stiffness)
         held = self.given is not None and not (self.given.front_std or self.given.rear_std)
-        if ROLL_KEY in vehicle:
-            roll, roll_std = math.radians(float(vehicle[ROLL_KEY])), 0.0  # g k = g * (deg/g in rad) / g
+        if v.roll_gradient_deg_per_g is not None:
+            roll, roll_std = math.radians(v.roll_gradient_deg_per_g), 0.0  # g k = g * (deg/g in rad) / g
         else:
             roll, roll_std = G * ROLL_GRADIENT, 0.0 if held else ROLL_STD
         self.rls = _JointRLS((1.0 / c_r, 1.0 / c_f, roll), (std_r, std_f, roll_std), REGRESSION_STD, FORGETTING)
@@ -417,9 +398,9 @@ class PhysicsVy:
     the kinematics use the body's lateral acceleration a_y (1 - g k); the axle force uses the measured a_y, as
     the identification does (its C_r is the one for the measured force)."""
 
-    def __init__(self, vehicle: dict, rate_hz: float = 100.0, cutoff_hz: float = PHYSICS_CUTOFF_HZ):
-        self.m, self.iz = float(vehicle["mass"]), float(vehicle["yaw_inertia"])
-        self.lf, self.lr = float(vehicle["lf"]), float(vehicle["lr"])
+    def __init__(self, vehicle, rate_hz: float = 100.0, cutoff_hz: float = PHYSICS_CUTOFF_HZ):
+        v = EstimatorVehicle.load(vehicle)
+        self.m, self.iz, self.lf, self.lr = v.mass, v.yaw_inertia, v.lf, v.lr
         self.dt = 1.0 / rate_hz
         self.decay = math.exp(-2.0 * math.pi * cutoff_hz * self.dt)
         self.reset()
@@ -442,29 +423,19 @@ class PhysicsVy:
         return self.vy
 
 
-def given_stiffness(vehicle: dict) -> Stiffness | None:
-    """The axle stiffness a vehicle's parameters carry (``front_axle_stiffness``, ``rear_axle_stiffness``
-    [N/rad], e.g. from a skidpad or step-steer test, or from ``vvenv identify``), or None. The rear one alone
-    is enough for the estimator (the front is then taken from the start ratio). With their ``_std`` the
+def given_stiffness(vehicle) -> Stiffness | None:
+    """The axle stiffness the user gave (``EstimatorVehicle.front_axle_stiffness``, ``rear_axle_stiffness``
+    [N/rad], e.g. from a skidpad or step-steer test, or from ``vvenv identify``), or None. With their std the
     identification starts from them and adapts (e.g. to the road's friction); without, they are held."""
-    rear = vehicle.get(REAR_KEY)
-    if rear is None:
+    v = EstimatorVehicle.load(vehicle)
+    if not v.stiffness_given:
         return None
-    front = vehicle.get(FRONT_KEY)
-    if front is None:
-        start_f, start_r = start_stiffness(vehicle)
-        front = float(rear) * start_f / start_r
     return Stiffness(
-        float(front),
-        float(rear),
-        float(vehicle.get(FRONT_KEY + "_std", 0.0)),
-        float(vehicle.get(REAR_KEY + "_std", 0.0)),
-        0,
-        "given",
+        v.front_axle_stiffness, v.rear_axle_stiffness, v.front_axle_stiffness_std, v.rear_axle_stiffness_std, 0, "given"
     )
 
 
-def identify_signals(ay, r, swa, vx, vehicle: dict, identifier: StiffnessIdentifier | None = None):
+def identify_signals(ay, r, swa, vx, vehicle, identifier: StiffnessIdentifier | None = None):
     """Run ``StiffnessIdentifier`` over one log's (filtered) a_y [m/s^2], r [rad/s], steering-wheel angle [rad]
     and vx estimate [m/s] (arrays); ``identifier``: one that already saw this car's earlier logs (warm), else a
     new one from ``vehicle``. Returns C_r [N/rad], the roll term g k [-] and the relative std of C_r [-] after
@@ -479,7 +450,7 @@ def identify_signals(ay, r, swa, vx, vehicle: dict, identifier: StiffnessIdentif
     return c_r, roll, rel, ident
 
 
-def physics_signals(ay, r, vx, c_rear, roll, vehicle: dict) -> list[float]:
+def physics_signals(ay, r, vx, c_rear, roll, vehicle) -> list[float]:
     """``PhysicsVy`` over one log: vy_phys [m/s] per sample from a_y, r, vx and C_r, g k (per sample)."""
     phys = PhysicsVy(vehicle)
     columns = (list(map(float, x)) for x in (ay, r, vx, c_rear, roll))

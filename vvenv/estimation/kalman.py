@@ -28,7 +28,7 @@ Update, one scalar measurement at a time (sequential updates with a diagonal R):
         0 = vy - l_r r, H = [1, -l_r, 0], with a std that grows from 1 mm/s at standstill to infinity at v_min.
 
 The axle stiffnesses C_f, C_r are the vehicle's when the user gives them (``EstimatorVehicle``), else the
-prior ``identify.START_PER_LOAD`` times each axle's static load (cited there). The same filter runs in numpy
+prior ``vehicle.START_PER_LOAD`` times each axle's static load (cited there). The same filter runs in numpy
 (``SingleTrackKF``, the reference) and in C (``c/single_track_kf.c``, ``CompiledKF``; equal to ~1e-12).
 """
 
@@ -43,7 +43,6 @@ import numpy as np
 from vvenv.compiler import compile_shared
 from vvenv.errors import InvalidParameterError
 from vvenv.estimation.c_files import c_file
-from vvenv.estimation.identify import start_stiffness
 from vvenv.estimation.vehicle import EstimatorVehicle
 
 COMPILE_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off")  # no FMA: numpy's rounding
@@ -100,7 +99,7 @@ def axle_stiffness(vehicle: EstimatorVehicle) -> tuple[float, float, bool]:
     """(C_f, C_r) [N/rad] the filter uses and whether they were given (else the per-load prior)."""
     if vehicle.stiffness_given:
         return vehicle.front_axle_stiffness, vehicle.rear_axle_stiffness, True
-    c_f, c_r = start_stiffness(vehicle.to_dict())
+    c_f, c_r = vehicle.prior_stiffness
     return c_f, c_r, False
 
 

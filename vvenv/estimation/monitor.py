@@ -32,7 +32,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from vvenv.errors import InvalidParameterError
-from vvenv.estimation.vehicle_file import check_vehicle
+from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.simulator.vehicles import WHEEL_SIDE, WHEELS
 
 WHEEL_CHANNELS = tuple(f"omega_{w}" for w in WHEELS)
@@ -172,11 +172,11 @@ class SensorMonitor:
     """
 
     def __init__(self, vehicle, rate_hz: float, thresholds: MonitorThresholds | None = None):
-        p = check_vehicle(vehicle)
+        v = EstimatorVehicle.load(vehicle)
         self.th = th = thresholds or MonitorThresholds()
-        self.radius = float(p["tire_radius"])
-        self.half_track = np.array([0.5 * p["track_front"]] * 2 + [0.5 * p["track_rear"]] * 2)
-        self.ratio = float(p["steering_ratio"])
+        self.radius = v.tire_radius
+        self.half_track = np.array([0.5 * v.track_front] * 2 + [0.5 * v.track_rear] * 2)
+        self.ratio = v.steering_ratio
         self.side = np.array(WHEEL_SIDE)
         self.dt = 1.0 / rate_hz
         self.jump = th.jump_accel * self.dt  # [m/s per sample]
@@ -436,8 +436,8 @@ class BiasEstimator:
         still_tau: float = 2.0,
         straight_tau: float = 20.0,
     ):
-        p = check_vehicle(vehicle)
-        self.radius, self.ratio = float(p["tire_radius"]), float(p["steering_ratio"])
+        v = EstimatorVehicle.load(vehicle)
+        self.radius, self.ratio = v.tire_radius, v.steering_ratio
         self.dt = 1.0 / rate_hz
         self.flat_road = flat_road
         self.still_speed, self.straight_delta = still_speed, straight_delta

@@ -42,7 +42,7 @@ from vvenv.estimation.identify import (
 from vvenv.estimation.loading import load_estimator
 from vvenv.estimation.monitor import BiasEstimator, MonitorThresholds, SensorMonitor
 from vvenv.estimation.protocol import Estimate, Outputs
-from vvenv.estimation.vehicle_file import check_vehicle
+from vvenv.estimation.vehicle import EstimatorVehicle
 
 # sigma's factor while the monitor reports a faulty channel. The calibration cars drove with healthy sensors,
 # so their sigma does not cover a masked channel's substitute (an axle partner's wheel, the yaw rate from the
@@ -74,8 +74,8 @@ class OnlineEstimator:
         artifact: an ``EstimatorArtifact`` or an ``EnsembleArtifact`` (then ``sigma`` is set at every step),
             or what ``vvenv.estimation.load_estimator`` takes: ``"default"``, ``"ensemble"`` or the path of an
             ``estimator.npz`` / ``ensemble.npz``.
-        vehicle: the vehicle's parameters (a ``VehicleParams`` or a dict with the keys of
-            ``vvenv.estimation.features.VEHICLE_PARAMS``).
+        vehicle: an ``EstimatorVehicle`` or what ``EstimatorVehicle.load`` takes (a catalog name, a params.json,
+            a dict, a ``VehicleParams``); every part of the estimator reads this one record.
         gate: mask physically implausible inputs (``vvenv.estimation.gate.PlausibilityGate``, on by default:
             a sample no car can produce is held, never integrated); ``limits`` its ``PlausibilityLimits``.
         monitor: detect and mask sensor faults (``SensorMonitor``); ``thresholds`` its ``MonitorThresholds``.
@@ -113,10 +113,11 @@ class OnlineEstimator:
         self.artifact = artifact  # one estimator is an ensemble of one (EstimatorArtifact.members_vx, calibration None)
         self.backend = "numpy"
         self.spec = spec = FeatureSpec.from_dict(artifact.spec)
+        self.vehicle = vehicle = EstimatorVehicle.load(vehicle)
         self.scales = FeatureScales.of(vehicle, spec.normalized, spec.axle_stiffness)
         self.dt = 1.0 / spec.rate_hz
         self.b, self.a = butterworth2(spec.cutoff_hz, spec.rate_hz)
-        radius = check_vehicle(vehicle)["tire_radius"]
+        radius = vehicle.tire_radius
         self.gate = PlausibilityGate(radius, spec.rate_hz, limits) if gate else None
         self.monitor = SensorMonitor(vehicle, spec.rate_hz, thresholds) if monitor else None
         self.bias = BiasEstimator(vehicle, spec.rate_hz, flat_road=flat_road) if bias_compensation else None
@@ -124,9 +125,8 @@ class OnlineEstimator:
         self.outputs = outputs_of_artifact(artifact)
         self.identifier = self.physics = self.physics_sigma = None
         if spec.physics:  # the stiffness given is the identification's prior (held without a std)
-            params = vehicle.to_dict() if hasattr(vehicle, "to_dict") else dict(vehicle)
-            self.identifier = StiffnessIdentifier(params, spec.rate_hz)
-            self.physics = PhysicsVy(params, spec.rate_hz)
+            self.identifier = StiffnessIdentifier(vehicle, spec.rate_hz)
+            self.physics = PhysicsVy(vehicle, spec.rate_hz)
             calibration = (artifact.info or {}).get("sigma") if artifact.calibration is None else None
             self.physics_sigma = PhysicsSigma(**calibration) if calibration else None
         self.reset()

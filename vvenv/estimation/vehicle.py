@@ -2,17 +2,24 @@
 
 A stiffness is never taken from the simulator's truth: it is a field the user sets (a params.json's
 ``front_axle_stiffness`` / ``rear_axle_stiffness``, from a skidpad test, a published model or ``vvenv identify``);
-left out, the estimator uses its own prior (``vvenv.estimation.identify.start_stiffness``).
+left out, the estimator uses its own prior (``EstimatorVehicle.prior_stiffness``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
-from vvenv.errors import InvalidParameterError, LogError
-from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, start_stiffness
-from vvenv.estimation.vehicle_file import vehicle_params
+from vvenv.errors import InvalidParameterError, VehicleError
+from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY, ROLL_KEY, VEHICLE_PARAMS, vehicle_params
+from vvenv.simulator.vehicles import CATALOG
+
+G = 9.81  # [m/s^2]
+# Cornering stiffness per unit of static axle load where the identification starts [1/rad]: 15 /rad, the
+# middle of the 7-25 /rad of real tires (Gillespie's radial passenger tires 6-11 /rad, the TNO 205/60R15
+# passenger tire 13.3 /rad (Pacejka 2012, appendix 3), identified axle stiffnesses of performance cars ~21 /rad).
+START_PER_LOAD = 15.0
+STIFFNESS_FIELDS = (FRONT_KEY, REAR_KEY)
 
 
 @dataclass(frozen=True)
@@ -25,6 +32,8 @@ class EstimatorVehicle:
         steering_ratio: steering-wheel angle per road-wheel angle [-];
         front_axle_stiffness, rear_axle_stiffness: cornering stiffness of each axle (both tires, compliance
             included) [N/rad] when the user gives them, else None; ``*_std``: their std [N/rad] (0: exact).
+        roll_gradient_deg_per_g: body roll per lateral acceleration [deg/g] when the user gives it, else None.
+        name: the car's name where known (a catalog name, a recording's car), for provenance only.
     """
 
     mass: float
@@ -39,11 +48,13 @@ class EstimatorVehicle:
     rear_axle_stiffness: float | None = None
     front_axle_stiffness_std: float = 0.0
     rear_axle_stiffness_std: float = 0.0
+    roll_gradient_deg_per_g: float | None = None
+    name: str | None = None
 
     def __post_init__(self):
         for f in fields(self):
             value = getattr(self, f.name)
-            if value is None and f.name in (FRONT_KEY, REAR_KEY):
+            if f.name == "name" or (value is None and f.name in (FRONT_KEY, REAR_KEY, ROLL_KEY)):
                 continue
             ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
             if not ok or value < 0 or (value == 0 and not f.name.endswith("_std")):
@@ -64,6 +75,17 @@ class EstimatorVehicle:
         return self.lf + self.lr
 
     @property
+    def prior_stiffness(self) -> tuple[float, float]:
+        """(C_f, C_r) [N/rad] of the estimators' prior: ``START_PER_LOAD`` times each axle's static load."""
+        weight = self.mass * G
+        return START_PER_LOAD * weight * self.lr / self.wheelbase, START_PER_LOAD * weight * self.lf / self.wheelbase
+
+    def without_stiffness(self) -> EstimatorVehicle:
+        """The same car with no axle stiffness given (what an identification starts from)."""
+        none = dict.fromkeys(STIFFNESS_FIELDS)
+        return replace(self, **none, front_axle_stiffness_std=0.0, rear_axle_stiffness_std=0.0)
+
+    @property
     def stiffness_given(self) -> bool:
         """Whether the user gave the axle stiffnesses."""
         return self.rear_axle_stiffness is not None
@@ -75,22 +97,26 @@ class EstimatorVehicle:
         axle stiffness alone takes the front at the prior's ratio (``identify.given_stiffness``).
 
         Raises:
-            LogError: unknown name, unreadable file, missing or non-physical parameters, a front stiffness alone
-                or a std larger than its value.
+            VehicleError: unknown name, unreadable file, missing or non-physical parameters, a front stiffness
+                alone or a std larger than its value.
         """
         if isinstance(arg, EstimatorVehicle):
             return arg
         params = vehicle_params(arg)
-        if REAR_KEY in params and FRONT_KEY not in params:  # the front at the prior's ratio, as given_stiffness
-            start_f, start_r = start_stiffness(params)
-            params[FRONT_KEY] = params[REAR_KEY] * start_f / start_r
+        name = getattr(arg, "name", None) or (arg.get("name") if isinstance(arg, dict) else None)
+        if name is None and isinstance(arg, str) and arg in CATALOG:
+            name = arg
+        values = {f.name: params[f.name] for f in fields(cls) if f.name in params}
         try:
-            return cls(**{f.name: params[f.name] for f in fields(cls) if f.name in params})
+            if REAR_KEY in values and FRONT_KEY not in values:  # the front at the prior's ratio
+                start_f, start_r = cls(**{k: values[k] for k in VEHICLE_PARAMS}).prior_stiffness
+                values[FRONT_KEY] = values[REAR_KEY] * start_f / start_r
+            return cls(**values, name=name and str(name))
         except InvalidParameterError as err:
-            raise LogError(str(err)) from err
+            raise VehicleError(str(err)) from err
 
     def to_dict(self) -> dict[str, float]:
         """The parameters as a dict, as ``load`` reads them back: the stiffness keys only where given, their std
         only where not 0."""
-        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "name"}
         return {k: v for k, v in out.items() if v is not None and not (k.endswith("_std") and v == 0)}

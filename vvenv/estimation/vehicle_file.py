@@ -9,8 +9,11 @@ import math
 from pathlib import Path
 
 from vvenv.errors import VehicleError
-from vvenv.estimation.identify import FRONT_KEY, REAR_KEY, ROLL_KEY
 from vvenv.simulator.vehicles import CATALOG, get_vehicle
+
+FRONT_KEY = "front_axle_stiffness"  # [N/rad], both front tires, compliance included
+REAR_KEY = "rear_axle_stiffness"  # [N/rad], both rear tires, compliance included
+ROLL_KEY = "roll_gradient_deg_per_g"  # [deg/g], optional in the vehicle parameters
 
 # The vehicle parameters the features need (name -> unit): what a vehicle team gives for a new car.
 VEHICLE_PARAMS: dict[str, str] = {
@@ -146,11 +149,3 @@ def _positive(v) -> float | None:
     except OverflowError:
         return None
     return number if math.isfinite(number) and number > 0 else None
-
-
-def check_vehicle(vehicle) -> dict:
-    """A ``VehicleParams`` or a dict checked as :func:`vehicle_params` checks it (the one validation, the one error
-    type ``VehicleError``), returned whole (its other keys kept: a recording's tire, its name)."""
-    params = vehicle.to_dict() if hasattr(vehicle, "to_dict") else dict(vehicle)
-    vehicle_params(params)
-    return params
