@@ -16,6 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from vvenv.envs import METADATA
+from vvenv.envs.render import top_down
 from vvenv.errors import InvalidCommandError, InvalidParameterError, ResetNeededError, UnknownNameError
 from vvenv.scenarios.courses import Course, cone_distance
 from vvenv.scenarios.drivers import VelocitySource, truth_velocity
@@ -426,8 +427,6 @@ class VehicleEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from vvenv.envs.render import top_down
-
         return top_down(self.course, self.vehicle, self.sample.truth, self._trace)
 
     @property

@@ -18,6 +18,7 @@ from vvenv.scenarios.drivers import (
     step_profile,
     truth_velocity,
 )
+from vvenv.scenarios.roads import ROADS
 from vvenv.simulator.analysis import steer_for_lateral_acceleration
 from vvenv.simulator.surfaces import get_surface
 from vvenv.simulator.vehicles import G, VehicleParams
@@ -200,8 +201,6 @@ class _RoadEnv(_PathEnv):
     road_name = ""
 
     def _layout(self, vehicle, config):
-        from vvenv.scenarios.roads import ROADS
-
         kwargs = {"grade_percent": config.grade} if self.grades_supported else {}
         road = ROADS[self.road_name](config.surface, **kwargs)
         return Course(

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vvenv import __version__
 from vvenv.estimation.fnn import ENSEMBLE_FORMAT, ArtifactError, EstimatorArtifact, read_header, read_npz, write_npz
 
 ENSEMBLE_VERSION = 1
@@ -98,12 +99,10 @@ class EnsembleArtifact:
 
     def save(self, path) -> None:
         """Write the ensemble (one ``.npz``: each member's arrays under its prefix, plus a JSON header)."""
-        import vvenv
-
         header = {
             "format": ENSEMBLE_FORMAT,
             "version": ENSEMBLE_VERSION,
-            "package_version": vvenv.__version__,
+            "package_version": __version__,
             "members": len(self.members),
             "calibration": {k: {"a": v.a, "c": v.c} for k, v in sorted(self.calibration.items())},
             "info": self.info,

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vvenv import __version__
 from vvenv.errors import InvalidParameterError, VvenvError
 from vvenv.estimation.features import (
     FeatureSpec,
@@ -271,12 +272,10 @@ class EstimatorArtifact:
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The arrays of the ``.npz`` file, its JSON header as ``"header"`` (bytes as uint8)."""
-        import vvenv
-
         header = {
             "format": ARTIFACT_FORMAT,
             "version": ARTIFACT_VERSION,
-            "package_version": vvenv.__version__,
+            "package_version": __version__,
             "spec": self.spec,
             "info": self.info,
             "slope": {"vx": self.vx.slope, "vy": self.vy.slope},

@@ -32,11 +32,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from vvenv.errors import InvalidParameterError, UnknownNameError
+from vvenv.scenarios.courses import cone_distance
+from vvenv.simulator.analysis import effective_axle_stiffness, steady_sideslip
 from vvenv.simulator.surfaces import get_surface
 from vvenv.simulator.vehicles import (
     OUTSIDE_SOFT,
@@ -174,9 +176,6 @@ def feasibility(spec: TestSpec) -> tuple[float, float]:
     its body into the cones), less the lateral error a tau^2 of a first-order lag with the car's lateral
     response time tau = m v / (C_f' + C_r') + sigma / v (axle stiffnesses with compliance, and the tires'
     relaxation length) tracking that acceleration; inf when the course has no cones."""
-    from vvenv.scenarios.courses import cone_distance
-    from vvenv.simulator.analysis import effective_axle_stiffness, steady_sideslip
-
     env = spec.make_env()
     try:
         inner = env.unwrapped
@@ -202,13 +201,7 @@ def feasibility(spec: TestSpec) -> tuple[float, float]:
 def _with_feasibility(spec: TestSpec) -> TestSpec:
     accel, clearance = feasibility(spec)
     feasible = accel <= FEASIBLE_SHARE_OF_MU * get_surface(spec.surface).mu * G and clearance > 0.0
-    return _replace(spec, feasible=feasible, clearance=clearance)
-
-
-def _replace(spec: TestSpec, **changes) -> TestSpec:
-    from dataclasses import replace
-
-    return replace(spec, **changes)
+    return replace(spec, feasible=feasible, clearance=clearance)
 
 
 def _expand(
@@ -261,7 +254,7 @@ def unseen_vehicles(seed: int = 0, repeats: int = 3) -> list[TestSpec]:
     specs = []
     for vehicle in UNSEEN_VEHICLES:
         for spec in _expand("unseen", rows, (vehicle,), seed):
-            specs.append(_replace(spec, test_id=spec.test_id.replace("/t", f"/{vehicle}_t")))
+            specs.append(replace(spec, test_id=spec.test_id.replace("/t", f"/{vehicle}_t")))
     return specs
 
 
@@ -334,7 +327,7 @@ def _each_row_once(campaign: str, vehicles, seed: int, rows: tuple[Row, ...]) ->
         for spec in _specs(campaign, picked, (vehicle,), seed + 100_000 * j, GRADE_ROWS_ALTERNATE):
             flip = spec.row in MIRRORED_ROWS and j % 2 == 1
             grade = -spec.grade if spec.row in GRADE_ROWS_ALTERNATE and j % 2 == 1 else spec.grade
-            specs.append(_replace(spec, test_id=spec.test_id.replace("/t01", f"/{name}"), mirror=flip, grade=grade))
+            specs.append(replace(spec, test_id=spec.test_id.replace("/t01", f"/{name}"), mirror=flip, grade=grade))
     return [_with_feasibility(s) for s in specs]
 
 
@@ -374,7 +367,7 @@ def _cars(n_cars: int, seed: int, rows: tuple[Row, ...], population) -> Iterator
         flip = spec.row in MIRRORED_ROWS and lap % 2 == 1
         grade = -spec.grade if spec.row in GRADE_ROWS_ALTERNATE and lap % 2 == 1 else spec.grade
         test_id = f"cars{seed}/{spec.row}/{vehicle.name}"
-        yield _with_feasibility(_replace(spec, test_id=test_id, mirror=flip, grade=grade))
+        yield _with_feasibility(replace(spec, test_id=test_id, mirror=flip, grade=grade))
 
 
 def far_unseen(n_vehicles: int = 10, seed: int = FAR_FLEET_SEED) -> list[TestSpec]:
@@ -432,10 +425,10 @@ def near_limit_speed(spec: TestSpec, surface: str, share: float = 1.0) -> float:
     lower speed would leave the loop further from the limit, where a wrong vy_hat costs the controller less.
     """
     mu_g = get_surface(surface).mu * G
-    base = _replace(spec, surface=surface, initial_speed_kph=None)
+    base = replace(spec, surface=surface, initial_speed_kph=None)
 
     def drivable(v: float) -> bool:
-        accel, clearance = feasibility(_replace(base, speed_kph=float(v)))
+        accel, clearance = feasibility(replace(base, speed_kph=float(v)))
         return accel <= FEASIBLE_SHARE_OF_MU * mu_g and clearance > MARGINAL_CLEARANCE
 
     top = float(spec.speed_kph)
@@ -463,7 +456,7 @@ def on_surface(specs: list[TestSpec], surface: str, share: float = 1.0) -> list[
         speed = near_limit_speed(spec, surface, share)
         moved.append(
             _with_feasibility(
-                _replace(
+                replace(
                     spec,
                     surface=surface,
                     speed_kph=speed,
