@@ -12,6 +12,10 @@ Rows, every one on the same pieces of a real-log folder (``train.real_logs.load_
 - KF_LOO (``--loo``): KF given what ``vvenv identify`` finds on the car's other logs (leave one out; the prior
   where it refuses).
 - KF_AY: KF with the a_y measurement and its offset state (``ay_std`` = 1 m/s^2): the ablation of a_y.
+- REAR_AXLE: the rear-axle filter (``vvenv.estimation.rear_axle``: vy from the gyro and the rear axle's slip, C_r
+  identified online from its prior), what ``vvenv estimate --model rear_axle`` does on one log.
+- REAR_AXLE_LOO: the same, its prior the C_r (and std) that the car's other logs identified, pooled
+  (``rear_axle.pooled_rear_stiffness``; leave one out).
 - DEFAULT: the shipped FNN estimator (``vvenv estimate --model default``).
 
 Scores: pooled vy RMSE [m/s] over all samples, NRMS per piece (mean) [%], sideslip error RMS [deg] where
@@ -31,6 +35,7 @@ import argparse
 import json
 import tempfile
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -39,8 +44,9 @@ from train.markdown import table
 from train.real_logs import load_real_logs, scores
 from vvenv.errors import LogError
 from vvenv.estimation import load_estimator
-from vvenv.estimation.filter_estimator import filter_log
+from vvenv.estimation.filter_estimator import REAR_AXLE_MODEL, filter_log
 from vvenv.estimation.kalman import TEXTBOOK, KalmanTuning, wheel_vx, with_stiffness
+from vvenv.estimation.rear_axle import pooled_rear_stiffness
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY
 from vvenv.files import write_atomic
@@ -49,7 +55,7 @@ from vvenv.provenance import machine, source_commit
 from vvenv.simulator.vehicles import WHEELS
 
 PUBLISHED_STIFFNESS = {"ferrari_250lm": (0.7e5, 1.2e5), "hyundai_genesis": (152_838.0, 269_702.0)}  # module doc
-ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "KF_LOO", "KF_AY", "DEFAULT")
+ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "KF_LOO", "KF_AY", "REAR_AXLE", "REAR_AXLE_LOO", "DEFAULT")
 SHARED_REAL = Path(__file__).resolve().parent.parent.parent / "shared" / "real"
 
 
@@ -88,10 +94,34 @@ def score_folder(folder, default_model: bool = True) -> dict:
         if artifact is not None:
             out, _masked, _backend, _fault = run_estimator(artifact, vehicle, {s: c[s] for s in SIGNALS})
             estimates["DEFAULT"].append((out[:, 0], out[:, 1], None))
+    estimates["REAR_AXLE"], estimates["REAR_AXLE_LOO"], rear_loo = _rear_axle(vehicle, pieces)
     truths = [(c["vx"], c["vy"]) for c in pieces]
     result = {row: _scores(truths, est) for row, est in estimates.items() if est}
-    result.update(vehicle=name, pieces=ids, published=given)
+    result.update(vehicle=name, pieces=ids, published=given, rear_axle_stiffness_loo=rear_loo)
     return result
+
+
+def _rear_axle(vehicle, pieces):
+    """The REAR_AXLE and REAR_AXLE_LOO rows' estimates per piece, and the (C_r, std) [N/rad] each LOO run started
+    from: each log once from the per-load prior (its identified C_r and its evidence), then each again with the
+    other logs' evidence pooled into its prior."""
+    cold, evidence, loo, priors = [], [], [], []
+    for c in pieces:
+        out = filter_log(vehicle, c, core=REAR_AXLE_MODEL)
+        cold.append((out["vx"], out["vy"], out["vy_std"]))
+        evidence.append(out["estimator"].kf.evidence)
+    prior_f, prior_r = vehicle.prior_stiffness
+    for i, c in enumerate(pieces):
+        rear, std = pooled_rear_stiffness(vehicle, [e for j, e in enumerate(evidence) if j != i])
+        priors.append((rear, std))
+        car = replace(
+            with_stiffness(vehicle, rear * prior_f / prior_r, rear),
+            front_axle_stiffness_std=std * prior_f / prior_r,
+            rear_axle_stiffness_std=std,
+        )
+        out = filter_log(car, c, core=REAR_AXLE_MODEL)
+        loo.append((out["vx"], out["vy"], out["vy_std"]))
+    return cold, loo, priors
 
 
 def leave_one_out(folder) -> dict:

@@ -43,7 +43,7 @@ from vvenv.errors import InvalidParameterError, LogError
 from vvenv.estimation import OnlineEstimator, load_estimator
 from vvenv.estimation.backends import make_estimator
 from vvenv.estimation.features import INPUT_SIGNALS
-from vvenv.estimation.filter_estimator import FILTER_MODEL
+from vvenv.estimation.filter_estimator import FILTER_MODELS
 from vvenv.estimation.identify import (
     CONSISTENT_RATIO,
     CORNERING_AY,
@@ -319,7 +319,8 @@ def estimate_log(
             order of ``GUARD_REASONS``). Written to a temporary file and renamed when complete.
         model: ``"default"`` (the shipped estimator), ``"ensemble"`` (the shipped ensemble), ``"physics"`` (the
             shipped hybrid), ``"kf"`` (the single-track Kalman filter, ``vvenv.estimation.kalman``: columns
-            time,vx_hat,vy_hat,vy_std) or the path of a trained ``estimator.npz`` / ``ensemble.npz``.
+            time,vx_hat,vy_hat,vy_std), ``"rear_axle"`` (the rear-axle filter, ``vvenv.estimation.rear_axle``: the
+            same columns) or the path of a trained ``estimator.npz`` / ``ensemble.npz``.
         info: if given, filled with ``rate_hz`` (the log's), ``estimator_rate_hz``, ``resampled``, ``sigma``
             (whether the CSV has the std columns), ``backend`` (which ran), ``masked`` (the inputs the
             plausibility gate masked, per channel), ``columns`` (the CSV's header), ``faults`` (samples per
@@ -339,7 +340,7 @@ def estimate_log(
     refuse_input_as_output(out_path, [in_path])
     if backend not in BACKENDS:  # checked before the log is read
         raise LogError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
-    rate_hz = FILTER_RATE_HZ if str(model) == FILTER_MODEL else float(load_estimator(model).spec["rate_hz"])
+    rate_hz = FILTER_RATE_HZ if str(model) in FILTER_MODELS else float(load_estimator(model).spec["rate_hz"])
     time, signals, recorded = read_log_and_vehicle(in_path)
     car = _vehicle_of(in_path, vehicle, recorded, info)
     _warn_inconsistent(in_path, signals, car, info)

@@ -52,7 +52,7 @@ def test_the_filter_estimator_beats_the_trivial_estimates_on_the_real_lap():
     assert rmse(out["vx"] - c["vx"]) < 0.1
 
 
-@pytest.mark.parametrize("model", ["default", "ensemble", "physics", "kf"])
+@pytest.mark.parametrize("model", ["default", "ensemble", "physics", "kf", "rear_axle"])
 def test_the_env_observes_what_the_estimator_declares(model):
     """gym.make(id, estimator=model): the observation adds vx_hat, vy_hat and exactly the outputs the estimator
     declares (outputs_of: the filter's vy_std alone, the ensemble's two stds, the physics model's stiffness)."""
@@ -69,10 +69,12 @@ def test_the_env_observes_what_the_estimator_declares(model):
         env.close()
 
 
-def test_an_env_runs_the_filter_and_passes_the_env_checker():
-    """gym.make(id, estimator="kf") passes the Gymnasium env checker; on the lane change its vy_hat is the filter
-    run afterwards on the observed inputs (float32 of it: the observation's precision), and vy_std is its own."""
-    env = gym.make("vvenv/DoubleLaneChange-v0", vehicle="e_class_sedan", estimator="kf")
+@pytest.mark.parametrize("model", ["kf", "rear_axle"])
+def test_an_env_runs_the_filter_and_passes_the_env_checker(model):
+    """gym.make(id, estimator=model) passes the Gymnasium env checker for both filters; on the lane change its
+    vy_hat is the filter run afterwards on the observed inputs (float32 of it: the observation's precision), and
+    vy_std is its own."""
+    env = gym.make("vvenv/DoubleLaneChange-v0", vehicle="e_class_sedan", estimator=model)
     try:
         check_env(env.unwrapped)
         check_env(env, skip_render_check=True)
@@ -93,5 +95,5 @@ def test_an_env_runs_the_filter_and_passes_the_env_checker():
     # the wrapper estimated each observation as it came: the first one at the reset, then one per step
     rows.append(np.array([obs["acceleration"][0], obs["acceleration"][1], obs["angular_rate"][2],
                           obs["steering_wheel_angle"][0], *obs["wheel_speed"]], dtype=np.float64))  # fmt: skip
-    replay, _ = make_estimator("kf", car).run_all(np.array(rows))
+    replay, _ = make_estimator(model, car).run_all(np.array(rows))
     np.testing.assert_array_equal(np.array(seen, np.float32), replay[1:, 1:3].astype(np.float32))

@@ -26,8 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "with --model ensemble (or an ensemble.npz) also vx_std,vy_std: their standard deviations [m/s];\n"
         "with --model physics also c_front,c_rear,c_front_std,c_rear_std: the axle cornering stiffness in\n"
         "use [N/rad], from the params.json (front_axle_stiffness, rear_axle_stiffness) or identified while\n"
-        "the log runs; with --model kf time,vx_hat,vy_hat,vy_std. Last, every model: fault, the code of the\n"
-        "channel fault seen in the sample (0 none, 1 an input masked by the gate, 2 a wheel dropped out,\n"
+        "the log runs; with --model kf or rear_axle time,vx_hat,vy_hat,vy_std. Last, every model: fault, the\n"
+        "code of the channel fault seen in the sample (0 none, 1 an input masked by the gate, 2 a wheel dropped out,\n"
         "3 the yaw rate stuck while the steering moves, 4 frozen inputs, 5 a yaw rate whose unit contradicts\n"
         "a_y / vx (deg/s?), 6 a steering sign opposite to the yaw rate's)."
     )
@@ -52,7 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="default",
         help="'default' (shipped estimator), 'ensemble' (shipped ensemble: adds vx_std, vy_std), 'physics' (shipped "
         "hybrid that knows the car's axle stiffness: adds c_front, c_rear and their std), 'kf' (the single-track "
-        "Kalman filter: adds vy_std; the params.json's front/rear_axle_stiffness where given) or a trained "
+        "Kalman filter: adds vy_std; the params.json's front/rear_axle_stiffness where given), 'rear_axle' (the "
+        "rear-axle filter, its stiffness identified while the log runs: adds vy_std) or a trained "
         "estimator.npz / ensemble.npz",
     )
 

@@ -8,7 +8,7 @@ from gymnasium import spaces
 
 from vvenv.estimation import load_estimator
 from vvenv.estimation.backends import check_backend, make_estimator, outputs_of
-from vvenv.estimation.filter_estimator import FILTER_MODEL
+from vvenv.estimation.filter_estimator import FILTER_MODELS
 
 ESTIMATE_SPACE = spaces.Box(-100.0, 100.0, (1,), np.float32)
 ESTIMATE_KEYS = ("vx_hat", "vy_hat")
@@ -45,7 +45,8 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         env: a vvenv env (its ``unwrapped.vehicle`` gives the parameters the features use).
         model: ``"default"``, ``"ensemble"`` (the shipped ensemble: estimates with sigma), ``"physics"`` (the
             shipped hybrid, identifying the car's axle stiffness while it drives), ``"kf"`` (the single-track
-            Kalman filter: ``vy_std`` too, the car's given stiffness or the per-load prior), or the path of an
+            Kalman filter: ``vy_std`` too, the car's given stiffness or the per-load prior), ``"rear_axle"`` (the
+            rear-axle filter: ``vy_std`` too, its stiffness identified online), or the path of an
             ``estimator.npz`` (``vvenv train``) or ``ensemble.npz`` (``vvenv ensemble``). The keys it adds are
             those its estimator declares (``vvenv.estimation.backends.outputs_of``).
         monitor: detect and mask sensor faults (``OnlineEstimator(..., monitor=True)``); then every step's
@@ -76,7 +77,7 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
             extra["backend"] = backend
         gym.utils.RecordConstructorArgs.__init__(self, model=str(model), **extra)
         gym.ObservationWrapper.__init__(self, env)
-        self.model = FILTER_MODEL if str(model) == FILTER_MODEL else load_estimator(model)
+        self.model = str(model) if str(model) in FILTER_MODELS else load_estimator(model)
         self.monitor, self.bias_compensation = bool(monitor), bool(bias_compensation)
         self.outputs = outputs_of(self.model)  # what the estimator reports: the observation's keys
         self.sigma_keys = tuple(c for c in self.outputs.columns if c in SIGMA_KEYS)

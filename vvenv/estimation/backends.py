@@ -9,7 +9,8 @@ Both backends take the same samples and give the same estimates (tested within 1
   monitor or the bias compensation, which are numpy only.
 
 ``"auto"`` takes the compiled step where it covers the model and a C compiler builds it, else numpy. The model
-``"kf"`` is the single-track Kalman filter (``FilterEstimator``, compiled or numpy alike). Every estimator it
+``"kf"`` is the single-track Kalman filter (``FilterEstimator``, compiled or numpy alike), ``"rear_axle"`` the
+rear-axle filter with its stiffness identified online (``vvenv.estimation.rear_axle``, numpy). Every estimator it
 returns is an ``Estimator`` (``vvenv.estimation.protocol``): ``reset()``, ``step(ax, ay, r, steering_wheel_angle,
 omega) -> (vx_hat, vy_hat)``, ``run_all(inputs)``, ``sigma``, ``stiffness``, ``fault``, ``status``, ``backend``
 and ``outputs``, what it reports besides the velocities (``outputs_of(model)`` before one is made).
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 from vvenv.errors import CompilerError, InvalidParameterError
 from vvenv.estimation.export import CompiledEstimator, ExportError
-from vvenv.estimation.filter_estimator import FILTER_MODEL, FilterEstimator
+from vvenv.estimation.filter_estimator import FILTER_MODELS, FilterEstimator
 from vvenv.estimation.loading import load_estimator
 from vvenv.estimation.online import OnlineEstimator, outputs_of_artifact
 from vvenv.estimation.protocol import Outputs, check_backend_name
@@ -54,7 +55,7 @@ def make_estimator(
 
     Args:
         model: an artifact or what ``load_estimator`` takes (``"default"``, ``"ensemble"``, ``"physics"``, a path),
-            or ``"kf"``: the single-track Kalman filter (``FilterEstimator``: no artifact, the car's parameters).
+            or ``"kf"`` / ``"rear_axle"``: a filter (``FilterEstimator``: no artifact, the car's parameters).
         vehicle: an ``EstimatorVehicle`` or what ``EstimatorVehicle.load`` takes (a catalog name, a params.json, a
             dict, a ``VehicleParams``).
         backend: ``"auto"``, ``"numpy"`` or ``"compiled"`` (see the module docstring).
@@ -66,10 +67,12 @@ def make_estimator(
     """
     check_backend(backend, monitor, bias_compensation)
     vehicle = EstimatorVehicle.load(vehicle)  # read and checked once: every part takes this record
-    if str(model) == FILTER_MODEL:
+    if str(model) in FILTER_MODELS:
         if monitor or bias_compensation:
-            raise InvalidParameterError("the monitor and the bias compensation run with a trained model, not 'kf'")
-        return FilterEstimator(vehicle, backend=backend)
+            raise InvalidParameterError(
+                f"the monitor and the bias compensation run with a trained model, not {model!r}"
+            )
+        return FilterEstimator(vehicle, backend=backend, core=str(model))
     artifact = load_estimator(model)
     if backend != "numpy" and compiled_covers(monitor, bias_compensation):
         try:
@@ -82,6 +85,6 @@ def make_estimator(
 
 def outputs_of(model) -> Outputs:
     """What ``make_estimator(model, ...)``'s estimators report besides the velocities (before one is made)."""
-    if str(model) == FILTER_MODEL:
+    if str(model) in FILTER_MODELS:
         return FilterEstimator.outputs
     return outputs_of_artifact(load_estimator(model))

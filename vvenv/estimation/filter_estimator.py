@@ -24,9 +24,12 @@ from vvenv.estimation.gate import PlausibilityGate
 from vvenv.estimation.identify import GUARD_CODES, IdentificationGuard, guard_reason
 from vvenv.estimation.kalman import CompiledKF, KalmanTuning, SingleTrackKF, wheel_vx
 from vvenv.estimation.protocol import Estimate, Outputs, check_backend_name
+from vvenv.estimation.rear_axle import CompiledRearAxle, RearAxleFilter, RearAxleTuning
 from vvenv.estimation.vehicle import EstimatorVehicle
 
 FILTER_MODEL = "kf"  # the name make_estimator, the envs and vvenv estimate take for it
+REAR_AXLE_MODEL = "rear_axle"  # the rear-axle filter (``vvenv.estimation.rear_axle``), numpy
+FILTER_MODELS = (FILTER_MODEL, REAR_AXLE_MODEL)
 
 
 class FilterEstimator:
@@ -35,28 +38,40 @@ class FilterEstimator:
     Args:
         vehicle: an ``EstimatorVehicle`` or what ``EstimatorVehicle.load`` takes (a params dict, a catalog
             ``VehicleParams``; the axle stiffness used only where the parameters give it).
-        tuning: the filter's ``KalmanTuning``.
+        tuning: the filter's ``KalmanTuning`` (``RearAxleTuning`` with ``core="rear_axle"``).
         rate_hz: the sample rate [Hz].
         backend: "auto" (compiled where a C compiler builds it, else numpy), "numpy" or "compiled".
+        core: ``FILTER_MODEL`` (the single-track Kalman filter) or ``REAR_AXLE_MODEL`` (the rear-axle filter).
     """
 
     outputs = Outputs(vy_std=True)
     stiffness = None  # held at the given value or the prior: nothing identified online
 
-    def __init__(self, vehicle, tuning: KalmanTuning | None = None, rate_hz: float = 100.0, backend: str = "auto"):
+    def __init__(
+        self,
+        vehicle,
+        tuning: KalmanTuning | RearAxleTuning | None = None,
+        rate_hz: float = 100.0,
+        backend: str = "auto",
+        core: str = FILTER_MODEL,
+    ):
         check_backend_name(backend)
+        if core not in FILTER_MODELS:
+            raise InvalidParameterError(f"unknown filter {core!r}; valid filters: {', '.join(FILTER_MODELS)}")
         self.vehicle = EstimatorVehicle.load(vehicle)
-        self.kf: CompiledKF | SingleTrackKF
+        self.kf: CompiledKF | SingleTrackKF | CompiledRearAxle | RearAxleFilter
+        rear = core == REAR_AXLE_MODEL
+        reference, compiled = (RearAxleFilter, CompiledRearAxle) if rear else (SingleTrackKF, CompiledKF)
         if backend == "numpy":
-            self.kf = SingleTrackKF(self.vehicle, tuning, rate_hz)
+            self.kf = reference(self.vehicle, tuning, rate_hz)
         else:
             try:
-                self.kf = CompiledKF(self.vehicle, tuning, rate_hz)
+                self.kf = compiled(self.vehicle, tuning, rate_hz)
             except CompilerError:
                 if backend == "compiled":
                     raise
-                self.kf = SingleTrackKF(self.vehicle, tuning, rate_hz)
-        self.backend = "compiled" if isinstance(self.kf, CompiledKF) else "numpy"
+                self.kf = reference(self.vehicle, tuning, rate_hz)
+        self.backend = "compiled" if isinstance(self.kf, CompiledKF | CompiledRearAxle) else "numpy"
         radius = self.vehicle.tire_radius
         self.gate = PlausibilityGate(radius, rate_hz)
         self.guard = IdentificationGuard(radius, rate_hz)
@@ -79,7 +94,7 @@ class FilterEstimator:
         if not self.started:
             self.kf.reset(float(r[0]))
             self.started = True
-        if isinstance(self.kf, CompiledKF):
+        if self.backend == "compiled":
             return self.kf.run(vx, swa, r, ay)
         out = np.array([self.kf.step(*row) for row in zip(vx, swa, r, ay, strict=True)]).reshape(-1, 2)
         return out[:, 0], out[:, 1]
@@ -126,11 +141,12 @@ class FilterEstimator:
 CHUNK = 65536  # samples per block of filter_log: its memory stays a few MB whatever the log's length
 
 
-def filter_log(vehicle, signals: dict, tuning: KalmanTuning | None = None, rate_hz: float = 100.0) -> dict:
-    """``FilterEstimator`` over one log from a cold start, block by block: {"vx", "vy", "vy_std"} [m/s] arrays,
-    "fault" (the guard's code per sample) and "masked" (samples the gate masked per input) from ``signals`` (the
-    columns of ``features.INPUT_SIGNALS``, finite)."""
-    estimator = FilterEstimator(vehicle, tuning, rate_hz)
+def filter_log(vehicle, signals: dict, tuning=None, rate_hz: float = 100.0, core: str = FILTER_MODEL) -> dict:
+    """``FilterEstimator`` (``core``: ``FILTER_MODELS``) over one log from a cold start, block by block: {"vx",
+    "vy", "vy_std"} [m/s] arrays, "fault" (the guard's code per sample), "masked" (samples the gate masked per
+    input) and "estimator" (the ``FilterEstimator`` at the log's end: e.g. what the rear-axle filter identified)
+    from ``signals`` (the columns of ``features.INPUT_SIGNALS``, finite)."""
+    estimator = FilterEstimator(vehicle, tuning, rate_hz, core=core)
     n = len(signals[INPUT_SIGNALS[0]])
     out = {"vx": np.empty(n), "vy": np.empty(n), "vy_std": np.empty(n), "fault": np.zeros(n, dtype=np.int64)}
     for k in range(0, n, CHUNK):
@@ -139,4 +155,5 @@ def filter_log(vehicle, signals: dict, tuning: KalmanTuning | None = None, rate_
         out["vx"][k : k + len(block)], out["vy"][k : k + len(block)], out["vy_std"][k : k + len(block)] = values.T
         out["fault"][k : k + len(block)] = fault
     out["masked"] = estimator.status["gate"]["masked"]
+    out["estimator"] = estimator
     return out

@@ -25,8 +25,8 @@ def resolve_estimator(model) -> Path:
     path = SHIPPED.get(str(model), Path(model))
     if not path.exists():
         raise InvalidParameterError(
-            f"estimator file {path} does not exist; use 'default', 'ensemble', 'physics', 'kf' (vvenv estimate) or a "
-            "trained estimator.npz / ensemble.npz"
+            f"estimator file {path} does not exist; use 'default', 'ensemble', 'physics', 'kf', 'rear_axle' (vvenv "
+            "estimate) or a trained estimator.npz / ensemble.npz"
         )
     return path
 

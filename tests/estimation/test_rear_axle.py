@@ -1,0 +1,135 @@
+"""The rear-axle filter (vvenv.estimation.rear_axle) against closed forms, a simulated car, its C twin and the real
+race car."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import scipy.signal
+from single_track import VEHICLE, bicycle_episode
+from toolchain import CC
+
+from train.real_logs import DEFAULT_REAL, _read_piece
+from vvenv.errors import InvalidParameterError
+from vvenv.estimation.features import INPUT_SIGNALS
+from vvenv.estimation.filter_estimator import FilterEstimator, filter_log
+from vvenv.estimation.kalman import wheel_vx, with_stiffness
+from vvenv.estimation.rear_axle import PRIOR_REL_STD, RearAxleFilter, RearAxleTuning, butterworth_highpass
+from vvenv.estimation.vehicle import EstimatorVehicle
+
+RACE_CAR = json.loads((DEFAULT_REAL / "ferrari_250lm.json").read_text())
+rmse = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
+
+
+def test_the_highpass_is_scipys_butterworth():
+    """The closed-form bilinear Butterworth against scipy.signal.butter at cut-offs from 0.05 Hz to 0.4 fs:
+    1e-12 relative (a few roundings of the tangent)."""
+    for cutoff, rate in ((0.05, 100.0), (0.3, 100.0), (2.0, 50.0), (40.0, 100.0)):
+        b, a = scipy.signal.butter(2, cutoff, "highpass", fs=rate)
+        b0, b1, b2, a1, a2 = butterworth_highpass(cutoff, rate)
+        np.testing.assert_allclose([b0, b1, b2, a1, a2], [*b, *a[1:]], rtol=1e-12, atol=1e-15)
+    with pytest.raises(InvalidParameterError, match="cut-off"):
+        butterworth_highpass(50.0, 100.0)
+
+
+def test_steady_cornering_gives_the_single_track_closed_form():
+    """Constant speed and yaw rate, a_y = r vx: vy settles on the single-track model's steady state (Gillespie
+    ch. 6: alpha_r = m_r vx r / C_r) vy = l_r r - m_r vx^2 r / C_r with the given C_r (given without a std: held;
+    the identification has its own test), to 1e-9 m/s after 30 s (the lag's fixed point). Neither vy = 0 nor l_r r
+    is within 0.1 m/s of it."""
+    car = with_stiffness(EstimatorVehicle.load(VEHICLE), 90_000.0, 100_000.0)
+    vx, r = 20.0, 0.15
+    f = RearAxleFilter(car)
+    for _ in range(3000):
+        vy, vy_std = f.step(vx, 0.0, r, r * vx)
+    m_r = car.mass * car.lf / car.wheelbase
+    closed_form = car.lr * r - m_r * vx * vx * r / 100_000.0
+    assert vy == pytest.approx(closed_form, abs=1e-9)
+    assert abs(closed_form) > 0.1 and abs(closed_form - car.lr * r) > 0.1
+    assert vy_std > 0
+
+
+def test_the_stiffness_is_identified_from_a_cold_start_on_a_simulated_car():
+    """The linear single-track model (tests/single_track.py, exact RK4) at 20 m/s, steered by three sines at
+    0.2-1.1 Hz (peak a_y 3.8-5.4 m/s^2), a 0.5 m/s^2 accelerometer offset: from the per-load prior (C_r 109 kN/rad)
+    the identified C_r is within 15 % of the car's after 10 s, for a car 0.64x and 1.8x the prior. The 15 %: the
+    quasi-static model's own error at these frequencies (measured 10 % and 5 %), since F_yr = m_r r vx leaves out
+    m_r dvy/dt and I_z dr/dt / L. The prior alone would be 56 % and 45 % off."""
+    car = EstimatorVehicle.load(VEHICLE)
+    prior = car.prior_stiffness[1]
+
+    def delta(t):
+        w = 2 * math.pi * t
+        return math.radians(1.5) * (math.sin(0.2 * w) + 0.6 * math.sin(0.53 * w + 1) + 0.4 * math.sin(1.1 * w + 2))
+
+    for stiffness in ((60e3, 70e3), (150e3, 200e3)):
+        episode = bicycle_episode(20.0, delta, 12.0, stiffness=stiffness)
+        vx = wheel_vx(episode.omega, car.tire_radius)
+        f = RearAxleFilter(car)
+        for i, (v, r, ay) in enumerate(zip(vx, episode.r, episode.ay + 0.5, strict=True)):
+            f.step(v, 0.0, r, ay)
+            if i == 1000:
+                assert f.rear_stiffness[0] == pytest.approx(stiffness[1], rel=0.15)
+        assert abs(prior / stiffness[1] - 1) > 0.4  # the prior alone fails the bound
+
+
+def test_numpy_and_c_agree_bit_for_bit_and_step_equals_the_blocks():
+    """The whole real race lap with a wheel drop-out: the compiled filter (c/rear_axle.c, -ffp-contract=off) gives
+    the bits of the numpy reference, and ``step`` per sample the bits of ``run_all`` on the block."""
+    c = _read_piece(DEFAULT_REAL / "ferrari_250lm__lap_00.csv.gz")
+    u = np.stack([c[s] for s in INPUT_SIGNALS], axis=1)
+    u[1500:1700, 4:8] = 0.0
+    numpy_filter = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy")
+    reference, _ = numpy_filter.run_all(u)
+    stepper = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy")
+    steps = np.array([(*stepper.step(*row[:4], row[4:]), stepper.sigma[1]) for row in u[:3000]])
+    assert np.array_equal(steps, reference[:3000])
+    if CC is None:
+        pytest.skip("no C compiler: the numpy filter ran")
+    compiled = FilterEstimator(RACE_CAR, core="rear_axle", backend="compiled")
+    block, _ = compiled.run_all(u)
+    assert compiled.backend == "compiled"
+    assert np.array_equal(block, reference)
+    assert compiled.kf.rear_stiffness == numpy_filter.kf.rear_stiffness
+
+
+def test_beats_the_reference_filter_and_the_trivial_estimates_on_the_real_race_car():
+    """The 11 pieces of the Ferrari 250 LM (tests/fixtures/real), each from a cold start, no stiffness given:
+    pooled vy RMSE at most the 0.345 m/s of the linear KF *given* the published stiffness (tests/fixtures/real/
+    README.md) and under half of vy = 0's (0.744); l_r r scores 0.998, vy = 0 0.744: both fail. Each piece's
+    identified C_r within 25 % of the 85 kN/rad that a batch fit to the truth gives (shared/real README)."""
+    errors, zero, kinematic = [], [], []
+    for path in sorted(DEFAULT_REAL.glob("*.csv.gz")):
+        c = _read_piece(path)
+        estimator = FilterEstimator(RACE_CAR, core="rear_axle")
+        out, _ = estimator.run_all(np.stack([c[s] for s in INPUT_SIGNALS], axis=1))
+        errors.append(out[:, 1] - c["vy"])
+        zero.append(c["vy"])
+        kinematic.append(RACE_CAR["lr"] * c["yaw_rate"] - c["vy"])
+        assert estimator.kf.rear_stiffness[0] == pytest.approx(85e3, rel=0.25)
+    pooled = rmse(np.concatenate(errors))
+    assert rmse(np.concatenate(zero)) > 0.345 and rmse(np.concatenate(kinematic)) > 0.345
+    assert pooled <= 0.345 and pooled < 0.5 * rmse(np.concatenate(zero))
+
+
+def test_a_biased_accelerometer_moves_vy_by_less_than_2_cm_per_s():
+    """A 0.5 m/s^2 offset on a_y over the first four real race laps: vy moves by less than 0.02 m/s at any sample
+    (measured at most 0.012): the offset's ramp in the integral of a_y - r vx is removed by the high-pass, and vy
+    itself is read from the gyro. An integrator of a_y - r vx would drift by 0.5 m/s every second."""
+    for path in sorted(DEFAULT_REAL.glob("*.csv.gz"))[:4]:
+        c = _read_piece(path)
+        clean = filter_log(RACE_CAR, c, core="rear_axle")
+        biased = filter_log(RACE_CAR, dict(c, ay=c["ay"] + 0.5), core="rear_axle")
+        assert np.abs(biased["vy"] - clean["vy"]).max() < 0.02
+
+
+def test_bad_settings_and_names_are_refused():
+    """Non-physical tuning values and an unknown filter: typed errors naming what is valid."""
+    with pytest.raises(InvalidParameterError, match="highpass_hz"):
+        RearAxleTuning(highpass_hz=-0.3)
+    with pytest.raises(InvalidParameterError, match="bound"):
+        RearAxleTuning(bound=0.5)
+    with pytest.raises(InvalidParameterError, match="valid filters: kf, rear_axle"):
+        FilterEstimator(RACE_CAR, core="ekf")
+    assert PRIOR_REL_STD == pytest.approx(math.log(24 / 7) / math.sqrt(12))

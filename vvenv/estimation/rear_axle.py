@@ -1,0 +1,274 @@
+"""The rear-axle filter: vy from the gyro and the rear axle's slip, its stiffness identified online
+(``vvenv estimate --model rear_axle``).
+
+Why the rear axle: the yaw rate r and the speed vx fix the rear axle's lateral force in steady cornering without
+the steering or the accelerometer. The moment balance about the front axle gives F_yr = m_r a_y (m_r = m l_f / L
+the rear axle's static mass share; the yaw-acceleration term I_z dr/dt / L is left out: it moved the real cars'
+vy by < 0.003 m/s), and a_y = r vx in steady cornering, so the rear axle's slip angle is alpha_r = m_r r vx / C_r
+and
+
+    vy = l_r r - vx alpha_r = l_r r - theta m_r vx^2 r,      theta = 1 / C_r [rad/N],
+
+the single-track model's steady state (Gillespie, *Fundamentals of Vehicle Dynamics*, ch. 6, steady-state
+cornering: alpha_r = W_r V^2 / (C_alpha_r g R), with V / R = r), lagged by the lateral mode's time constant
+tau = m vx / (C_f + C_r) (the first-order response of the lateral balance). Nothing of the front axle enters: a
+steering gain that is off, the front tires' compliance or their saturation (an understeering car at the limit) do
+not move vy.
+
+theta is identified online from the accelerometer without trusting its offset or its slow errors: the integral
+of a_y - r vx is vy itself plus the offset's ramp and a constant, so after a high-pass H that removes both
+(a 2nd-order Butterworth at ``highpass_hz``), y = H(lag(l_r r)) - H(int (a_y - r vx) dt) = theta x with
+x = H(lag(m_r vx^2 r)): a linear measurement of a constant parameter. In the textbook's terms (Simon, *Optimal
+State Estimation*, ch. 3 and 5: the Kalman filter of a constant, F = 1, Q = 0, in its information form) with the
+prior theta_0 = 1 / C_r,prior and P_0 = (rel_std theta_0)^2:
+
+    P^-1 = P_0^-1 + sum x^2 / R,       theta = P (theta_0 / P_0 + sum x y / R),
+
+R the measurement's noise, estimated as the mean square of the innovations y - theta x so far (the filter learns
+how well the model explains the car). Below ``v_min``, and for the HP's start-up transient, nothing is learnt;
+theta is held within [1 / (bound C_r,prior), bound / C_r,prior].
+
+vy_std^2 = lag(m_r vx^2 r)^2 P + R + (l_r r_std)^2 + (slip_std (l_r r - vy))^2: the stiffness's remaining
+uncertainty carried into vy, the model's error that the identification sees (above the high-pass), the gyro's
+offset through l_r r, and the slow part of the linear axle's error, a share of the slip term (``slip_std``). At low
+speed vx^2 -> 0 and vy -> l_r r, the kinematic single-track
+model (Rajamani section 2.2), with no blend to tune.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from vvenv.compiler import compile_shared
+from vvenv.errors import InvalidParameterError
+from vvenv.estimation.c_files import c_file
+from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.simulator.vehicles import WIDE
+
+# The prior's relative std of the per-load cornering stiffness: the std of ln(K_y / F_z) over the fleet of real
+# tires that ``vehicles.WIDE`` spans (7-24 /rad, cited there), log-uniform: ln(24 / 7) / sqrt(12) = 0.356.
+PRIOR_REL_STD = math.log(WIDE.cornering_stiffness[1] / WIDE.cornering_stiffness[0]) / math.sqrt(12.0)
+
+
+@dataclass(frozen=True)
+class RearAxleTuning:
+    """The rear-axle filter's settings (the module docstring).
+
+    Attributes:
+        highpass_hz: [Hz] the cut-off of the high-pass on both sides of the identification: 0.3, above the drift of
+            the a_y integral (offset, bank and roll change over seconds, < 0.1 Hz) and below the lateral mode's
+            bandwidth 1 / (2 pi tau), 0.5-1.6 Hz for tau = 0.1-0.3 s (the measured sensitivity: docs/design.md).
+        rel_std: the prior's relative std of 1 / C_r: ``PRIOR_REL_STD`` (0.356, cited there).
+        bound: the identified C_r stays within [C_r,prior / bound, bound C_r,prior]: 4, i.e. 3.75-60 /rad per
+            newton of load, beyond every tire from worn winter tires (4.5 /rad) to slicks (34 /rad).
+        v_min: [m/s] below it nothing is learnt: 3 (the slip there is below the wheels' noise).
+        settle: the HP's start-up transient, in its time constants 1 / (2 pi highpass_hz): 5 (e^-5 < 1 %).
+        r_std: [rad/s] the gyro's offset and noise: 0.01 (``KalmanTuning.r_std``, cited there).
+        slip_std: the share of the slip term l_r r - vy that vy_std carries for the linear axle's slow error: 0.2.
+    """
+
+    highpass_hz: float = 0.3
+    rel_std: float = PRIOR_REL_STD
+    bound: float = 4.0
+    v_min: float = 3.0
+    settle: float = 5.0
+    r_std: float = 0.01
+    slip_std: float = 0.2
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise InvalidParameterError(f"RearAxleTuning.{f.name} must be finite and > 0, got {value!r}")
+        if self.bound < 1:
+            raise InvalidParameterError(f"RearAxleTuning.bound must be >= 1, got {self.bound}")
+
+
+def butterworth_highpass(cutoff_hz: float, rate_hz: float) -> tuple[float, float, float, float, float]:
+    """(b0, b1, b2, a1, a2) of the 2nd-order Butterworth high-pass by the bilinear transform with pre-warping
+    (a_0 = 1): the same coefficients as ``scipy.signal.butter(2, cutoff_hz, "highpass", fs=rate_hz)``."""
+    if not 0 < cutoff_hz < rate_hz / 2:
+        raise InvalidParameterError(f"the high-pass cut-off must be in (0, {rate_hz / 2}) Hz, got {cutoff_hz}")
+    k = math.tan(math.pi * cutoff_hz / rate_hz)
+    norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
+    return norm, -2.0 * norm, norm, 2.0 * (k * k - 1.0) * norm, (1.0 - math.sqrt(2.0) * k + k * k) * norm
+
+
+# The constants of one car and tuning, in the order of the C struct ``vv_ra_car`` (c/rear_axle.c).
+CAR_FIELDS = ("lr", "rear_mass", "tau_per_speed", "theta0", "p0", "b0", "b1", "b2", "a1", "a2", "start_samples",
+              "v_min", "bound", "floor_var", "slip_std", "dt", "learn")  # fmt: skip
+STATE_FIELDS = ("lag_kin", "lag_slip", "integral", "hp0", "hp1", "hp2", "hp3", "hp4", "hp5", "sxx", "sxy", "see",
+                "learnt", "samples", "theta", "p", "r_var")  # fmt: skip
+
+
+class RearAxleFilter:
+    """The filter of the module docstring for one car: ``step(vx, steering_wheel_angle, r, ay) -> (vy, vy_std)``
+    per sample (the steering is not read: the signature is the single-track filter's), in numpy (Python floats:
+    the reference of ``CompiledRearAxle``).
+
+    Args:
+        vehicle: an ``EstimatorVehicle`` (or what ``EstimatorVehicle.load`` takes). A given C_r is the prior's
+            centre with its given std (``rear_axle_stiffness_std``; 0: held, nothing learnt), else the per-load
+            prior (``EstimatorVehicle.prior_stiffness``) with ``tuning.rel_std``.
+        tuning: ``RearAxleTuning``.
+        rate_hz: the sample rate [Hz].
+    """
+
+    def __init__(self, vehicle, tuning: RearAxleTuning | None = None, rate_hz: float = 100.0):
+        self.vehicle = EstimatorVehicle.load(vehicle)
+        self.tuning = t = tuning or RearAxleTuning()
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise InvalidParameterError(f"rate_hz must be finite and > 0, got {rate_hz}")
+        v = self.vehicle
+        prior_f, prior_r = v.prior_stiffness
+        front = v.front_axle_stiffness if v.stiffness_given else prior_f
+        rear = v.rear_axle_stiffness if v.stiffness_given else prior_r
+        theta0 = 1.0 / rear  # [rad/N]
+        theta0_std = v.rear_axle_stiffness_std / rear**2 if v.stiffness_given else t.rel_std * theta0  # first order
+        learn = theta0_std > 0
+        self.car = dict(
+            zip(
+                CAR_FIELDS,
+                (
+                    v.lr,
+                    v.mass * v.lf / v.wheelbase,  # m_r [kg]
+                    v.mass / (front + rear),  # tau / vx [s^2/m]
+                    theta0,
+                    theta0_std**2 if learn else 1.0,  # P_0 (unused when held)
+                    *butterworth_highpass(t.highpass_hz, rate_hz),
+                    t.settle / (2.0 * math.pi * t.highpass_hz) * rate_hz,
+                    t.v_min,
+                    t.bound,
+                    (v.lr * t.r_std) ** 2,
+                    t.slip_std,
+                    1.0 / rate_hz,
+                    1.0 if learn else 0.0,
+                ),
+                strict=True,
+            )
+        )
+        self.reset()
+
+    def reset(self, r0: float = 0.0) -> None:
+        """A cold start: theta at its prior, every filter state at zero (``r0`` is not needed: the signature is
+        the single-track filter's)."""
+        state = dict.fromkeys(STATE_FIELDS, 0.0)
+        state["theta"] = self.car["theta0"]
+        state["p"] = self.car["p0"] if self.car["learn"] else 0.0
+        self.state = state
+
+    @property
+    def rear_stiffness(self) -> tuple[float, float]:
+        """(C_r, its std) [N/rad] in use: 1 / theta and the std from P (first order)."""
+        theta = _bounded(self.state["theta"], self.car)
+        return 1.0 / theta, math.sqrt(self.state["p"]) / theta**2
+
+    @property
+    def evidence(self) -> tuple[float, float]:
+        """What this log told about theta: (sum x^2 / R, sum x y / R) (0, 0 before R is known), to pool logs
+        (``pooled_rear_stiffness``)."""
+        s = self.state
+        return (s["sxx"] / s["r_var"], s["sxy"] / s["r_var"]) if s["r_var"] > 0 else (0.0, 0.0)
+
+    def step(self, vx: float, steering_wheel_angle: float, r: float, ay: float) -> tuple[float, float]:
+        """(vy [m/s], vy_std [m/s]) after this sample: vx [m/s] (the wheels'), r [rad/s], ay [m/s^2]."""
+        c, s = self.car, self.state
+        dt = c["dt"]
+        alpha = dt / (c["tau_per_speed"] * max(vx, 0.5) + dt)  # the lateral mode's lag (its 1/vx floored)
+        s["lag_kin"] += alpha * (c["lr"] * r - s["lag_kin"])
+        s["lag_slip"] += alpha * (c["rear_mass"] * vx * vx * r - s["lag_slip"])
+        s["integral"] += (ay - r * vx) * dt
+        z = _highpass(c, s, "hp0", "hp1", s["integral"])
+        a = _highpass(c, s, "hp2", "hp3", s["lag_kin"])
+        x = _highpass(c, s, "hp4", "hp5", s["lag_slip"])
+        s["samples"] += 1.0
+        if c["learn"] and vx > c["v_min"] and s["samples"] > c["start_samples"]:
+            y = a - z
+            innovation = y - s["theta"] * x
+            s["see"] += innovation * innovation
+            s["sxx"] += x * x
+            s["sxy"] += x * y
+            s["learnt"] += 1.0
+            if s["learnt"] > 100.0:  # R from at least 1 s of innovations
+                s["r_var"] = s["see"] / s["learnt"]
+                s["p"] = 1.0 / (1.0 / c["p0"] + s["sxx"] / s["r_var"])
+                s["theta"] = s["p"] * (c["theta0"] / c["p0"] + s["sxy"] / s["r_var"])
+        slip = _bounded(s["theta"], c) * s["lag_slip"]
+        share = c["slip_std"] * slip
+        var = s["lag_slip"] * s["lag_slip"] * s["p"] + s["r_var"] + c["floor_var"] + share * share
+        return s["lag_kin"] - slip, math.sqrt(var)
+
+
+def pooled_rear_stiffness(vehicle, evidence, tuning: RearAxleTuning | None = None) -> tuple[float, float]:
+    """(C_r, its std) [N/rad] from the per-load prior and the ``evidence`` of several logs of one car (each log's
+    ``RearAxleFilter.evidence``, its own R): the information form of the module docstring summed over the logs,
+    bounded as the filter bounds it. What ``vvenv evaluate-real`` gives a car's other logs (leave one out)."""
+    car = RearAxleFilter(EstimatorVehicle.load(vehicle).without_stiffness(), tuning).car
+    info = 1.0 / car["p0"] + sum(e[0] for e in evidence)
+    theta = _bounded((car["theta0"] / car["p0"] + sum(e[1] for e in evidence)) / info, car)
+    return 1.0 / theta, math.sqrt(1.0 / info) / theta**2
+
+
+def _bounded(theta: float, c: dict) -> float:
+    return min(max(theta, c["theta0"] / c["bound"]), c["theta0"] * c["bound"])
+
+
+def _highpass(c: dict, s: dict, k0: str, k1: str, u: float) -> float:
+    y = c["b0"] * u + s[k0]  # transposed direct form II
+    s[k0] = c["b1"] * u - c["a1"] * y + s[k1]
+    s[k1] = c["b2"] * u - c["a2"] * y
+    return y
+
+
+COMPILE_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off")  # no FMA: the reference's rounding
+
+
+class CompiledRearAxle(RearAxleFilter):
+    """``RearAxleFilter`` as compiled C (``c/rear_axle.c``, the same operations: equal bits): ``step`` one sample
+    in one ctypes call, ``run`` a whole block in one."""
+
+    _library = None
+
+    def __init__(self, vehicle, tuning: RearAxleTuning | None = None, rate_hz: float = 100.0):
+        if CompiledRearAxle._library is None:
+            lib = ctypes.CDLL(str(compile_shared("rear_axle", c_file("rear_axle.c"), COMPILE_FLAGS)))
+            real_p = ctypes.POINTER(ctypes.c_double)
+            lib.vv_ra_step.argtypes = [real_p, real_p, ctypes.c_double, ctypes.c_double, ctypes.c_double, real_p]
+            lib.vv_ra_step.restype = None
+            lib.vv_ra_run.argtypes = [real_p, real_p, ctypes.c_long, real_p, real_p]
+            lib.vv_ra_run.restype = None
+            CompiledRearAxle._library = lib
+        self._lib = CompiledRearAxle._library
+        self._out = (ctypes.c_double * 2)()
+        super().__init__(vehicle, tuning, rate_hz)
+        self._car = (ctypes.c_double * len(CAR_FIELDS))(*(self.car[k] for k in CAR_FIELDS))
+
+    @property
+    def state(self) -> dict:
+        """The C state as the reference's dict (a copy)."""
+        return dict(zip(STATE_FIELDS, self._state, strict=True))
+
+    @state.setter
+    def state(self, value: dict) -> None:
+        self._state = (ctypes.c_double * len(STATE_FIELDS))(*(value[k] for k in STATE_FIELDS))
+
+    def step(self, vx: float, steering_wheel_angle: float, r: float, ay: float) -> tuple[float, float]:
+        """One sample (as ``RearAxleFilter.step``)."""
+        self._lib.vv_ra_step(self._state, self._car, vx, r, ay, self._out)
+        return self._out[0], self._out[1]
+
+    def run(self, vx, steering_wheel_angle, r, ay) -> tuple[np.ndarray, np.ndarray]:
+        """(vy, vy_std) [m/s] per sample of the arrays vx [m/s], steering-wheel angle [rad] (not read), r [rad/s],
+        a_y [m/s^2], continuing from the current state."""
+        rows = np.ascontiguousarray(np.stack([vx, r, ay], axis=1), dtype=np.float64)
+        if not np.isfinite(rows).all():
+            bad = int(np.flatnonzero(~np.isfinite(rows).all(axis=1))[0])
+            raise InvalidParameterError(f"non-finite input in sample {bad}: {rows[bad]}")
+        out = np.empty((len(rows), 2))
+        real_p = ctypes.POINTER(ctypes.c_double)
+        self._lib.vv_ra_run(self._state, self._car, len(rows), rows.ctypes.data_as(real_p), out.ctypes.data_as(real_p))
+        return out[:, 0], out[:, 1]
