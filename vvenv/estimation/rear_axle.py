@@ -68,7 +68,9 @@ class RearAxleTuning:
         v_min: [m/s] below it nothing is learnt: 3 (the slip there is below the wheels' noise).
         settle: the HP's start-up transient, in its time constants 1 / (2 pi highpass_hz): 5 (e^-5 < 1 %).
         r_std: [rad/s] the gyro's offset and noise: 0.01 (``KalmanTuning.r_std``, cited there).
-        slip_std: the share of the slip term l_r r - vy that vy_std carries for the linear axle's slow error: 0.2.
+        slip_std: the share of the slip term l_r r - vy that vy_std carries for the linear axle's slow error: 0.9,
+            the maximum-likelihood value (Gaussian, grid of 0.01) on the simulated training fleet (``vvenv record
+            --campaign fleet --cars 60``: 60 random cars of ``vehicles.WIDE``), not on any real car.
     """
 
     highpass_hz: float = 0.3
@@ -77,7 +79,7 @@ class RearAxleTuning:
     v_min: float = 3.0
     settle: float = 5.0
     r_std: float = 0.01
-    slip_std: float = 0.2
+    slip_std: float = 0.9
 
     def __post_init__(self):
         for f in fields(self):
