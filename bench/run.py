@@ -854,10 +854,10 @@ def bench_estimator(args: argparse.Namespace) -> dict:
     import torch
 
     from train.models import torch_fnn
-    from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, OnlineEstimator, load_estimator
+    from vvenv.estimation import FNN_ESTIMATOR, EstimatorArtifact, OnlineEstimator, load_estimator
     from vvenv.simulator.vehicles import get_vehicle
 
-    artifact = EstimatorArtifact.load(DEFAULT_ESTIMATOR)
+    artifact = EstimatorArtifact.load(FNN_ESTIMATOR)
     online = OnlineEstimator(artifact, get_vehicle("e_class_suv"))
     rng = np.random.default_rng(0)
     n = max(2000, round(args.duration * 500))
@@ -951,7 +951,7 @@ def bench_estimator(args: argparse.Namespace) -> dict:
                 "estimator_c_state_bytes": "static RAM per car: sizeof(vvenv_state) of the float32 export",
                 "compiled": compiled,
                 "c_export": export,
-                "file": str(DEFAULT_ESTIMATOR.name),
+                "file": str(FNN_ESTIMATOR.name),
             }
         },
     }
@@ -975,8 +975,8 @@ sys.exit(code)
 
 
 # every model of vvenv estimate -> its keys; the targets of each (issue 28: 1e6 rows < 30 s for every shipped model)
-LOG_MODELS = {"default": "estimate_1e6_rows", "kf": "estimate_kf_1e6_rows", "ensemble": "estimate_ensemble_1e6_rows",
-              "physics": "estimate_physics_1e6_rows"}  # fmt: skip
+LOG_MODELS = {"default": "estimate_1e6_rows", "kf": "estimate_kf_1e6_rows", "fnn": "estimate_fnn_1e6_rows",
+              "ensemble": "estimate_ensemble_1e6_rows", "physics": "estimate_physics_1e6_rows"}  # fmt: skip
 LOG_TARGETS = {"s": 30.0, "peak_mb": 200.0}
 
 
@@ -1017,9 +1017,11 @@ def bench_logs(args: argparse.Namespace) -> dict:
                 "rows": LOG_ROWS,
                 "backend": backend,  # per model
                 "estimate_1e6_rows_s": "wall time of `vvenv estimate` (child process: imports, CSV parse, the step, "
-                "the CSV written) on a synthetic 1e6-row 100 Hz log, e_class_suv, default model",
+                "the CSV written) on a synthetic 1e6-row 100 Hz log, e_class_suv, default model (the rear-axle "
+                "filter)",
                 "estimate_1e6_rows_peak_mb": "peak resident memory of that process [MiB]",
                 "estimate_kf_1e6_rows_s": "the same with --model kf (the single-track Kalman filter)",
+                "estimate_fnn_1e6_rows_s": "the same with --model fnn (the paper's networks)",
                 "estimate_ensemble_1e6_rows_s": "the same with --model ensemble (its sigma: 2 more columns)",
                 "estimate_physics_1e6_rows_s": "the same with --model physics (the stiffness: 4 more columns)",
             }
@@ -1028,38 +1030,41 @@ def bench_logs(args: argparse.Namespace) -> dict:
 
 
 def bench_kalman(args: argparse.Namespace) -> dict:
-    """The single-track Kalman filter's step: the C (``CompiledKF.run``, a whole log in one call, per sample)
-    beside the numpy reference (``SingleTrackKF.step``, per call), on a synthetic drive of e_class_suv."""
+    """Both filters' steps (kf: the single-track Kalman filter; rear_axle: the rear-axle filter, the default): the
+    C (``run``, a whole log in one call, per sample) beside the numpy reference (``step``, per call), on a synthetic
+    drive of e_class_suv."""
     from vvenv.estimation.kalman import CompiledKF, SingleTrackKF
+    from vvenv.estimation.rear_axle import CompiledRearAxle, RearAxleFilter
 
     n = 200_000
     t = np.arange(n) / 100.0
     vx, swa = 20.0 + 5.0 * np.sin(t / 60.0), 0.8 * np.sin(2 * np.pi * t / 7.0)
     r, ay = vx * swa / 16.0 / 2.9, vx * vx * swa / 16.0 / 2.9
-    compiled, reference = CompiledKF("e_class_suv"), SingleTrackKF("e_class_suv")
-    c_us = []
-    for _ in range(args.repeats):
-        compiled.reset()
+    result, targets, details = {}, {}, {}
+    filters = {"kf": (CompiledKF, SingleTrackKF), "rear_axle": (CompiledRearAxle, RearAxleFilter)}
+    for name, (compiled_type, reference_type) in filters.items():
+        compiled, reference = compiled_type("e_class_suv"), reference_type("e_class_suv")
+        c_us = []
+        for _ in range(args.repeats):
+            compiled.reset()
+            start = time.perf_counter()
+            compiled.run(vx, swa, r, ay)
+            c_us.append((time.perf_counter() - start) / n * 1e6)
+        m = 5000
         start = time.perf_counter()
-        compiled.run(vx, swa, r, ay)
-        c_us.append((time.perf_counter() - start) / n * 1e6)
-    m = 5000
-    start = time.perf_counter()
-    for k in range(m):
-        reference.step(vx[k], swa[k], r[k], ay[k])
-    numpy_us = (time.perf_counter() - start) / m * 1e6
-    result = {"kf_step_c_us": round(min(c_us), 3), "kf_step_numpy_us": round(numpy_us, 1)}
-    result["kf_numpy_over_c"] = round(numpy_us / min(c_us), 1)
+        for k in range(m):
+            reference.step(vx[k], swa[k], r[k], ay[k])
+        numpy_us = (time.perf_counter() - start) / m * 1e6
+        result[f"{name}_step_c_us"], result[f"{name}_step_numpy_us"] = round(min(c_us), 3), round(numpy_us, 1)
+        result[f"{name}_numpy_over_c"] = round(numpy_us / min(c_us), 1)
+        targets[f"{name}_step_c_us_max"] = 10.0
+        details[f"{name}_step_c_us"] = f"best of {args.repeats} runs of {n} samples in one C call, per sample"
+        details[f"{name}_step_numpy_us"] = f"{m} calls of the numpy reference's step"
     return {
         **result,
-        "targets": {"kf_step_c_us_max": 10.0},
-        "pass": {"kf_step_c_us_max": result["kf_step_c_us"] < 10.0},
-        "details": {
-            "kalman": {
-                "kf_step_c_us": f"best of {args.repeats} runs of {n} samples in one C call, per sample",
-                "kf_step_numpy_us": f"{m} calls of the numpy reference's step",
-            }
-        },  # fmt: skip
+        "targets": targets,
+        "pass": {k: result[k[:-4]] < v for k, v in targets.items()},
+        "details": {"kalman": details},
     }
 
 
@@ -1209,8 +1214,9 @@ def print_summary(new: dict) -> None:
         for key in (f"{k}_{what}" for k in LOG_MODELS.values() for what in LOG_TARGETS):
             print(f"{key:<48}{new[key]:>10.1f}")
     if "kf_step_c_us" in new:
-        print(f"\n{'single-track Kalman filter':<48}")
-        for key in ("kf_step_c_us", "kf_step_numpy_us", "kf_numpy_over_c"):
+        print(f"\n{'the filters (kf: single-track, rear_axle: the default)':<48}")
+        whats = ("step_c_us", "step_numpy_us", "numpy_over_c")
+        for key in (f"{name}_{what}" for name in ("kf", "rear_axle") for what in whats):
             print(f"{key:<48}{new[key]:>10.3f}")
     for name, target in new.get("targets", {}).items():
         verdict = "PASS" if new["pass"][name] else "FAIL"

@@ -55,14 +55,19 @@ def test_help_prints_no_pybullet_banner(argv):
 
 
 def test_export_runs_without_the_physics_engine(tmp_path):
-    """``vvenv export`` never simulates: it writes the C without importing pybullet (no banner; the vehicle loader
-    is vvenv.estimation.vehicle_file, not the recorders)."""
-    done = _python(
-        "", "-m", "vvenv.cli", "export", "--format", "c", "--vehicle", "pickup_truck", "--out", str(tmp_path)
-    )
-    assert done.returncode == 0, done.stderr
-    assert BANNER not in done.stdout + done.stderr
-    assert (tmp_path / "vvenv_estimator.h").exists() and (tmp_path / "vvenv_estimator.c").exists()
+    """``vvenv export`` never simulates: it writes the C of the default (the rear-axle filter) and of the networks
+    without importing pybullet (no banner; the vehicle loader is vvenv.estimation.vehicle_file, not the
+    recorders)."""
+    for model, files in (("default", ("vvenv_rear_axle.h", "vvenv_rear_axle.c")),
+                         ("fnn", ("vvenv_estimator.h", "vvenv_estimator.c"))):  # fmt: skip
+        out = tmp_path / model
+        done = _python(
+            "", "-m", "vvenv.cli", "export", "--model", model, "--format", "c", "--vehicle", "pickup_truck", "--out",
+            str(out),
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        assert BANNER not in done.stdout + done.stderr
+        assert all((out / name).exists() for name in files)
 
 
 def test_estimate_help_still_lists_the_csv_columns():

@@ -128,7 +128,7 @@ def test_estimation_loads_without_pybullet_torch_or_scipy():
         "import sys\n"
         "from vvenv.estimation import OnlineEstimator, load_estimator\n"
         "from vvenv.simulator.vehicles import get_vehicle\n"
-        "est = OnlineEstimator(load_estimator('default'), get_vehicle('midsize_sedan'))\n"
+        "est = OnlineEstimator(load_estimator('fnn'), get_vehicle('midsize_sedan'))\n"
         "est.step(0.0, 0.0, 0.0, 0.0, (50.0, 50.0, 50.0, 50.0))\n"
         "bad = [m for m in ('pybullet', 'torch', 'scipy', 'highway_env', 'mcap') if m in sys.modules]\n"
         "print(bad)\n"

@@ -102,13 +102,13 @@ def run_demo(args: DemoArgs) -> int:
     print("\n3. Online: the controllers on the shipped default estimator vs on the truth, unseen vehicles")
     online = evaluate_online(unseen_vehicles()[::3], model="default", out=out / "online")
     print_table(online)
-    print("\n4. Real cars (GNSS-INS truth), one log at a time from a cold start: the single-track Kalman filter")
-    print("   (vvenv estimate --model kf) beside vy = 0, l_r r, the textbook filter given the published stiffness and")
-    print("   the shipped network")
+    print("\n4. Real cars (GNSS-INS truth), one log at a time from a cold start: the default estimator, the rear-axle")
+    print("   filter (REAR_AXLE), and the single-track Kalman filter (KF) beside vy = 0, l_r r, the textbook filter")
+    print("   given the published stiffness and the paper's networks (FNN)")
     for folder in real_folders() or [DEFAULT_REAL]:
         print("\n".join("   " + line for line in filters_markdown(score_folder(folder))) + "\n")
     print("   The race car's logs, the shipped networks beside the EKF observer:")
-    for name in ("default", "physics"):
+    for name in ("fnn", "physics"):
         real = evaluate_real(name, obs_id=False)
         print(
             f"   {name:8} vy RMSE {real['fnn']['vy_rmse']:.3f} m/s (vy = 0: {real['naive']['vy_rmse']:.3f}, "

@@ -185,7 +185,7 @@ def train_ensemble(
     return result
 
 
-def measure(ensemble, unseen=(), extended=(), calibration_data=(), single="default", progress: bool = True) -> dict:
+def measure(ensemble, unseen=(), extended=(), calibration_data=(), single="fnn", progress: bool = True) -> dict:
     """Calibration and accuracy per group (see the module docstring) of ``ensemble`` (a path or an
     ``EnsembleArtifact``) on the recordings of ``unseen`` (the paper's protocol), ``extended`` and, of
     ``calibration_data``, the ensemble's calibration cars (in-sample for the two calibration constants, unseen

@@ -59,7 +59,7 @@ def record(spec, sensors=None, faults=()) -> Recording:
     return Recording(data, np.array(vx), np.array(vy), np.array(time), vehicle[0], bias or None)
 
 
-def replay(recording: Recording, model="default", **estimator_kwargs):
+def replay(recording: Recording, model="fnn", **estimator_kwargs):
     """(estimates (samples, 2) [m/s], the estimator) of ``OnlineEstimator(model, vehicle, **estimator_kwargs)``
     fed the recording sample by sample, as ``VelocityEstimates`` feeds it."""
     est = OnlineEstimator(load_estimator(model), recording.vehicle, **estimator_kwargs)
@@ -76,7 +76,7 @@ FAULT_CASES = {  # the faults of ``fault_nrms_table``: each starts at 3 s
 }
 
 
-def fault_nrms_table(specs=None, cases=None, model="default", sensors=None) -> list[dict]:
+def fault_nrms_table(specs=None, cases=None, model="fnn", sensors=None) -> list[dict]:
     """vx and vy NRMS [%] of ``model`` on each test of ``specs`` under each fault of ``cases`` (name -> a
     ``Fault``'s (kind, start_s, duration_s, channel, magnitude), or ``()`` for none), with the monitor off and
     on; each row also has what the monitor reported (``detected``: channel -> kind, and the first detection
@@ -141,7 +141,7 @@ def format_table(rows: list[dict]) -> str:
 
 CONTROL_SOURCES = {  # what the drivers of ``fault_control_table`` read their velocity from
     "truth": {"use_estimates": False},
-    "estimates": {"model": "default"},
+    "estimates": {"model": "fnn"},
     "ensemble + sigma + monitor": {"model": "ensemble", "monitor": True},
 }
 

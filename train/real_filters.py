@@ -13,10 +13,11 @@ Rows, every one on the same pieces of a real-log folder (``train.real_logs.load_
   where it refuses).
 - KF_AY: KF with the a_y measurement and its offset state (``ay_std`` = 1 m/s^2): the ablation of a_y.
 - REAR_AXLE: the rear-axle filter (``vvenv.estimation.rear_axle``: vy from the gyro and the rear axle's slip, C_r
-  identified online from its prior), what ``vvenv estimate --model rear_axle`` does on one log.
+  identified online from its prior), what ``vvenv estimate`` (its default model) does on one log.
 - REAR_AXLE_LOO: the same, its prior the C_r (and std) that the car's other logs identified, pooled
   (``rear_axle.pooled_rear_stiffness``; leave one out).
-- DEFAULT: the shipped FNN estimator (``vvenv estimate --model default``).
+- FNN: the paper's networks shipped in the package (``vvenv estimate --model fnn``; the default before the rear-axle
+  filter).
 
 Scores: pooled vy RMSE [m/s] over all samples, NRMS per piece (mean) [%], sideslip error RMS [deg] where
 vx > 5 m/s, vx RMSE [m/s], and for the filters the share of samples within 1 and 2 of their sigma.
@@ -55,7 +56,7 @@ from vvenv.provenance import machine, source_commit
 from vvenv.simulator.vehicles import WHEELS
 
 PUBLISHED_STIFFNESS = {"ferrari_250lm": (0.7e5, 1.2e5), "hyundai_genesis": (152_838.0, 269_702.0)}  # module doc
-ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "KF_LOO", "KF_AY", "REAR_AXLE", "REAR_AXLE_LOO", "DEFAULT")
+ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "KF_LOO", "KF_AY", "REAR_AXLE", "REAR_AXLE_LOO", "FNN")
 SHARED_REAL = Path(__file__).resolve().parent.parent.parent / "shared" / "real"
 
 
@@ -75,7 +76,7 @@ def _pieces(folder):
     return name, vehicle, published(name, stiffness_file), pieces, [e.metadata["test_id"] for e in episodes]
 
 
-def score_folder(folder, default_model: bool = True) -> dict:
+def score_folder(folder, network: bool = True) -> dict:
     """{row: scores} of the module docstring for one real-log folder, plus "vehicle", "pieces", "published"."""
     name, vehicle, given, pieces, ids = _pieces(folder)
     variants = {"KF": (vehicle, None), "KF_AY": (vehicle, KalmanTuning(ay_std=1.0))}
@@ -83,7 +84,7 @@ def score_folder(folder, default_model: bool = True) -> dict:
         variants["TEXTBOOK_GIVEN"] = (with_stiffness(vehicle, *given), TEXTBOOK)
         variants["KF_GIVEN"] = (with_stiffness(vehicle, *given), None)
     estimates: dict[str, list] = {row: [] for row in ROWS}
-    artifact = load_estimator("default") if default_model else None
+    artifact = load_estimator("fnn") if network else None
     for c in pieces:
         vx = wheel_vx(np.stack([c[f"omega_{w}"] for w in WHEELS], axis=1), vehicle.tire_radius)
         estimates["VY0"].append((vx, np.zeros_like(vx), None))
@@ -93,7 +94,7 @@ def score_folder(folder, default_model: bool = True) -> dict:
             estimates[row].append((out["vx"], out["vy"], out["vy_std"]))
         if artifact is not None:
             out, _masked, _backend, _fault = run_estimator(artifact, vehicle, {s: c[s] for s in SIGNALS})
-            estimates["DEFAULT"].append((out[:, 0], out[:, 1], None))
+            estimates["FNN"].append((out[:, 0], out[:, 1], None))
     estimates["REAR_AXLE"], estimates["REAR_AXLE_LOO"], rear_loo = _rear_axle(vehicle, pieces)
     truths = [(c["vx"], c["vy"]) for c in pieces]
     result = {row: _scores(truths, est) for row, est in estimates.items() if est}
@@ -202,7 +203,7 @@ def main(argv=None) -> int:
         "--logs", nargs="*", default=None, help="real-log folders (default: every one under ../shared/real)"
     )
     parser.add_argument("--out", default=None, help="also write the scores as JSON here")
-    parser.add_argument("--no-default", action="store_true", help="leave out the shipped network's row")
+    parser.add_argument("--no-network", action="store_true", help="leave out the shipped network's row")
     parser.add_argument("--md", default=None, help="also write the tables as Markdown here (e.g. docs/real.md)")
     parser.add_argument(
         "--loo", action="store_true",
@@ -212,7 +213,7 @@ def main(argv=None) -> int:
     folders = [Path(f) for f in args.logs] if args.logs else real_folders()
     results = {}
     for folder in folders:
-        result = score_folder(folder, default_model=not args.no_default)
+        result = score_folder(folder, network=not args.no_network)
         if args.loo:
             loo = leave_one_out(folder)
             result["KF_LOO"], result["loo_identified"] = loo["KF_LOO"], loo["identified"]

@@ -81,7 +81,7 @@ def load_real_logs(folder=DEFAULT_REAL) -> tuple[list[Episode], dict | None]:
     return episodes, stiffness
 
 
-def evaluate_real(model="default", folder=DEFAULT_REAL, tuning: ObserverTuning | None = None, obs_id: bool = True):
+def evaluate_real(model="fnn", folder=DEFAULT_REAL, tuning: ObserverTuning | None = None, obs_id: bool = True):
     """Scores of every estimator on a real-log folder: {estimator: {"vy_rmse", "vx_rmse" [m/s], "vy_nrms" [%]
     (per-piece mean), "vy_nrms_pieces", "beta_rms_deg", "pieces"}} plus "identified" (the physics model's rear
     stiffness after each piece [N/rad]) and "obs_id_stiffness"."""

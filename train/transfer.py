@@ -79,8 +79,8 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
         write_atomic(out / name / "variant.json", json.dumps(result, allow_nan=False))
     if not variants or "previous" in variants:  # the estimator shipped before this work, as it was
         previous = {
-            "scores": score_model("default", {"unseen": unseen, "extended": extended, "far": far, "outside": outside}),
-            "real": evaluate_real("default", real, obs_id=False),
+            "scores": score_model("fnn", {"unseen": unseen, "extended": extended, "far": far, "outside": outside}),
+            "real": evaluate_real("fnn", real, obs_id=False),
         }
         previous["commit"] = source_commit()
         write_atomic(out / "previous.json", json.dumps(previous, allow_nan=False))

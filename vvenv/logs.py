@@ -40,10 +40,10 @@ import numpy as np
 from tqdm import tqdm
 
 from vvenv.errors import InvalidParameterError, LogError
-from vvenv.estimation import OnlineEstimator, load_estimator
+from vvenv.estimation import OnlineEstimator, load_estimator, resolve_model
 from vvenv.estimation.backends import make_estimator
 from vvenv.estimation.features import INPUT_SIGNALS
-from vvenv.estimation.filter_estimator import FILTER_MODELS
+from vvenv.estimation.filter_estimator import FILTER_MODELS, REAR_AXLE_MODEL, filter_log
 from vvenv.estimation.identify import (
     CONSISTENT_RATIO,
     CORNERING_AY,
@@ -51,9 +51,11 @@ from vvenv.estimation.identify import (
     GUARD_REASONS,
     MIN_UPDATES,
     START_REL_STD,
+    Stiffness,
 )
 from vvenv.estimation.kalman import wheel_vx
 from vvenv.estimation.protocol import BACKENDS, STIFFNESS_COLUMNS
+from vvenv.estimation.rear_axle import RearAxleTuning, pooled_rear_stiffness
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY, ROLL_KEY, VEHICLE_PARAMS
 from vvenv.files import atomic_open, same_file, write_atomic
@@ -317,7 +319,8 @@ def estimate_log(
             c_front_std,c_rear_std``, the axle stiffness in use (given, or identified so far) [N/rad] with 1;
             last, every model, ``fault``: the guard's code of the sample's channel fault (0: none; 1-6 in the
             order of ``GUARD_REASONS``). Written to a temporary file and renamed when complete.
-        model: ``"default"`` (the shipped estimator), ``"ensemble"`` (the shipped ensemble), ``"physics"`` (the
+        model: ``"default"`` (the rear-axle filter, as ``"rear_axle"``), ``"fnn"`` (the paper's networks shipped
+            in the package), ``"ensemble"`` (the shipped ensemble), ``"physics"`` (the
             shipped hybrid), ``"kf"`` (the single-track Kalman filter, ``vvenv.estimation.kalman``: columns
             time,vx_hat,vy_hat,vy_std), ``"rear_axle"`` (the rear-axle filter, ``vvenv.estimation.rear_axle``: the
             same columns) or the path of a trained ``estimator.npz`` / ``ensemble.npz``.
@@ -340,6 +343,7 @@ def estimate_log(
     refuse_input_as_output(out_path, [in_path])
     if backend not in BACKENDS:  # checked before the log is read
         raise LogError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+    model = resolve_model(model)
     rate_hz = FILTER_RATE_HZ if str(model) in FILTER_MODELS else float(load_estimator(model).spec["rate_hz"])
     time, signals, recorded = read_log_and_vehicle(in_path)
     car = _vehicle_of(in_path, vehicle, recorded, info)
@@ -561,7 +565,9 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
         in_paths: ``.mcap`` recordings or ``.csv`` logs (:data:`CSV_COLUMNS`) of the car.
         vehicle: params.json path, catalog name, dict or VehicleParams (``EstimatorVehicle.load``).
         out_path: the params.json to write (may be the input params.json: it is replaced once complete).
-        model: a physics estimator (``"physics"``, the shipped one, or the path of one trained with --physics).
+        model: a physics estimator (``"physics"``, the shipped one, or the path of one trained with --physics), or
+            ``"rear_axle"`` / ``"default"``: the rear-axle filter's identification of C_r (``rear_axle_identified``:
+            each log from a cold start, their evidence pooled; C_f written at the prior's per-load ratio).
         info: if given, filled with ``seconds`` (of driving), ``updates`` (identification updates), ``logs`` and
             ``warnings`` (``LogsDisagreeWarning``'s messages).
 
@@ -574,6 +580,73 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
     """
     refuse_input_as_output(out_path, in_paths)
     car = EstimatorVehicle.load(vehicle)
+    if resolve_model(model) == REAR_AXLE_MODEL:
+        found, seconds, note = rear_axle_identified(in_paths, car.without_stiffness())
+    else:
+        found, seconds, note = _physics_identified(in_paths, car, model, info)
+    updates = found.updates
+    source = {}
+    if not (hasattr(vehicle, "to_dict") or isinstance(vehicle, dict)) and str(vehicle).lower().endswith(".json"):
+        source = json.loads(Path(str(vehicle)).read_text())  # keep every key of the user's file
+    params = {k: getattr(car, k) for k in VEHICLE_PARAMS}
+    if car.roll_gradient_deg_per_g is not None:
+        params[ROLL_KEY] = car.roll_gradient_deg_per_g
+    out = {**source, **params}
+    out.update(
+        {
+            FRONT_KEY: found.front,
+            REAR_KEY: found.rear,
+            FRONT_KEY + "_std": found.front_std,
+            REAR_KEY + "_std": found.rear_std,
+            "stiffness_source": f"vvenv identify{note}: {len(in_paths)} log(s), {seconds:.0f} s, {updates} updates",
+        }
+    )
+    write_atomic(out_path, json.dumps(out, indent=1) + "\n")
+    if info is not None:
+        info.update(seconds=seconds, updates=updates, logs=len(in_paths))
+    return out
+
+
+MIN_LEARNT_S = 30.0  # [s] of driving above the rear-axle filter's v_min before its identification is written
+
+
+def rear_axle_identified(in_paths, car: EstimatorVehicle):
+    """(``Stiffness``, seconds of driving, a note) of the rear-axle filter's identification over the logs: each from a
+    cold start at the per-load prior, their evidence pooled (``rear_axle.pooled_rear_stiffness``); C_f at the prior's
+    per-load ratio. ``LogError`` with what is missing where the logs cannot tell: under ``MIN_LEARNT_S`` of driving
+    above v_min, or a C_r at the filter's bound (the logs push it beyond every tire)."""
+    evidence, seconds, learnt = [], 0.0, 0.0
+    for path in in_paths:
+        time, signals = read_log(path)
+        check_channels(path, signals, car)
+        time, signals, _ = resample(time, signals, FILTER_RATE_HZ, path=path)
+        out = filter_log(car, signals, core=REAR_AXLE_MODEL)
+        evidence.append(out["estimator"].kf.evidence)
+        learnt += out["estimator"].kf.state["learnt"] / FILTER_RATE_HZ
+        seconds += len(time) / FILTER_RATE_HZ
+    if learnt < MIN_LEARNT_S:
+        raise LogError(
+            f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: only {learnt:.0f} s above "
+            f"{RearAxleTuning().v_min:g} m/s (at least {MIN_LEARNT_S:.0f} s needed); give logs of ordinary driving "
+            "with curves"
+        )
+    rear, rear_std = pooled_rear_stiffness(car, evidence)
+    prior_f, prior_r = car.prior_stiffness
+    bound = RearAxleTuning().bound
+    if not prior_r / bound * 1.001 < rear < prior_r * bound / 1.001:
+        raise LogError(
+            f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: C_r ran to the filter's bound ({rear:.0f} "
+            f"N/rad, {bound:g}x the per-load prior {prior_r:.0f}): the logs do not separate the rear axle's slip from "
+            "the accelerometer's errors; give logs with steady curves at several speeds"
+        )
+    ratio = prior_f / prior_r
+    found = Stiffness(rear * ratio, rear, rear_std * ratio, rear_std, int(learnt * FILTER_RATE_HZ), "identified")
+    return found, seconds, " --model rear_axle"
+
+
+def _physics_identified(in_paths, car: EstimatorVehicle, model, info):
+    """(``Stiffness``, seconds, note) of a physics estimator's identification over the logs, warm from one to the
+    next (the refusals of ``identify_logs``)."""
     artifact = load_estimator(model)
     if not artifact.feature_spec.physics:
         raise LogError(f"vvenv identify needs a physics estimator (trained with --physics), not {model!r}")
@@ -601,23 +674,4 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
     problem = untrustworthy(found, car)
     if problem:
         raise LogError(f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: {problem}")
-    source = {}
-    if not (hasattr(vehicle, "to_dict") or isinstance(vehicle, dict)) and str(vehicle).lower().endswith(".json"):
-        source = json.loads(Path(str(vehicle)).read_text())  # keep every key of the user's file
-    params = {k: getattr(car, k) for k in VEHICLE_PARAMS}
-    if car.roll_gradient_deg_per_g is not None:
-        params[ROLL_KEY] = car.roll_gradient_deg_per_g
-    out = {**source, **params}
-    out.update(
-        {
-            FRONT_KEY: found.front,
-            REAR_KEY: found.rear,
-            FRONT_KEY + "_std": found.front_std,
-            REAR_KEY + "_std": found.rear_std,
-            "stiffness_source": f"vvenv identify: {len(in_paths)} log(s), {seconds:.0f} s, {found.updates} updates",
-        }
-    )
-    write_atomic(out_path, json.dumps(out, indent=1) + "\n")
-    if info is not None:
-        info.update(seconds=seconds, updates=found.updates, logs=len(in_paths))
-    return out
+    return found, seconds, ""

@@ -9,14 +9,14 @@ import pytest
 import vvenv  # noqa: F401
 from vvenv.envs.wrappers import VelocityEstimates, estimated_velocity
 from vvenv.errors import InvalidParameterError
-from vvenv.estimation import DEFAULT_ESTIMATOR
+from vvenv.estimation import FNN_ESTIMATOR
 
 
 def test_default_estimator_is_small_and_loads_with_numpy():
     from vvenv.estimation import EstimatorArtifact
 
-    assert DEFAULT_ESTIMATOR.stat().st_size < 1_000_000
-    artifact = EstimatorArtifact.load(DEFAULT_ESTIMATOR)
+    assert FNN_ESTIMATOR.stat().st_size < 1_000_000
+    artifact = EstimatorArtifact.load(FNN_ESTIMATOR)
     # Trained on Table 2 (the paper's simulation fleet) and the random training fleet, none of the unseen cars.
     vehicles = set(artifact.info["training_vehicles"])
     assert {"c_class_sedan", "e_class_suv", "escalade"} <= vehicles

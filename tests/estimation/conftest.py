@@ -15,4 +15,4 @@ def episode(lane_change):
 
 @pytest.fixture(scope="module")
 def artifact():
-    return load_estimator("default")
+    return load_estimator("fnn")

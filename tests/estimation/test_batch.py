@@ -14,7 +14,7 @@ from vvenv.estimation import load_estimator
 from vvenv.estimation.batch import BatchEstimator, _Kernel
 from vvenv.estimation.fnn import EstimatorArtifact, NumpyFNN
 
-MODELS = ("default", "physics", "ensemble")
+MODELS = ("fnn", "physics", "ensemble")
 # float32 layers against the float64 reference: each of the 11 layers rounds its inputs, weights and the <= 20
 # products of every sum to float32 (relative 2^-24 = 6e-8 each); the measured error is ~8 eps32 of the output's
 # scale (5e-6 m/s on outputs of ~10 m/s). Allowed: 256 eps32 of the scale (1.5e-4 m/s at 10 m/s), 3 orders of
@@ -83,7 +83,7 @@ def test_batch_closed_form_of_the_mirror_and_the_priors():
         weights = (*net.weights[:-1], np.zeros_like(net.weights[-1]))
         return dataclasses.replace(net, weights=weights, biases=(*net.biases[:-1], np.array([c])))
 
-    default = load_estimator("default")
+    default = load_estimator("fnn")
     art = dataclasses.replace(default, vx=constant(default.vx))
     assert art.heads["vx"].prior == "wheel_velocity" and art.vx.parity == 1
     hyb = dataclasses.replace(physics, vy=constant(physics.vy))
@@ -103,7 +103,7 @@ def test_batch_closed_form_of_the_mirror_and_the_priors():
 def test_batch_is_deterministic_over_threads_blocks_and_vector_widths(dtype):
     """The same rows give the same bits: again, on 1-3 threads, alone or at any place in a block (256 rows), and
     from the SSE2 build as from the build for this CPU's widest vectors (what another machine would run)."""
-    artifact = load_estimator("default")
+    artifact = load_estimator("fnn")
     rows = _rows(artifact.heads["vy"], 40_000, seed=5)
     one = BatchEstimator(artifact, dtype, threads=1).estimate("vy", rows)
     assert np.array_equal(one, BatchEstimator(artifact, dtype, threads=1).estimate("vy", rows))
@@ -120,7 +120,7 @@ def test_batch_is_deterministic_over_threads_blocks_and_vector_widths(dtype):
 
 @needs_cc
 def test_batch_shapes_and_non_finite_rows_as_the_heads():
-    artifact = load_estimator("default")
+    artifact = load_estimator("fnn")
     head = artifact.heads["vx"]
     rows = _rows(head, 24, seed=6).reshape(2, 3, 4, -1)
     rows[1, 2, 3, 5] = np.nan
@@ -133,12 +133,12 @@ def test_batch_shapes_and_non_finite_rows_as_the_heads():
 
 def test_batch_typed_errors():
     with pytest.raises(InvalidParameterError, match="valid dtypes: float32, float64"):
-        BatchEstimator("default", "float16")
+        BatchEstimator("fnn", "float16")
     with pytest.raises(InvalidParameterError, match="valid backends"):
-        BatchEstimator("default", backend="gpu")
+        BatchEstimator("fnn", backend="gpu")
     with pytest.raises(InvalidParameterError, match="positive integer"):
-        BatchEstimator("default", threads=0)
-    batch = BatchEstimator("default", backend="numpy")
+        BatchEstimator("fnn", threads=0)
+    batch = BatchEstimator("fnn", backend="numpy")
     with pytest.raises(InvalidParameterError, match="valid outputs: vx, vy"):
         batch.estimate("yaw", np.zeros((2, 15)))
     with pytest.raises(InvalidParameterError, match="vx takes feature rows of 15 columns"):
@@ -148,7 +148,7 @@ def test_batch_typed_errors():
 def test_batch_without_a_compiler_is_the_numpy_heads(tmp_path, monkeypatch):
     monkeypatch.setenv("PATH", str(tmp_path / "empty"))
     monkeypatch.delenv("CC", raising=False)
-    artifact = load_estimator("default")
+    artifact = load_estimator("fnn")
     batch = BatchEstimator(artifact, cache_dir=tmp_path / "cache")
     assert (batch.backend, batch.dtype) == ("numpy", "float64")
     rows = _rows(artifact.heads["vy"], 500, seed=7)

@@ -17,7 +17,7 @@ CAR = json.loads((DEFAULT_REAL / "ferrari_250lm.json").read_text())
 
 
 @pytest.mark.skipif(CC is None, reason="no C compiler")
-@pytest.mark.parametrize("model", ["default", "ensemble", "physics"])
+@pytest.mark.parametrize("model", ["fnn", "ensemble", "physics"])
 def test_the_c_step_reports_what_numpy_reports(model, tmp_path):
     """20 s of lap 0 (wheels at 0 for 2 s from 15 s): every column of ``run_all`` equals numpy's (``step``, then
     ``sigma`` and ``stiffness``) within 1e-12 relative: the same IEEE operations in another order (the members'
@@ -36,7 +36,7 @@ def test_the_c_step_reports_what_numpy_reports(model, tmp_path):
     reference = np.array(reference)
     compiled = CompiledEstimator(artifact, CAR, cache_dir=tmp_path)
     out, _fault = compiled.run_all(u)
-    assert out.shape == reference.shape == (2000, {"default": 2, "ensemble": 4, "physics": 8}[model])
+    assert out.shape == reference.shape == (2000, {"fnn": 2, "ensemble": 4, "physics": 8}[model])
     np.testing.assert_allclose(out, reference, rtol=1e-12, atol=1e-12)
     assert compiled.status["channels"] == numpy_est.status["channels"]
     assert compiled.status["channels"]["faults"]["wheel dropout"] > 0

@@ -109,7 +109,7 @@ def test_shipped_estimator_is_mirror_symmetric(episode):
     while a left-right asymmetric estimator would differ by the size of vy_hat itself."""
     from vvenv.estimation import load_estimator
 
-    artifact = load_estimator("default")
+    artifact = load_estimator("fnn")
     assert artifact.vx.parity == 1.0 and artifact.vy.parity == -1.0
     rows = episode.select(
         ["ax", "ay", "yaw_rate", "steering_wheel_angle", "omega_fl", "omega_fr", "omega_rl", "omega_rr"]

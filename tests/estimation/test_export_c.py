@@ -14,7 +14,7 @@ from export_common import DRIVER, STRICT, VARIANTS, _features, _online, _variant
 from toolchain import CC, needs_cc
 
 from vvenv.errors import InvalidParameterError, VvenvError
-from vvenv.estimation import DEFAULT_ESTIMATOR, OnlineEstimator, load_estimator
+from vvenv.estimation import FNN_ESTIMATOR, OnlineEstimator, load_estimator
 from vvenv.estimation.export import CompiledEstimator, CompilerNotFoundError, c_source, onnx_model
 from vvenv.estimation.vehicle_file import REAR_KEY
 from vvenv.simulator.vehicles import get_vehicle
@@ -53,9 +53,9 @@ def test_onnx_graph_equals_the_numpy_networks(artifact, episode):
 
 def test_onnx_graph_carries_its_provenance(artifact):
     pytest.importorskip("onnx")
-    model = onnx_model(DEFAULT_ESTIMATOR)
+    model = onnx_model(FNN_ESTIMATOR)
     meta = {p.key: p.value for p in model.metadata_props}
-    assert meta["model"] == DEFAULT_ESTIMATOR.name and "sha256" in meta["model_provenance"]
+    assert meta["model"] == FNN_ESTIMATOR.name and "sha256" in meta["model_provenance"]
     assert json.loads(meta["vy_features"]) == artifact.spec["vy_features"]
     assert json.loads(meta["spec"]) == artifact.spec
     assert [i.name for i in model.graph.input] == ["vx_features", "vy_features"]
@@ -122,7 +122,7 @@ def test_c_export_is_self_contained(artifact, tmp_path):
     every C environment, freestanding ones included, provides for the compiler). The header states the car's
     parameters with units and the model's provenance."""
     vehicle = get_vehicle("pickup_truck")
-    header, source = c_source(DEFAULT_ESTIMATOR, vehicle, real="float")
+    header, source = c_source(FNN_ESTIMATOR, vehicle, real="float")
     (tmp_path / "vvenv_estimator.h").write_text(header)
     (tmp_path / "vvenv_estimator.c").write_text(source)
     obj = tmp_path / "e.o"
@@ -133,7 +133,7 @@ def test_c_export_is_self_contained(artifact, tmp_path):
         assert set(undefined) - {"U", "memset", "memcpy"} == set(), undefined
     assert "#include" not in header and source.count("#include") == 1  # only its own header
     assert f"{vehicle.mass:.10g} [kg]" in header and "tire_radius" in header and "[rad/s]" in header
-    assert DEFAULT_ESTIMATOR.name in header and "sha256" in header and "typedef float vvenv_real;" in header
+    assert FNN_ESTIMATOR.name in header and "sha256" in header and "typedef float vvenv_real;" in header
     for name in artifact.info["training_vehicles"]:
         assert name in header
 
@@ -154,7 +154,7 @@ def test_compiled_estimator_equals_the_online_estimator(artifact, episode, tmp_p
     half = len(inputs) // 2
     both = np.concatenate((est.run(inputs[:half]), est.run(inputs[half:])))
     np.testing.assert_allclose(both, ref, rtol=0, atol=1e-9)
-    again = CompiledEstimator(DEFAULT_ESTIMATOR, vehicle, cache_dir=tmp_path)  # from the cache
+    again = CompiledEstimator(FNN_ESTIMATOR, vehicle, cache_dir=tmp_path)  # from the cache
     assert again.library_path == est.library_path
 
 

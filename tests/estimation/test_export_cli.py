@@ -15,7 +15,7 @@ from toolchain import CC, needs_cc
 
 from vvenv import cli
 from vvenv.errors import InvalidParameterError
-from vvenv.estimation import DEFAULT_ESTIMATOR, c_export, load_estimator
+from vvenv.estimation import FNN_ESTIMATOR, c_export, load_estimator
 from vvenv.estimation.export import CompilerNotFoundError, c_source, onnx_model
 from vvenv.estimation.features import (
     WHEEL_VELOCITY_COLUMNS,
@@ -37,11 +37,11 @@ def test_cli_export_c_writes_a_header_and_source_that_compile(tmp_path, capsys):
     (tmp_path / "params.json").write_text(json.dumps(params))
     out = tmp_path / "c"
     code = cli.main(
-        ["export", "--model", "default", "--vehicle", str(tmp_path / "params.json"), "--format", "c", "--out", str(out)]
+        ["export", "--model", "fnn", "--vehicle", str(tmp_path / "params.json"), "--format", "c", "--out", str(out)]
     )
     assert code == 0
     header, source = (out / "vvenv_estimator.h").read_text(), (out / "vvenv_estimator.c").read_text()
-    assert (header, source) == c_source(DEFAULT_ESTIMATOR, params, real="float")
+    assert (header, source) == c_source(FNN_ESTIMATOR, params, real="float")
     printed = capsys.readouterr().out
     assert "vvenv_estimator.h" in printed and "bytes" in printed
     cmd = [CC, *STRICT, "-c", "-o", str(tmp_path / "e.o"), str(out / "vvenv_estimator.c")]
@@ -51,7 +51,8 @@ def test_cli_export_c_writes_a_header_and_source_that_compile(tmp_path, capsys):
 def test_cli_export_onnx_writes_a_model_onnxruntime_loads(tmp_path, capsys):
     ort = pytest.importorskip("onnxruntime")
 
-    code = cli.main(["export", "--vehicle", "pickup_truck", "--format", "onnx", "--out", str(tmp_path)])
+    args = ["export", "--model", "fnn", "--vehicle", "pickup_truck", "--format", "onnx", "--out", str(tmp_path)]
+    code = cli.main(args)
     assert code == 0
     path = tmp_path / "vvenv_estimator.onnx"
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
@@ -79,12 +80,12 @@ def _drive(env, steps=600):
 
 @needs_cc
 def test_envs_run_the_compiled_step_by_default_and_it_observes_what_numpy_does():
-    """``gym.make(id, estimator="default")`` runs the fused step; its float32 observations equal the numpy
+    """``gym.make(id, estimator="fnn")`` runs the fused step; its float32 observations equal the numpy
     reference's within one float32 step at 20 m/s (2e-6 m/s: the two agree within ~1e-15 in double)."""
     import gymnasium as gym
 
-    fast = gym.make("vvenv/DoubleLaneChange-v0", vehicle="compact_suv", estimator="default")
-    slow = gym.make("vvenv/DoubleLaneChange-v0", vehicle="compact_suv", estimator="default", estimator_backend="numpy")
+    fast = gym.make("vvenv/DoubleLaneChange-v0", vehicle="compact_suv", estimator="fnn")
+    slow = gym.make("vvenv/DoubleLaneChange-v0", vehicle="compact_suv", estimator="fnn", estimator_backend="numpy")
     try:
         a, b = _drive(fast), _drive(slow)
         assert fast.get_wrapper_attr("backend_used") == "compiled"
@@ -100,7 +101,7 @@ def test_backend_choice_errors_and_the_fallback_without_a_compiler(tmp_path, mon
     import gymnasium as gym
 
     with pytest.raises(InvalidParameterError, match="valid backends: auto, numpy, compiled"):
-        gym.make("vvenv/StepSteer-v0", estimator="default", estimator_backend="jit")
+        gym.make("vvenv/StepSteer-v0", estimator="fnn", estimator_backend="jit")
     with pytest.raises(InvalidParameterError, match="backend='numpy'"):
         gym.make("vvenv/StepSteer-v0", estimator="ensemble", estimator_backend="compiled", estimator_monitor=True)
     with pytest.raises(InvalidParameterError, match="need estimator"):
@@ -109,11 +110,11 @@ def test_backend_choice_errors_and_the_fallback_without_a_compiler(tmp_path, mon
     monkeypatch.setenv("PATH", str(tmp_path / "empty"))
     monkeypatch.delenv("CC", raising=False)
     monkeypatch.setenv("VVENV_CACHE_DIR", str(tmp_path / "cache"))
-    env = gym.make("vvenv/StepSteer-v0", estimator="default")
+    env = gym.make("vvenv/StepSteer-v0", estimator="fnn")
     env.reset(seed=0)
     assert env.get_wrapper_attr("backend_used") == "numpy"
     env.close()
-    env = gym.make("vvenv/StepSteer-v0", estimator="default", estimator_backend="compiled")
+    env = gym.make("vvenv/StepSteer-v0", estimator="fnn", estimator_backend="compiled")
     with pytest.raises(CompilerNotFoundError):
         env.reset(seed=0)
     env.close()
@@ -122,7 +123,7 @@ def test_backend_choice_errors_and_the_fallback_without_a_compiler(tmp_path, mon
 # ---------------------------------------------------------------------------------------------- one shape
 def _spec_variants():
     """The shipped models' specs and every branch of VARIANTS (as artifacts)."""
-    arts = {"default": load_estimator("default"), "physics": load_estimator("physics")}
+    arts = {"fnn": load_estimator("fnn"), "physics": load_estimator("physics")}
     for name, (changes, mirror) in VARIANTS.items():
         changes = {k: v for k, v in changes.items() if k != "given"}
         arts[name] = _variant(changes, mirror, seed=len(name))

@@ -212,7 +212,7 @@ def test_defaults_leave_the_estimator_bit_identical(dlc):
     bit (the path ``vvenv.estimation.export`` generates C for); with ideal sensors (nothing to detect or mask)
     the monitor changes no bit either."""
     rec = dlc["none"][0]
-    art = load_estimator("default")
+    art = load_estimator("fnn")
     plain = OnlineEstimator(art, rec.vehicle)
     explicit = OnlineEstimator(art, rec.vehicle, monitor=False, bias_compensation=False)
     a = np.array([plain.step(x[0], x[1], x[2], x[3], x[4:8]) for x in rec.inputs])
@@ -306,6 +306,7 @@ def test_wrapper_reports_faults_and_matches_the_replay():
     faults = (Fault("wheel_dropout", 2.0, 2.0, "fl"),)
     env = VelocityEstimates(
         gym.make(STEP.env_id, vehicle=STEP.vehicle, speed_kph=STEP.speed_kph, sensors=SensorConfig(faults=faults)),
+        model="fnn",
         monitor=True,
     )
     try:
@@ -361,7 +362,7 @@ def test_bias_is_learnt_at_standstill():
         )
     )
     for flat in (False, True):
-        est = OnlineEstimator(load_estimator("default"), vehicle, bias_compensation=True, flat_road=flat)
+        est = OnlineEstimator(load_estimator("fnn"), vehicle, bias_compensation=True, flat_road=flat)
         for x in inputs:
             est.step(x[0], x[1], x[2], x[3], x[4:8])
         bias = est.status["bias"]
@@ -402,7 +403,7 @@ def test_gym_make_forwards_the_monitor_flags():
 
     from vvenv.errors import InvalidParameterError
 
-    env = gym.make("vvenv/StepSteer-v0", estimator="default", estimator_monitor=True)
+    env = gym.make("vvenv/StepSteer-v0", estimator="fnn", estimator_monitor=True)
     try:
         _, info = env.reset(seed=0)
         _, _, _, _, info = env.step(env.action_space.sample() * 0)

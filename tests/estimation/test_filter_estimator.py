@@ -52,7 +52,7 @@ def test_the_filter_estimator_beats_the_trivial_estimates_on_the_real_lap():
     assert rmse(out["vx"] - c["vx"]) < 0.1
 
 
-@pytest.mark.parametrize("model", ["default", "ensemble", "physics", "kf", "rear_axle"])
+@pytest.mark.parametrize("model", ["default", "fnn", "ensemble", "physics", "kf", "rear_axle"])
 def test_the_env_observes_what_the_estimator_declares(model):
     """gym.make(id, estimator=model): the observation adds vx_hat, vy_hat and exactly the outputs the estimator
     declares (outputs_of: the filter's vy_std alone, the ensemble's two stds, the physics model's stiffness)."""

@@ -24,7 +24,7 @@ def _inputs(path) -> np.ndarray:
     return np.stack([c[s] for s in INPUT_SIGNALS], axis=1)
 
 
-def _codes(inputs, model="default") -> np.ndarray:
+def _codes(inputs, model="fnn") -> np.ndarray:
     return CompiledEstimator(load_estimator(model), CAR).run_all(inputs)[1]
 
 

@@ -19,7 +19,7 @@ from toolchain import needs_cc
 from recorders import read_episode
 from vvenv import cli
 from vvenv.errors import InvalidCommandError, InvalidParameterError, OutputError
-from vvenv.estimation import DEFAULT_ESTIMATOR, ArtifactError, OnlineEstimator, load_estimator
+from vvenv.estimation import FNN_ESTIMATOR, ArtifactError, OnlineEstimator, load_estimator
 from vvenv.estimation.export import CompiledEstimator
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.fnn import read_npz, write_npz
@@ -192,7 +192,7 @@ def damaged(request, tmp_path):
     if request.param == "png_renamed_npz":
         path.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(200))
     else:
-        write_npz(path, _damage(read_npz(DEFAULT_ESTIMATOR), request.param))
+        write_npz(path, _damage(read_npz(FNN_ESTIMATOR), request.param))
     return path, DAMAGES[request.param]
 
 
@@ -248,14 +248,13 @@ def test_c_export_writes_both_files_or_neither(tmp_path):
     """vvenv export under a file-size limit between the header's size and the source's: neither file is written
     and the message names the one that failed (before: a truncated .c beside a complete .h)."""
     out = tmp_path / "c"
-    done = _limited(["export", "--format", "c", "--vehicle", "pickup_truck", "--out", str(out)], 30_000)
+    argv = ["export", "--model", "fnn", "--format", "c", "--vehicle", "pickup_truck", "--out", str(out)]
+    done = _limited(argv, 30_000)
     assert done.returncode == 2, done.stderr
     assert "vvenv_estimator.c" in done.stderr and "none of" in done.stderr
     assert not (out / "vvenv_estimator.h").exists() and not (out / "vvenv_estimator.c").exists()
     assert _leftovers(out) == []
-    assert (
-        cli.main(["export", "--format", "c", "--vehicle", "pickup_truck", "--out", str(out)]) == 0
-    )  # without the limit: both
+    assert cli.main(argv) == 0  # without the limit: both
     assert (out / "vvenv_estimator.h").stat().st_size < 30_000 < (out / "vvenv_estimator.c").stat().st_size
 
 
@@ -280,7 +279,10 @@ def test_a_vibrating_1000hz_log_is_low_passed_before_it_is_downsampled(recording
     drivetrain or tone-wheel vibration): sampled at 100 Hz it folds onto 0 Hz, a constant false wheel speed
     (sin(0.7) rad/s x R = 0.25 m/s of vx here). Decimated through the anti-alias FIR, vx_hat follows the 100 Hz
     clean log's within 0.01 m/s on average and 0.05 m/s on every sample from 1 s on (the FIR's edge transient
-    before; reached: 1e-3 and 0.02); plain linear interpolation, as before, is off by over 0.1 m/s on average."""
+    before; reached: 1e-3 and 0.02); plain linear interpolation, as before, is off by over 0.1 m/s on average.
+    The paper's networks' vx is compared: the filters' vx is the wheels' mean, which passes on the two one-sample
+    wheel-speed spikes of this recording (at 3.2 and 8.2 s, 1.3 m/s) that the FIR's transition band softens in
+    the 1000 Hz log (0.3 m/s apart there, 0.019 m/s RMS elsewhere)."""
     inputs, vehicle = episode
     time = read_episode(recording)["time"]
     fine = time[0] + np.arange(10 * (len(time) - 1) + 1) * 1e-3
@@ -292,14 +294,14 @@ def test_a_vibrating_1000hz_log_is_low_passed_before_it_is_downsampled(recording
     _write_csv(tmp_path / "log1000.csv", columns)
     _write_csv(tmp_path / "log100.csv", {"time": time, **{n: inputs[:, i] for i, n in enumerate(INPUT_SIGNALS)}})
     for name in ("log1000", "log100"):
-        estimate_log(tmp_path / f"{name}.csv", vehicle, tmp_path / f"{name}_out.csv")
+        estimate_log(tmp_path / f"{name}.csv", vehicle, tmp_path / f"{name}_out.csv", model="fnn")
     got = np.loadtxt(tmp_path / "log1000_out.csv", delimiter=",", skiprows=1)
     ref = np.loadtxt(tmp_path / "log100_out.csv", delimiter=",", skiprows=1)
     assert np.array_equal(got[:, 0], ref[:, 0])
     error = got[:, 1] - ref[:, 1]
     assert abs(error.mean()) < 0.01 and np.abs(error[int(RATE) :]).max() < 0.05
     aliased = np.column_stack([np.interp(time, fine, columns[n]) for n in INPUT_SIGNALS])
-    plain = _run(OnlineEstimator(load_estimator("default"), vehicle), aliased)
+    plain = _run(OnlineEstimator(load_estimator("fnn"), vehicle), aliased)
     assert (plain[:, 0] - ref[:, 1]).mean() > 0.1
 
 

@@ -96,7 +96,7 @@ def test_beats_the_reference_filter_on_the_real_race_car_from_a_cold_start():
     """The 11 pieces of the Ferrari 250 LM (tests/fixtures/real), each from a cold start, no stiffness given:
     pooled vy RMSE at most the 0.345 m/s of the linear KF *given* the published stiffness
     (tests/fixtures/real/README.md). vy = 0 scores 0.744 and l_r r 0.998 there, so both fail this bound."""
-    result = score_folder(DEFAULT_REAL, default_model=False)
+    result = score_folder(DEFAULT_REAL, network=False)
     assert result["VY0"]["vy_rmse"] > 0.345 and result["LR_R"]["vy_rmse"] > 0.345  # the bound rejects both
     assert result["KF"]["vy_rmse"] <= 0.345
     assert result["KF"]["vy_rmse"] < 0.5 * result["VY0"]["vy_rmse"]

@@ -11,7 +11,7 @@ import pytest
 from recorders import read_episode, record_test
 from vvenv import cli
 from vvenv.errors import VvenvError
-from vvenv.estimation import DEFAULT_ESTIMATOR, EstimatorArtifact, OnlineEstimator
+from vvenv.estimation import FNN_ESTIMATOR, EstimatorArtifact, OnlineEstimator
 from vvenv.estimation.vehicle_file import vehicle_params
 from vvenv.logs import CSV_COLUMNS, SIGNALS, LogError, estimate_log, read_log
 from vvenv.scenarios.campaigns import TestSpec
@@ -34,7 +34,7 @@ def episode(recording):
 @pytest.fixture(scope="module")
 def mcap_output(recording, tmp_path_factory):
     out = tmp_path_factory.mktemp("est") / "mcap.csv"
-    rows = estimate_log(recording, "c_class_sedan", out)
+    rows = estimate_log(recording, "c_class_sedan", out, model="fnn")  # the reading path against OnlineEstimator
     return rows, out.read_text()
 
 
@@ -61,7 +61,7 @@ def test_mcap_estimates_equal_online_estimator(episode, mcap_output):
     """From the .mcap, the written CSV is exactly OnlineEstimator run on the episode's columns, formatted
     with 6 (time) and 5 (velocity) decimals, and the guard's fault code per row (0 on this healthy run)."""
     rows, text = mcap_output
-    estimator = OnlineEstimator(EstimatorArtifact.load(DEFAULT_ESTIMATOR), episode.vehicle)
+    estimator = OnlineEstimator(EstimatorArtifact.load(FNN_ESTIMATOR), episode.vehicle)
     expected = ["time,vx_hat,vy_hat,fault"]
     for t, u in zip(episode["time"], episode.select(SIGNALS), strict=True):
         vx, vy = estimator.step(*u[:4], u[4:])
@@ -80,7 +80,7 @@ def test_csv_gives_the_same_output_as_mcap(episode, mcap_output, tmp_path):
     _write_csv(tmp_path / "log.csv", data, extra=True)
     time, signals = read_log(tmp_path / "log.csv")
     assert np.array_equal(time, episode["time"]) and np.array_equal(signals["omega_rr"], episode["omega_rr"])
-    rows = estimate_log(tmp_path / "log.csv", "c_class_sedan", tmp_path / "out.csv")
+    rows = estimate_log(tmp_path / "log.csv", "c_class_sedan", tmp_path / "out.csv", model="fnn")
     assert rows == mcap_output[0]
     assert (tmp_path / "out.csv").read_text() == mcap_output[1]
 
@@ -96,7 +96,7 @@ def test_200hz_log_is_resampled_to_the_same_estimates(episode, mcap_output, tmp_
     data = {"time": fine, **{c: np.interp(fine, t, episode[c]) for c in SIGNALS}}
     _write_csv(tmp_path / "log200.csv", data)
     info = {}
-    rows = estimate_log(tmp_path / "log200.csv", "c_class_sedan", tmp_path / "out.csv", info=info)
+    rows = estimate_log(tmp_path / "log200.csv", "c_class_sedan", tmp_path / "out.csv", model="fnn", info=info)
     assert info["resampled"] and abs(info["rate_hz"] - 200.0) < 1e-6 and info["estimator_rate_hz"] == 100.0
     assert rows == mcap_output[0]
     got, ref = _parse((tmp_path / "out.csv").read_text()), _parse(mcap_output[1])
@@ -230,7 +230,7 @@ def test_cli_end_to_end(recording, mcap_output, episode, tmp_path, capsys):
     (tmp_path / "car.json").write_text(json.dumps(params))
     out = tmp_path / "sub" / "est.csv"
     argv = ["estimate", "--in", str(recording), "--vehicle", str(tmp_path / "car.json"), "--out", str(out)]
-    assert cli.main(argv) == 0
+    assert cli.main([*argv, "--model", "fnn"]) == 0
     assert out.read_text() == mcap_output[1]  # a params.json with the catalog values: the same estimates
     step = "compiled" if shutil.which("cc") or shutil.which("gcc") or shutil.which("clang") else "numpy"
     assert (

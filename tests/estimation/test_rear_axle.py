@@ -133,3 +133,124 @@ def test_bad_settings_and_names_are_refused():
     with pytest.raises(InvalidParameterError, match="valid filters: kf, rear_axle"):
         FilterEstimator(RACE_CAR, core="ekf")
     assert PRIOR_REL_STD == pytest.approx(math.log(24 / 7) / math.sqrt(12))
+
+
+def test_the_default_model_is_the_rear_axle_filter_everywhere(tmp_path):
+    """``"default"`` is one name for the rear-axle filter: make_estimator, the envs and vvenv estimate give its
+    numbers (bit for bit on 20 s of the real lap), and asking for its trained file names the networks that have
+    one."""
+    import gymnasium as gym
+
+    from vvenv import cli
+    from vvenv.estimation import DEFAULT_MODEL, resolve_estimator
+    from vvenv.estimation.backends import make_estimator
+
+    assert DEFAULT_MODEL == "rear_axle"
+    c = _read_piece(DEFAULT_REAL / "ferrari_250lm__lap_00.csv.gz")
+    u = np.stack([c[s] for s in INPUT_SIGNALS], axis=1)[:2000]
+    default, _ = make_estimator("default", RACE_CAR).run_all(u)
+    rear, _ = make_estimator("rear_axle", RACE_CAR).run_all(u)
+    assert np.array_equal(default, rear)
+    env = gym.make("vvenv/StepSteer-v0", vehicle="e_class_sedan", estimator="default")
+    env.reset(seed=0)
+    assert isinstance(env.get_wrapper_attr("estimator").kf, RearAxleFilter)
+    env.close()
+    with pytest.raises(InvalidParameterError, match="'fnn'"):
+        resolve_estimator("default")
+    log = tmp_path / "lap.csv"
+    columns = ["time", *INPUT_SIGNALS]
+    np.savetxt(log, np.column_stack([c[k][:2000] for k in columns]), delimiter=",", header=",".join(columns),
+               comments="", fmt="%.9g")  # fmt: skip
+    (tmp_path / "car.json").write_text(json.dumps(RACE_CAR))
+    out = tmp_path / "est.csv"
+    assert cli.main(["estimate", "--in", str(log), "--vehicle", str(tmp_path / "car.json"), "--out", str(out)]) == 0
+    written = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert open(out).readline().strip() == "time,vx_hat,vy_hat,vy_std,fault"
+    np.testing.assert_allclose(written[:, 2], rear[:, 1], atol=6e-6)  # 5 decimals
+
+
+DRIVER = """#include <stdio.h>
+#include "vvenv_rear_axle.h"
+int main(void) {
+    vvenv_ra_state state;
+    double row[8];
+    float in[8], out[3];
+    vvenv_ra_reset(&state);
+    while (fread(row, sizeof row, 1, stdin) == 1) {
+        for (int i = 0; i < 8; i++) in[i] = (float)row[i];
+        vvenv_ra_step(&state, in, out);
+        fwrite(out, sizeof out, 1, stdout);
+    }
+    return 0;
+}
+"""
+
+
+def test_vvenv_export_writes_the_default_as_float_c_that_follows_the_reference(tmp_path, capsys):
+    """``vvenv export --format c`` (the default model) writes vvenv_rear_axle.h/.c for the car; they compile under
+    -Wall -Wextra -Werror -pedantic, and on the whole real race lap (inputs rounded to float32) give vx, vy,
+    vy_std within 1e-3 m/s of the numpy reference (measured 5e-6, 2e-4, 2e-4: float32 storage of the states);
+    ONNX of a filter is refused, naming what is exported."""
+    import subprocess
+
+    from vvenv import cli
+
+    if CC is None:
+        pytest.skip("no C compiler")
+    (tmp_path / "car.json").write_text(json.dumps(RACE_CAR))
+    out = tmp_path / "c"
+    assert cli.main(["export", "--vehicle", str(tmp_path / "car.json"), "--format", "c", "--out", str(out)]) == 0
+    assert "vvenv_rear_axle.c" in capsys.readouterr().out
+    (out / "main.c").write_text(DRIVER)
+    flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+    build = subprocess.run([CC, *flags, "-o", str(out / "t"), str(out / "main.c"), str(out / "vvenv_rear_axle.c"),
+                            "-lm"], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert build.returncode == 0, build.stderr
+    c = _read_piece(DEFAULT_REAL / "ferrari_250lm__lap_00.csv.gz")
+    u = np.stack([c[s] for s in INPUT_SIGNALS], axis=1)
+    ran = subprocess.run([str(out / "t")], input=u.tobytes(), capture_output=True, timeout=120)
+    exported = np.frombuffer(ran.stdout, np.float32).reshape(-1, 3)
+    reference, _ = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy").run_all(u)
+    assert exported.shape == reference.shape
+    assert np.abs(exported - reference).max() < 1e-3
+    assert cli.main(["export", "--vehicle", str(tmp_path / "car.json"), "--format", "onnx", "--out", str(out)]) == 2
+    assert "networks as C or ONNX" in capsys.readouterr().err
+
+
+def _csv(path, c, n=None):
+    columns = ["time", *INPUT_SIGNALS]
+    np.savetxt(path, np.column_stack([c[k][:n] for k in columns]), delimiter=",", header=",".join(columns),
+               comments="", fmt="%.9g")  # fmt: skip
+    return path
+
+
+def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_little_driving(tmp_path, capsys):
+    """``vvenv identify --model rear_axle`` on 10 of the real race car's laps (sensor columns only): C_r within 25 %
+    of the 85 kN/rad of a batch fit to the truth (measured 80.5), C_f at the prior's per-load ratio, a std, and the
+    estimator takes the file as given. (Pooled over laps it is no better for every lap: lap 0 alone settles at
+    102 kN/rad and reads 0.228 m/s from a cold start, 0.285 from the pooled value; over all 11, leave one out,
+    0.196 against 0.204: docs/real.md.) 15 s of one lap (12 s above v_min after the high-pass settles: under the
+    30 s needed) is refused, naming what is missing, and nothing is written."""
+    from vvenv import cli
+    from vvenv.errors import LogError
+    from vvenv.logs import identify_logs
+
+    laps = sorted(DEFAULT_REAL.glob("*.csv.gz"))
+    paths = [_csv(tmp_path / f"lap{i:02d}.csv", _read_piece(p)) for i, p in enumerate(laps)]
+    (tmp_path / "car.json").write_text(json.dumps(RACE_CAR))
+    params = tmp_path / "params.json"
+    argv = ["identify", "--model", "rear_axle", "--in", *map(str, paths[1:]), "--vehicle", str(tmp_path / "car.json")]
+    assert cli.main([*argv, "--out", str(params)]) == 0
+    found = json.loads(params.read_text())
+    assert found["rear_axle_stiffness"] == pytest.approx(85e3, rel=0.25)
+    assert 0 < found["rear_axle_stiffness_std"] < found["rear_axle_stiffness"]
+    car = EstimatorVehicle.load(RACE_CAR)
+    ratio = car.prior_stiffness[0] / car.prior_stiffness[1]
+    assert found["front_axle_stiffness"] == pytest.approx(found["rear_axle_stiffness"] * ratio, rel=1e-12)
+    c = _read_piece(laps[0])
+    given = filter_log(EstimatorVehicle.load(found), c, core="rear_axle")["estimator"].kf
+    assert 1.0 / given.car["theta0"] == found["rear_axle_stiffness"]
+    short = _csv(tmp_path / "short.csv", c, 1500)
+    with pytest.raises(LogError, match="above 3 m/s"):
+        identify_logs([short], RACE_CAR, tmp_path / "short.json", model="rear_axle")
+    assert not (tmp_path / "short.json").exists()

@@ -129,7 +129,7 @@ def test_observation_carries_sigma_and_passes_the_env_checker(ensemble):
         assert obs["vy_std"][0] == np.float32(estimator.sigma[1])
     finally:
         env.close()
-    single = gym.make("vvenv/StepSteer-v0", estimator="default")
+    single = gym.make("vvenv/StepSteer-v0", estimator="fnn")
     assert "vy_std" not in single.observation_space.spaces
     single.close()
 

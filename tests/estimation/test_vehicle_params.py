@@ -24,7 +24,7 @@ def test_every_loader_refuses_a_bad_car_with_the_same_error(change, words, tmp_p
     catch it) with the same words."""
     car = get_vehicle("midsize_sedan").to_dict() | change
     (tmp_path / "car.json").write_text(json.dumps(car))
-    artifact = load_estimator("default")
+    artifact = load_estimator("fnn")
     loaders = {
         "params.json": lambda: vehicle_params(tmp_path / "car.json"),
         "OnlineEstimator": lambda: OnlineEstimator(artifact, car),
@@ -63,11 +63,13 @@ def test_the_envs_estimators_read_one_estimator_vehicle_and_never_the_simulators
         prior[::-1], rel=1e-12
     )
     env.close()
-    for model in ("kf", "default"):
+    for model in ("kf", "default", "fnn"):
         env = gym.make("vvenv/SineSteer-v0", vehicle="equinox", estimator=model, estimator_backend="numpy")
         env.reset(seed=0)
         estimator = env.get_wrapper_attr("estimator")
         assert isinstance(estimator.vehicle, EstimatorVehicle) and not estimator.vehicle.stiffness_given, model
         if model == "kf":
             assert estimator.kf.stiffness == pytest.approx(prior, rel=1e-12)
+        if model == "default":  # the rear-axle filter: its C_r starts at the rear axle's prior
+            assert 1.0 / estimator.kf.car["theta0"] == pytest.approx(prior[1], rel=1e-12)
         env.close()

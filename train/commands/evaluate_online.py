@@ -20,8 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model",
         default="default",
-        help="estimator: default, ensemble (the drivers then also get sigma), kf (the single-track Kalman filter) "
-        "or an estimator.npz / ensemble.npz",
+        help="estimator: default (the rear-axle filter), fnn (the paper's networks), ensemble (the drivers then "
+        "also get sigma), kf (the single-track Kalman filter) or an estimator.npz / ensemble.npz",
     )
     parser.add_argument(
         "--faults",

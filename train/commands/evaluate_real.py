@@ -21,13 +21,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "identified (OBS_ID) stiffness; a physics model also with the stiffness given (FNN_GIVEN) and its "
         "physics alone (PHYS). Default folder: the Ferrari 250 LM log of tests/fixtures/real."
     )
-    parser.add_argument("--model", default="physics", help="'default', 'physics' or a trained estimator.npz")
+    parser.add_argument("--model", default="physics", help="'fnn', 'physics' or a trained estimator.npz")
     parser.add_argument("--logs", default=None, help="the real-log folder (default: the shipped Ferrari 250 LM log)")
     parser.add_argument("--out", default=None, help="also write the scores as JSON here")
     parser.add_argument(
         "--filters",
         action="store_true",
-        help="the single-track Kalman filter (vvenv estimate --model kf) one log at a time from a cold start, beside "
+        help="the filters (the default rear-axle filter and the single-track Kalman filter, --model kf) one log at a "
+        "time from a cold start, beside "
         "vy = 0, l_r r, the textbook filter and the filter given the published stiffness, and the shipped network; "
         "every folder under ../shared/real unless --logs",
     )

@@ -23,11 +23,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "20 Hz are refused. Physically implausible samples (a wheel at 1e30 rad/s, a CAN invalid marker) are\n"
         "held at the last plausible value and counted.\n\n"
         "Output CSV: header time,vx_hat,vy_hat; time [s] (6 decimals), vx_hat, vy_hat [m/s] (5 decimals);\n"
+        "with the default (the rear-axle filter), --model rear_axle or kf also vy_std [m/s];\n"
         "with --model ensemble (or an ensemble.npz) also vx_std,vy_std: their standard deviations [m/s];\n"
         "with --model physics also c_front,c_rear,c_front_std,c_rear_std: the axle cornering stiffness in\n"
         "use [N/rad], from the params.json (front_axle_stiffness, rear_axle_stiffness) or identified while\n"
-        "the log runs; with --model kf or rear_axle time,vx_hat,vy_hat,vy_std. Last, every model: fault, the\n"
-        "code of the channel fault seen in the sample (0 none, 1 an input masked by the gate, 2 a wheel dropped out,\n"
+        "the log runs. Last, every model: fault, the code of the channel fault seen in the sample (0 none,\n"
+        "1 an input masked by the gate, 2 a wheel dropped out,\n"
         "3 the yaw rate stuck while the steering moves, 4 frozen inputs, 5 a yaw rate whose unit contradicts\n"
         "a_y / vx (deg/s?), 6 a steering sign opposite to the yaw rate's)."
     )
@@ -50,11 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model",
         default="default",
-        help="'default' (shipped estimator), 'ensemble' (shipped ensemble: adds vx_std, vy_std), 'physics' (shipped "
-        "hybrid that knows the car's axle stiffness: adds c_front, c_rear and their std), 'kf' (the single-track "
-        "Kalman filter: adds vy_std; the params.json's front/rear_axle_stiffness where given), 'rear_axle' (the "
-        "rear-axle filter, its stiffness identified while the log runs: adds vy_std) or a trained "
-        "estimator.npz / ensemble.npz",
+        help="'default' (= 'rear_axle': the rear-axle filter, its stiffness identified while the log runs, from "
+        "the params.json's rear_axle_stiffness where given: adds vy_std), 'kf' (the single-track Kalman filter: "
+        "adds vy_std), 'fnn' (the paper's networks), 'ensemble' (shipped ensemble: adds vx_std, vy_std), "
+        "'physics' (shipped hybrid that knows the car's axle stiffness: adds c_front, c_rear and their std) or a "
+        "trained estimator.npz / ensemble.npz",
     )
 
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from vvenv.estimation import resolve_estimator
+from vvenv.errors import InvalidParameterError
+from vvenv.estimation import rear_axle, resolve_estimator, resolve_model
 from vvenv.estimation.export import c_source, onnx_model
+from vvenv.estimation.loading import FILTERS, REAR_AXLE_MODEL
 from vvenv.estimation.vehicle_file import vehicle_params
 from vvenv.files import write_files
 from vvenv.simulator.vehicles import CATALOG, get_vehicle
@@ -15,12 +17,17 @@ from vvenv.simulator.vehicles import CATALOG, get_vehicle
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The arguments of ``vvenv export``."""
     parser.description = (
+        "The default (the rear-axle filter): c only, vvenv_rear_axle.h/.c, the filter for this car in float32 "
+        "C99, its constants baked in, no malloc (libm's sqrt). A network ('fnn' or a trained estimator.npz): "
         "c: vvenv_estimator.h/.c, the whole online step (filter, features, both networks) in float32 C99, "
-        "the car's parameters baked in, no malloc, no libm. onnx: vvenv_estimator.onnx, both networks "
+        "the car's parameters baked in, no malloc, no libm; onnx: vvenv_estimator.onnx, both networks "
         "(scaling, clip, mirror symmetry, residual inside) as one float32 graph, unscaled features in."
     )
     parser.add_argument(
-        "--model", default="default", help="'default' (shipped estimator) or a trained estimator.npz (not an ensemble)"
+        "--model",
+        default="default",
+        help="'default' (= 'rear_axle', the rear-axle filter), 'fnn' (the paper's networks) or a trained "
+        "estimator.npz (not an ensemble)",
     )
     parser.add_argument(
         "--vehicle", required=True, help="catalog vehicle name, or a params.json (as for vvenv estimate)"
@@ -31,9 +38,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    model = resolve_estimator(args.model)
+    name = resolve_model(args.model)
     # the one vehicle loader of vvenv estimate / identify: validated, a given axle stiffness kept
     vehicle = get_vehicle(args.vehicle) if args.vehicle in CATALOG else vehicle_params(args.vehicle)
+    if name in FILTERS:
+        if name != REAR_AXLE_MODEL or args.format != "c":
+            raise InvalidParameterError(
+                f"vvenv export writes the rear-axle filter as C (--model default or rear_axle --format c) and the "
+                f"networks as C or ONNX; not {name!r} as {args.format}"
+            )
+        header, source = rear_axle.c_source(vehicle, real="float")
+        files = {"vvenv_rear_axle.h": header.encode(), "vvenv_rear_axle.c": source.encode()}
+        write_files({out / n: data for n, data in files.items()})
+        for n, data in files.items():
+            print(f"wrote {out / n} ({len(data)} bytes)")
+        print("float32 C99 rear-axle filter for this car: vvenv_ra_reset / vvenv_ra_step (see the header)")
+        return 0
+    model = resolve_estimator(name)
     if args.format == "c":
         header, source = c_source(model, vehicle, real="float")
         files = {"vvenv_estimator.h": header.encode(), "vvenv_estimator.c": source.encode()}

@@ -22,7 +22,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", required=True, help="catalog vehicle name, or the car's params.json")
     parser.add_argument("--out", required=True, help="params.json to write (may be the --vehicle file itself)")
     parser.add_argument(
-        "--model", default="physics", help="a physics estimator ('physics' or one trained with --physics)"
+        "--model",
+        default="physics",
+        help="a physics estimator ('physics' or one trained with --physics), or 'rear_axle' (the default "
+        "estimator's identification: C_r from each log's cold start, pooled; C_f at the prior's per-load ratio)",
     )
 
 

@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from vvenv.estimation import load_estimator
+from vvenv.estimation import load_estimator, resolve_model
 from vvenv.estimation.backends import check_backend, make_estimator, outputs_of
 from vvenv.estimation.filter_estimator import FILTER_MODELS
 
@@ -43,7 +43,8 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
 
     Args:
         env: a vvenv env (its ``unwrapped.vehicle`` gives the parameters the features use).
-        model: ``"default"``, ``"ensemble"`` (the shipped ensemble: estimates with sigma), ``"physics"`` (the
+        model: ``"default"`` (the rear-axle filter, as ``"rear_axle"``), ``"fnn"`` (the paper's networks),
+            ``"ensemble"`` (the shipped ensemble: estimates with sigma), ``"physics"`` (the
             shipped hybrid, identifying the car's axle stiffness while it drives), ``"kf"`` (the single-track
             Kalman filter: ``vy_std`` too, the car's given stiffness or the per-load prior), ``"rear_axle"`` (the
             rear-axle filter: ``vy_std`` too, its stiffness identified online), or the path of an
@@ -77,7 +78,8 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
             extra["backend"] = backend
         gym.utils.RecordConstructorArgs.__init__(self, model=str(model), **extra)
         gym.ObservationWrapper.__init__(self, env)
-        self.model = str(model) if str(model) in FILTER_MODELS else load_estimator(model)
+        name = resolve_model(model)
+        self.model = str(name) if str(name) in FILTER_MODELS else load_estimator(name)
         self.monitor, self.bias_compensation = bool(monitor), bool(bias_compensation)
         self.outputs = outputs_of(self.model)  # what the estimator reports: the observation's keys
         self.sigma_keys = tuple(c for c in self.outputs.columns if c in SIGMA_KEYS)

@@ -9,14 +9,22 @@ from __future__ import annotations
 from vvenv.estimation.batch import BatchEstimator
 from vvenv.estimation.ensemble import EnsembleArtifact
 from vvenv.estimation.fnn import ArtifactError, EstimatorArtifact, NumpyFNN
-from vvenv.estimation.loading import DEFAULT_ENSEMBLE, DEFAULT_ESTIMATOR, load_estimator, resolve_estimator
+from vvenv.estimation.loading import (
+    DEFAULT_ENSEMBLE,
+    DEFAULT_MODEL,
+    FNN_ESTIMATOR,
+    load_estimator,
+    resolve_estimator,
+    resolve_model,
+)
 from vvenv.estimation.metrics import nrms, rmse
 from vvenv.estimation.online import OnlineEstimator
 
 __all__ = [
     "BatchEstimator",
     "DEFAULT_ENSEMBLE",
-    "DEFAULT_ESTIMATOR",
+    "DEFAULT_MODEL",
+    "FNN_ESTIMATOR",
     "ArtifactError",
     "EnsembleArtifact",
     "EstimatorArtifact",
@@ -25,5 +33,6 @@ __all__ = [
     "load_estimator",
     "nrms",
     "resolve_estimator",
+    "resolve_model",
     "rmse",
 ]

@@ -21,7 +21,7 @@ from __future__ import annotations
 from vvenv.errors import CompilerError, InvalidParameterError
 from vvenv.estimation.export import CompiledEstimator, ExportError
 from vvenv.estimation.filter_estimator import FILTER_MODELS, FilterEstimator
-from vvenv.estimation.loading import load_estimator
+from vvenv.estimation.loading import load_estimator, resolve_model
 from vvenv.estimation.online import OnlineEstimator, outputs_of_artifact
 from vvenv.estimation.protocol import Outputs, check_backend_name
 from vvenv.estimation.vehicle import EstimatorVehicle
@@ -54,8 +54,9 @@ def make_estimator(
     """A fresh online estimator of ``model`` for ``vehicle`` (a new episode's state).
 
     Args:
-        model: an artifact or what ``load_estimator`` takes (``"default"``, ``"ensemble"``, ``"physics"``, a path),
-            or ``"kf"`` / ``"rear_axle"``: a filter (``FilterEstimator``: no artifact, the car's parameters).
+        model: ``"default"`` (``loading.DEFAULT_MODEL``: the rear-axle filter), ``"rear_axle"`` or ``"kf"`` (a
+            filter: ``FilterEstimator``, no artifact, the car's parameters), or an artifact or what
+            ``load_estimator`` takes (``"fnn"``, ``"ensemble"``, ``"physics"``, a path).
         vehicle: an ``EstimatorVehicle`` or what ``EstimatorVehicle.load`` takes (a catalog name, a params.json, a
             dict, a ``VehicleParams``).
         backend: ``"auto"``, ``"numpy"`` or ``"compiled"`` (see the module docstring).
@@ -67,6 +68,7 @@ def make_estimator(
     """
     check_backend(backend, monitor, bias_compensation)
     vehicle = EstimatorVehicle.load(vehicle)  # read and checked once: every part takes this record
+    model = resolve_model(model)
     if str(model) in FILTER_MODELS:
         if monitor or bias_compensation:
             raise InvalidParameterError(
@@ -85,6 +87,7 @@ def make_estimator(
 
 def outputs_of(model) -> Outputs:
     """What ``make_estimator(model, ...)``'s estimators report besides the velocities (before one is made)."""
+    model = resolve_model(model)
     if str(model) in FILTER_MODELS:
         return FilterEstimator.outputs
     return outputs_of_artifact(load_estimator(model))

@@ -23,13 +23,12 @@ from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.gate import PlausibilityGate
 from vvenv.estimation.identify import GUARD_CODES, IdentificationGuard, guard_reason
 from vvenv.estimation.kalman import CompiledKF, KalmanTuning, SingleTrackKF, wheel_vx
+from vvenv.estimation.loading import FILTER_MODEL, FILTERS, REAR_AXLE_MODEL
 from vvenv.estimation.protocol import Estimate, Outputs, check_backend_name
 from vvenv.estimation.rear_axle import CompiledRearAxle, RearAxleFilter, RearAxleTuning
 from vvenv.estimation.vehicle import EstimatorVehicle
 
-FILTER_MODEL = "kf"  # the name make_estimator, the envs and vvenv estimate take for it
-REAR_AXLE_MODEL = "rear_axle"  # the rear-axle filter (``vvenv.estimation.rear_axle``), numpy
-FILTER_MODELS = (FILTER_MODEL, REAR_AXLE_MODEL)
+FILTER_MODELS = FILTERS  # the names make_estimator, the envs and vvenv estimate take for the two cores
 
 
 class FilterEstimator:

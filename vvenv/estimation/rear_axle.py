@@ -43,6 +43,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from vvenv import __version__
 from vvenv.compiler import compile_shared
 from vvenv.errors import InvalidParameterError
 from vvenv.estimation.c_files import c_file
@@ -274,3 +275,59 @@ class CompiledRearAxle(RearAxleFilter):
         real_p = ctypes.POINTER(ctypes.c_double)
         self._lib.vv_ra_run(self._state, self._car, len(rows), rows.ctypes.data_as(real_p), out.ctypes.data_as(real_p))
         return out[:, 0], out[:, 1]
+
+
+REALS = {"float": ("float", "%.9g"), "double": ("double", "%.17g")}  # C type, digits that round-trip it
+
+
+def c_source(vehicle, real: str = "float", tuning: RearAxleTuning | None = None) -> tuple[str, str]:
+    """``(header, source)``: ``vvenv_rear_axle.h`` and ``vvenv_rear_axle.c``, the rear-axle filter for one car in
+    C99 (``c/rear_axle.c`` in ``real``, its constants baked in; needs libm's sqrt). API on a caller-owned
+    ``vvenv_ra_state``: ``vvenv_ra_reset`` (a cold start) and ``vvenv_ra_step`` (one 100 Hz sample: ax, ay
+    [m/s^2], r [rad/s], steering-wheel angle [rad], omega_fl, omega_fr, omega_rl, omega_rr [rad/s] in; vx, vy,
+    vy_std [m/s] out, vx R_eff times the wheels' mean). The plausibility gate and the channel guard of
+    ``vvenv estimate`` are not in it: the ECU's own signal checks come first.
+    """
+    if real not in REALS:
+        raise InvalidParameterError(f"real must be one of {', '.join(REALS)}, got {real!r}")
+    c_type, digits = REALS[real]
+    ref = RearAxleFilter(vehicle, tuning)
+    car, name = ref.vehicle, ref.vehicle.name or "the car"
+    values = lambda xs: ", ".join(digits % x for x in xs)  # noqa: E731
+    header = f"""/* The rear-axle filter (vvenv.estimation.rear_axle) for {name}, {c_type}, C99, vvenv {__version__}.
+ * vy = l_r r - m_r vx^2 r / C_r lagged by the lateral mode, C_r identified online from a_y (docs/design.md).
+ */
+#ifndef VVENV_REAR_AXLE_H
+#define VVENV_REAR_AXLE_H
+
+#define VVENV_RA_STATE_SIZE {len(STATE_FIELDS)}
+#define VVENV_RA_RATE_HZ 100
+typedef struct {{ {c_type} s[VVENV_RA_STATE_SIZE]; }} vvenv_ra_state;
+
+/* A cold start: C_r at its prior ({1.0 / ref.car["theta0"]:.0f} N/rad). */
+void vvenv_ra_reset(vvenv_ra_state *state);
+/* One sample: in[8] = ax, ay [m/s^2], yaw rate [rad/s], steering-wheel angle [rad], omega_fl, omega_fr,
+ * omega_rl, omega_rr [rad/s]; out[3] = vx, vy, vy_std [m/s] (body frame, centre of gravity, y left). */
+void vvenv_ra_step(vvenv_ra_state *state, const {c_type} in[8], {c_type} out[3]);
+
+#endif
+"""
+    source = f"""#define VV_REAL {c_type}
+#include "vvenv_rear_axle.h"
+{c_file("rear_axle.c")}
+/* The car: rear_axle.CAR_FIELDS. */
+static const vv_real VV_RA_CAR[{len(CAR_FIELDS)}] = {{{values(ref.car[k] for k in CAR_FIELDS)}}};
+static const vv_real VV_RA_START[VVENV_RA_STATE_SIZE] = {{{values(ref.state[k] for k in STATE_FIELDS)}}};
+static const vv_real VV_RA_TIRE_RADIUS = {digits % car.tire_radius};
+
+void vvenv_ra_reset(vvenv_ra_state *state) {{
+    for (int i = 0; i < VVENV_RA_STATE_SIZE; i++) state->s[i] = VV_RA_START[i];
+}}
+
+void vvenv_ra_step(vvenv_ra_state *state, const vv_real in[8], vv_real out[3]) {{
+    vv_real vx = VV_RA_TIRE_RADIUS * (((in[4] + in[5]) + in[6]) + in[7]) / 4;
+    out[0] = vx;
+    vv_ra_step(state->s, VV_RA_CAR, vx, in[2], in[1], out + 1);
+}}
+"""
+    return header, source
