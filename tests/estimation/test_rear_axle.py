@@ -157,10 +157,7 @@ def test_the_default_model_is_the_rear_axle_filter_everywhere(tmp_path):
     env.close()
     with pytest.raises(InvalidParameterError, match="'fnn'"):
         resolve_estimator("default")
-    log = tmp_path / "lap.csv"
-    columns = ["time", *INPUT_SIGNALS]
-    np.savetxt(log, np.column_stack([c[k][:2000] for k in columns]), delimiter=",", header=",".join(columns),
-               comments="", fmt="%.9g")  # fmt: skip
+    log = _csv(tmp_path / "lap.csv", c, 2000)
     (tmp_path / "car.json").write_text(json.dumps(RACE_CAR))
     out = tmp_path / "est.csv"
     assert cli.main(["estimate", "--in", str(log), "--vehicle", str(tmp_path / "car.json"), "--out", str(out)]) == 0
@@ -190,7 +187,7 @@ def test_vvenv_export_writes_the_default_as_float_c_that_follows_the_reference(t
     """``vvenv export --format c`` (the default model) writes vvenv_rear_axle.h/.c for the car; they compile under
     -Wall -Wextra -Werror -pedantic, and on the whole real race lap (inputs rounded to float32) give vx, vy,
     vy_std within 1e-3 m/s of the numpy reference (measured 5e-6, 2e-4, 2e-4: float32 storage of the states);
-    ONNX of a filter is refused, naming what is exported."""
+    the single-track filter is not exported and the refusal names what is."""
     import subprocess
 
     from vvenv import cli
@@ -213,8 +210,39 @@ def test_vvenv_export_writes_the_default_as_float_c_that_follows_the_reference(t
     reference, _ = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy").run_all(u)
     assert exported.shape == reference.shape
     assert np.abs(exported - reference).max() < 1e-3
-    assert cli.main(["export", "--vehicle", str(tmp_path / "car.json"), "--format", "onnx", "--out", str(out)]) == 2
-    assert "networks as C or ONNX" in capsys.readouterr().err
+    argv = ["export", "--model", "kf", "--vehicle", str(tmp_path / "car.json"), "--format", "c", "--out", str(out)]
+    assert cli.main(argv) == 2
+    assert "rear-axle filter (--model default or rear_axle) and the networks" in capsys.readouterr().err
+
+
+def test_vvenv_export_onnx_of_the_default_is_the_filter_step(tmp_path):
+    """``vvenv export --format onnx`` (the default) writes the filter's step as an ONNX graph: run by onnxruntime
+    sample by sample over the whole real race lap from the cold-start state of its metadata, it follows the numpy
+    reference within 1e-3 m/s (float32; measured 2e-4); the float64 graph does the same operations: equal bits."""
+    ort = pytest.importorskip("onnxruntime")
+    from vvenv import cli
+    from vvenv.estimation.onnx_export import rear_axle_onnx_model
+
+    (tmp_path / "car.json").write_text(json.dumps(RACE_CAR))
+    argv = ["export", "--vehicle", str(tmp_path / "car.json"), "--format", "onnx", "--out", str(tmp_path)]
+    assert cli.main(argv) == 0
+    c = _read_piece(DEFAULT_REAL / "ferrari_250lm__lap_00.csv.gz")
+    u = np.stack([c[s] for s in INPUT_SIGNALS], axis=1)
+    reference, _ = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy").run_all(u)
+    graphs = {np.float32: (tmp_path / "vvenv_rear_axle.onnx").read_bytes(),
+              np.float64: rear_axle_onnx_model(RACE_CAR, "float64").SerializeToString()}  # fmt: skip
+    for dtype, graph in graphs.items():
+        session = ort.InferenceSession(graph, providers=["CPUExecutionProvider"])
+        meta = session.get_modelmeta().custom_metadata_map
+        state = np.array(json.loads(meta["start_state"]), dtype)
+        rows = []
+        for row in u.astype(dtype):
+            state, estimate = session.run(None, {"state": state, "inputs": row})
+            rows.append(estimate)
+        if dtype is np.float64:
+            assert np.array_equal(np.array(rows), reference)
+        else:
+            assert np.abs(np.array(rows) - reference).max() < 1e-3
 
 
 def _csv(path, c, n=None):

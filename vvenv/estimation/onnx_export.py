@@ -137,3 +137,114 @@ def onnx_model(artifact, dtype: str = "float32", model_name: str | None = None):
     helper.set_model_props(model, meta)
     onnx.checker.check_model(model)
     return model
+
+
+def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
+    """The rear-axle filter's step (``vvenv.estimation.rear_axle``, the default estimator) for one car as an ONNX
+    graph: the same operations as ``RearAxleFilter.step`` (and ``c/rear_axle.c``), its constants inside.
+
+    Inputs: ``state`` (17,) (``rear_axle.STATE_FIELDS``; a cold start is the metadata's ``start_state``) and
+    ``inputs`` (8,): ax, ay [m/s^2], yaw rate [rad/s], steering-wheel angle [rad], omega_fl, omega_fr, omega_rl,
+    omega_rr [rad/s]. Outputs: ``state_next`` (17,) and ``estimate`` (3,): vx, vy, vy_std [m/s]. The caller holds
+    the state from one 100 Hz sample to the next.
+    """
+    try:
+        import onnx
+        from onnx import TensorProto, helper, numpy_helper
+    except ImportError as err:
+        raise ExportError("the ONNX export needs the onnx package: pip install onnx") from err
+    from vvenv.estimation.rear_axle import CAR_FIELDS, STATE_FIELDS, RearAxleFilter
+
+    if dtype not in ("float32", "float64"):
+        raise InvalidParameterError(f"dtype must be float32 or float64, got {dtype!r}")
+    np_type = np.float32 if dtype == "float32" else np.float64
+    elem = TensorProto.FLOAT if dtype == "float32" else TensorProto.DOUBLE
+    ref = RearAxleFilter(vehicle)
+    nodes, inits, count = [], [], [0]
+
+    def const(value, np_dtype=None) -> str:
+        tag = f"c{len(inits)}"
+        inits.append(numpy_helper.from_array(np.asarray(value, dtype=np_dtype or np_type), tag))
+        return tag
+
+    def op(kind: str, *inputs: str, **attrs) -> str:
+        count[0] += 1
+        out = f"{kind.lower()}{count[0]}"
+        nodes.append(helper.make_node(kind, list(inputs), [out], name=out, **attrs))
+        return out
+
+    car = {k: const(ref.car[k]) for k in CAR_FIELDS}
+    s = {k: op("Gather", "state", const(i, np.int64), axis=0) for i, k in enumerate(STATE_FIELDS)}
+    u = [op("Gather", "inputs", const(i, np.int64), axis=0) for i in range(8)]
+    ay, r = u[1], u[2]
+    omega_sum = op("Add", op("Add", op("Add", u[4], u[5]), u[6]), u[7])
+    vx = op("Div", op("Mul", const(ref.vehicle.tire_radius), omega_sum), const(4.0))
+    dt = car["dt"]
+    alpha = op("Div", dt, op("Add", op("Mul", car["tau_per_speed"], op("Max", vx, const(0.5))), dt))
+    new = dict(s)
+    kin_target = op("Mul", car["lr"], r)
+    new["lag_kin"] = op("Add", s["lag_kin"], op("Mul", alpha, op("Sub", kin_target, s["lag_kin"])))
+    slip_target = op("Mul", op("Mul", op("Mul", car["rear_mass"], vx), vx), r)
+    new["lag_slip"] = op("Add", s["lag_slip"], op("Mul", alpha, op("Sub", slip_target, s["lag_slip"])))
+    new["integral"] = op("Add", s["integral"], op("Mul", op("Sub", ay, op("Mul", r, vx)), dt))
+
+    def highpass(k0: str, k1: str, x: str) -> str:
+        y = op("Add", op("Mul", car["b0"], x), s[k0])
+        new[k0] = op("Add", op("Sub", op("Mul", car["b1"], x), op("Mul", car["a1"], y)), s[k1])
+        new[k1] = op("Sub", op("Mul", car["b2"], x), op("Mul", car["a2"], y))
+        return y
+
+    z = highpass("hp0", "hp1", new["integral"])
+    a = highpass("hp2", "hp3", new["lag_kin"])
+    x = highpass("hp4", "hp5", new["lag_slip"])
+    one = const(1.0)
+    new["samples"] = op("Add", s["samples"], one)
+    learn = op("And", op("Greater", car["learn"], const(0.0)), op("Greater", vx, car["v_min"]))
+    learn = op("And", learn, op("Greater", new["samples"], car["start_samples"]))
+    y = op("Sub", a, z)
+    innovation = op("Sub", y, op("Mul", s["theta"], x))
+    for key, term in (("see", op("Mul", innovation, innovation)), ("sxx", op("Mul", x, x)), ("sxy", op("Mul", x, y))):
+        new[key] = op("Where", learn, op("Add", s[key], term), s[key])
+    new["learnt"] = op("Where", learn, op("Add", s["learnt"], one), s["learnt"])
+    update = op("And", learn, op("Greater", new["learnt"], const(100.0)))
+    r_var = op("Div", new["see"], new["learnt"])
+    p = op("Div", one, op("Add", op("Div", one, car["p0"]), op("Div", new["sxx"], r_var)))
+    theta = op("Mul", p, op("Add", op("Div", car["theta0"], car["p0"]), op("Div", new["sxy"], r_var)))
+    new["r_var"] = op("Where", update, r_var, s["r_var"])
+    new["p"] = op("Where", update, p, s["p"])
+    new["theta"] = op("Where", update, theta, s["theta"])
+    lo, hi = op("Div", car["theta0"], car["bound"]), op("Mul", car["theta0"], car["bound"])
+    slip = op("Mul", op("Min", op("Max", new["theta"], lo), hi), new["lag_slip"])
+    share = op("Mul", car["slip_std"], slip)
+    var = op("Add", op("Mul", op("Mul", new["lag_slip"], new["lag_slip"]), new["p"]), new["r_var"])
+    var = op("Add", op("Add", var, car["floor_var"]), op("Mul", share, share))
+    axes = const([0], np.int64)
+    column = lambda t: op("Unsqueeze", t, axes)  # noqa: E731
+    nodes.append(helper.make_node("Concat", [column(new[k]) for k in STATE_FIELDS], ["state_next"], axis=0))
+    estimate = [column(vx), column(op("Sub", new["lag_kin"], slip)), column(op("Sqrt", var))]
+    nodes.append(helper.make_node("Concat", estimate, ["estimate"], axis=0))
+    graph = helper.make_graph(
+        nodes,
+        "vvenv_rear_axle",
+        [helper.make_tensor_value_info("state", elem, [len(STATE_FIELDS)]),
+         helper.make_tensor_value_info("inputs", elem, [8])],
+        [helper.make_tensor_value_info("state_next", elem, [len(STATE_FIELDS)]),
+         helper.make_tensor_value_info("estimate", elem, [3])],
+        inits,
+    )  # fmt: skip
+    model = helper.make_model(
+        graph,
+        opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
+        producer_name="vvenv",
+        producer_version=vvenv.__version__,
+        doc_string="vvenv rear-axle filter step (vvenv.estimation.onnx_export.rear_axle_onnx_model): state and one "
+        "100 Hz sample in, the next state and vx, vy, vy_std [m/s] out.",
+    )
+    model.ir_version = ONNX_IR_VERSION
+    start = [float(ref.state[k]) for k in STATE_FIELDS]
+    helper.set_model_props(
+        model,
+        {"vehicle": ref.vehicle.name or "", "state_fields": json.dumps(STATE_FIELDS), "start_state": json.dumps(start)},
+    )
+    onnx.checker.check_model(model)
+    return model
