@@ -608,27 +608,32 @@ def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | Non
 
 
 MIN_LEARNT_S = 30.0  # [s] of driving above the rear-axle filter's v_min before its identification is written
+MIN_CORNERING_S = 10.0  # [s] of cornering (vx > CORNERING_SPEED, |r vx| > CORNERING_AY) among them: C_r's evidence
 
 
 def rear_axle_identified(in_paths, car: EstimatorVehicle):
     """(``Stiffness``, seconds of driving, a note) of the rear-axle filter's identification over the logs: each from a
     cold start at the per-load prior, their evidence pooled (``rear_axle.pooled_rear_stiffness``); C_f at the prior's
     per-load ratio. ``LogError`` with what is missing where the logs cannot tell: under ``MIN_LEARNT_S`` of driving
-    above v_min, or a C_r at the filter's bound (the logs push it beyond every tire)."""
-    evidence, seconds, learnt = [], 0.0, 0.0
+    above v_min or ``MIN_CORNERING_S`` of cornering (straight driving carries no slip to identify, only noise), or a
+    C_r at the filter's bound (the logs push it beyond every tire)."""
+    evidence, seconds, learnt, cornering = [], 0.0, 0.0, 0.0
     for path in in_paths:
         time, signals = read_log(path)
         check_channels(path, signals, car)
         time, signals, _ = resample(time, signals, FILTER_RATE_HZ, path=path)
         out = filter_log(car, signals, core=REAR_AXLE_MODEL)
+        turning = (out["vx"] > CORNERING_SPEED) & (np.abs(signals["yaw_rate"] * out["vx"]) > CORNERING_AY)
+        cornering += np.count_nonzero(turning) / FILTER_RATE_HZ
         evidence.append(out["estimator"].kf.evidence)
         learnt += out["estimator"].kf.state["learnt"] / FILTER_RATE_HZ
         seconds += len(time) / FILTER_RATE_HZ
-    if learnt < MIN_LEARNT_S:
+    if learnt < MIN_LEARNT_S or cornering < MIN_CORNERING_S:
         raise LogError(
-            f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: only {learnt:.0f} s above "
-            f"{RearAxleTuning().v_min:g} m/s (at least {MIN_LEARNT_S:.0f} s needed); give logs of ordinary driving "
-            "with curves"
+            f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: {learnt:.0f} s above "
+            f"{RearAxleTuning().v_min:g} m/s and {cornering:.0f} s of cornering (|r vx| > {CORNERING_AY:g} m/s^2 above "
+            f"{CORNERING_SPEED:g} m/s); at least {MIN_LEARNT_S:.0f} s and {MIN_CORNERING_S:.0f} s are needed: give "
+            "logs of ordinary driving with curves"
         )
     rear, rear_std = pooled_rear_stiffness(car, evidence)
     prior_f, prior_r = car.prior_stiffness

@@ -124,6 +124,20 @@ def test_a_biased_accelerometer_moves_vy_by_less_than_2_cm_per_s():
         assert np.abs(biased["vy"] - clean["vy"]).max() < 0.02
 
 
+def test_a_log_the_model_explains_exactly_stays_finite_in_numpy_and_c():
+    """Driving straight at 15 m/s with r and a_y exactly 0 (a quantised log): every innovation is 0, and R is floored
+    at the gyro's (l_r r_std)^2 instead of 0, so numpy and C give the same finite vy = 0; its std is that floor's
+    twice (R at the floor, plus the gyro's own term): sqrt(2) l_r r_std."""
+    n = 2000
+    u = np.column_stack([np.zeros((n, 4)), np.full((n, 4), 15.0 / RACE_CAR["tire_radius"])])
+    numpy_out, _ = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy").run_all(u)
+    assert np.isfinite(numpy_out).all() and np.all(numpy_out[:, 1] == 0.0)
+    assert numpy_out[-1, 2] == pytest.approx(math.sqrt(2.0) * RACE_CAR["lr"] * RearAxleTuning().r_std, rel=1e-12)
+    if CC is not None:
+        compiled_out, _ = FilterEstimator(RACE_CAR, core="rear_axle", backend="compiled").run_all(u)
+        assert np.array_equal(compiled_out, numpy_out)
+
+
 def test_bad_settings_and_names_are_refused():
     """Non-physical tuning values and an unknown filter: typed errors naming what is valid."""
     with pytest.raises(InvalidParameterError, match="highpass_hz"):
@@ -210,6 +224,17 @@ def test_vvenv_export_writes_the_default_as_float_c_that_follows_the_reference(t
     reference, _ = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy").run_all(u)
     assert exported.shape == reference.shape
     assert np.abs(exported - reference).max() < 1e-3
+    # 30 min of cornering with a 0.5 m/s^2 accelerometer offset: no float32 state grows with it (the high-pass of
+    # the a_y integral is one biquad), so the export stays within 1e-3 m/s (measured 6e-5 over 2 h)
+    t = np.arange(180_000) / 100.0
+    speed, swa = 20.0 + 5.0 * np.sin(t / 60.0), 0.8 * np.sin(2 * np.pi * t / 7.0)
+    r = speed * swa / RACE_CAR["steering_ratio"] / (RACE_CAR["lf"] + RACE_CAR["lr"])
+    omega = np.tile(speed / RACE_CAR["tire_radius"], (4, 1))
+    u = np.column_stack([np.zeros_like(t), speed * r + 0.5, r, swa, *omega])
+    ran = subprocess.run([str(out / "t")], input=u.tobytes(), capture_output=True, timeout=120)
+    exported = np.frombuffer(ran.stdout, np.float32).reshape(-1, 3)
+    reference, _ = FilterEstimator(RACE_CAR, core="rear_axle", backend="compiled").run_all(u)
+    assert np.abs(exported - reference).max() < 1e-3
     argv = ["export", "--model", "kf", "--vehicle", str(tmp_path / "car.json"), "--format", "c", "--out", str(out)]
     assert cli.main(argv) == 2
     assert "rear-axle filter (--model default or rear_axle) and the networks" in capsys.readouterr().err
@@ -258,7 +283,8 @@ def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_l
     estimator takes the file as given. (Pooled over laps it is no better for every lap: lap 0 alone settles at
     102 kN/rad and reads 0.228 m/s from a cold start, 0.285 from the pooled value; over all 11, leave one out,
     0.196 against 0.204: docs/real.md.) 15 s of one lap (12 s above v_min after the high-pass settles: under the
-    30 s needed) is refused, naming what is missing, and nothing is written."""
+    30 s needed) and 60 s of straight driving with sensor noise (no cornering: without this check the noise alone
+    was written as a confident C_r) are refused, naming what is missing, and nothing is written."""
     from vvenv import cli
     from vvenv.errors import LogError
     from vvenv.logs import identify_logs
@@ -282,3 +308,12 @@ def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_l
     with pytest.raises(LogError, match="above 3 m/s"):
         identify_logs([short], RACE_CAR, tmp_path / "short.json", model="rear_axle")
     assert not (tmp_path / "short.json").exists()
+    # 60 s straight at 15 m/s with gyro and accelerometer noise: long enough, but no cornering to learn from
+    rng = np.random.default_rng(0)
+    n = 6000
+    straight = {"time": np.arange(n) / 100.0, "ax": np.zeros(n), "ay": 0.05 * rng.normal(size=n),
+                "yaw_rate": 0.002 * rng.normal(size=n), "steering_wheel_angle": np.zeros(n)}  # fmt: skip
+    straight |= {f"omega_{w}": np.full(n, 15.0 / RACE_CAR["tire_radius"]) for w in ("fl", "fr", "rl", "rr")}
+    with pytest.raises(LogError, match="0 s of cornering"):
+        identify_logs([_csv(tmp_path / "straight.csv", straight)], RACE_CAR, tmp_path / "s.json", model="rear_axle")
+    assert not (tmp_path / "s.json").exists()

@@ -27,7 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--faults",
         action="store_true",
         help="instead: what each sensor fault costs the drivers (the pickup's lane change and step steer, each "
-        "fault, on the truth, the estimates and the ensemble with sigma and monitor); --surface moves the tests",
+        "fault, on the truth, the paper's networks (fnn) and the ensemble with sigma and monitor); --surface moves "
+        "the tests",
     )
     parser.add_argument("--campaign", default="unseen", choices=sorted(CAMPAIGNS), help="campaign to drive")
     parser.add_argument(

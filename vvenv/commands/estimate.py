@@ -51,8 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model",
         default="default",
-        help="'default' (= 'rear_axle': the rear-axle filter, its stiffness identified while the log runs, from "
-        "the params.json's rear_axle_stiffness where given: adds vy_std), 'kf' (the single-track Kalman filter: "
+        help="'default' (= 'rear_axle': the rear-axle filter, its stiffness identified while the log runs from the "
+        "per-load prior, or from the params.json's rear_axle_stiffness with its rear_axle_stiffness_std; held "
+        "where given without a std: adds vy_std), 'kf' (the single-track Kalman filter: "
         "adds vy_std), 'fnn' (the paper's networks), 'ensemble' (shipped ensemble: adds vx_std, vy_std), "
         "'physics' (shipped hybrid that knows the car's axle stiffness: adds c_front, c_rear and their std) or a "
         "trained estimator.npz / ensemble.npz",

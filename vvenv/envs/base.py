@@ -90,8 +90,9 @@ class VehicleEnv(gym.Env):
         steering_wheel_angle (1,): [rad].
         drive_torque (4,), brake_torque (4,): applied per wheel [N m].
         position (2,): RTK GNSS position x, y [m]; heading (1,): GNSS heading [rad] (for path following).
-        vx_hat, vy_hat (1,): with ``gym.make(id, estimator="default")`` (or a path to an estimator.npz), the
-            online estimates of the trained FNNs [m/s], added by ``vvenv.envs.wrappers.VelocityEstimates``.
+        vx_hat, vy_hat (1,): with ``gym.make(id, estimator="default")`` (the rear-axle filter; or ``"fnn"``, a
+            path to an estimator.npz: the trained FNNs), the online estimates [m/s] (and the stds the estimator
+            declares), added by ``vvenv.envs.wrappers.VelocityEstimates``.
 
     Actions (``action_mode``):
         "normalized": Box(-1, 1, (2,)): [steer, longitudinal]. steer * max road-wheel angle is the target

@@ -7,7 +7,7 @@ import numpy as np
 from gymnasium import spaces
 
 from vvenv.estimation import load_estimator, resolve_model
-from vvenv.estimation.backends import check_backend, make_estimator, outputs_of
+from vvenv.estimation.backends import check_backend, check_safeguards, make_estimator, outputs_of
 from vvenv.estimation.filter_estimator import FILTER_MODELS
 
 ESTIMATE_SPACE = spaces.Box(-100.0, 100.0, (1,), np.float32)
@@ -78,6 +78,7 @@ class VelocityEstimates(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
             extra["backend"] = backend
         gym.utils.RecordConstructorArgs.__init__(self, model=str(model), **extra)
         gym.ObservationWrapper.__init__(self, env)
+        check_safeguards(model, monitor, bias_compensation)  # at construction, not at the first reset
         name = resolve_model(model)
         self.model = str(name) if str(name) in FILTER_MODELS else load_estimator(name)
         self.monitor, self.bias_compensation = bool(monitor), bool(bias_compensation)

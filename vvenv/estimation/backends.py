@@ -43,6 +43,18 @@ def check_backend(backend: str, monitor: bool = False, bias_compensation: bool =
         )
 
 
+def check_safeguards(model, monitor: bool = False, bias_compensation: bool = False) -> None:
+    """``InvalidParameterError`` naming the fix when the monitor or the bias compensation is asked of a filter
+    (``"default"`` is the rear-axle filter): they run with the trained networks only."""
+    name = resolve_model(model)
+    if str(name) in FILTER_MODELS and (monitor or bias_compensation):
+        told = f"{model!r} (the rear-axle filter)" if model == "default" else repr(model)
+        raise InvalidParameterError(
+            f"the monitor and the bias compensation run with a trained network, not {told}: use the model 'fnn' or "
+            "'ensemble' with them"
+        )
+
+
 def make_estimator(
     model,
     vehicle,
@@ -70,10 +82,7 @@ def make_estimator(
     vehicle = EstimatorVehicle.load(vehicle)  # read and checked once: every part takes this record
     model = resolve_model(model)
     if str(model) in FILTER_MODELS:
-        if monitor or bias_compensation:
-            raise InvalidParameterError(
-                f"the monitor and the bias compensation run with a trained model, not {model!r}"
-            )
+        check_safeguards(model, monitor, bias_compensation)
         return FilterEstimator(vehicle, backend=backend, core=str(model))
     artifact = load_estimator(model)
     if backend != "numpy" and compiled_covers(monitor, bias_compensation):

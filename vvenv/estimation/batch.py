@@ -147,7 +147,7 @@ class BatchEstimator:
     """The heads of an estimator (or of every member of an ensemble) on many feature rows at once.
 
     Args:
-        model: an ``EstimatorArtifact`` / ``EnsembleArtifact`` or what ``load_estimator`` takes (``"default"``,
+        model: an ``EstimatorArtifact`` / ``EnsembleArtifact`` or what ``load_estimator`` takes (``"fnn"``,
             ``"ensemble"``, ``"physics"``, a path).
         dtype: ``"float32"`` (default) or ``"float64"``: what the layers are computed in (see the module).
         threads: threads per call (default: the CPUs this process may use, ``usable_cpus``; fewer for small

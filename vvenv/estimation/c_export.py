@@ -319,7 +319,7 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
     """A C99 header and source of the whole online step for one car.
 
     Args:
-        artifact: an ``EstimatorArtifact``, ``"default"`` or the path of an estimator ``.npz``.
+        artifact: an ``EstimatorArtifact``, ``"fnn"`` or the path of an estimator ``.npz``.
         vehicle: an ``EstimatorVehicle`` or what ``EstimatorVehicle.load`` takes (its ``rear_axle_stiffness``
             [N/rad] given for a model with ``axle_stiffness``), baked in as constants.
         real: ``"float"`` (the ECU export) or ``"double"`` (what ``CompiledEstimator`` runs).

@@ -40,7 +40,7 @@ class CompiledEstimator:
     ``run`` does a whole log in one C call. The C code is the very code of the ECU export with ``double``.
 
     Args:
-        artifact: an ``EstimatorArtifact``, ``"default"`` or the path of an estimator ``.npz``.
+        artifact: an ``EstimatorArtifact``, ``"fnn"`` or the path of an estimator ``.npz``.
         vehicle: an ``EstimatorVehicle`` or what ``EstimatorVehicle.load`` takes, as for ``OnlineEstimator``.
         cache_dir: where compiled libraries are kept (``vvenv.compiler.cache_dir``: ~/.cache/vvenv/compiled,
             $VVENV_CACHE_DIR).

@@ -72,7 +72,7 @@ class OnlineEstimator:
 
     Args:
         artifact: an ``EstimatorArtifact`` or an ``EnsembleArtifact`` (then ``sigma`` is set at every step),
-            or what ``vvenv.estimation.load_estimator`` takes: ``"default"``, ``"ensemble"`` or the path of an
+            or what ``vvenv.estimation.load_estimator`` takes: ``"fnn"``, ``"ensemble"`` or the path of an
             ``estimator.npz`` / ``ensemble.npz``.
         vehicle: an ``EstimatorVehicle`` or what ``EstimatorVehicle.load`` takes (a catalog name, a params.json,
             a dict, a ``VehicleParams``); every part of the estimator reads this one record.

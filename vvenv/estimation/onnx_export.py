@@ -36,7 +36,7 @@ def onnx_model(artifact, dtype: str = "float32", model_name: str | None = None):
     ``vy_hat`` (N,) [m/s]. The two halves are independent: feed zeros to the one not needed.
 
     Args:
-        artifact: an ``EstimatorArtifact``, ``"default"`` or the path of an estimator ``.npz``.
+        artifact: an ``EstimatorArtifact``, ``"fnn"`` or the path of an estimator ``.npz``.
         dtype: ``"float32"`` (what deployment runtimes take) or ``"float64"`` (the numpy networks' arithmetic).
 
     Returns:
@@ -186,7 +186,6 @@ def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
     new["lag_kin"] = op("Add", s["lag_kin"], op("Mul", alpha, op("Sub", kin_target, s["lag_kin"])))
     slip_target = op("Mul", op("Mul", op("Mul", car["rear_mass"], vx), vx), r)
     new["lag_slip"] = op("Add", s["lag_slip"], op("Mul", alpha, op("Sub", slip_target, s["lag_slip"])))
-    new["integral"] = op("Add", s["integral"], op("Mul", op("Sub", ay, op("Mul", r, vx)), dt))
 
     def highpass(k0: str, k1: str, x: str) -> str:
         y = op("Add", op("Mul", car["b0"], x), s[k0])
@@ -194,7 +193,10 @@ def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
         new[k1] = op("Sub", op("Mul", car["b2"], x), op("Mul", car["a2"], y))
         return y
 
-    z = highpass("hp0", "hp1", new["integral"])
+    u_sum = op("Mul", op("Sub", ay, op("Mul", r, vx)), dt)
+    z = op("Add", op("Mul", car["b0"], u_sum), s["hp0"])  # the high-pass of the running sum (_highpass_of_sum)
+    new["hp0"] = op("Sub", op("Sub", s["hp1"], op("Mul", car["b0"], u_sum)), op("Mul", car["a1"], z))
+    new["hp1"] = op("Neg", op("Mul", car["a2"], z))
     a = highpass("hp2", "hp3", new["lag_kin"])
     x = highpass("hp4", "hp5", new["lag_slip"])
     one = const(1.0)
@@ -207,7 +209,7 @@ def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
         new[key] = op("Where", learn, op("Add", s[key], term), s[key])
     new["learnt"] = op("Where", learn, op("Add", s["learnt"], one), s["learnt"])
     update = op("And", learn, op("Greater", new["learnt"], const(100.0)))
-    r_var = op("Div", new["see"], new["learnt"])
+    r_var = op("Max", op("Div", new["see"], new["learnt"]), car["floor_var"])
     p = op("Div", one, op("Add", op("Div", one, car["p0"]), op("Div", new["sxx"], r_var)))
     theta = op("Mul", p, op("Add", op("Div", car["theta0"], car["p0"]), op("Div", new["sxy"], r_var)))
     new["r_var"] = op("Where", update, r_var, s["r_var"])

@@ -17,7 +17,8 @@ not move vy.
 
 theta is identified online from the accelerometer without trusting its offset or its slow errors: the integral
 of a_y - r vx is vy itself plus the offset's ramp and a constant, so after a high-pass H that removes both
-(a 2nd-order Butterworth at ``highpass_hz``), y = H(lag(l_r r)) - H(int (a_y - r vx) dt) = theta x with
+(a 2nd-order Butterworth at ``highpass_hz``; of the integral as one biquad, so that no state grows with the
+offset), y = H(lag(l_r r)) - H(int (a_y - r vx) dt) = theta x with
 x = H(lag(m_r vx^2 r)): a linear measurement of a constant parameter. In the textbook's terms (Simon, *Optimal
 State Estimation*, ch. 3 and 5: the Kalman filter of a constant, F = 1, Q = 0, in its information form) with the
 prior theta_0 = 1 / C_r,prior and P_0 = (rel_std theta_0)^2:
@@ -25,8 +26,8 @@ prior theta_0 = 1 / C_r,prior and P_0 = (rel_std theta_0)^2:
     P^-1 = P_0^-1 + sum x^2 / R,       theta = P (theta_0 / P_0 + sum x y / R),
 
 R the measurement's noise, estimated as the mean square of the innovations y - theta x so far (the filter learns
-how well the model explains the car). Below ``v_min``, and for the HP's start-up transient, nothing is learnt;
-theta is held within [1 / (bound C_r,prior), bound / C_r,prior].
+how well the model explains the car), floored at the gyro's (l_r r_std)^2. Below ``v_min``, and for the HP's
+start-up transient, nothing is learnt; theta is held within [1 / (bound C_r,prior), bound / C_r,prior].
 
 vy_std^2 = lag(m_r vx^2 r)^2 P + R + (l_r r_std)^2 + (slip_std (l_r r - vy))^2: the stiffness's remaining
 uncertainty carried into vy, the model's error that the identification sees (above the high-pass), the gyro's
@@ -104,7 +105,7 @@ def butterworth_highpass(cutoff_hz: float, rate_hz: float) -> tuple[float, float
 # The constants of one car and tuning, in the order of the C struct ``vv_ra_car`` (c/rear_axle.c).
 CAR_FIELDS = ("lr", "rear_mass", "tau_per_speed", "theta0", "p0", "b0", "b1", "b2", "a1", "a2", "start_samples",
               "v_min", "bound", "floor_var", "slip_std", "dt", "learn")  # fmt: skip
-STATE_FIELDS = ("lag_kin", "lag_slip", "integral", "hp0", "hp1", "hp2", "hp3", "hp4", "hp5", "sxx", "sxy", "see",
+STATE_FIELDS = ("lag_kin", "lag_slip", "hp0", "hp1", "hp2", "hp3", "hp4", "hp5", "sxx", "sxy", "see",
                 "learnt", "samples", "theta", "p", "r_var")  # fmt: skip
 
 
@@ -184,8 +185,7 @@ class RearAxleFilter:
         alpha = dt / (c["tau_per_speed"] * max(vx, 0.5) + dt)  # the lateral mode's lag (its 1/vx floored)
         s["lag_kin"] += alpha * (c["lr"] * r - s["lag_kin"])
         s["lag_slip"] += alpha * (c["rear_mass"] * vx * vx * r - s["lag_slip"])
-        s["integral"] += (ay - r * vx) * dt
-        z = _highpass(c, s, "hp0", "hp1", s["integral"])
+        z = _highpass_of_sum(c, s, "hp0", "hp1", (ay - r * vx) * dt)
         a = _highpass(c, s, "hp2", "hp3", s["lag_kin"])
         x = _highpass(c, s, "hp4", "hp5", s["lag_slip"])
         s["samples"] += 1.0
@@ -196,8 +196,8 @@ class RearAxleFilter:
             s["sxx"] += x * x
             s["sxy"] += x * y
             s["learnt"] += 1.0
-            if s["learnt"] > 100.0:  # R from at least 1 s of innovations
-                s["r_var"] = s["see"] / s["learnt"]
+            if s["learnt"] > 100.0:  # R from at least 1 s of innovations, never below the gyro's floor
+                s["r_var"] = max(s["see"] / s["learnt"], c["floor_var"])
                 s["p"] = 1.0 / (1.0 / c["p0"] + s["sxx"] / s["r_var"])
                 s["theta"] = s["p"] * (c["theta0"] / c["p0"] + s["sxy"] / s["r_var"])
         slip = _bounded(s["theta"], c) * s["lag_slip"]
@@ -218,6 +218,16 @@ def pooled_rear_stiffness(vehicle, evidence, tuning: RearAxleTuning | None = Non
 
 def _bounded(theta: float, c: dict) -> float:
     return min(max(theta, c["theta0"] / c["bound"]), c["theta0"] * c["bound"])
+
+
+def _highpass_of_sum(c: dict, s: dict, k0: str, k1: str, u: float) -> float:
+    """The high-pass of the running sum of ``u`` as one biquad: the sum's pole 1 / (1 - z^-1) cancels one of the
+    high-pass's two zeros, b0 (1 - z^-1)^2, leaving b0 (1 - z^-1) / (1 + a1 z^-1 + a2 z^-2), whose states stay
+    bounded whatever the accelerometer's offset (a float32 sum of it would lose its precision as it grows)."""
+    y = c["b0"] * u + s[k0]  # transposed direct form II
+    s[k0] = s[k1] - c["b0"] * u - c["a1"] * y
+    s[k1] = -(c["a2"] * y)
+    return y
 
 
 def _highpass(c: dict, s: dict, k0: str, k1: str, u: float) -> float:

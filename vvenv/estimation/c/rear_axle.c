@@ -2,7 +2,8 @@
  * the type VV_REAL names (vvenv export writes it in float with the car's constants: rear_axle.c_source).
  *
  * The same operations, in the same order, as the reference ``RearAxleFilter.step`` (its module docstring holds
- * the equations): the lateral mode's lag of l_r r and m_r vx^2 r, the high-passed integral of a_y - r vx, the
+ * the equations): the lateral mode's lag of l_r r and m_r vx^2 r, the high-passed integral of a_y - r vx (one
+ * biquad of a_y - r vx: no state grows with the accelerometer's offset), the
  * information-form identification of theta = 1 / C_r and vy, vy_std. Built by vvenv.compiler with
  * -ffp-contract=off so that it rounds as Python's floats do. The car and the state are arrays of vv_real in the
  * order of rear_axle.CAR_FIELDS and rear_axle.STATE_FIELDS.
@@ -16,8 +17,16 @@ typedef VV_REAL vv_real;
 
 enum { LR, REAR_MASS, TAU_PER_SPEED, THETA0, P0, B0, B1, B2, A1, A2, START_SAMPLES, V_MIN, BOUND, FLOOR_VAR,
        SLIP_STD, DT, LEARN };
-enum { LAG_KIN, LAG_SLIP, INTEGRAL, HP0, HP1, HP2, HP3, HP4, HP5, SXX, SXY, SEE, LEARNT, SAMPLES, THETA, PV,
+enum { LAG_KIN, LAG_SLIP, HP0, HP1, HP2, HP3, HP4, HP5, SXX, SXY, SEE, LEARNT, SAMPLES, THETA, PV,
        R_VAR };
+
+/* The high-pass of the running sum of u as one biquad (rear_axle._highpass_of_sum): its states stay bounded. */
+static vv_real highpass_of_sum(const vv_real *c, vv_real *s, int k, vv_real u) {
+    vv_real y = c[B0] * u + s[k];
+    s[k] = s[k + 1] - c[B0] * u - c[A1] * y;
+    s[k + 1] = -(c[A2] * y);
+    return y;
+}
 
 static vv_real highpass(const vv_real *c, vv_real *s, int k, vv_real u) {
     vv_real y = c[B0] * u + s[k]; /* transposed direct form II */
@@ -31,8 +40,7 @@ void vv_ra_step(vv_real *s, const vv_real *c, vv_real vx, vv_real r, vv_real ay,
     vv_real alpha = dt / (c[TAU_PER_SPEED] * fmax(vx, 0.5) + dt);
     s[LAG_KIN] += alpha * (c[LR] * r - s[LAG_KIN]);
     s[LAG_SLIP] += alpha * (c[REAR_MASS] * vx * vx * r - s[LAG_SLIP]);
-    s[INTEGRAL] += (ay - r * vx) * dt;
-    vv_real z = highpass(c, s, HP0, s[INTEGRAL]);
+    vv_real z = highpass_of_sum(c, s, HP0, (ay - r * vx) * dt);
     vv_real a = highpass(c, s, HP2, s[LAG_KIN]);
     vv_real x = highpass(c, s, HP4, s[LAG_SLIP]);
     s[SAMPLES] += 1.0;
@@ -44,7 +52,7 @@ void vv_ra_step(vv_real *s, const vv_real *c, vv_real vx, vv_real r, vv_real ay,
         s[SXY] += x * y;
         s[LEARNT] += 1.0;
         if (s[LEARNT] > 100.0) {
-            s[R_VAR] = s[SEE] / s[LEARNT];
+            s[R_VAR] = fmax(s[SEE] / s[LEARNT], c[FLOOR_VAR]);
             s[PV] = 1.0 / (1.0 / c[P0] + s[SXX] / s[R_VAR]);
             s[THETA] = s[PV] * (c[THETA0] / c[P0] + s[SXY] / s[R_VAR]);
         }
