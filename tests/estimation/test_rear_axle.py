@@ -199,8 +199,8 @@ int main(void) {
 
 def test_vvenv_export_writes_the_default_as_float_c_that_follows_the_reference(tmp_path, capsys):
     """``vvenv export --format c`` (the default model) writes vvenv_rear_axle.h/.c for the car; they compile under
-    -Wall -Wextra -Werror -pedantic, and on the whole real race lap (inputs rounded to float32) give vx, vy,
-    vy_std within 1e-3 m/s of the numpy reference (measured 5e-6, 2e-4, 2e-4: float32 storage of the states);
+    -Wall -Wextra -Werror -pedantic -Wdouble-promotion (float maths only), and on the whole real race lap (inputs
+    rounded to float32) give vx, vy, vy_std within 1e-3 m/s of the numpy reference (float32 arithmetic);
     the single-track filter is not exported and the refusal names what is."""
     import subprocess
 
@@ -213,7 +213,7 @@ def test_vvenv_export_writes_the_default_as_float_c_that_follows_the_reference(t
     assert cli.main(["export", "--vehicle", str(tmp_path / "car.json"), "--format", "c", "--out", str(out)]) == 0
     assert "vvenv_rear_axle.c" in capsys.readouterr().out
     (out / "main.c").write_text(DRIVER)
-    flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+    flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion"]
     build = subprocess.run([CC, *flags, "-o", str(out / "t"), str(out / "main.c"), str(out / "vvenv_rear_axle.c"),
                             "-lm"], capture_output=True, text=True, timeout=120)  # fmt: skip
     assert build.returncode == 0, build.stderr

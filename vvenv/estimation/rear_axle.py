@@ -292,7 +292,8 @@ REALS = {"float": ("float", "%.9g"), "double": ("double", "%.17g")}  # C type, d
 
 def c_source(vehicle, real: str = "float", tuning: RearAxleTuning | None = None) -> tuple[str, str]:
     """``(header, source)``: ``vvenv_rear_axle.h`` and ``vvenv_rear_axle.c``, the rear-axle filter for one car in
-    C99 (``c/rear_axle.c`` in ``real``, its constants baked in; needs libm's sqrt). API on a caller-owned
+    C99 (``c/rear_axle.c`` in ``real``, single-precision maths throughout for float, its constants baked in; needs
+    libm's sqrt). API on a caller-owned
     ``vvenv_ra_state``: ``vvenv_ra_reset`` (a cold start) and ``vvenv_ra_step`` (one 100 Hz sample: ax, ay
     [m/s^2], r [rad/s], steering-wheel angle [rad], omega_fl, omega_fr, omega_rl, omega_rr [rad/s] in; vx, vy,
     vy_std [m/s] out, vx R_eff times the wheels' mean). The plausibility gate and the channel guard of
@@ -322,8 +323,9 @@ void vvenv_ra_step(vvenv_ra_state *state, const {c_type} in[8], {c_type} out[3])
 
 #endif
 """
+    single = "#define VV_FLOAT 1\n" if real == "float" else ""
     source = f"""#define VV_REAL {c_type}
-#include "vvenv_rear_axle.h"
+{single}#include "vvenv_rear_axle.h"
 {c_file("rear_axle.c")}
 /* The car: rear_axle.CAR_FIELDS. */
 static const vv_real VV_RA_CAR[{len(CAR_FIELDS)}] = {{{values(ref.car[k] for k in CAR_FIELDS)}}};

@@ -14,6 +14,16 @@
 #define VV_REAL double
 #endif
 typedef VV_REAL vv_real;
+#ifdef VV_FLOAT /* single-precision maths throughout (an FPU without double): no promotion to double */
+#define VV_MAX fmaxf
+#define VV_MIN fminf
+#define VV_SQRT sqrtf
+#else
+#define VV_MAX fmax
+#define VV_MIN fmin
+#define VV_SQRT sqrt
+#endif
+#define VV_C(x) ((vv_real)(x)) /* a literal in vv_real */
 
 enum { LR, REAR_MASS, TAU_PER_SPEED, THETA0, P0, B0, B1, B2, A1, A2, START_SAMPLES, V_MIN, BOUND, FLOOR_VAR,
        SLIP_STD, DT, LEARN };
@@ -37,32 +47,32 @@ static vv_real highpass(const vv_real *c, vv_real *s, int k, vv_real u) {
 
 void vv_ra_step(vv_real *s, const vv_real *c, vv_real vx, vv_real r, vv_real ay, vv_real *out) {
     vv_real dt = c[DT];
-    vv_real alpha = dt / (c[TAU_PER_SPEED] * fmax(vx, 0.5) + dt);
+    vv_real alpha = dt / (c[TAU_PER_SPEED] * VV_MAX(vx, VV_C(0.5)) + dt);
     s[LAG_KIN] += alpha * (c[LR] * r - s[LAG_KIN]);
     s[LAG_SLIP] += alpha * (c[REAR_MASS] * vx * vx * r - s[LAG_SLIP]);
     vv_real z = highpass_of_sum(c, s, HP0, (ay - r * vx) * dt);
     vv_real a = highpass(c, s, HP2, s[LAG_KIN]);
     vv_real x = highpass(c, s, HP4, s[LAG_SLIP]);
-    s[SAMPLES] += 1.0;
-    if (c[LEARN] != 0.0 && vx > c[V_MIN] && s[SAMPLES] > c[START_SAMPLES]) {
+    s[SAMPLES] += VV_C(1.0);
+    if (c[LEARN] != VV_C(0.0) && vx > c[V_MIN] && s[SAMPLES] > c[START_SAMPLES]) {
         vv_real y = a - z;
         vv_real innovation = y - s[THETA] * x;
         s[SEE] += innovation * innovation;
         s[SXX] += x * x;
         s[SXY] += x * y;
-        s[LEARNT] += 1.0;
-        if (s[LEARNT] > 100.0) {
-            s[R_VAR] = fmax(s[SEE] / s[LEARNT], c[FLOOR_VAR]);
-            s[PV] = 1.0 / (1.0 / c[P0] + s[SXX] / s[R_VAR]);
+        s[LEARNT] += VV_C(1.0);
+        if (s[LEARNT] > VV_C(100.0)) {
+            s[R_VAR] = VV_MAX(s[SEE] / s[LEARNT], c[FLOOR_VAR]);
+            s[PV] = VV_C(1.0) / (VV_C(1.0) / c[P0] + s[SXX] / s[R_VAR]);
             s[THETA] = s[PV] * (c[THETA0] / c[P0] + s[SXY] / s[R_VAR]);
         }
     }
-    vv_real theta = fmin(fmax(s[THETA], c[THETA0] / c[BOUND]), c[THETA0] * c[BOUND]);
+    vv_real theta = VV_MIN(VV_MAX(s[THETA], c[THETA0] / c[BOUND]), c[THETA0] * c[BOUND]);
     vv_real slip = theta * s[LAG_SLIP];
     vv_real share = c[SLIP_STD] * slip;
     vv_real var = s[LAG_SLIP] * s[LAG_SLIP] * s[PV] + s[R_VAR] + c[FLOOR_VAR] + share * share;
     out[0] = s[LAG_KIN] - slip;
-    out[1] = sqrt(var);
+    out[1] = VV_SQRT(var);
 }
 
 void vv_ra_run(vv_real *s, const vv_real *c, long n, const vv_real *in, vv_real *out) {
