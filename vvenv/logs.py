@@ -366,6 +366,7 @@ def estimate_log(
             counts += fault_counts(fault)
             block = zip(time[k : k + len(out)], *out.T, fault.tolist(), strict=True)
             f.write("".join(row.format(*values) for values in block))
+    _warn_at_bound(in_path, estimator.status.get("rear_axle"), info)
     if info is not None:
         info.update(
             rate_hz=source_rate,
@@ -500,6 +501,25 @@ def _warn_inconsistent(path, signals: dict, vehicle: EstimatorVehicle, info: dic
         warnings.warn(message, InconsistentLogWarning, stacklevel=3)
         if info is not None:
             info.setdefault("warnings", []).append(message)
+
+
+class StiffnessAtBoundWarning(UserWarning):
+    """``vvenv estimate``'s rear-axle filter ended the log with its C_r at its bound: the log could not tell."""
+
+
+def _warn_at_bound(path, rear_axle: dict | None, info: dict | None) -> None:
+    """A ``StiffnessAtBoundWarning`` (and ``info["warnings"]``) naming the fix when the rear-axle filter's C_r is
+    held at its bound at the log's end."""
+    if not rear_axle or not rear_axle["at_bound"]:
+        return
+    message = (
+        f"{path}: the rear axle's stiffness ran to the filter's bound ({rear_axle['c_rear']:.0f} N/rad): this log does "
+        "not separate the rear axle's slip from the accelerometer's errors, so vy rests on the bound; give the car's "
+        "rear_axle_stiffness (vvenv identify --model rear_axle on its other logs, or a skidpad value)"
+    )
+    warnings.warn(message, StiffnessAtBoundWarning, stacklevel=3)
+    if info is not None:
+        info.setdefault("warnings", []).append(message)
 
 
 class LogsDisagreeWarning(UserWarning):

@@ -3,6 +3,7 @@ race car."""
 
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -317,3 +318,28 @@ def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_l
     with pytest.raises(LogError, match="0 s of cornering"):
         identify_logs([_csv(tmp_path / "straight.csv", straight)], RACE_CAR, tmp_path / "s.json", model="rear_axle")
     assert not (tmp_path / "s.json").exists()
+
+
+def test_vvenv_estimate_warns_when_the_stiffness_ends_at_its_bound(tmp_path):
+    """The linear single-track model (tests/single_track.py) steered by three sines at 20 m/s for 30 s: a car whose
+    C_r is 14x the prior (beyond the filter's 4x bound) ends the log at the bound and ``vvenv estimate`` warns,
+    naming the fix; a car at 0.64x the prior does not (its C_r is identified within the bound)."""
+    from vvenv.logs import StiffnessAtBoundWarning, estimate_log
+
+    def delta(t):
+        w = 2 * math.pi * t
+        return math.radians(1.5) * (math.sin(0.2 * w) + 0.6 * math.sin(0.53 * w + 1) + 0.4 * math.sin(1.1 * w + 2))
+
+    for stiffness, warns in (((1.2e6, 1.5e6), True), ((60e3, 70e3), False)):
+        e = bicycle_episode(20.0, delta, 30.0, stiffness=stiffness)
+        columns = {"time": np.arange(len(e.r)) / 100.0, "ax": e.ax, "ay": e.ay, "yaw_rate": e.r,
+                   "steering_wheel_angle": e.swa}  # fmt: skip
+        columns |= {f"omega_{w}": e.omega[:, i] for i, w in enumerate(("fl", "fr", "rl", "rr"))}
+        log = _csv(tmp_path / f"car{int(stiffness[1])}.csv", columns)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            estimate_log(log, VEHICLE, tmp_path / "est.csv")
+        bound = [w for w in caught if issubclass(w.category, StiffnessAtBoundWarning)]
+        assert bool(bound) is warns, stiffness
+        if warns:
+            assert "vvenv identify --model rear_axle" in str(bound[0].message)

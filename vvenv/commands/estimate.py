@@ -6,7 +6,13 @@ import argparse
 import sys
 import warnings
 
-from vvenv.logs import InconsistentLogWarning, VehicleMismatchWarning, columns_help, estimate_log
+from vvenv.logs import (
+    InconsistentLogWarning,
+    StiffnessAtBoundWarning,
+    VehicleMismatchWarning,
+    columns_help,
+    estimate_log,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -65,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", VehicleMismatchWarning)  # printed below, in the user's terms
         warnings.simplefilter("ignore", InconsistentLogWarning)
+        warnings.simplefilter("ignore", StiffnessAtBoundWarning)
         rows = estimate_log(
             args.input, args.vehicle, args.out, model=args.model, info=info, backend=args.backend, progress=True
         )

@@ -86,8 +86,13 @@ class FilterEstimator:
 
     @property
     def status(self) -> dict:
-        """What the plausibility gate masked and the guard saw since ``reset``."""
-        return {"gate": self.gate.status, "channels": {"faults": dict(self.guard.faults), "now": self.fault}}
+        """What the plausibility gate masked and the guard saw since ``reset``; with the rear-axle filter also its
+        ``rear_axle``: ``c_rear``, ``c_rear_std`` [N/rad] in use and ``at_bound``."""
+        status = {"gate": self.gate.status, "channels": {"faults": dict(self.guard.faults), "now": self.fault}}
+        if isinstance(self.kf, RearAxleFilter):
+            rear, rear_std = self.kf.rear_stiffness
+            status["rear_axle"] = {"c_rear": rear, "c_rear_std": rear_std, "at_bound": self.kf.at_bound}
+        return status
 
     def _filter(self, vx, swa, r, ay) -> tuple[np.ndarray, np.ndarray]:
         if not self.started:

@@ -172,6 +172,13 @@ class RearAxleFilter:
         return 1.0 / theta, math.sqrt(self.state["p"]) / theta**2
 
     @property
+    def at_bound(self) -> bool:
+        """Whether the identified theta is held at the filter's bound (the log pushes C_r beyond every tire: vy then
+        rests on the bound, not on this car's tire)."""
+        theta = self.state["theta"]
+        return theta != _bounded(theta, self.car)
+
+    @property
     def evidence(self) -> tuple[float, float]:
         """What this log told about theta: (sum x^2 / R, sum x y / R) (0, 0 before R is known), to pool logs
         (``pooled_rear_stiffness``)."""
