@@ -14,6 +14,7 @@ from vvenv.errors import InvalidParameterError
 from vvenv.estimation.c_export import ExportError, _artifact_and_name
 from vvenv.estimation.features import FeatureSpec, vx_feature_names, vy_feature_names
 from vvenv.estimation.fnn import NumpyFNN
+from vvenv.estimation.rear_axle import CAR_FIELDS, STATE_FIELDS, RearAxleFilter
 
 ONNX_OPSET = 17  # onnxruntime >= 1.13, TensorRT 8.6, OpenVINO 2022.3 and later read it
 ONNX_IR_VERSION = 8
@@ -153,8 +154,6 @@ def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
         from onnx import TensorProto, helper, numpy_helper
     except ImportError as err:
         raise ExportError("the ONNX export needs the onnx package: pip install onnx") from err
-    from vvenv.estimation.rear_axle import CAR_FIELDS, STATE_FIELDS, RearAxleFilter
-
     if dtype not in ("float32", "float64"):
         raise InvalidParameterError(f"dtype must be float32 or float64, got {dtype!r}")
     np_type = np.float32 if dtype == "float32" else np.float64
