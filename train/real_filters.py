@@ -36,7 +36,6 @@ import argparse
 import json
 import tempfile
 import warnings
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +46,7 @@ from vvenv.errors import LogError
 from vvenv.estimation import load_estimator
 from vvenv.estimation.filter_estimator import REAR_AXLE_MODEL, filter_log
 from vvenv.estimation.kalman import TEXTBOOK, KalmanTuning, wheel_vx, with_stiffness
-from vvenv.estimation.rear_axle import pooled_rear_stiffness
+from vvenv.estimation.rear_axle import pooled_rear_stiffness, with_rear_stiffness
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY
 from vvenv.files import write_atomic
@@ -111,16 +110,10 @@ def _rear_axle(vehicle, pieces):
         out = filter_log(vehicle, c, core=REAR_AXLE_MODEL)
         cold.append((out["vx"], out["vy"], out["vy_std"]))
         evidence.append(out["estimator"].kf.evidence)
-    prior_f, prior_r = vehicle.prior_stiffness
     for i, c in enumerate(pieces):
         rear, std = pooled_rear_stiffness(vehicle, [e for j, e in enumerate(evidence) if j != i])
         priors.append((rear, std))
-        car = replace(
-            with_stiffness(vehicle, rear * prior_f / prior_r, rear),
-            front_axle_stiffness_std=std * prior_f / prior_r,
-            rear_axle_stiffness_std=std,
-        )
-        out = filter_log(car, c, core=REAR_AXLE_MODEL)
+        out = filter_log(with_rear_stiffness(vehicle, rear, std), c, core=REAR_AXLE_MODEL)
         loo.append((out["vx"], out["vy"], out["vy_std"]))
     return cold, loo, priors
 

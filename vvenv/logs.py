@@ -55,7 +55,7 @@ from vvenv.estimation.identify import (
 )
 from vvenv.estimation.kalman import wheel_vx
 from vvenv.estimation.protocol import BACKENDS, STIFFNESS_COLUMNS
-from vvenv.estimation.rear_axle import RearAxleTuning, pooled_rear_stiffness
+from vvenv.estimation.rear_axle import RearAxleTuning, pooled_rear_stiffness, with_rear_stiffness
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY, ROLL_KEY, VEHICLE_PARAMS
 from vvenv.files import atomic_open, same_file, write_atomic
@@ -656,7 +656,7 @@ def rear_axle_identified(in_paths, car: EstimatorVehicle):
             "logs of ordinary driving with curves"
         )
     rear, rear_std = pooled_rear_stiffness(car, evidence)
-    prior_f, prior_r = car.prior_stiffness
+    prior_r = car.prior_stiffness[1]
     bound = RearAxleTuning().bound
     if not prior_r / bound * 1.001 < rear < prior_r * bound / 1.001:
         raise LogError(
@@ -664,8 +664,9 @@ def rear_axle_identified(in_paths, car: EstimatorVehicle):
             f"N/rad, {bound:g}x the per-load prior {prior_r:.0f}): the logs do not separate the rear axle's slip from "
             "the accelerometer's errors; give logs with steady curves at several speeds"
         )
-    ratio = prior_f / prior_r
-    found = Stiffness(rear * ratio, rear, rear_std * ratio, rear_std, int(learnt * FILTER_RATE_HZ), "identified")
+    given = with_rear_stiffness(car, rear, rear_std)
+    front, front_std = given.front_axle_stiffness, given.front_axle_stiffness_std
+    found = Stiffness(front, rear, front_std, rear_std, int(learnt * FILTER_RATE_HZ), "identified")
     return found, seconds, " --model rear_axle"
 
 

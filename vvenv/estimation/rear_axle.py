@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import ctypes
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -211,6 +211,16 @@ class RearAxleFilter:
         share = c["slip_std"] * slip
         var = s["lag_slip"] * s["lag_slip"] * s["p"] + s["r_var"] + c["floor_var"] + share * share
         return s["lag_kin"] - slip, math.sqrt(var)
+
+
+def with_rear_stiffness(vehicle, rear: float, rear_std: float) -> EstimatorVehicle:
+    """``vehicle`` given C_r [N/rad] with its std (the filter's prior: held where the std is 0) and C_f, which the
+    filter does not identify, at the per-load prior's ratio C_f / C_r (its std scaled alike)."""
+    car = EstimatorVehicle.load(vehicle)
+    prior_f, prior_r = car.prior_stiffness
+    ratio = prior_f / prior_r
+    return replace(car, front_axle_stiffness=rear * ratio, rear_axle_stiffness=rear,
+                   front_axle_stiffness_std=rear_std * ratio, rear_axle_stiffness_std=rear_std)  # fmt: skip
 
 
 def pooled_rear_stiffness(vehicle, evidence, tuning: RearAxleTuning | None = None) -> tuple[float, float]:
