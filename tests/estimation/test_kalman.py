@@ -102,6 +102,17 @@ def test_beats_the_reference_filter_on_the_real_race_car_from_a_cold_start():
     assert result["KF"]["vy_rmse"] < 0.5 * result["VY0"]["vy_rmse"]
 
 
+def test_the_textbook_row_reproduces_the_published_reference_filter():
+    """TEXTBOOK_GIVEN (``kalman.TEXTBOOK``, given the published C_f, C_r) against the README's figures of that
+    filter on the 11 race-car pieces: pooled vy RMSE 0.345 m/s, mean NRMS 19.3 %, sideslip RMS 0.85 deg, each
+    within the 5 % the reproduction asks (measured: -2.1 to -2.4 %). The same tuning reproduces the sedan's three
+    figures within 4 % (docs/design.md; the sedan's logs are not in tests/fixtures)."""
+    row = score_folder(DEFAULT_REAL, network=False)["TEXTBOOK_GIVEN"]
+    assert row["vy_rmse"] == pytest.approx(0.345, rel=0.05)
+    assert row["vy_nrms"] == pytest.approx(19.3, rel=0.05)
+    assert row["beta_rms_deg"] == pytest.approx(0.85, rel=0.05)
+
+
 def test_a_biased_accelerometer_does_not_move_vy():
     """A 0.5 m/s^2 offset on a_y: the default filter does not read a_y (vy bit for bit the same); with the a_y
     update on, the offset state takes it up, and vy moves by less than 0.05 m/s after its first 10 s (the

@@ -91,8 +91,13 @@ class KalmanTuning:
             raise InvalidParameterError("KalmanTuning.r_std, v_min and v_floor must be > 0")
 
 
-# The textbook filter of ``../shared/real/README.md``: measurements r and a_y, no bias state.
-TEXTBOOK = KalmanTuning(q_bias=0.0, bias0_std=0.0, ay_std=0.3, gate=0.0)
+# The textbook filter of ``../shared/real/README.md``: measurements r and a_y, no bias state. That README publishes
+# the filter's figures, not its noise; these three are the ones that reproduce all six of its figures (pooled vy
+# RMSE, mean NRMS, sideslip RMS on both cars, each within 4 %; a Nelder-Mead search over log q_vy, q_r, ay_std,
+# docs/design.md), so the row is that reference filter, not a tuned estimator. Over a 3x3x4 grid of plausible
+# values the same filter scores 0.25-0.49 m/s on the race car and 0.036-0.060 on the sedan: a "textbook KF"
+# figure means little without its Q and R.
+TEXTBOOK = KalmanTuning(q_vy=0.27, q_r=0.044, q_bias=0.0, bias0_std=0.0, ay_std=6.3, gate=0.0)
 
 
 def axle_stiffness(vehicle: EstimatorVehicle) -> tuple[float, float, bool]:
