@@ -45,10 +45,11 @@ from train.real_logs import load_real_logs, scores
 from vvenv.errors import LogError
 from vvenv.estimation import load_estimator
 from vvenv.estimation.filter_estimator import REAR_AXLE_MODEL, filter_log
-from vvenv.estimation.kalman import TEXTBOOK, KalmanTuning, wheel_vx, with_stiffness
+from vvenv.estimation.kalman import TEXTBOOK, KalmanTuning, with_stiffness
 from vvenv.estimation.rear_axle import pooled_rear_stiffness, with_rear_stiffness
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY
+from vvenv.estimation.wheel_speed import mean_wheel_vx
 from vvenv.files import write_atomic
 from vvenv.logs import SIGNALS, identify_logs, run_estimator
 from vvenv.provenance import machine, source_commit
@@ -85,7 +86,7 @@ def score_folder(folder, network: bool = True) -> dict:
     estimates: dict[str, list] = {row: [] for row in ROWS}
     artifact = load_estimator("fnn") if network else None
     for c in pieces:
-        vx = wheel_vx(np.stack([c[f"omega_{w}"] for w in WHEELS], axis=1), vehicle.tire_radius)
+        vx = mean_wheel_vx(np.stack([c[f"omega_{w}"] for w in WHEELS], axis=1), vehicle.tire_radius)
         estimates["VY0"].append((vx, np.zeros_like(vx), None))
         estimates["LR_R"].append((vx, vehicle.lr * c["yaw_rate"], None))
         for row, (v, tuning) in variants.items():

@@ -53,11 +53,11 @@ from vvenv.estimation.identify import (
     START_REL_STD,
     Stiffness,
 )
-from vvenv.estimation.kalman import wheel_vx
 from vvenv.estimation.protocol import BACKENDS, STIFFNESS_COLUMNS
 from vvenv.estimation.rear_axle import RearAxleTuning, pooled_rear_stiffness, with_rear_stiffness
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY, ROLL_KEY, VEHICLE_PARAMS
+from vvenv.estimation.wheel_speed import mean_wheel_vx
 from vvenv.files import atomic_open, same_file, write_atomic
 
 # name -> (unit, meaning); the order of the signals given to the estimator.
@@ -469,7 +469,7 @@ def check_channels(path, signals: dict, vehicle: EstimatorVehicle) -> None:
     |a_y| > 2 m/s^2): the median of r vx / a_y outside 1/3-3 (1 in steady cornering, whatever the car: a yaw rate
     in deg/s reads 57, a flipped sign -1) or a steering-wheel angle whose sign is opposite to the yaw rate in
     most of it (both are positive turning left). A log with too little cornering is not judged here."""
-    vx = wheel_vx(np.stack([signals[c] for c in SIGNALS[4:8]], axis=1), vehicle.tire_radius)
+    vx = mean_wheel_vx(np.stack([signals[c] for c in SIGNALS[4:8]], axis=1), vehicle.tire_radius)
     ay, r, swa = signals["ay"], signals["yaw_rate"], signals["steering_wheel_angle"]
     turning = (vx > CORNERING_SPEED) & (np.abs(ay) > CORNERING_AY)
     if turning.sum() < MIN_CORNERING_SAMPLES:

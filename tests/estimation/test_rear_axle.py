@@ -15,9 +15,10 @@ from train.real_logs import DEFAULT_REAL, _read_piece
 from vvenv.errors import InvalidParameterError
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.filter_estimator import FilterEstimator, filter_log
-from vvenv.estimation.kalman import wheel_vx, with_stiffness
+from vvenv.estimation.kalman import with_stiffness
 from vvenv.estimation.rear_axle import PRIOR_REL_STD, RearAxleFilter, RearAxleTuning, butterworth_highpass
 from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.estimation.wheel_speed import mean_wheel_vx
 
 RACE_CAR = json.loads((DEFAULT_REAL / "ferrari_250lm.json").read_text())
 rmse = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
@@ -66,7 +67,7 @@ def test_the_stiffness_is_identified_from_a_cold_start_on_a_simulated_car():
 
     for stiffness in ((60e3, 70e3), (150e3, 200e3)):
         episode = bicycle_episode(20.0, delta, 12.0, stiffness=stiffness)
-        vx = wheel_vx(episode.omega, car.tire_radius)
+        vx = mean_wheel_vx(episode.omega, car.tire_radius)
         f = RearAxleFilter(car)
         for i, (v, r, ay) in enumerate(zip(vx, episode.r, episode.ay + 0.5, strict=True)):
             f.step(v, 0.0, r, ay)

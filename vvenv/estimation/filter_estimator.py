@@ -2,8 +2,9 @@
 
 In front of the filter (``vvenv.estimation.kalman``), as in every model: the plausibility gate (an input no car
 can produce is held at its last plausible value) and the guard's checks of the channels against each other
-(``identify.IdentificationGuard``: reported in ``fault``, the filter keeps running). vx is R_eff times the four
-wheels' mean (``kalman.wheel_vx``); vy and its std are the filter's own (its covariance). The stiffness is the
+(``identify.IdentificationGuard``: reported in ``fault``, the filter keeps running). vx is the median of the four
+wheels' speeds carried to the CG (``wheel_speed.wheel_vx``); vy and its std are the filter's own (its
+covariance). The stiffness is the
 vehicle's where given, else the per-load prior (``kalman.axle_stiffness``), held: none is identified, so
 ``stiffness`` is None.
 
@@ -22,11 +23,12 @@ from vvenv.errors import CompilerError, InvalidParameterError
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.gate import PlausibilityGate
 from vvenv.estimation.identify import GUARD_CODES, IdentificationGuard, guard_reason
-from vvenv.estimation.kalman import CompiledKF, KalmanTuning, SingleTrackKF, wheel_vx
+from vvenv.estimation.kalman import CompiledKF, KalmanTuning, SingleTrackKF
 from vvenv.estimation.loading import FILTER_MODEL, FILTERS, REAR_AXLE_MODEL
 from vvenv.estimation.protocol import Estimate, Outputs, check_backend_name
 from vvenv.estimation.rear_axle import CompiledRearAxle, RearAxleFilter, RearAxleTuning
 from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.estimation.wheel_speed import wheel_vx
 
 FILTER_MODELS = FILTERS  # the names make_estimator, the envs and vvenv estimate take for the two cores
 
@@ -111,7 +113,7 @@ class FilterEstimator:
             raise InvalidParameterError(f"non-finite sensor values: {u}")
         g = self.gate(u).tolist()
         self.fault = self.guard.step(g[0], g[1], g[2], g[3], g[4:8], bool(self.gate.last_masked))
-        vx = self.vehicle.tire_radius * ((((g[4] + g[5]) + g[6]) + g[7]) / 4)  # as numpy's mean of four
+        vx = float(wheel_vx(np.array([g[4:8]]), np.array([g[3]]), np.array([g[2]]), self.vehicle)[0])  # run_all's
         if not self.started:
             self.kf.reset(g[2])
             self.started = True
@@ -134,7 +136,7 @@ class FilterEstimator:
         fault = np.zeros(len(u), dtype=np.int64)
         for i, (row, m) in enumerate(zip(u.tolist(), masked.tolist(), strict=True)):
             fault[i] = GUARD_CODES[self.guard.step(row[0], row[1], row[2], row[3], row[4:8], m)]
-        vx = wheel_vx(u[:, 4:8], self.vehicle.tire_radius)
+        vx = wheel_vx(u[:, 4:8], u[:, 3], u[:, 2], self.vehicle)
         vy, vy_std = self._filter(vx, u[:, 3], u[:, 2], u[:, 1]) if len(u) else (np.empty(0), np.empty(0))
         if len(u):
             self.fault = guard_reason(int(fault[-1]))

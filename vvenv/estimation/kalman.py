@@ -6,8 +6,8 @@ written in the textbook's terms (predict / update; F, H, Q, R; Simon, *Optimal S
 
 State x = (vy [m/s], r [rad/s], b [m/s^2]): the CG's lateral velocity (body frame, y left), the yaw rate and the
 lateral accelerometer's offset (sensor bias plus g sin(bank) of the road). Input the road-wheel angle
-delta = steering-wheel angle / steering ratio; vx [m/s] from the wheels (R_eff times their mean speed; the
-lateral model is linear given vx). With the linear axles F_yf = C_f alpha_f, F_yr = C_r alpha_r,
+delta = steering-wheel angle / steering ratio; vx [m/s] from the wheels (``wheel_speed.wheel_vx``; the lateral
+model is linear given vx). With the linear axles F_yf = C_f alpha_f, F_yr = C_r alpha_r,
 alpha_f = delta - (vy + l_f r) / vx, alpha_r = -(vy - l_r r) / vx:
 
     d/dt [vy, r] = A [vy, r] + B delta,
@@ -232,12 +232,6 @@ class SingleTrackKF(_FilterCar):
             sd = t.kinematic_std * w / (1.0 - w + 1e-9) + 1e-3
             self.update((1.0, -lr, 0.0), -(self.x[0] - lr * self.x[1]), sd * sd)
         return self.x[0], math.sqrt(max(self.P[0], 0.0))
-
-
-def wheel_vx(omega, tire_radius: float):
-    """vx [m/s] from the four wheel speeds [rad/s] (last axis): R_eff times their mean (the yaw terms of the
-    left and right wheels cancel)."""
-    return tire_radius * np.mean(np.asarray(omega, dtype=np.float64), axis=-1)
 
 
 class _Car(ctypes.Structure):

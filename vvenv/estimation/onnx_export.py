@@ -15,6 +15,7 @@ from vvenv.estimation.c_export import ExportError, _artifact_and_name
 from vvenv.estimation.features import FeatureSpec, vx_feature_names, vy_feature_names
 from vvenv.estimation.fnn import NumpyFNN
 from vvenv.estimation.rear_axle import CAR_FIELDS, STATE_FIELDS, RearAxleFilter
+from vvenv.estimation.wheel_speed import STEER_LIMIT
 
 ONNX_OPSET = 17  # onnxruntime >= 1.13, TensorRT 8.6, OpenVINO 2022.3 and later read it
 ONNX_IR_VERSION = 8
@@ -140,6 +141,22 @@ def onnx_model(artifact, dtype: str = "float32", model_name: str | None = None):
     return model
 
 
+def _wheel_vx(op, const, u: list[str], car) -> str:
+    """``wheel_speed.wheel_vx`` in ONNX nodes, operation for operation: the median of the four wheels at the CG."""
+    delta = op("Min", op("Max", op("Div", u[3], const(car.steering_ratio)), const(-STEER_LIMIT)), const(STEER_LIMIT))
+    lateral = op("Mul", op("Mul", const(car.lf + car.lr), u[2]), op("Sin", delta))
+    cosine = op("Cos", delta)
+    half_front, half_rear = op("Mul", u[2], const(car.track_front / 2)), op("Mul", u[2], const(car.track_rear / 2))
+    radius = const(car.tire_radius)
+    front = [op("Div", op("Sub", op("Mul", u[i], radius), lateral), cosine) for i in (4, 5)]
+    fl, fr = op("Add", front[0], half_front), op("Sub", front[1], half_front)
+    rl, rr = op("Add", op("Mul", u[6], radius), half_rear), op("Sub", op("Mul", u[7], radius), half_rear)
+    total = op("Add", op("Add", op("Add", fl, fr), rl), rr)
+    high = op("Max", op("Max", fl, fr), op("Max", rl, rr))
+    low = op("Min", op("Min", fl, fr), op("Min", rl, rr))
+    return op("Div", op("Sub", op("Sub", total, high), low), const(2.0))
+
+
 def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
     """The rear-axle filter's step (``vvenv.estimation.rear_axle``, the default estimator) for one car as an ONNX
     graph: the same operations as ``RearAxleFilter.step`` (and ``c/rear_axle.c``), its constants inside.
@@ -176,8 +193,7 @@ def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
     s = {k: op("Gather", "state", const(i, np.int64), axis=0) for i, k in enumerate(STATE_FIELDS)}
     u = [op("Gather", "inputs", const(i, np.int64), axis=0) for i in range(8)]
     ay, r = u[1], u[2]
-    omega_sum = op("Add", op("Add", op("Add", u[4], u[5]), u[6]), u[7])
-    vx = op("Div", op("Mul", const(ref.vehicle.tire_radius), omega_sum), const(4.0))
+    vx = _wheel_vx(op, const, u, ref.vehicle)
     dt = car["dt"]
     alpha = op("Div", dt, op("Add", op("Mul", car["tau_per_speed"], op("Max", vx, const(0.5))), dt))
     new = dict(s)

@@ -49,6 +49,7 @@ from vvenv.compiler import compile_shared
 from vvenv.errors import InvalidParameterError
 from vvenv.estimation.c_files import c_file
 from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.estimation.wheel_speed import STEER_LIMIT
 from vvenv.simulator.vehicles import WIDE
 
 # The prior's relative std of the per-load cornering stiffness: the std of ln(K_y / F_z) over the fleet of real
@@ -313,7 +314,8 @@ def c_source(vehicle, real: str = "float", tuning: RearAxleTuning | None = None)
     libm's sqrt). API on a caller-owned
     ``vvenv_ra_state``: ``vvenv_ra_reset`` (a cold start) and ``vvenv_ra_step`` (one 100 Hz sample: ax, ay
     [m/s^2], r [rad/s], steering-wheel angle [rad], omega_fl, omega_fr, omega_rl, omega_rr [rad/s] in; vx, vy,
-    vy_std [m/s] out, vx R_eff times the wheels' mean). The plausibility gate and the channel guard of
+    vy_std [m/s] out, vx the median of the wheels carried to the CG: ``wheel_speed.wheel_vx``). The plausibility
+    gate and the channel guard of
     ``vvenv estimate`` are not in it: the ECU's own signal checks come first.
     """
     if real not in REALS:
@@ -322,6 +324,8 @@ def c_source(vehicle, real: str = "float", tuning: RearAxleTuning | None = None)
     ref = RearAxleFilter(vehicle, tuning)
     car, name = ref.vehicle, ref.vehicle.name or "the car"
     values = lambda xs: ", ".join(digits % x for x in xs)  # noqa: E731
+    wheels = (car.tire_radius, car.steering_ratio, car.lf + car.lr, car.track_front / 2, car.track_rear / 2,
+              STEER_LIMIT)  # fmt: skip
     header = f"""/* The rear-axle filter (vvenv.estimation.rear_axle) for {name}, {c_type}, C99, vvenv {__version__}.
  * vy = l_r r - m_r vx^2 r / C_r lagged by the lateral mode, C_r identified online from a_y (docs/design.md).
  */
@@ -347,14 +351,26 @@ void vvenv_ra_step(vvenv_ra_state *state, const {c_type} in[8], {c_type} out[3])
 /* The car: rear_axle.CAR_FIELDS. */
 static const vv_real VV_RA_CAR[{len(CAR_FIELDS)}] = {{{values(ref.car[k] for k in CAR_FIELDS)}}};
 static const vv_real VV_RA_START[VVENV_RA_STATE_SIZE] = {{{values(ref.state[k] for k in STATE_FIELDS)}}};
-static const vv_real VV_RA_TIRE_RADIUS = {digits % car.tire_radius};
+/* vx from the wheels (vvenv.estimation.wheel_speed): R_eff, steering ratio, wheelbase, half tracks, lock. */
+static const vv_real VV_WHEEL[6] = {{{values(wheels)}}};
+
+static vv_real wheel_vx(const vv_real in[8]) {{
+    vv_real delta = VV_MIN(VV_MAX(in[3] / VV_WHEEL[1], -VV_WHEEL[5]), VV_WHEEL[5]);
+    vv_real lateral = VV_WHEEL[2] * in[2] * VV_SIN(delta), cosine = VV_COS(delta);
+    vv_real half_front = in[2] * VV_WHEEL[3], half_rear = in[2] * VV_WHEEL[4];
+    vv_real fl = (in[4] * VV_WHEEL[0] - lateral) / cosine + half_front;
+    vv_real fr = (in[5] * VV_WHEEL[0] - lateral) / cosine - half_front;
+    vv_real rl = in[6] * VV_WHEEL[0] + half_rear, rr = in[7] * VV_WHEEL[0] - half_rear;
+    vv_real high = VV_MAX(VV_MAX(fl, fr), VV_MAX(rl, rr)), low = VV_MIN(VV_MIN(fl, fr), VV_MIN(rl, rr));
+    return ((((fl + fr) + rl) + rr - high) - low) / VV_C(2.0);
+}}
 
 void vvenv_ra_reset(vvenv_ra_state *state) {{
     for (int i = 0; i < VVENV_RA_STATE_SIZE; i++) state->s[i] = VV_RA_START[i];
 }}
 
 void vvenv_ra_step(vvenv_ra_state *state, const vv_real in[8], vv_real out[3]) {{
-    vv_real vx = VV_RA_TIRE_RADIUS * (((in[4] + in[5]) + in[6]) + in[7]) / 4;
+    vv_real vx = wheel_vx(in);
     out[0] = vx;
     vv_ra_step(state->s, VV_RA_CAR, vx, in[2], in[1], out + 1);
 }}

@@ -18,10 +18,14 @@ typedef VV_REAL vv_real;
 #define VV_MAX fmaxf
 #define VV_MIN fminf
 #define VV_SQRT sqrtf
+#define VV_SIN sinf
+#define VV_COS cosf
 #else
 #define VV_MAX fmax
 #define VV_MIN fmin
 #define VV_SQRT sqrt
+#define VV_SIN sin
+#define VV_COS cos
 #endif
 #define VV_C(x) ((vv_real)(x)) /* a literal in vv_real */
 
