@@ -6,7 +6,8 @@ unseen-vehicle protocol and the extended unseen campaign, runs the ablations (in
 main training), compares the paper's FNN, the shipped configuration and the physics hybrid on every campaign
 (``far``, ``outside`` too) and the real race-car log (``train.transfer``), drives the online loop on ice and
 snow at the near-limit speeds, and writes ``docs/report.md`` (headed by the commit and the machine, with the
-real-log table), ``docs/real.md`` (the single-track Kalman filter on both real cars), ``docs/report.json``,
+real-log table), ``docs/real.md`` (the filters on both real cars), ``docs/campaign_filters.md`` (the filters on
+the simulated campaigns, ``train.campaign_filters``), ``docs/report.json``,
 ``docs/ablations.json``, ``docs/transfer.md`` / ``.json``, the identification and trace PNGs.
 """
 
@@ -20,7 +21,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from recorders import build_dataset
-from train import transfer
+from train import campaign_filters, transfer
 from train.ablations import run_ablations
 from train.markdown import row, table
 from train.online_eval import evaluate_online
@@ -107,6 +108,9 @@ def write_docs(work: Path, docs: Path, online_results: dict, started: float) -> 
     write_atomic(docs / "report.md", "\n".join(lines) + "\n")
     filters = {r["vehicle"]: r for r in (score_folder(f) for f in real_folders() or [DEFAULT_REAL])}
     write_atomic(docs / "real.md", real_report(filters))
+    data = work / "data"
+    sim = campaign_filters.run([data / k for k in campaign_filters.KINDS if (data / k).is_dir()], False)
+    write_atomic(docs / "campaign_filters.md", "\n".join(campaign_filters.markdown(sim)) + "\n")
     for name in ("transfer.md", "transfer.json", *(p.name for p in (work / "transfer").glob("identification*.png"))):
         if (work / "transfer" / name).exists():
             shutil.copy(work / "transfer" / name, docs / name)

@@ -1,0 +1,182 @@
+"""The filters on recorded simulated campaigns, in the protocol of the real-car tables (``train.real_filters``):
+every episode from a cold start, beside vy = 0, l_r r and the textbook filter given the car's stiffness.
+
+Rows (vy; vx in the second table):
+- VY0: vy = 0, vx the four wheels' mean (``wheel_speed.mean_wheel_vx``, the naive vx); LR_R: vy = l_r r.
+- TEXTBOOK_GIVEN: ``kalman.TEXTBOOK`` (the filter of ``../shared/real/README.md``) given the car's true dry
+  effective axle stiffness (compliance included; ``train.observer.true_stiffness``); KF_GIVEN the default-tuned
+  single-track filter given it; KF without it (the per-load prior).
+- REAR_AXLE: the default estimator (``--model default``), cold per episode; REAR_AXLE_CAR: the same with the
+  evidence of the car's other tests pooled into its prior (``rear_axle.pooled_rear_stiffness``: leave one out,
+  the REAR_AXLE_LOO of the real tables; the car's own test never informs its prior).
+- vx: MEAN (the four wheels), UNDRIVEN (the undriven axle's wheels, all four of an all-wheel drive;
+  ``train.evaluate.undriven_vx``) and FILTER (the filters' vx: ``wheel_speed.wheel_vx``).
+
+Groups are the evaluation's (``train.evaluate.report_groups``) plus one per drive layout. ``python -m
+train.campaign_filters --help``; ``make report`` writes ``docs/campaign_filters.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from recorders import load_dataset
+from train.evaluate import report_groups, undriven_vx
+from train.markdown import table
+from train.observer import true_stiffness
+from vvenv.estimation.features import INPUT_SIGNALS
+from vvenv.estimation.filter_estimator import REAR_AXLE_MODEL, filter_log
+from vvenv.estimation.kalman import TEXTBOOK, with_stiffness
+from vvenv.estimation.metrics import score_episode, summarise
+from vvenv.estimation.rear_axle import pooled_rear_stiffness, with_rear_stiffness
+from vvenv.estimation.vehicle import EstimatorVehicle
+from vvenv.estimation.wheel_speed import mean_wheel_vx
+from vvenv.files import write_atomic
+from vvenv.provenance import machine, source_commit
+
+VY_ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "REAR_AXLE", "REAR_AXLE_CAR")
+VX_ROWS = ("MEAN", "UNDRIVEN", "FILTER")
+KINDS = ("unseen", "extended", "far", "outside")
+
+
+def _kind(folder: Path) -> str:
+    """The campaign a folder holds (its manifest's, else the folder's name), one of ``KINDS``."""
+    manifest = Path(folder) / "manifest.json"
+    name = json.loads(manifest.read_text()).get("campaign") if manifest.exists() else None
+    for candidate in (name, Path(folder).name, Path(folder).parent.name):
+        if candidate in KINDS:
+            return candidate
+    raise SystemExit(f"{folder}: not a recording of a campaign this table knows ({', '.join(KINDS)})")
+
+
+def score_campaign(folder, show_progress: bool = True) -> dict:
+    """{group: {row: summary}} (``metrics.summarise``) of one recorded campaign folder, rows of the module doc."""
+    kind = _kind(Path(folder))
+    episodes = load_dataset(folder)
+    by_car = defaultdict(list)
+    for i, e in enumerate(episodes):
+        by_car[e.metadata.get("vehicle")].append(i)
+    cold, evidence = {}, {}
+    scores: dict = defaultdict(lambda: defaultdict(list))
+    for i, e in enumerate(tqdm(episodes, desc=f"{kind}: filters", unit="episode", disable=not show_progress)):
+        signals = {c: e.select([c])[:, 0] for c in INPUT_SIGNALS}
+        truth_vx, truth_vy = e.select(["vx"])[:, 0], e.select(["vy"])[:, 0]
+        car = EstimatorVehicle.load(e.vehicle)
+        given = with_stiffness(car, *true_stiffness(e.vehicle))
+        mean_vx = mean_wheel_vx(np.stack([signals[f"omega_{w}"] for w in ("fl", "fr", "rl", "rr")], axis=1),
+                                car.tire_radius)  # fmt: skip
+        rear = filter_log(car, signals, core=REAR_AXLE_MODEL)
+        evidence[i] = rear["estimator"].kf.evidence
+        cold[i] = rear
+        estimates = {
+            "VY0": (mean_vx, np.zeros_like(mean_vx)),
+            "LR_R": (mean_vx, car.lr * signals["yaw_rate"]),
+            "TEXTBOOK_GIVEN": _vx_vy(filter_log(given, signals, TEXTBOOK)),
+            "KF_GIVEN": _vx_vy(filter_log(given, signals)),
+            "KF": _vx_vy(filter_log(car, signals)),
+            "REAR_AXLE": _vx_vy(rear),
+        }
+        groups = _groups(e, kind)
+        for row, (vx_hat, vy_hat) in estimates.items():
+            score = score_episode(truth_vx, truth_vy, vx_hat, vy_hat)
+            for g in groups:
+                scores[g][row].append(score)
+        for row, vx_hat in (("MEAN", mean_vx), ("UNDRIVEN", undriven_vx(e)), ("FILTER", rear["vx"])):
+            score = score_episode(truth_vx, truth_vy, vx_hat, np.zeros_like(vx_hat))
+            for g in groups:
+                scores[g]["vx_" + row].append(score)
+    for i, e in enumerate(episodes):  # the car's other tests as the prior of each
+        others = [evidence[j] for j in by_car[e.metadata.get("vehicle")] if j != i]
+        car = EstimatorVehicle.load(e.vehicle)
+        if others:
+            car = with_rear_stiffness(car, *pooled_rear_stiffness(car, others))
+        signals = {c: e.select([c])[:, 0] for c in INPUT_SIGNALS}
+        vx_hat, vy_hat = _vx_vy(filter_log(car, signals, core=REAR_AXLE_MODEL))
+        score = score_episode(e.select(["vx"])[:, 0], e.select(["vy"])[:, 0], vx_hat, vy_hat)
+        for g in _groups(e, kind):
+            scores[g]["REAR_AXLE_CAR"].append(score)
+    return {g: {row: summarise(s) for row, s in rows.items()} for g, rows in scores.items()}
+
+
+def _groups(episode, kind: str) -> list[str]:
+    """The evaluation's groups of an episode and its drive layout's (``far`` has that one already)."""
+    groups = report_groups(episode, kind)
+    drive = f"{kind}/{str(episode.vehicle.get('drivetrain', '?')).upper()}"
+    return groups if drive in groups else [*groups, drive]
+
+
+def _vx_vy(out: dict) -> tuple[np.ndarray, np.ndarray]:
+    return out["vx"], out["vy"]
+
+
+def markdown(result: dict) -> list[str]:
+    """The two tables (vy with the limit's sideslip, vx) of ``run``'s result, Markdown lines."""
+    lines = [
+        "# The filters on the simulated campaigns",
+        "",
+        f"Written by `python -m train.campaign_filters` at commit {result['commit']} on {result['machine']}. Each "
+        "episode from a cold start; rows in `train/campaign_filters.py`. Pooled RMSE [m/s] over all samples of the "
+        "group; at the limit (true |sideslip| > 3 deg): sideslip error RMS [deg] / share of samples with the right "
+        "sign.",
+        "",
+        "## vy RMSE [m/s]",
+        "",
+    ]
+    groups = result["groups"]
+    lines += table(["group", "episodes", *VY_ROWS])
+    for g, rows in groups.items():
+        lines.append(f"| {g} | {rows['VY0']['episodes']} | " + " | ".join(
+            _fmt(rows[r]["vy"]["rmse"]) for r in VY_ROWS) + " |")  # fmt: skip
+    lines += ["", "## At the limit: sideslip error RMS [deg] / right sign [%]", ""]
+    lines += table(["group", "samples", *VY_ROWS])
+    for g, rows in groups.items():
+        n = rows["VY0"]["limit"]["samples"]
+        if n:
+            cells = [f"{rows[r]['limit']['beta_rms_deg']:.2f} / {100 * rows[r]['limit']['sign_share']:.0f}"
+                     for r in VY_ROWS]  # fmt: skip
+            lines.append(f"| {g} | {n} | " + " | ".join(cells) + " |")
+    lines += ["", "## vx RMSE [m/s]", ""]
+    lines += table(["group", *VX_ROWS])
+    for g, rows in groups.items():
+        lines.append(f"| {g} | " + " | ".join(_fmt(rows["vx_" + r]["vx"]["rmse"]) for r in VX_ROWS) + " |")
+    return lines
+
+
+def _fmt(value) -> str:
+    return "-" if value is None else f"{value:.3f}"
+
+
+def run(folders, show_progress: bool = True) -> dict:
+    """The scores of every folder, with the commit and the machine."""
+    groups: dict = {}
+    for folder in folders:
+        groups.update(score_campaign(folder, show_progress))
+    return {"commit": source_commit(), "machine": machine(), "groups": groups}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m train.campaign_filters", description=__doc__.split("\n\n")[0])
+    parser.add_argument("folders", nargs="+", help="recorded campaign folders (vvenv record --campaign unseen, "
+                        "extended, far or outside)")  # fmt: skip
+    parser.add_argument("--md", help="also write the tables as Markdown here (e.g. docs/campaign_filters.md)")
+    parser.add_argument("--out", help="also write the scores as JSON here")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+    result = run(args.folders, not args.no_progress)
+    text = "\n".join(markdown(result)) + "\n"
+    print(text)
+    if args.md:
+        write_atomic(args.md, text)
+    if args.out:
+        write_atomic(args.out, json.dumps(result, indent=1, allow_nan=False))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
