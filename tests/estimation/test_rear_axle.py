@@ -37,27 +37,31 @@ def test_the_highpass_is_scipys_butterworth():
 
 def test_steady_cornering_gives_the_single_track_closed_form():
     """Constant speed and yaw rate, a_y = r vx: vy settles on the single-track model's steady state (Gillespie
-    ch. 6: alpha_r = m_r vx r / C_r) vy = l_r r - m_r vx^2 r / C_r with the given C_r (given without a std: held;
-    the identification has its own test), to 1e-9 m/s after 30 s (the lag's fixed point). Neither vy = 0 nor l_r r
-    is within 0.1 m/s of it."""
+    ch. 6: alpha_r = m_r vx r / C_r) with the brush model's first saturation term (Pacejka section 3.2: tan alpha =
+    F / C (1 + |F| / (3 mu F_z)), F / F_z = r vx / g): vy = l_r r - m_r vx^2 r (1 + |r vx| / (3 mu g)) / C_r with
+    the given C_r (given without a std: held; the identification has its own test), to 1e-9 m/s after 30 s (the
+    lag's fixed point), at 0.3 g and at 0.9 g, where the term is 1.10x and 1.31x the linear axle's slip. Neither
+    vy = 0 nor l_r r nor the linear axle is within 0.01 m/s of it."""
     car = with_stiffness(EstimatorVehicle.load(VEHICLE), 90_000.0, 100_000.0)
-    vx, r = 20.0, 0.15
-    f = RearAxleFilter(car)
-    for _ in range(3000):
-        vy, vy_std = f.step(vx, 0.0, r, r * vx)
     m_r = car.mass * car.lf / car.wheelbase
-    closed_form = car.lr * r - m_r * vx * vx * r / 100_000.0
-    assert vy == pytest.approx(closed_form, abs=1e-9)
-    assert abs(closed_form) > 0.1 and abs(closed_form - car.lr * r) > 0.1
+    for vx, r in ((20.0, 0.15), (25.0, 0.353)):
+        f = RearAxleFilter(car)
+        for _ in range(3000):
+            vy, vy_std = f.step(vx, 0.0, r, r * vx)
+        linear = m_r * vx * vx * r / 100_000.0
+        closed_form = car.lr * r - linear * (1.0 + abs(r * vx) / (3.0 * 1.0 * 9.80665))
+        assert vy == pytest.approx(closed_form, abs=1e-9)
+        assert min(abs(closed_form), abs(closed_form - car.lr * r), abs(closed_form - (car.lr * r - linear))) > 0.01
     assert vy_std > 0
 
 
 def test_the_stiffness_is_identified_from_a_cold_start_on_a_simulated_car():
-    """The linear single-track model (tests/single_track.py, exact RK4) at 20 m/s, steered by three sines at
-    0.2-1.1 Hz (peak a_y 3.8-5.4 m/s^2), a 0.5 m/s^2 accelerometer offset: from the per-load prior (C_r 109 kN/rad)
-    the identified C_r is within 15 % of the car's after 10 s, for a car 0.64x and 1.8x the prior. The 15 %: the
-    quasi-static model's own error at these frequencies (measured 10 % and 5 %), since F_yr = m_r r vx leaves out
-    m_r dvy/dt and I_z dr/dt / L. The prior alone would be 56 % and 45 % off."""
+    """The single-track model (tests/single_track.py, exact RK4) with brush-model axles on a dry road (mu = 1; at
+    0.4-0.55 g a linear tire is no tire) at 20 m/s, steered by three sines at 0.2-1.1 Hz (peak a_y 3.8-5.4 m/s^2),
+    a 0.5 m/s^2 accelerometer offset: from the per-load prior (C_r 109 kN/rad) the identified small-slip C_r is
+    within 15 % of the car's after 10 s, for a car 0.64x and 1.8x the prior. The 15 %: the quasi-static model's own
+    error at these frequencies, since F_yr = m_r r vx leaves out m_r dvy/dt and I_z dr/dt / L, and the brush
+    model's higher terms. The prior alone would be 56 % and 45 % off."""
     car = EstimatorVehicle.load(VEHICLE)
     prior = car.prior_stiffness[1]
 
@@ -66,7 +70,7 @@ def test_the_stiffness_is_identified_from_a_cold_start_on_a_simulated_car():
         return math.radians(1.5) * (math.sin(0.2 * w) + 0.6 * math.sin(0.53 * w + 1) + 0.4 * math.sin(1.1 * w + 2))
 
     for stiffness in ((60e3, 70e3), (150e3, 200e3)):
-        episode = bicycle_episode(20.0, delta, 12.0, stiffness=stiffness)
+        episode = bicycle_episode(20.0, delta, 12.0, stiffness=stiffness, mu=1.0)
         vx = mean_wheel_vx(episode.omega, car.tire_radius)
         f = RearAxleFilter(car)
         for i, (v, r, ay) in enumerate(zip(vx, episode.r, episode.ay + 0.5, strict=True)):
@@ -100,16 +104,26 @@ def test_beats_the_reference_filter_and_the_trivial_estimates_on_the_real_race_c
     """The 11 pieces of the Ferrari 250 LM (tests/fixtures/real), each from a cold start, no stiffness given:
     pooled vy RMSE at most the 0.345 m/s of the linear KF *given* the published stiffness (tests/fixtures/real/
     README.md) and under half of vy = 0's (0.744); l_r r scores 0.998, vy = 0 0.744: both fail. Each piece's
-    identified C_r within 25 % of the 85 kN/rad that a batch fit to the truth gives (shared/real README)."""
+    identified C_r within 25 % of the batch least-squares fit of the filter's own axle model (steady state, brush
+    saturation term) to the GNSS-INS truth of all pieces above 5 m/s (109 kN/rad; the linear axle's fit gives 86)."""
+    pieces = [_read_piece(path) for path in sorted(DEFAULT_REAL.glob("*.csv.gz"))]
+    m_r = RACE_CAR["mass"] * RACE_CAR["lf"] / (RACE_CAR["lf"] + RACE_CAR["lr"])
+    x, y = [], []
+    for c in pieces:
+        moving = c["vx"] > 5.0
+        vx, r = c["vx"][moving], c["yaw_rate"][moving]
+        x.append(m_r * vx * vx * r * (1.0 + np.abs(r * vx) / (3.0 * 9.80665)))
+        y.append(RACE_CAR["lr"] * r - c["vy"][moving])
+    x, y = np.concatenate(x), np.concatenate(y)
+    batch = float(x @ x / (x @ y))  # C_r [N/rad] of the least-squares theta
     errors, zero, kinematic = [], [], []
-    for path in sorted(DEFAULT_REAL.glob("*.csv.gz")):
-        c = _read_piece(path)
+    for c in pieces:
         estimator = FilterEstimator(RACE_CAR, core="rear_axle")
         out, _ = estimator.run_all(np.stack([c[s] for s in INPUT_SIGNALS], axis=1))
         errors.append(out[:, 1] - c["vy"])
         zero.append(c["vy"])
         kinematic.append(RACE_CAR["lr"] * c["yaw_rate"] - c["vy"])
-        assert estimator.kf.rear_stiffness[0] == pytest.approx(85e3, rel=0.25)
+        assert estimator.kf.rear_stiffness[0] == pytest.approx(batch, rel=0.25)
     pooled = rmse(np.concatenate(errors))
     assert rmse(np.concatenate(zero)) > 0.345 and rmse(np.concatenate(kinematic)) > 0.345
     assert pooled <= 0.345 and pooled < 0.5 * rmse(np.concatenate(zero))

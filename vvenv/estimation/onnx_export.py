@@ -161,9 +161,9 @@ def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
     """The rear-axle filter's step (``vvenv.estimation.rear_axle``, the default estimator) for one car as an ONNX
     graph: the same operations as ``RearAxleFilter.step`` (and ``c/rear_axle.c``), its constants inside.
 
-    Inputs: ``state`` (17,) (``rear_axle.STATE_FIELDS``; a cold start is the metadata's ``start_state``) and
+    Inputs: ``state`` (16,) (``rear_axle.STATE_FIELDS``; a cold start is the metadata's ``start_state``) and
     ``inputs`` (8,): ax, ay [m/s^2], yaw rate [rad/s], steering-wheel angle [rad], omega_fl, omega_fr, omega_rl,
-    omega_rr [rad/s]. Outputs: ``state_next`` (17,) and ``estimate`` (3,): vx, vy, vy_std [m/s]. The caller holds
+    omega_rr [rad/s]. Outputs: ``state_next`` (16,) and ``estimate`` (3,): vx, vy, vy_std [m/s]. The caller holds
     the state from one 100 Hz sample to the next.
     """
     try:
@@ -199,7 +199,8 @@ def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
     new = dict(s)
     kin_target = op("Mul", car["lr"], r)
     new["lag_kin"] = op("Add", s["lag_kin"], op("Mul", alpha, op("Sub", kin_target, s["lag_kin"])))
-    slip_target = op("Mul", op("Mul", op("Mul", car["rear_mass"], vx), vx), r)
+    saturation = op("Add", const(1.0), op("Mul", op("Abs", op("Mul", r, vx)), car["saturation"]))
+    slip_target = op("Mul", op("Mul", op("Mul", op("Mul", car["rear_mass"], vx), vx), r), saturation)
     new["lag_slip"] = op("Add", s["lag_slip"], op("Mul", alpha, op("Sub", slip_target, s["lag_slip"])))
 
     def highpass(k0: str, k1: str, x: str) -> str:

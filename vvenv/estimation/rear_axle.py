@@ -7,10 +7,15 @@ the rear axle's static mass share; the yaw-acceleration term I_z dr/dt / L is le
 vy by < 0.003 m/s), and a_y = r vx in steady cornering, so the rear axle's slip angle is alpha_r = m_r r vx / C_r
 and
 
-    vy = l_r r - vx alpha_r = l_r r - theta m_r vx^2 r,      theta = 1 / C_r [rad/N],
+    vy = l_r r - vx alpha_r = l_r r - theta m_r vx^2 r (1 + |r vx| / (3 mu g)),      theta = 1 / C_r [rad/N],
 
 the single-track model's steady state (Gillespie, *Fundamentals of Vehicle Dynamics*, ch. 6, steady-state
-cornering: alpha_r = W_r V^2 / (C_alpha_r g R), with V / R = r), lagged by the lateral mode's time constant
+cornering: alpha_r = W_r V^2 / (C_alpha_r g R), with V / R = r) with the rear axle's first saturation term: the
+brush model (Pacejka, *Tire and Vehicle Dynamics*, 3rd ed., section 3.2) F = 3 mu F_z t (1 - |t| + t^2 / 3),
+t = C tan(alpha) / (3 mu F_z), inverts to tan(alpha) = F / C (1 + |F| / (3 mu F_z) + ...), and F / F_z = r vx / g
+for the rear axle (F_z = m_r g). At 0.95 g it makes the slip 1.32x the linear axle's; mu is the dry road's peak
+friction (``RearAxleTuning.mu``), whose error moves the term little (mu 0.8-1.2: < 0.003 m/s on every set,
+docs/design.md); on a slippery road the term stays small and the axle linear. Lagged by the lateral mode's time constant
 tau = m vx / (C_f + C_r) (the first-order response of the lateral balance). Nothing of the front axle enters: a
 steering gain that is off, the front tires' compliance or their saturation (an understeering car at the limit) do
 not move vy.
@@ -18,10 +23,10 @@ not move vy.
 theta is identified online from the accelerometer without trusting its offset or its slow errors: the integral
 of a_y - r vx is vy itself plus the offset's ramp and a constant, so after a high-pass H that removes both
 (a 2nd-order Butterworth at ``highpass_hz``; of the integral as one biquad, so that no state grows with the
-offset), y = H(lag(l_r r)) - H(int (a_y - r vx) dt) = theta x with
-x = H(lag(m_r vx^2 r)): a linear measurement of a constant parameter. In the textbook's terms (Simon, *Optimal
-State Estimation*, ch. 3 and 5: the Kalman filter of a constant, F = 1, Q = 0, in its information form) with the
-prior theta_0 = 1 / C_r,prior and P_0 = (rel_std theta_0)^2:
+offset), y = H(lag(l_r r)) - H(int (a_y - r vx) dt) = theta x with x = H(lag(m_r vx^2 r (1 + |r vx| / (3 mu g)))):
+a linear measurement of a constant parameter. In the textbook's terms (Simon, *Optimal State Estimation*, ch. 3
+and 5: the Kalman filter of a constant, F = 1, Q = 0, in its information form) with the prior
+theta_0 = 1 / C_r,prior and P_0 = (rel_std theta_0)^2:
 
     P^-1 = P_0^-1 + sum x^2 / R,       theta = P (theta_0 / P_0 + sum x y / R),
 
@@ -29,11 +34,11 @@ R the measurement's noise, estimated as the mean square of the innovations y - t
 how well the model explains the car), floored at the gyro's (l_r r_std)^2. Below ``v_min``, and for the HP's
 start-up transient, nothing is learnt; theta is held within [1 / (bound C_r,prior), bound / C_r,prior].
 
-vy_std^2 = lag(m_r vx^2 r)^2 P + R + (l_r r_std)^2 + (slip_std (l_r r - vy))^2: the stiffness's remaining
+vy_std^2 = x_lag^2 P + R + (l_r r_std)^2 + (slip_std (l_r r - vy))^2: the stiffness's remaining
 uncertainty carried into vy, the model's error that the identification sees (above the high-pass), the gyro's
-offset through l_r r, and the slow part of the linear axle's error, a share of the slip term (``slip_std``). At low
-speed vx^2 -> 0 and vy -> l_r r, the kinematic single-track
-model (Rajamani section 2.2), with no blend to tune.
+offset through l_r r, and the slow part of the axle model's error, a share of the slip term (``slip_std``);
+x_lag = lag(m_r vx^2 r (1 + |r vx| / (3 mu g))). At low speed vx^2 -> 0 and vy -> l_r r, the kinematic
+single-track model (Rajamani section 2.2), with no blend to tune.
 """
 
 from __future__ import annotations
@@ -51,6 +56,8 @@ from vvenv.estimation.c_files import c_file
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.wheel_speed import STEER_LIMIT
 from vvenv.simulator.vehicles import WIDE
+
+STANDARD_GRAVITY = 9.80665  # [m/s^2] (ISO 80000-3)
 
 # The prior's relative std of the per-load cornering stiffness: the std of ln(K_y / F_z) over the fleet of real
 # tires that ``vehicles.WIDE`` spans (7-24 /rad, cited there), log-uniform: ln(24 / 7) / sqrt(12) = 0.356.
@@ -71,9 +78,12 @@ class RearAxleTuning:
         v_min: [m/s] below it nothing is learnt: 3 (the slip there is below the wheels' noise).
         settle: the HP's start-up transient, in its time constants 1 / (2 pi highpass_hz): 5 (e^-5 < 1 %).
         r_std: [rad/s] the gyro's offset and noise: 0.01 (``KalmanTuning.r_std``, cited there).
-        slip_std: the share of the slip term l_r r - vy that vy_std carries for the linear axle's slow error: 0.9,
+        slip_std: the share of the slip term l_r r - vy that vy_std carries for the axle model's slow error: 0.84,
             the maximum-likelihood value (Gaussian, grid of 0.01) on the simulated training fleet (``vvenv record
             --campaign fleet --cars 60``: 60 random cars of ``vehicles.WIDE``), not on any real car.
+        mu: the road's peak friction in the rear axle's saturation term [-]: 1.0, dry asphalt (Wong, *Theory of
+            Ground Vehicles*, Table 1.3: peak 0.8-0.9 for passenger tires; race tires above 1): the term is the
+            brush model's first, so its error is second order.
     """
 
     highpass_hz: float = 0.3
@@ -82,7 +92,8 @@ class RearAxleTuning:
     v_min: float = 3.0
     settle: float = 5.0
     r_std: float = 0.01
-    slip_std: float = 0.9
+    slip_std: float = 0.84
+    mu: float = 1.0
 
     def __post_init__(self):
         for f in fields(self):
@@ -105,7 +116,7 @@ def butterworth_highpass(cutoff_hz: float, rate_hz: float) -> tuple[float, float
 
 # The constants of one car and tuning, in the order of the C struct ``vv_ra_car`` (c/rear_axle.c).
 CAR_FIELDS = ("lr", "rear_mass", "tau_per_speed", "theta0", "p0", "b0", "b1", "b2", "a1", "a2", "start_samples",
-              "v_min", "bound", "floor_var", "slip_std", "dt", "learn")  # fmt: skip
+              "v_min", "bound", "floor_var", "slip_std", "dt", "learn", "saturation")  # fmt: skip
 STATE_FIELDS = ("lag_kin", "lag_slip", "hp0", "hp1", "hp2", "hp3", "hp4", "hp5", "sxx", "sxy", "see",
                 "learnt", "samples", "theta", "p", "r_var")  # fmt: skip
 
@@ -152,6 +163,7 @@ class RearAxleFilter:
                     t.slip_std,
                     1.0 / rate_hz,
                     1.0 if learn else 0.0,
+                    1.0 / (3.0 * t.mu * STANDARD_GRAVITY),  # [s^2/m]: |r vx| / (3 mu g) is the saturation term
                 ),
                 strict=True,
             )
@@ -192,7 +204,7 @@ class RearAxleFilter:
         dt = c["dt"]
         alpha = dt / (c["tau_per_speed"] * max(vx, 0.5) + dt)  # the lateral mode's lag (its 1/vx floored)
         s["lag_kin"] += alpha * (c["lr"] * r - s["lag_kin"])
-        s["lag_slip"] += alpha * (c["rear_mass"] * vx * vx * r - s["lag_slip"])
+        s["lag_slip"] += alpha * (c["rear_mass"] * vx * vx * r * (1.0 + abs(r * vx) * c["saturation"]) - s["lag_slip"])
         z = _highpass_of_sum(c, s, "hp0", "hp1", (ay - r * vx) * dt)
         a = _highpass(c, s, "hp2", "hp3", s["lag_kin"])
         x = _highpass(c, s, "hp4", "hp5", s["lag_slip"])

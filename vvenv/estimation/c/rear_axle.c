@@ -18,19 +18,21 @@ typedef VV_REAL vv_real;
 #define VV_MAX fmaxf
 #define VV_MIN fminf
 #define VV_SQRT sqrtf
+#define VV_ABS fabsf
 #define VV_SIN sinf
 #define VV_COS cosf
 #else
 #define VV_MAX fmax
 #define VV_MIN fmin
 #define VV_SQRT sqrt
+#define VV_ABS fabs
 #define VV_SIN sin
 #define VV_COS cos
 #endif
 #define VV_C(x) ((vv_real)(x)) /* a literal in vv_real */
 
 enum { LR, REAR_MASS, TAU_PER_SPEED, THETA0, P0, B0, B1, B2, A1, A2, START_SAMPLES, V_MIN, BOUND, FLOOR_VAR,
-       SLIP_STD, DT, LEARN };
+       SLIP_STD, DT, LEARN, SATURATION };
 enum { LAG_KIN, LAG_SLIP, HP0, HP1, HP2, HP3, HP4, HP5, SXX, SXY, SEE, LEARNT, SAMPLES, THETA, PV,
        R_VAR };
 
@@ -53,7 +55,7 @@ void vv_ra_step(vv_real *s, const vv_real *c, vv_real vx, vv_real r, vv_real ay,
     vv_real dt = c[DT];
     vv_real alpha = dt / (c[TAU_PER_SPEED] * VV_MAX(vx, VV_C(0.5)) + dt);
     s[LAG_KIN] += alpha * (c[LR] * r - s[LAG_KIN]);
-    s[LAG_SLIP] += alpha * (c[REAR_MASS] * vx * vx * r - s[LAG_SLIP]);
+    s[LAG_SLIP] += alpha * (c[REAR_MASS] * vx * vx * r * (VV_C(1.0) + VV_ABS(r * vx) * c[SATURATION]) - s[LAG_SLIP]);
     vv_real z = highpass_of_sum(c, s, HP0, (ay - r * vx) * dt);
     vv_real a = highpass(c, s, HP2, s[LAG_KIN]);
     vv_real x = highpass(c, s, HP4, s[LAG_SLIP]);
