@@ -138,7 +138,7 @@ def leave_one_out(folder) -> dict:
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    found = identify_logs(others, vehicle.to_dict(), Path(work) / "params.json")
+                    found = identify_logs(others, vehicle.to_dict(), Path(work) / "params.json", model="physics")
                 car = with_stiffness(vehicle, found[FRONT_KEY], found[REAR_KEY])
                 identified.append((found[FRONT_KEY], found[REAR_KEY]))
             except LogError as err:

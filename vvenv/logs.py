@@ -575,19 +575,21 @@ def refuse_input_as_output(out_path, in_paths) -> None:
             raise LogError(f"{out_path}: the output would overwrite the input log {path}; give another --out")
 
 
-def identify_logs(in_paths, vehicle, out_path, model="physics", info: dict | None = None) -> dict:
-    """Identify a car's axle cornering stiffness from its ordinary logs (``vvenv identify``): the online
-    identifier of a physics estimator (``vvenv.estimation.identify.StiffnessIdentifier``: IMU, steering and the
-    vx estimate, never vy) run over the logs in the order given, warm from one to the next; writes the vehicle's
-    parameters with ``front_axle_stiffness``, ``rear_axle_stiffness`` [N/rad] and their ``_std`` added.
+def identify_logs(in_paths, vehicle, out_path, model="default", info: dict | None = None) -> dict:
+    """Identify a car's axle cornering stiffness from its ordinary logs (``vvenv identify``; IMU, steering and the
+    wheels, never vy): by default the rear-axle filter's identification of C_r, else the online identifier of a
+    physics estimator (``vvenv.estimation.identify.StiffnessIdentifier``) run over the logs in the order given,
+    warm from one to the next; writes the vehicle's parameters with ``front_axle_stiffness``,
+    ``rear_axle_stiffness`` [N/rad] and their ``_std`` added.
 
     Args:
         in_paths: ``.mcap`` recordings or ``.csv`` logs (:data:`CSV_COLUMNS`) of the car.
         vehicle: params.json path, catalog name, dict or VehicleParams (``EstimatorVehicle.load``).
         out_path: the params.json to write (may be the input params.json: it is replaced once complete).
-        model: a physics estimator (``"physics"``, the shipped one, or the path of one trained with --physics), or
-            ``"rear_axle"`` / ``"default"``: the rear-axle filter's identification of C_r (``rear_axle_identified``:
-            each log from a cold start, their evidence pooled; C_f written at the prior's per-load ratio).
+        model: ``"default"`` / ``"rear_axle"``: the rear-axle filter's identification of C_r
+            (``rear_axle_identified``: each log from a cold start, their evidence pooled; C_f written at the prior's
+            per-load ratio), or a physics estimator (``"physics"``, the shipped one, or the path of one trained
+            with --physics).
         info: if given, filled with ``seconds`` (of driving), ``updates`` (identification updates), ``logs`` and
             ``warnings`` (``LogsDisagreeWarning``'s messages).
 

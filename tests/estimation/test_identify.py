@@ -142,7 +142,12 @@ def test_vvenv_identify_writes_the_stiffness_the_estimator_then_uses(tmp_path, b
         _write_csv(logs[-1], s)
     params = tmp_path / "car.json"
     params.write_text(json.dumps({**VEHICLE, "note": "kept"}))
-    assert main(["identify", "--in", *map(str, logs), "--vehicle", str(params), "--out", str(params)]) == 0
+    assert (
+        main(
+            ["identify", "--model", "physics", "--in", *map(str, logs), "--vehicle", str(params), "--out", str(params)]
+        )
+        == 0
+    )
     out = json.loads(params.read_text())
     assert out["note"] == "kept" and out[REAR_KEY] == pytest.approx(STIFFNESS[1], rel=0.03)
     assert out[FRONT_KEY] == pytest.approx(STIFFNESS[0], rel=0.05) and out[REAR_KEY + "_std"] > 0
@@ -160,7 +165,7 @@ def test_vvenv_identify_refuses_logs_without_excitation(tmp_path):
     log = tmp_path / "straight.csv"
     _write_csv(log, bicycle_episode(20.0, lambda t: 0.0, 20.0))
     with pytest.raises(LogError, match="do not excite"):
-        identify_logs([log], VEHICLE, tmp_path / "out.json")
+        identify_logs([log], VEHICLE, tmp_path / "out.json", model="physics")
     assert not (tmp_path / "out.json").exists()
     assert math.isfinite(StiffnessIdentifier(VEHICLE).value.rear)
 
@@ -181,7 +186,7 @@ def test_vvenv_identify_refuses_noisy_straight_logs_and_never_writes_a_bound(tmp
         logs.append(tmp_path / f"straight{i}.csv")
         _write_csv(logs[-1], _noisy(bicycle_episode(20.0, lambda t: 0.0, 20.0), seed=i))
     with pytest.raises(LogError, match="curves"):
-        identify_logs(logs, VEHICLE, tmp_path / "out.json")
+        identify_logs(logs, VEHICLE, tmp_path / "out.json", model="physics")
     assert not (tmp_path / "out.json").exists()
 
 
@@ -197,7 +202,7 @@ def test_vvenv_identify_refuses_a_yaw_rate_in_deg_per_s_and_a_flipped_steering(t
         log = tmp_path / f"{name}.csv"
         _write_csv(log, change(bicycle_episode(20.0, sine_steer(4.0, 0.3), 20.0)))
         with pytest.raises(LogError, match=message):
-            identify_logs([log], VEHICLE, tmp_path / f"{name}.json")
+            identify_logs([log], VEHICLE, tmp_path / f"{name}.json", model="physics")
         assert not (tmp_path / f"{name}.json").exists()
         from vvenv.logs import InconsistentLogWarning, estimate_log
 
@@ -223,7 +228,7 @@ def test_no_command_overwrites_an_input_log(tmp_path, bicycle_drive):
     (tmp_path / "sub").mkdir()
     for out in (log, tmp_path / "sub" / ".." / "run.csv", tmp_path / "link.csv", tmp_path / "hard.csv"):
         with pytest.raises(LogError, match="overwrite"):
-            identify_logs([log], VEHICLE, out)
+            identify_logs([log], VEHICLE, out, model="physics")
         with pytest.raises(LogError, match="overwrite"):
             from vvenv.logs import estimate_log
 
@@ -259,7 +264,7 @@ def test_vvenv_identify_warns_naming_the_log_where_two_tires_meet(tmp_path, bicy
         _write_csv(other[-1], bicycle_episode(v, sine_steer(1.5, hz), 20.0, stiffness=(150_000.0, 220_000.0)))
     with warnings.catch_warnings():
         warnings.simplefilter("error", LogsDisagreeWarning)
-        identify_logs(one, VEHICLE, tmp_path / "one.json")
+        identify_logs(one, VEHICLE, tmp_path / "one.json", model="physics")
     with pytest.warns(LogsDisagreeWarning, match=r"b0\.csv moved the rear axle stiffness") as caught:
-        identify_logs(one + other, VEHICLE, tmp_path / "two.json")
+        identify_logs(one + other, VEHICLE, tmp_path / "two.json", model="physics")
     assert "a0.csv" in str(caught[0].message)

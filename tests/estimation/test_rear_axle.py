@@ -294,11 +294,11 @@ def _csv(path, c, n=None):
 
 
 def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_little_driving(tmp_path, capsys):
-    """``vvenv identify --model rear_axle`` on 10 of the real race car's laps (sensor columns only): C_r within 25 %
-    of the 85 kN/rad of a batch fit to the truth (measured 80.5), C_f at the prior's per-load ratio, a std, and the
-    estimator takes the file as given. (Pooled over laps it is no better for every lap: lap 0 alone settles at
-    102 kN/rad and reads 0.228 m/s from a cold start, 0.285 from the pooled value; over all 11, leave one out,
-    0.196 against 0.204: docs/real.md.) 15 s of one lap (12 s above v_min after the high-pass settles: under the
+    """``vvenv identify`` (its default: ``--model rear_axle``, the same file) on 10 of the real race car's laps
+    (sensor columns only): C_r within 25 % of both batch fits to the truth, the linear axle's 85 kN/rad and the
+    filter's own axle model's 109 (measured 100), C_f at the prior's per-load ratio, a std, and the estimator takes
+    the file as given (over all 11, leave one out, 0.182 m/s against 0.185 from a cold start: docs/real.md).
+    15 s of one lap (12 s above v_min after the high-pass settles: under the
     30 s needed) and 60 s of straight driving with sensor noise (no cornering: without this check the noise alone
     was written as a confident C_r) are refused, naming what is missing, and nothing is written."""
     from vvenv import cli
@@ -312,7 +312,11 @@ def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_l
     argv = ["identify", "--model", "rear_axle", "--in", *map(str, paths[1:]), "--vehicle", str(tmp_path / "car.json")]
     assert cli.main([*argv, "--out", str(params)]) == 0
     found = json.loads(params.read_text())
+    default = [a for a in argv if a not in ("--model", "rear_axle")]
+    assert cli.main([*default, "--out", str(tmp_path / "default.json")]) == 0
+    assert json.loads((tmp_path / "default.json").read_text()) == found
     assert found["rear_axle_stiffness"] == pytest.approx(85e3, rel=0.25)
+    assert found["rear_axle_stiffness"] == pytest.approx(109e3, rel=0.25)
     assert 0 < found["rear_axle_stiffness_std"] < found["rear_axle_stiffness"]
     car = EstimatorVehicle.load(RACE_CAR)
     ratio = car.prior_stiffness[0] / car.prior_stiffness[1]

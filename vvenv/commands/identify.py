@@ -12,10 +12,12 @@ from vvenv.logs import LogsDisagreeWarning, identify_logs
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The arguments of ``vvenv identify``."""
     parser.description = (
-        "Runs the physics estimator's online identification (recursive least squares on the single-track "
-        "model: IMU, steering and the vx estimate, never vy) over the logs in the order given and writes the "
-        "vehicle's parameters with front_axle_stiffness, rear_axle_stiffness [N/rad] and their _std added; "
-        "vvenv estimate --model physics then uses them instead of identifying them again. Logs as for vvenv "
+        "Identifies a car's axle cornering stiffness from its ordinary logs (IMU, steering and the wheels, never "
+        "vy) and writes the vehicle's parameters with front_axle_stiffness, rear_axle_stiffness [N/rad] and their "
+        "_std added; vvenv estimate then starts from them instead of identifying them again. The default "
+        "model's (the rear-axle filter's): C_r from each log's cold start, their evidence pooled, C_f at the "
+        "prior's per-load ratio; refused under 30 s of driving above 3 m/s or 10 s of cornering. --model "
+        "physics: the physics estimator's recursive least squares over the logs in order. Logs as for vvenv "
         "estimate; they need curves, lane changes or steering above 5 m/s."
     )
     parser.add_argument("--in", dest="inputs", nargs="+", required=True, help="logs of the car: .mcap, .csv or .csv.gz")
@@ -23,9 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="params.json to write (may be the --vehicle file itself)")
     parser.add_argument(
         "--model",
-        default="physics",
-        help="a physics estimator ('physics' or one trained with --physics), or 'rear_axle' (the default "
-        "estimator's identification: C_r from each log's cold start, pooled; C_f at the prior's per-load ratio)",
+        default="default",
+        help="'default' / 'rear_axle' (the default estimator's identification: C_r from each log's cold start, "
+        "pooled; C_f at the prior's per-load ratio), or a physics estimator ('physics' or one trained with "
+        "--physics: both axles, warm from log to log)",
     )
 
 
