@@ -56,7 +56,8 @@ def _kind(folder: Path) -> str:
 
 
 def score_campaign(folder, show_progress: bool = True) -> dict:
-    """{group: {row: summary}} (``metrics.summarise``) of one recorded campaign folder, rows of the module doc."""
+    """{group: {row: [score per episode]}} (``metrics.score_episode``) of one recorded campaign folder, rows of the
+    module doc."""
     kind = _kind(Path(folder))
     episodes = load_dataset(folder)
     by_car = defaultdict(list)
@@ -101,7 +102,7 @@ def score_campaign(folder, show_progress: bool = True) -> dict:
         score = score_episode(e.select(["vx"])[:, 0], e.select(["vy"])[:, 0], vx_hat, vy_hat)
         for g in _groups(e, kind):
             scores[g]["REAR_AXLE_CAR"].append(score)
-    return {g: {row: summarise(s) for row, s in rows.items()} for g, rows in scores.items()}
+    return scores
 
 
 def _groups(episode, kind: str) -> list[str]:
@@ -153,10 +154,13 @@ def _fmt(value) -> str:
 
 
 def run(folders, show_progress: bool = True) -> dict:
-    """The scores of every folder, with the commit and the machine."""
-    groups: dict = {}
+    """The summaries of every folder's groups (folders of one campaign pooled), with the commit and the machine."""
+    scores: dict = defaultdict(lambda: defaultdict(list))
     for folder in folders:
-        groups.update(score_campaign(folder, show_progress))
+        for g, rows in score_campaign(folder, show_progress).items():
+            for row, episode_scores in rows.items():
+                scores[g][row] += episode_scores
+    groups = {g: {row: summarise(s) for row, s in rows.items()} for g, rows in scores.items()}
     return {"commit": source_commit(), "machine": machine(), "groups": groups}
 
 

@@ -129,6 +129,24 @@ def test_beats_the_reference_filter_and_the_trivial_estimates_on_the_real_race_c
     assert pooled <= 0.345 and pooled < 0.5 * rmse(np.concatenate(zero))
 
 
+def test_vy_std_covers_the_real_race_laps_without_being_uselessly_wide():
+    """vy_std on the 11 race laps, each from a cold start (nothing of this car fitted: slip_std comes from the
+    simulated fleet): at least 90 % of the samples within 2 sigma and 60 % within 1 (the Gaussian's 95 / 68 %;
+    measured 97 / 87 %: the 1-sigma share is above the Gaussian's, the sigma errs wide here), and its RMS below 3.5x
+    the RMS error (measured 2.8x; before the unexplained share scaled the slip term it was 5x: such a band tells
+    nothing)."""
+    errors, sigmas = [], []
+    for path in sorted(DEFAULT_REAL.glob("*.csv.gz")):
+        c = _read_piece(path)
+        out, _ = FilterEstimator(RACE_CAR, core="rear_axle").run_all(np.stack([c[s] for s in INPUT_SIGNALS], axis=1))
+        errors.append(out[:, 1] - c["vy"])
+        sigmas.append(out[:, 2])
+    e, sigma = np.concatenate(errors), np.concatenate(sigmas)
+    z = np.abs(e) / sigma
+    assert np.mean(z < 2.0) >= 0.90 and np.mean(z < 1.0) >= 0.60
+    assert rmse(sigma) < 3.5 * rmse(e)
+
+
 def test_a_biased_accelerometer_moves_vy_by_less_than_2_cm_per_s():
     """A 0.5 m/s^2 offset on a_y over the first four real race laps: vy moves by less than 0.02 m/s at any sample
     (measured at most 0.012): the offset's ramp in the integral of a_y - r vx is removed by the high-pass, and vy

@@ -8,7 +8,7 @@ import pytest
 from recorders import read_episode
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.vehicle import EstimatorVehicle
-from vvenv.estimation.wheel_speed import mean_wheel_vx, wheel_vx
+from vvenv.estimation.wheel_speed import mean_wheel_vx, wheel_vx, wheels_at_cg
 
 CAR = EstimatorVehicle(mass=1500.0, yaw_inertia=2500.0, lf=1.2, lr=1.5, track_front=1.55, track_rear=1.5,
                        tire_radius=0.31, steering_ratio=15.0)  # fmt: skip
@@ -70,3 +70,23 @@ def test_on_a_recorded_lane_change_it_beats_the_wheels_mean(lane_change_recordin
     rmse = lambda x: float(np.sqrt(np.mean((x - truth) ** 2)))  # noqa: E731
     print(f"vx RMSE: median {rmse(median):.4f}, mean {rmse(mean):.4f} m/s")
     assert rmse(median) < 0.7 * rmse(mean)
+
+
+def test_the_yaw_terms_have_pybullets_signs(lane_change_recording):
+    """Against the simulator's own wheels (pybullet, the recorded lane change, |r t / 2| up to 0.26 m/s): each raw
+    wheel's error R_eff omega - vx regressed on r t / 2 has slope -1 for the left wheels and +1 for the right ones
+    (rigid-body kinematics, y left; measured -1.22, +1.23, -1.14, +1.08: the rest is the loaded tires' smaller
+    radius), and carried to the CG the slopes drop below 0.3 (measured 0.08-0.23). A sign error in the
+    conversion would double them instead."""
+    e = read_episode(lane_change_recording)
+    u = e.select(list(INPUT_SIGNALS))
+    car = EstimatorVehicle.load(e.vehicle)
+    truth, r = e.select(["vx"])[:, 0], u[:, 2]
+    at_cg = wheels_at_cg(u[:, 4:8], u[:, 3], r, car)
+    tracks = (car.track_front, car.track_front, car.track_rear, car.track_rear)
+    for i, (side, track) in enumerate(zip((-1.0, 1.0, -1.0, 1.0), tracks, strict=True)):
+        x = np.column_stack([r * track / 2, np.ones_like(r)])
+        raw = np.linalg.lstsq(x, u[:, 4 + i] * car.tire_radius - truth, rcond=None)[0][0]
+        carried = np.linalg.lstsq(x, at_cg[i] - truth, rcond=None)[0][0]
+        assert raw == pytest.approx(side, abs=0.4)
+        assert abs(carried) < 0.3

@@ -16,9 +16,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "vy) and writes the vehicle's parameters with front_axle_stiffness, rear_axle_stiffness [N/rad] and their "
         "_std added; vvenv estimate then starts from them instead of identifying them again. The default "
         "model's (the rear-axle filter's): C_r from each log's cold start, their evidence pooled, C_f at the "
-        "prior's per-load ratio; refused under 30 s of driving above 3 m/s or 10 s of cornering. --model "
-        "physics: the physics estimator's recursive least squares over the logs in order. Logs as for vvenv "
-        "estimate; they need curves, lane changes or steering above 5 m/s."
+        "prior's per-load ratio; refused under 30 s of driving above 3 m/s or 10 s of cornering. That C_r is the "
+        "small-slip stiffness of the filter's saturating rear axle (some 20 % above a linear axle's fit at the "
+        "limit): for --model kf or physics identify with --model physics, the physics estimator's recursive "
+        "least squares over the logs in order. Logs as for vvenv estimate; they need curves, lane changes or "
+        "steering above 5 m/s."
     )
     parser.add_argument("--in", dest="inputs", nargs="+", required=True, help="logs of the car: .mcap, .csv or .csv.gz")
     parser.add_argument("--vehicle", required=True, help="catalog vehicle name, or the car's params.json")

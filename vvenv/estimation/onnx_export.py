@@ -161,9 +161,9 @@ def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
     """The rear-axle filter's step (``vvenv.estimation.rear_axle``, the default estimator) for one car as an ONNX
     graph: the same operations as ``RearAxleFilter.step`` (and ``c/rear_axle.c``), its constants inside.
 
-    Inputs: ``state`` (16,) (``rear_axle.STATE_FIELDS``; a cold start is the metadata's ``start_state``) and
+    Inputs: ``state`` (17,) (``rear_axle.STATE_FIELDS``; a cold start is the metadata's ``start_state``) and
     ``inputs`` (8,): ax, ay [m/s^2], yaw rate [rad/s], steering-wheel angle [rad], omega_fl, omega_fr, omega_rl,
-    omega_rr [rad/s]. Outputs: ``state_next`` (16,) and ``estimate`` (3,): vx, vy, vy_std [m/s]. The caller holds
+    omega_rr [rad/s]. Outputs: ``state_next`` (17,) and ``estimate`` (3,): vx, vy, vy_std [m/s]. The caller holds
     the state from one 100 Hz sample to the next.
     """
     try:
@@ -221,7 +221,10 @@ def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
     learn = op("And", learn, op("Greater", new["samples"], car["start_samples"]))
     y = op("Sub", a, z)
     innovation = op("Sub", y, op("Mul", s["theta"], x))
-    for key, term in (("see", op("Mul", innovation, innovation)), ("sxx", op("Mul", x, x)), ("sxy", op("Mul", x, y))):
+    explained = op("Mul", s["theta"], x)
+    terms = (("see", op("Mul", innovation, innovation)), ("sxx", op("Mul", x, x)), ("sxy", op("Mul", x, y)),
+             ("syy", op("Mul", explained, explained)))  # fmt: skip
+    for key, term in terms:
         new[key] = op("Where", learn, op("Add", s[key], term), s[key])
     new["learnt"] = op("Where", learn, op("Add", s["learnt"], one), s["learnt"])
     update = op("And", learn, op("Greater", new["learnt"], const(100.0)))
@@ -235,7 +238,9 @@ def rear_axle_onnx_model(vehicle, dtype: str = "float32"):
     slip = op("Mul", op("Min", op("Max", new["theta"], lo), hi), new["lag_slip"])
     share = op("Mul", car["slip_std"], slip)
     var = op("Add", op("Mul", op("Mul", new["lag_slip"], new["lag_slip"]), new["p"]), new["r_var"])
-    var = op("Add", op("Add", var, car["floor_var"]), op("Mul", share, share))
+    known = op("And", op("Greater", new["learnt"], const(100.0)), op("Greater", new["syy"], const(0.0)))
+    unexplained = op("Where", known, op("Min", op("Div", new["see"], new["syy"]), one), one)
+    var = op("Add", op("Add", var, car["floor_var"]), op("Mul", op("Mul", share, share), unexplained))
     axes = const([0], np.int64)
     column = lambda t: op("Unsqueeze", t, axes)  # noqa: E731
     nodes.append(helper.make_node("Concat", [column(new[k]) for k in STATE_FIELDS], ["state_next"], axis=0))

@@ -14,11 +14,12 @@ cornering: alpha_r = W_r V^2 / (C_alpha_r g R), with V / R = r) with the rear ax
 brush model (Pacejka, *Tire and Vehicle Dynamics*, 3rd ed., section 3.2) F = 3 mu F_z t (1 - |t| + t^2 / 3),
 t = C tan(alpha) / (3 mu F_z), inverts to tan(alpha) = F / C (1 + |F| / (3 mu F_z) + ...), and F / F_z = r vx / g
 for the rear axle (F_z = m_r g). At 0.95 g it makes the slip 1.32x the linear axle's; mu is the dry road's peak
-friction (``RearAxleTuning.mu``), whose error moves the term little (mu 0.8-1.2: < 0.003 m/s on every set,
-docs/design.md); on a slippery road the term stays small and the axle linear. Lagged by the lateral mode's time constant
-tau = m vx / (C_f + C_r) (the first-order response of the lateral balance). Nothing of the front axle enters: a
-steering gain that is off, the front tires' compliance or their saturation (an understeering car at the limit) do
-not move vy.
+friction (``RearAxleTuning.mu``), whose error moves the term little (mu 0.8 and 1.2: at most 0.003 m/s from mu = 1
+on every set, docs/design.md); on a slippery road the term stays small and the axle linear, and near the limit it
+under-reads the brush model's slip (1.32x against 2.0x at 0.95 g), the price of not knowing mu. Lagged by the
+lateral mode's time constant tau = m vx / (C_f + C_r) (the first-order response of the lateral balance). Nothing
+of the front axle enters: a steering gain that is off, the front tires' compliance or their saturation (an
+understeering car at the limit) do not move vy.
 
 theta is identified online from the accelerometer without trusting its offset or its slow errors: the integral
 of a_y - r vx is vy itself plus the offset's ramp and a constant, so after a high-pass H that removes both
@@ -34,10 +35,11 @@ R the measurement's noise, estimated as the mean square of the innovations y - t
 how well the model explains the car), floored at the gyro's (l_r r_std)^2. Below ``v_min``, and for the HP's
 start-up transient, nothing is learnt; theta is held within [1 / (bound C_r,prior), bound / C_r,prior].
 
-vy_std^2 = x_lag^2 P + R + (l_r r_std)^2 + (slip_std (l_r r - vy))^2: the stiffness's remaining
-uncertainty carried into vy, the model's error that the identification sees (above the high-pass), the gyro's
-offset through l_r r, and the slow part of the axle model's error, a share of the slip term (``slip_std``);
-x_lag = lag(m_r vx^2 r (1 + |r vx| / (3 mu g))). At low speed vx^2 -> 0 and vy -> l_r r, the kinematic
+vy_std^2 = x_lag^2 P + R + (l_r r_std)^2 + u (slip_std (l_r r - vy))^2: the stiffness's remaining uncertainty
+carried into vy, the model's error that the identification sees (above the high-pass), the gyro's offset through
+l_r r, and the slow part of the axle model's error: the slip term scaled by u = min(sum e^2 / sum (theta x)^2, 1),
+the share of the high-passed data the model leaves unexplained so far (1 before it has learnt; ``slip_std`` 1.01
+from the fleet); x_lag = lag(m_r vx^2 r (1 + |r vx| / (3 mu g))). At low speed vx^2 -> 0 and vy -> l_r r, the kinematic
 single-track model (Rajamani section 2.2), with no blend to tune.
 """
 
@@ -78,12 +80,14 @@ class RearAxleTuning:
         v_min: [m/s] below it nothing is learnt: 3 (the slip there is below the wheels' noise).
         settle: the HP's start-up transient, in its time constants 1 / (2 pi highpass_hz): 5 (e^-5 < 1 %).
         r_std: [rad/s] the gyro's offset and noise: 0.01 (``KalmanTuning.r_std``, cited there).
-        slip_std: the share of the slip term l_r r - vy that vy_std carries for the axle model's slow error: 0.84,
-            the maximum-likelihood value (Gaussian, grid of 0.01) on the simulated training fleet (``vvenv record
-            --campaign fleet --cars 60``: 60 random cars of ``vehicles.WIDE``), not on any real car.
+        slip_std: the scale of the slip term's share in vy_std (the axle model's slow error: the slip term l_r r - vy
+            times the square root of the share of the high-passed data the model leaves unexplained, so a car the
+            model explains well gets a small sigma): 1.01, the maximum-likelihood value (Gaussian, grid of 0.01;
+            ``python -m train.rear_axle_sigma``) on the simulated training fleet (``vvenv record --campaign fleet
+            --cars 60``: 60 random cars of ``vehicles.WIDE``), not on any real car; 1 would be that share itself.
         mu: the road's peak friction in the rear axle's saturation term [-]: 1.0, dry asphalt (Wong, *Theory of
             Ground Vehicles*, Table 1.3: peak 0.8-0.9 for passenger tires; race tires above 1): the term is the
-            brush model's first, so its error is second order.
+            brush model's first, so a mu off by 20 % moves vy by at most 0.003 m/s on the measured sets.
     """
 
     highpass_hz: float = 0.3
@@ -92,7 +96,7 @@ class RearAxleTuning:
     v_min: float = 3.0
     settle: float = 5.0
     r_std: float = 0.01
-    slip_std: float = 0.84
+    slip_std: float = 1.01
     mu: float = 1.0
 
     def __post_init__(self):
@@ -118,7 +122,7 @@ def butterworth_highpass(cutoff_hz: float, rate_hz: float) -> tuple[float, float
 CAR_FIELDS = ("lr", "rear_mass", "tau_per_speed", "theta0", "p0", "b0", "b1", "b2", "a1", "a2", "start_samples",
               "v_min", "bound", "floor_var", "slip_std", "dt", "learn", "saturation")  # fmt: skip
 STATE_FIELDS = ("lag_kin", "lag_slip", "hp0", "hp1", "hp2", "hp3", "hp4", "hp5", "sxx", "sxy", "see",
-                "learnt", "samples", "theta", "p", "r_var")  # fmt: skip
+                "learnt", "samples", "theta", "p", "r_var", "syy")  # fmt: skip
 
 
 class RearAxleFilter:
@@ -215,6 +219,8 @@ class RearAxleFilter:
             s["see"] += innovation * innovation
             s["sxx"] += x * x
             s["sxy"] += x * y
+            explained = s["theta"] * x
+            s["syy"] += explained * explained
             s["learnt"] += 1.0
             if s["learnt"] > 100.0:  # R from at least 1 s of innovations, never below the gyro's floor
                 s["r_var"] = max(s["see"] / s["learnt"], c["floor_var"])
@@ -222,7 +228,9 @@ class RearAxleFilter:
                 s["theta"] = s["p"] * (c["theta0"] / c["p0"] + s["sxy"] / s["r_var"])
         slip = _bounded(s["theta"], c) * s["lag_slip"]
         share = c["slip_std"] * slip
-        var = s["lag_slip"] * s["lag_slip"] * s["p"] + s["r_var"] + c["floor_var"] + share * share
+        # the share of the high-passed data the model leaves unexplained (1 until it has learnt)
+        unexplained = min(s["see"] / s["syy"], 1.0) if s["learnt"] > 100.0 and s["syy"] > 0.0 else 1.0
+        var = s["lag_slip"] * s["lag_slip"] * s["p"] + s["r_var"] + c["floor_var"] + share * share * unexplained
         return s["lag_kin"] - slip, math.sqrt(var)
 
 

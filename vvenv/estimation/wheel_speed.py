@@ -31,7 +31,17 @@ STEER_LIMIT = 1.2  # [rad] road-wheel angle beyond any car's lock: cos delta sta
 
 def wheel_vx(omega, steering_wheel_angle, yaw_rate, vehicle: EstimatorVehicle) -> np.ndarray:
     """vx [m/s] of the CG from the wheel speeds ``omega`` [rad/s] (last axis fl, fr, rl, rr), the steering-wheel
-    angle [rad] and the yaw rate [rad/s] (arrays of one length, or scalars), for ``vehicle``."""
+    angle [rad] and the yaw rate [rad/s] (arrays of one length, or scalars), for ``vehicle``: the median of
+    ``wheels_at_cg``."""
+    fl, fr, rl, rr = wheels_at_cg(omega, steering_wheel_angle, yaw_rate, vehicle)
+    total = ((fl + fr) + rl) + rr
+    high = np.maximum(np.maximum(fl, fr), np.maximum(rl, rr))
+    low = np.minimum(np.minimum(fl, fr), np.minimum(rl, rr))
+    return ((total - high) - low) / 2
+
+
+def wheels_at_cg(omega, steering_wheel_angle, yaw_rate, vehicle: EstimatorVehicle) -> tuple[np.ndarray, ...]:
+    """Each wheel's speed carried to the CG's vx [m/s] (the module docstring): (fl, fr, rl, rr)."""
     w = np.asarray(omega, dtype=np.float64) * vehicle.tire_radius
     r = np.asarray(yaw_rate, dtype=np.float64)
     delta = np.clip(np.asarray(steering_wheel_angle, dtype=np.float64) / vehicle.steering_ratio, -STEER_LIMIT,
@@ -43,10 +53,7 @@ def wheel_vx(omega, steering_wheel_angle, yaw_rate, vehicle: EstimatorVehicle) -
     fr = (w[..., 1] - lateral) / cos - half_front
     rl = w[..., 2] + half_rear
     rr = w[..., 3] - half_rear
-    total = ((fl + fr) + rl) + rr
-    high = np.maximum(np.maximum(fl, fr), np.maximum(rl, rr))
-    low = np.minimum(np.minimum(fl, fr), np.minimum(rl, rr))
-    return ((total - high) - low) / 2
+    return fl, fr, rl, rr
 
 
 def mean_wheel_vx(omega, tire_radius: float) -> np.ndarray:

@@ -34,7 +34,7 @@ typedef VV_REAL vv_real;
 enum { LR, REAR_MASS, TAU_PER_SPEED, THETA0, P0, B0, B1, B2, A1, A2, START_SAMPLES, V_MIN, BOUND, FLOOR_VAR,
        SLIP_STD, DT, LEARN, SATURATION };
 enum { LAG_KIN, LAG_SLIP, HP0, HP1, HP2, HP3, HP4, HP5, SXX, SXY, SEE, LEARNT, SAMPLES, THETA, PV,
-       R_VAR };
+       R_VAR, SYY };
 
 /* The high-pass of the running sum of u as one biquad (rear_axle._highpass_of_sum): its states stay bounded. */
 static vv_real highpass_of_sum(const vv_real *c, vv_real *s, int k, vv_real u) {
@@ -66,6 +66,8 @@ void vv_ra_step(vv_real *s, const vv_real *c, vv_real vx, vv_real r, vv_real ay,
         s[SEE] += innovation * innovation;
         s[SXX] += x * x;
         s[SXY] += x * y;
+        vv_real explained = s[THETA] * x;
+        s[SYY] += explained * explained;
         s[LEARNT] += VV_C(1.0);
         if (s[LEARNT] > VV_C(100.0)) {
             s[R_VAR] = VV_MAX(s[SEE] / s[LEARNT], c[FLOOR_VAR]);
@@ -76,7 +78,9 @@ void vv_ra_step(vv_real *s, const vv_real *c, vv_real vx, vv_real r, vv_real ay,
     vv_real theta = VV_MIN(VV_MAX(s[THETA], c[THETA0] / c[BOUND]), c[THETA0] * c[BOUND]);
     vv_real slip = theta * s[LAG_SLIP];
     vv_real share = c[SLIP_STD] * slip;
-    vv_real var = s[LAG_SLIP] * s[LAG_SLIP] * s[PV] + s[R_VAR] + c[FLOOR_VAR] + share * share;
+    vv_real unexplained = (s[LEARNT] > VV_C(100.0) && s[SYY] > VV_C(0.0)) ? VV_MIN(s[SEE] / s[SYY], VV_C(1.0))
+                                                                          : VV_C(1.0);
+    vv_real var = s[LAG_SLIP] * s[LAG_SLIP] * s[PV] + s[R_VAR] + c[FLOOR_VAR] + share * share * unexplained;
     out[0] = s[LAG_KIN] - slip;
     out[1] = VV_SQRT(var);
 }
