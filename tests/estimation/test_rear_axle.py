@@ -82,15 +82,24 @@ def test_the_stiffness_is_identified_from_a_cold_start_on_a_simulated_car():
 
 def test_numpy_and_c_agree_bit_for_bit_and_step_equals_the_blocks():
     """The whole real race lap with a wheel drop-out: the compiled filter (c/rear_axle.c, -ffp-contract=off) gives
-    the bits of the numpy reference, and ``step`` per sample the bits of ``run_all`` on the block."""
+    the bits of the numpy reference, and ``step`` per sample the bits of ``run_all`` on the block: vx, vy, vy_std
+    and the declared stiffness columns (C_f, C_r in use and their std [N/rad]; C_f at the prior's ratio C_f / C_r)."""
     c = _read_piece(DEFAULT_REAL / "ferrari_250lm__lap_00.csv.gz")
     u = np.stack([c[s] for s in INPUT_SIGNALS], axis=1)
     u[1500:1700, 4:8] = 0.0
     numpy_filter = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy")
     reference, _ = numpy_filter.run_all(u)
+    assert numpy_filter.outputs.columns == ("vy_std", "c_front", "c_rear", "c_front_std", "c_rear_std")
     stepper = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy")
-    steps = np.array([(*stepper.step(*row[:4], row[4:]), stepper.sigma[1]) for row in u[:3000]])
-    assert np.array_equal(steps, reference[:3000])
+    steps = []
+    for row in u[:3000]:
+        estimate = stepper.step(*row[:4], row[4:])
+        k = estimate.stiffness
+        steps.append((*estimate, estimate.sigma[1], k.front, k.rear, k.front_std, k.rear_std))
+    assert np.array_equal(np.array(steps), reference[:3000])
+    assert (reference[-1, 4], reference[-1, 6]) == numpy_filter.kf.rear_stiffness
+    prior_f, prior_r = EstimatorVehicle.load(RACE_CAR).prior_stiffness
+    np.testing.assert_allclose(reference[:, 3] / reference[:, 4], prior_f / prior_r, rtol=1e-12)
     if CC is None:
         pytest.skip("no C compiler: the numpy filter ran")
     compiled = FilterEstimator(RACE_CAR, core="rear_axle", backend="compiled")
@@ -185,8 +194,8 @@ def test_bad_settings_and_names_are_refused():
 
 def test_the_default_model_is_the_rear_axle_filter_everywhere(tmp_path):
     """``"default"`` is one name for the rear-axle filter: make_estimator, the envs and vvenv estimate give its
-    numbers (bit for bit on 20 s of the real lap), and asking for its trained file names the networks that have
-    one."""
+    numbers (bit for bit on 20 s of the real lap; the CSV with the C_r in use per sample), and asking for its
+    trained file names the networks that have one."""
     import gymnasium as gym
 
     from vvenv import cli
@@ -210,8 +219,10 @@ def test_the_default_model_is_the_rear_axle_filter_everywhere(tmp_path):
     out = tmp_path / "est.csv"
     assert cli.main(["estimate", "--in", str(log), "--vehicle", str(tmp_path / "car.json"), "--out", str(out)]) == 0
     written = np.loadtxt(out, delimiter=",", skiprows=1)
-    assert open(out).readline().strip() == "time,vx_hat,vy_hat,vy_std,fault"
+    header = "time,vx_hat,vy_hat,vy_std,c_front,c_rear,c_front_std,c_rear_std,fault"
+    assert open(out).readline().strip() == header  # the C_r identified so far, sample by sample
     np.testing.assert_allclose(written[:, 2], rear[:, 1], atol=6e-6)  # 5 decimals
+    np.testing.assert_allclose(written[:, 5], rear[:, 4], rtol=1e-5)
 
 
 DRIVER = """#include <stdio.h>
@@ -255,7 +266,7 @@ def test_vvenv_export_writes_the_default_as_float_c_that_follows_the_reference(t
     u = np.stack([c[s] for s in INPUT_SIGNALS], axis=1)
     ran = subprocess.run([str(out / "t")], input=u.tobytes(), capture_output=True, timeout=120)
     exported = np.frombuffer(ran.stdout, np.float32).reshape(-1, 3)
-    reference, _ = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy").run_all(u)
+    reference = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy").run_all(u)[0][:, :3]  # vx, vy, vy_std
     assert exported.shape == reference.shape
     assert np.abs(exported - reference).max() < 1e-3
     # 30 min of cornering with a 0.5 m/s^2 accelerometer offset: no float32 state grows with it (the high-pass of
@@ -267,7 +278,7 @@ def test_vvenv_export_writes_the_default_as_float_c_that_follows_the_reference(t
     u = np.column_stack([np.zeros_like(t), speed * r + 0.5, r, swa, *omega])
     ran = subprocess.run([str(out / "t")], input=u.tobytes(), capture_output=True, timeout=120)
     exported = np.frombuffer(ran.stdout, np.float32).reshape(-1, 3)
-    reference, _ = FilterEstimator(RACE_CAR, core="rear_axle", backend="compiled").run_all(u)
+    reference = FilterEstimator(RACE_CAR, core="rear_axle", backend="compiled").run_all(u)[0][:, :3]
     assert np.abs(exported - reference).max() < 1e-3
     argv = ["export", "--model", "kf", "--vehicle", str(tmp_path / "car.json"), "--format", "c", "--out", str(out)]
     assert cli.main(argv) == 2
@@ -287,7 +298,7 @@ def test_vvenv_export_onnx_of_the_default_is_the_filter_step(tmp_path):
     assert cli.main(argv) == 0
     c = _read_piece(DEFAULT_REAL / "ferrari_250lm__lap_00.csv.gz")
     u = np.stack([c[s] for s in INPUT_SIGNALS], axis=1)
-    reference, _ = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy").run_all(u)
+    reference = FilterEstimator(RACE_CAR, core="rear_axle", backend="numpy").run_all(u)[0][:, :3]  # vx, vy, vy_std
     graphs = {np.float32: (tmp_path / "vvenv_rear_axle.onnx").read_bytes(),
               np.float64: rear_axle_onnx_model(RACE_CAR, "float64").SerializeToString()}  # fmt: skip
     for dtype, graph in graphs.items():

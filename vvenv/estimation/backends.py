@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from vvenv.errors import CompilerError, InvalidParameterError
 from vvenv.estimation.export import CompiledEstimator, ExportError
-from vvenv.estimation.filter_estimator import FILTER_MODELS, FilterEstimator
+from vvenv.estimation.filter_estimator import FILTER_MODELS, FILTER_OUTPUTS, FilterEstimator
 from vvenv.estimation.loading import load_estimator, resolve_model
 from vvenv.estimation.online import OnlineEstimator, outputs_of_artifact
 from vvenv.estimation.protocol import Outputs, check_backend_name
@@ -98,5 +98,5 @@ def outputs_of(model) -> Outputs:
     """What ``make_estimator(model, ...)``'s estimators report besides the velocities (before one is made)."""
     model = resolve_model(model)
     if str(model) in FILTER_MODELS:
-        return FilterEstimator.outputs
+        return FILTER_OUTPUTS[str(model)]
     return outputs_of_artifact(load_estimator(model))

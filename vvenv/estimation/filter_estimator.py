@@ -1,16 +1,17 @@
-"""The single-track Kalman filter as an online estimator: ``FilterEstimator`` (``make_estimator("kf", car)``).
+"""The filters as online estimators: ``FilterEstimator`` (``make_estimator("kf" | "rear_axle", car)``).
 
-In front of the filter (``vvenv.estimation.kalman``), as in every model: the plausibility gate (an input no car
-can produce is held at its last plausible value) and the guard's checks of the channels against each other
-(``identify.IdentificationGuard``: reported in ``fault``, the filter keeps running). vx is the median of the four
-wheels' speeds carried to the CG (``wheel_speed.wheel_vx``); vy and its std are the filter's own (its
-covariance). The stiffness is the
-vehicle's where given, else the per-load prior (``kalman.axle_stiffness``), held: none is identified, so
-``stiffness`` is None.
+In front of the filter (``vvenv.estimation.kalman``'s single-track filter or ``vvenv.estimation.rear_axle``), as in
+every model: the plausibility gate (an input no car can produce is held at its last plausible value) and the
+guard's checks of the channels against each other (``identify.IdentificationGuard``: reported in ``fault``, the
+filter keeps running). vx is the median of the four wheels' speeds carried to the CG (``wheel_speed.wheel_vx``);
+vy and its std are the filter's own (its covariance). The single-track filter's stiffness is the vehicle's where
+given, else the per-load prior (``kalman.axle_stiffness``), held, so its ``stiffness`` is None; the rear-axle
+filter reports the C_r it identifies, with its std, in ``stiffness`` and in its declared outputs
+(``FILTER_OUTPUTS``: the CSV's and the envs' stiffness columns).
 
 ``step`` does one sample (the envs); ``run_all`` a block of samples (``vvenv estimate``: the gate and the filter
-on whole arrays, the same numbers). With a C compiler the filter runs compiled (``CompiledKF``), else in numpy
-(``SingleTrackKF``, the reference: equal to ~1e-12).
+on whole arrays, the same numbers). With a C compiler the filter runs compiled (``CompiledKF``,
+``CompiledRearAxle``), else in numpy (``SingleTrackKF``, ``RearAxleFilter``: the references).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 from vvenv.errors import CompilerError, InvalidParameterError
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.gate import PlausibilityGate
-from vvenv.estimation.identify import GUARD_CODES, IdentificationGuard, guard_reason
+from vvenv.estimation.identify import GUARD_CODES, IdentificationGuard, Stiffness, guard_reason
 from vvenv.estimation.kalman import CompiledKF, KalmanTuning, SingleTrackKF
 from vvenv.estimation.loading import FILTER_MODEL, FILTERS, REAR_AXLE_MODEL
 from vvenv.estimation.protocol import Estimate, Outputs, check_backend_name
@@ -31,6 +32,9 @@ from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.wheel_speed import wheel_vx
 
 FILTER_MODELS = FILTERS  # the names make_estimator, the envs and vvenv estimate take for the two cores
+# What each core reports besides the velocities: the rear-axle filter its C_r in use (identified online) with its
+# std; C_f, which it does not identify, at the per-load prior's ratio C_f / C_r (as vvenv identify writes it).
+FILTER_OUTPUTS = {FILTER_MODEL: Outputs(vy_std=True), REAR_AXLE_MODEL: Outputs(vy_std=True, stiffness=True)}
 
 
 class FilterEstimator:
@@ -45,9 +49,6 @@ class FilterEstimator:
         core: ``FILTER_MODEL`` (the single-track Kalman filter) or ``REAR_AXLE_MODEL`` (the rear-axle filter).
     """
 
-    outputs = Outputs(vy_std=True)
-    stiffness = None  # held at the given value or the prior: nothing identified online
-
     def __init__(
         self,
         vehicle,
@@ -60,6 +61,9 @@ class FilterEstimator:
         if core not in FILTER_MODELS:
             raise InvalidParameterError(f"unknown filter {core!r}; valid filters: {', '.join(FILTER_MODELS)}")
         self.vehicle = EstimatorVehicle.load(vehicle)
+        self.outputs = FILTER_OUTPUTS[core]
+        prior_f, prior_r = self.vehicle.prior_stiffness
+        self._front_ratio = prior_f / prior_r
         self.kf: CompiledKF | SingleTrackKF | CompiledRearAxle | RearAxleFilter
         rear = core == REAR_AXLE_MODEL
         reference, compiled = (RearAxleFilter, CompiledRearAxle) if rear else (SingleTrackKF, CompiledKF)
@@ -84,6 +88,7 @@ class FilterEstimator:
         self.guard.reset()
         self.started = False
         self.sigma: tuple[float, float] | None = None  # (nan: vx_std is not estimated, vy_std [m/s])
+        self.stiffness: Stiffness | None = None  # the rear-axle filter's in use after the last sample (else None)
         self.fault = ""
 
     @property
@@ -96,14 +101,21 @@ class FilterEstimator:
             status["rear_axle"] = {"c_rear": rear, "c_rear_std": rear_std, "at_bound": self.kf.at_bound}
         return status
 
-    def _filter(self, vx, swa, r, ay) -> tuple[np.ndarray, np.ndarray]:
+    def _filter(self, vx, swa, r, ay) -> np.ndarray:
+        """(n, 2) vy, vy_std [m/s], with the rear-axle filter (n, 4): and C_r, its std [N/rad]."""
         if not self.started:
             self.kf.reset(float(r[0]))
             self.started = True
-        if self.backend == "compiled":
+        if isinstance(self.kf, RearAxleFilter):
             return self.kf.run(vx, swa, r, ay)
-        out = np.array([self.kf.step(*row) for row in zip(vx, swa, r, ay, strict=True)]).reshape(-1, 2)
-        return out[:, 0], out[:, 1]
+        if self.backend == "compiled":
+            return np.column_stack(self.kf.run(vx, swa, r, ay))
+        return np.array([self.kf.step(*row) for row in zip(vx, swa, r, ay, strict=True)]).reshape(-1, 2)
+
+    def _stiffness(self, rear: float, rear_std: float) -> Stiffness:
+        """The ``Stiffness`` of the rear-axle filter's C_r and its std [N/rad] (C_f at the prior's ratio)."""
+        source = "given" if self.vehicle.stiffness_given else "identified"
+        return Stiffness(rear * self._front_ratio, rear, rear_std * self._front_ratio, rear_std, source=source)
 
     def step(self, ax: float, ay: float, r: float, steering_wheel_angle: float, omega) -> Estimate:
         """This sample's ``Estimate`` (unpacks as (vx_hat, vy_hat) [m/s]; its sigma (nan, vy_std) and fault): the
@@ -119,11 +131,14 @@ class FilterEstimator:
             self.started = True
         vy, vy_std = self.kf.step(vx, g[3], g[2], g[1])
         self.sigma = (math.nan, vy_std)
-        return Estimate(vx, vy, self.sigma, None, self.fault)
+        if isinstance(self.kf, RearAxleFilter):
+            self.stiffness = self._stiffness(*self.kf.rear_stiffness)
+        return Estimate(vx, vy, self.sigma, self.stiffness, self.fault)
 
     def run_all(self, inputs) -> tuple[np.ndarray, np.ndarray]:
         """``(out, fault)`` for (n, 8) inputs in ``features.INPUT_SIGNALS`` order, continuing from the current
-        state: out (n, 3) vx_hat, vy_hat, vy_std [m/s]; fault (n,) the guard's code per sample (0: none, else
+        state: out (n, 3) vx_hat, vy_hat, vy_std [m/s], with the rear-axle filter (n, 7) and c_front, c_rear,
+        c_front_std, c_rear_std [N/rad] (``outputs.columns``); fault (n,) the guard's code per sample (0: none, else
         ``GUARD_REASONS[code - 1]``)."""
         raw = np.ascontiguousarray(inputs, dtype=np.float64)
         if raw.ndim != 2 or raw.shape[1] != 8:
@@ -137,11 +152,18 @@ class FilterEstimator:
         for i, (row, m) in enumerate(zip(u.tolist(), masked.tolist(), strict=True)):
             fault[i] = GUARD_CODES[self.guard.step(row[0], row[1], row[2], row[3], row[4:8], m)]
         vx = wheel_vx(u[:, 4:8], u[:, 3], u[:, 2], self.vehicle)
-        vy, vy_std = self._filter(vx, u[:, 3], u[:, 2], u[:, 1]) if len(u) else (np.empty(0), np.empty(0))
+        width = 4 if self.outputs.stiffness else 2
+        filtered = self._filter(vx, u[:, 3], u[:, 2], u[:, 1]) if len(u) else np.empty((0, width))
+        columns = [vx, filtered[:, 0], filtered[:, 1]]
+        if self.outputs.stiffness:  # c_front, c_rear, c_front_std, c_rear_std (protocol.STIFFNESS_COLUMNS)
+            rear, rear_std = filtered[:, 2], filtered[:, 3]
+            columns += [rear * self._front_ratio, rear, rear_std * self._front_ratio, rear_std]
         if len(u):
             self.fault = guard_reason(int(fault[-1]))
-            self.sigma = (math.nan, float(vy_std[-1]))
-        return np.column_stack([vx, vy, vy_std]), fault
+            self.sigma = (math.nan, float(filtered[-1, 1]))
+            if self.outputs.stiffness:
+                self.stiffness = self._stiffness(float(filtered[-1, 2]), float(filtered[-1, 3]))
+        return np.column_stack(columns), fault
 
 
 CHUNK = 65536  # samples per block of filter_log: its memory stays a few MB whatever the log's length
@@ -158,7 +180,7 @@ def filter_log(vehicle, signals: dict, tuning=None, rate_hz: float = 100.0, core
     for k in range(0, n, CHUNK):
         block = np.stack([np.asarray(signals[c][k : k + CHUNK], dtype=np.float64) for c in INPUT_SIGNALS], axis=1)
         values, fault = estimator.run_all(block)
-        out["vx"][k : k + len(block)], out["vy"][k : k + len(block)], out["vy_std"][k : k + len(block)] = values.T
+        out["vx"][k : k + len(block)], out["vy"][k : k + len(block)], out["vy_std"][k : k + len(block)] = values.T[:3]
         out["fault"][k : k + len(block)] = fault
     out["masked"] = estimator.status["gate"]["masked"]
     out["estimator"] = estimator

@@ -186,7 +186,7 @@ class RearAxleFilter:
     def rear_stiffness(self) -> tuple[float, float]:
         """(C_r, its std) [N/rad] in use: 1 / theta and the std from P (first order)."""
         theta = _bounded(self.state["theta"], self.car)
-        return 1.0 / theta, math.sqrt(self.state["p"]) / theta**2
+        return 1.0 / theta, math.sqrt(self.state["p"]) / (theta * theta)  # as _with_stiffness, to the bit
 
     @property
     def at_bound(self) -> bool:
@@ -201,6 +201,16 @@ class RearAxleFilter:
         (``pooled_rear_stiffness``)."""
         s = self.state
         return (s["sxx"] / s["r_var"], s["sxy"] / s["r_var"]) if s["r_var"] > 0 else (0.0, 0.0)
+
+    def run(self, vx, steering_wheel_angle, r, ay) -> np.ndarray:
+        """(n, 4) per sample of the arrays vx [m/s], steering-wheel angle [rad] (not read), r [rad/s], a_y [m/s^2],
+        continuing from the current state: vy, vy_std [m/s] (``step``'s) and C_r, its std [N/rad] in use after the
+        sample (``rear_stiffness``)."""
+        out = np.empty((len(vx), 4))
+        for i, row in enumerate(zip(vx, steering_wheel_angle, r, ay, strict=True)):
+            vy, vy_std = self.step(*row)
+            out[i] = vy, vy_std, _bounded(self.state["theta"], self.car), self.state["p"]
+        return _with_stiffness(out)
 
     def step(self, vx: float, steering_wheel_angle: float, r: float, ay: float) -> tuple[float, float]:
         """(vy [m/s], vy_std [m/s]) after this sample: vx [m/s] (the wheels'), r [rad/s], ay [m/s^2]."""
@@ -232,6 +242,13 @@ class RearAxleFilter:
         unexplained = min(s["see"] / s["syy"], 1.0) if s["learnt"] > 100.0 and s["syy"] > 0.0 else 1.0
         var = s["lag_slip"] * s["lag_slip"] * s["p"] + s["r_var"] + c["floor_var"] + share * share * unexplained
         return s["lag_kin"] - slip, math.sqrt(var)
+
+
+def _with_stiffness(out: np.ndarray) -> np.ndarray:
+    """Columns (vy, vy_std, theta, P) -> (vy, vy_std, C_r, C_r std): C_r = 1 / theta, its std sqrt(P) / theta^2
+    (first order, as ``RearAxleFilter.rear_stiffness``)."""
+    theta = out[:, 2]
+    return np.column_stack([out[:, 0], out[:, 1], 1.0 / theta, np.sqrt(out[:, 3]) / (theta * theta)])
 
 
 def with_rear_stiffness(vehicle, rear: float, rear_std: float) -> EstimatorVehicle:
@@ -312,17 +329,16 @@ class CompiledRearAxle(RearAxleFilter):
         self._lib.vv_ra_step(self._state, self._car, vx, r, ay, self._out)
         return self._out[0], self._out[1]
 
-    def run(self, vx, steering_wheel_angle, r, ay) -> tuple[np.ndarray, np.ndarray]:
-        """(vy, vy_std) [m/s] per sample of the arrays vx [m/s], steering-wheel angle [rad] (not read), r [rad/s],
-        a_y [m/s^2], continuing from the current state."""
+    def run(self, vx, steering_wheel_angle, r, ay) -> np.ndarray:
+        """As ``RearAxleFilter.run``, the whole block in one call of the C."""
         rows = np.ascontiguousarray(np.stack([vx, r, ay], axis=1), dtype=np.float64)
         if not np.isfinite(rows).all():
             bad = int(np.flatnonzero(~np.isfinite(rows).all(axis=1))[0])
             raise InvalidParameterError(f"non-finite input in sample {bad}: {rows[bad]}")
-        out = np.empty((len(rows), 2))
+        out = np.empty((len(rows), 4))
         real_p = ctypes.POINTER(ctypes.c_double)
         self._lib.vv_ra_run(self._state, self._car, len(rows), rows.ctypes.data_as(real_p), out.ctypes.data_as(real_p))
-        return out[:, 0], out[:, 1]
+        return _with_stiffness(out)
 
 
 REALS = {"float": ("float", "%.9g"), "double": ("double", "%.17g")}  # C type, digits that round-trip it

@@ -51,6 +51,11 @@ static vv_real highpass(const vv_real *c, vv_real *s, int k, vv_real u) {
     return y;
 }
 
+/* theta held within the filter's bound (rear_axle._bounded). */
+static vv_real bounded_theta(const vv_real *s, const vv_real *c) {
+    return VV_MIN(VV_MAX(s[THETA], c[THETA0] / c[BOUND]), c[THETA0] * c[BOUND]);
+}
+
 void vv_ra_step(vv_real *s, const vv_real *c, vv_real vx, vv_real r, vv_real ay, vv_real *out) {
     vv_real dt = c[DT];
     vv_real alpha = dt / (c[TAU_PER_SPEED] * VV_MAX(vx, VV_C(0.5)) + dt);
@@ -75,8 +80,7 @@ void vv_ra_step(vv_real *s, const vv_real *c, vv_real vx, vv_real r, vv_real ay,
             s[THETA] = s[PV] * (c[THETA0] / c[P0] + s[SXY] / s[R_VAR]);
         }
     }
-    vv_real theta = VV_MIN(VV_MAX(s[THETA], c[THETA0] / c[BOUND]), c[THETA0] * c[BOUND]);
-    vv_real slip = theta * s[LAG_SLIP];
+    vv_real slip = bounded_theta(s, c) * s[LAG_SLIP];
     vv_real share = c[SLIP_STD] * slip;
     vv_real unexplained = (s[LEARNT] > VV_C(100.0) && s[SYY] > VV_C(0.0)) ? VV_MIN(s[SEE] / s[SYY], VV_C(1.0))
                                                                           : VV_C(1.0);
@@ -85,6 +89,11 @@ void vv_ra_step(vv_real *s, const vv_real *c, vv_real vx, vv_real r, vv_real ay,
     out[1] = VV_SQRT(var);
 }
 
+/* n samples (vx, r, ay) in; per sample vy, vy_std, the bounded theta [rad/N] and its variance P out. */
 void vv_ra_run(vv_real *s, const vv_real *c, long n, const vv_real *in, vv_real *out) {
-    for (long i = 0; i < n; i++) vv_ra_step(s, c, in[3 * i], in[3 * i + 1], in[3 * i + 2], out + 2 * i);
+    for (long i = 0; i < n; i++) {
+        vv_ra_step(s, c, in[3 * i], in[3 * i + 1], in[3 * i + 2], out + 4 * i);
+        out[4 * i + 2] = bounded_theta(s, c);
+        out[4 * i + 3] = s[PV];
+    }
 }
