@@ -293,6 +293,7 @@ def _highpass(c: dict, s: dict, k0: str, k1: str, u: float) -> float:
 
 
 COMPILE_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off")  # no FMA: the reference's rounding
+_THETA, _P = STATE_FIELDS.index("theta"), STATE_FIELDS.index("p")
 
 
 class CompiledRearAxle(RearAxleFilter):
@@ -323,6 +324,12 @@ class CompiledRearAxle(RearAxleFilter):
     @state.setter
     def state(self, value: dict) -> None:
         self._state = (ctypes.c_double * len(STATE_FIELDS))(*(value[k] for k in STATE_FIELDS))
+
+    @property
+    def rear_stiffness(self) -> tuple[float, float]:
+        """As ``RearAxleFilter.rear_stiffness``, read from the C state without copying it (the envs ask per step)."""
+        theta = _bounded(self._state[_THETA], self.car)
+        return 1.0 / theta, math.sqrt(self._state[_P]) / (theta * theta)
 
     def step(self, vx: float, steering_wheel_angle: float, r: float, ay: float) -> tuple[float, float]:
         """One sample (as ``RearAxleFilter.step``)."""
