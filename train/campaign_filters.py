@@ -63,7 +63,7 @@ def score_campaign(folder, show_progress: bool = True) -> dict:
     by_car = defaultdict(list)
     for i, e in enumerate(episodes):
         by_car[e.metadata.get("vehicle")].append(i)
-    cold, evidence = {}, {}
+    evidence = {}
     scores: dict = defaultdict(lambda: defaultdict(list))
     for i, e in enumerate(tqdm(episodes, desc=f"{kind}: filters", unit="episode", disable=not show_progress)):
         signals = {c: e.select([c])[:, 0] for c in INPUT_SIGNALS}
@@ -74,7 +74,6 @@ def score_campaign(folder, show_progress: bool = True) -> dict:
                                 car.tire_radius)  # fmt: skip
         rear = filter_log(car, signals, core=REAR_AXLE_MODEL)
         evidence[i] = rear["estimator"].kf.evidence
-        cold[i] = rear
         estimates = {
             "VY0": (mean_vx, np.zeros_like(mean_vx)),
             "LR_R": (mean_vx, car.lr * signals["yaw_rate"]),

@@ -1,9 +1,10 @@
 """The rear-axle filter's ``slip_std`` (``RearAxleTuning``): its maximum-likelihood value on a simulated fleet.
 
-vy_std^2 = V0 + (k slip)^2, V0 the filter's variance without the slip share and slip its slip term per sample;
-k maximises the Gaussian likelihood of the filter's vy errors against the recording's truth, on a grid of 0.01
-(each episode from a cold start). ``python -m train.rear_axle_sigma <fleet recording>`` (``vvenv record
---campaign fleet --cars 60``) prints it; the shipped value is what it printed (docs/design.md).
+vy_std^2 = V0 + k^2 u slip^2 per sample: V0 the filter's variance without the slip share, slip its slip term and u
+the share of the high-passed data the model leaves unexplained. k maximises the Gaussian likelihood of the
+filter's vy errors against the recording's truth, on a grid of 0.01 (each episode from a cold start).
+``python -m train.rear_axle_sigma <fleet recording>`` (``vvenv record --campaign fleet --cars 60``) prints it;
+the shipped value is what it printed (docs/design.md).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def fit_slip_std(folders, show_progress: bool = True) -> tuple[float, int]:
     for e in tqdm(episodes, desc="episodes", unit="episode", disable=not show_progress):
         signals = {c: e.select([c])[:, 0] for c in INPUT_SIGNALS}
         car = EstimatorVehicle.load(e.vehicle)
-        # slip_std enters only vy_std: two runs give V0 (a share of 1e-12) and slip^2 (the difference at 1)
+        # slip_std enters only vy_std: two runs give V0 (a share of 1e-12) and u slip^2 (the difference at 1)
         none = filter_log(car, signals, RearAxleTuning(slip_std=1e-12), core=REAR_AXLE_MODEL)
         full = filter_log(car, signals, RearAxleTuning(slip_std=1.0), core=REAR_AXLE_MODEL)
         errors.append(none["vy"] - e.select(["vy"])[:, 0])

@@ -41,7 +41,9 @@ def test_steady_cornering_gives_the_single_track_closed_form():
     F / C (1 + |F| / (3 mu F_z)), F / F_z = r vx / g): vy = l_r r - m_r vx^2 r (1 + |r vx| / (3 mu g)) / C_r with
     the given C_r (given without a std: held; the identification has its own test), to 1e-9 m/s after 30 s (the
     lag's fixed point), at 0.3 g and at 0.9 g, where the term is 1.10x and 1.31x the linear axle's slip. Neither
-    vy = 0 nor l_r r nor the linear axle is within 0.01 m/s of it."""
+    vy = 0 nor l_r r nor the linear axle is within 0.01 m/s of it. Against the physics it stands for, the brush
+    axle's exact steady state (its force m_r r vx inverted: tan alpha = 3 mu F_z / C (1 - (1 - |F| / (mu F_z))^(1/3))),
+    it is closer than the linear axle at both."""
     car = with_stiffness(EstimatorVehicle.load(VEHICLE), 90_000.0, 100_000.0)
     m_r = car.mass * car.lf / car.wheelbase
     for vx, r in ((20.0, 0.15), (25.0, 0.353)):
@@ -52,6 +54,10 @@ def test_steady_cornering_gives_the_single_track_closed_form():
         closed_form = car.lr * r - linear * (1.0 + abs(r * vx) / (3.0 * 1.0 * 9.80665))
         assert vy == pytest.approx(closed_form, abs=1e-9)
         assert min(abs(closed_form), abs(closed_form - car.lr * r), abs(closed_form - (car.lr * r - linear))) > 0.01
+        load = m_r * 9.80665
+        utilisation = m_r * r * vx / load
+        brush = car.lr * r - vx * 3.0 * load / 100_000.0 * (1.0 - (1.0 - utilisation) ** (1.0 / 3.0))
+        assert abs(vy - brush) < abs(car.lr * r - linear - brush)
     assert vy_std > 0
 
 

@@ -112,10 +112,15 @@ class FilterEstimator:
             return np.column_stack(self.kf.run(vx, swa, r, ay))
         return np.array([self.kf.step(*row) for row in zip(vx, swa, r, ay, strict=True)]).reshape(-1, 2)
 
+    def _axles(self, rear, rear_std) -> tuple:
+        """(C_f, C_r, C_f std, C_r std) [N/rad] (floats or arrays) of the rear-axle filter's C_r and its std: C_f,
+        which it does not identify, at the prior's ratio (``protocol.STIFFNESS_COLUMNS``' order)."""
+        return rear * self._front_ratio, rear, rear_std * self._front_ratio, rear_std
+
     def _stiffness(self, rear: float, rear_std: float) -> Stiffness:
-        """The ``Stiffness`` of the rear-axle filter's C_r and its std [N/rad] (C_f at the prior's ratio)."""
+        """The ``Stiffness`` of the rear-axle filter's C_r and its std [N/rad]."""
         source = "given" if self.vehicle.stiffness_given else "identified"
-        return Stiffness(rear * self._front_ratio, rear, rear_std * self._front_ratio, rear_std, source=source)
+        return Stiffness(*(float(v) for v in self._axles(rear, rear_std)), source=source)
 
     def step(self, ax: float, ay: float, r: float, steering_wheel_angle: float, omega) -> Estimate:
         """This sample's ``Estimate`` (unpacks as (vx_hat, vy_hat) [m/s]; its sigma (nan, vy_std) and fault): the
@@ -155,9 +160,8 @@ class FilterEstimator:
         width = 4 if self.outputs.stiffness else 2
         filtered = self._filter(vx, u[:, 3], u[:, 2], u[:, 1]) if len(u) else np.empty((0, width))
         columns = [vx, filtered[:, 0], filtered[:, 1]]
-        if self.outputs.stiffness:  # c_front, c_rear, c_front_std, c_rear_std (protocol.STIFFNESS_COLUMNS)
-            rear, rear_std = filtered[:, 2], filtered[:, 3]
-            columns += [rear * self._front_ratio, rear, rear_std * self._front_ratio, rear_std]
+        if self.outputs.stiffness:
+            columns += self._axles(filtered[:, 2], filtered[:, 3])
         if len(u):
             self.fault = guard_reason(int(fault[-1]))
             self.sigma = (math.nan, float(filtered[-1, 1]))

@@ -185,8 +185,7 @@ class RearAxleFilter:
     @property
     def rear_stiffness(self) -> tuple[float, float]:
         """(C_r, its std) [N/rad] in use: 1 / theta and the std from P (first order)."""
-        theta = _bounded(self.state["theta"], self.car)
-        return 1.0 / theta, math.sqrt(self.state["p"]) / (theta * theta)  # as _with_stiffness, to the bit
+        return _c_rear(_bounded(self.state["theta"], self.car), self.state["p"])
 
     @property
     def at_bound(self) -> bool:
@@ -244,11 +243,15 @@ class RearAxleFilter:
         return s["lag_kin"] - slip, math.sqrt(var)
 
 
+def _c_rear(theta, p):
+    """(C_r, its std) [N/rad] of theta [rad/N] and its variance P (floats or arrays): 1 / theta and sqrt(P) /
+    theta^2 (first order)."""
+    return 1.0 / theta, np.sqrt(p) / (theta * theta)
+
+
 def _with_stiffness(out: np.ndarray) -> np.ndarray:
-    """Columns (vy, vy_std, theta, P) -> (vy, vy_std, C_r, C_r std): C_r = 1 / theta, its std sqrt(P) / theta^2
-    (first order, as ``RearAxleFilter.rear_stiffness``)."""
-    theta = out[:, 2]
-    return np.column_stack([out[:, 0], out[:, 1], 1.0 / theta, np.sqrt(out[:, 3]) / (theta * theta)])
+    """Columns (vy, vy_std, theta, P) -> (vy, vy_std, C_r, C_r std) (``_c_rear``)."""
+    return np.column_stack([out[:, 0], out[:, 1], *_c_rear(out[:, 2], out[:, 3])])
 
 
 def with_rear_stiffness(vehicle, rear: float, rear_std: float) -> EstimatorVehicle:
@@ -328,8 +331,7 @@ class CompiledRearAxle(RearAxleFilter):
     @property
     def rear_stiffness(self) -> tuple[float, float]:
         """As ``RearAxleFilter.rear_stiffness``, read from the C state without copying it (the envs ask per step)."""
-        theta = _bounded(self._state[_THETA], self.car)
-        return 1.0 / theta, math.sqrt(self._state[_P]) / (theta * theta)
+        return _c_rear(_bounded(self._state[_THETA], self.car), self._state[_P])
 
     def step(self, vx: float, steering_wheel_angle: float, r: float, ay: float) -> tuple[float, float]:
         """One sample (as ``RearAxleFilter.step``)."""
@@ -370,7 +372,8 @@ def c_source(vehicle, real: str = "float", tuning: RearAxleTuning | None = None)
     wheels = (car.tire_radius, car.steering_ratio, car.lf + car.lr, car.track_front / 2, car.track_rear / 2,
               STEER_LIMIT)  # fmt: skip
     header = f"""/* The rear-axle filter (vvenv.estimation.rear_axle) for {name}, {c_type}, C99, vvenv {__version__}.
- * vy = l_r r - m_r vx^2 r / C_r lagged by the lateral mode, C_r identified online from a_y (docs/design.md).
+ * vy = l_r r - m_r vx^2 r (1 + |r vx| / (3 mu g)) / C_r lagged by the lateral mode, C_r identified online from
+ * a_y (docs/design.md).
  */
 #ifndef VVENV_REAR_AXLE_H
 #define VVENV_REAR_AXLE_H
