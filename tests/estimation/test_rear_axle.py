@@ -16,7 +16,13 @@ from vvenv.errors import InvalidParameterError
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.filter_estimator import FilterEstimator, filter_log
 from vvenv.estimation.kalman import with_stiffness
-from vvenv.estimation.rear_axle import PRIOR_REL_STD, RearAxleFilter, RearAxleTuning, butterworth_highpass
+from vvenv.estimation.rear_axle import (
+    PRIOR_REL_STD,
+    RearAxleFilter,
+    RearAxleTuning,
+    butterworth_highpass,
+    pooled_rear_stiffness,
+)
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.wheel_speed import mean_wheel_vx
 
@@ -331,8 +337,9 @@ def _csv(path, c, n=None):
 def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_little_driving(tmp_path, capsys):
     """``vvenv identify`` (its default: ``--model rear_axle``, the same file) on 10 of the real race car's laps
     (sensor columns only): C_r within 25 % of both batch fits to the truth, the linear axle's 85 kN/rad and the
-    filter's own axle model's 109 (measured 100), C_f at the prior's per-load ratio, a std, and the estimator takes
-    the file as given (over all 11, leave one out, 0.182 m/s against 0.185 from a cold start: docs/real.md).
+    filter's own axle model's 109 (measured 99.9, std 1.9 kN/rad: the logs pooled as random effects), C_f at the prior's
+    per-load ratio, and the estimator takes the file as given (over all 11, leave one out, 0.166 m/s against 0.185
+    from a cold start: docs/real.md).
     15 s of one lap (12 s above v_min after the high-pass settles: under the
     30 s needed) and 60 s of straight driving with sensor noise (no cornering: without this check the noise alone
     was written as a confident C_r) are refused, naming what is missing, and nothing is written."""
@@ -372,6 +379,46 @@ def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_l
     with pytest.raises(LogError, match="0 s of cornering"):
         identify_logs([_csv(tmp_path / "straight.csv", straight)], RACE_CAR, tmp_path / "s.json", model="rear_axle")
     assert not (tmp_path / "s.json").exists()
+
+
+def test_pooling_logs_gives_the_car_s_c_r_with_a_std_that_covers_it():
+    """``pooled_rear_stiffness`` (DerSimonian-Laird random effects). Closed forms: one log, and logs that agree
+    (heterogeneity Q = 0, so tau^2 = 0), give the information form summed with the prior. Statistics: logs whose
+    theta_i scatter about the car's theta by tau (10 % of the prior's theta) while each claims a variance 100x
+    smaller (the information form's overcount of correlated samples): over 200 draws of 40 logs the std stays
+    within 30 % of the car mean's true std tau / sqrt(40) (the tau^2 estimate's own sampling, sqrt(2 / 39) = 23 %
+    relative, halves in tau), and 2 std covers the car's theta in >= 90 % of the draws (95 % expected); the
+    information form's std is 10x too small and covers it in < 30 %."""
+    car = EstimatorVehicle.load(VEHICLE).without_stiffness()
+    c = RearAxleFilter(car).car
+    theta0, p0 = c["theta0"], c["p0"]
+
+    def evidence(theta, var):
+        return (1.0 / var, theta / var)
+
+    one = evidence(0.8 * theta0, (0.05 * theta0) ** 2)
+    info = 1.0 / p0 + one[0]
+    theta = (theta0 / p0 + one[1]) / info
+    assert pooled_rear_stiffness(car, [one]) == pytest.approx(
+        (1.0 / theta, math.sqrt(1.0 / info) / theta**2), rel=1e-12
+    )
+    info3 = 1.0 / p0 + 3 * one[0]
+    theta3 = (theta0 / p0 + 3 * one[1]) / info3
+    assert pooled_rear_stiffness(car, [one] * 3) == pytest.approx((1.0 / theta3, math.sqrt(1.0 / info3) / theta3**2))
+
+    rng = np.random.default_rng(0)
+    tau, k, truth = 0.1 * theta0, 40, 0.8 * theta0
+    stds, covered, covered_info = [], 0, 0
+    for _ in range(200):
+        logs = [evidence(t, (tau / 10) ** 2) for t in truth + tau * rng.normal(size=k)]
+        rear, rear_std = pooled_rear_stiffness(car, logs)
+        theta_std = rear_std / rear**2  # back to theta (first order, as the function converts it)
+        stds.append(theta_std)
+        covered += abs(1.0 / rear - truth) < 2 * theta_std
+        info = 1.0 / p0 + sum(e[0] for e in logs)
+        covered_info += abs(1.0 / rear - truth) < 2 * math.sqrt(1.0 / info)
+    assert np.median(stds) == pytest.approx(tau / math.sqrt(k), rel=0.3)
+    assert covered >= 180 and covered_info < 60
 
 
 def test_vvenv_estimate_warns_when_the_stiffness_ends_at_its_bound(tmp_path):

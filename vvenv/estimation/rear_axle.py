@@ -265,12 +265,36 @@ def with_rear_stiffness(vehicle, rear: float, rear_std: float) -> EstimatorVehic
 
 
 def pooled_rear_stiffness(vehicle, evidence, tuning: RearAxleTuning | None = None) -> tuple[float, float]:
-    """(C_r, its std) [N/rad] from the per-load prior and the ``evidence`` of several logs of one car (each log's
-    ``RearAxleFilter.evidence``, its own R): the information form of the module docstring summed over the logs,
-    bounded as the filter bounds it. What ``vvenv evaluate-real`` gives a car's other logs (leave one out)."""
+    """(C_r, its std) [N/rad] of the car from the per-load prior and the ``evidence`` of several logs of it (each
+    log's ``RearAxleFilter.evidence``, its own R), bounded as the filter bounds it. What ``vvenv identify`` writes
+    and ``vvenv evaluate-real`` gives a car's other logs (leave one out).
+
+    The logs are pooled as the random-effects model of meta-analysis pools studies (DerSimonian and Laird,
+    *Controlled Clinical Trials* 7, 1986): each log's theta_i = e_xy / e_xx with variance v_i = 1 / e_xx (its
+    information form) is the car's theta plus a log effect of variance tau^2 (what differs between logs: surface,
+    load, tires' temperature; and the information form's overcount of correlated samples), tau^2 from the logs'
+    heterogeneity Q = sum w_i (theta_i - theta_fixed)^2, w_i = 1 / v_i:
+
+        tau^2 = max(0, (Q - (k - 1)) / (sum w_i - sum w_i^2 / sum w_i)),   w*_i = 1 / (v_i + tau^2),
+        theta_car = sum w*_i theta_i / sum w*_i,   var(theta_car) = 1 / sum w*_i,
+
+    then combined with the prior as one more measurement. The std is that of the car's mean C_r, not the spread of
+    one log's (tau); with one log, or logs that agree (tau^2 = 0), it is the information form summed over the logs.
+    """
     car = RearAxleFilter(EstimatorVehicle.load(vehicle).without_stiffness(), tuning).car
-    info = 1.0 / car["p0"] + sum(e[0] for e in evidence)
-    theta = _bounded((car["theta0"] / car["p0"] + sum(e[1] for e in evidence)) / info, car)
+    info, weighted = 1.0 / car["p0"], car["theta0"] / car["p0"]
+    logs = [(xy / xx, 1.0 / xx) for xx, xy in evidence if xx > 0]
+    if logs:
+        theta_i, var_i = np.array(logs).T
+        w = 1.0 / var_i
+        fixed = (w * theta_i).sum() / w.sum()
+        heterogeneity = (w * (theta_i - fixed) ** 2).sum()
+        spread = w.sum() - (w * w).sum() / w.sum()
+        tau2 = max(0.0, (heterogeneity - (len(logs) - 1)) / spread) if len(logs) > 1 else 0.0
+        w_star = 1.0 / (var_i + tau2)
+        info += w_star.sum()
+        weighted += (w_star * theta_i).sum()
+    theta = _bounded(weighted / info, car)
     return 1.0 / theta, math.sqrt(1.0 / info) / theta**2
 
 
