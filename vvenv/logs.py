@@ -54,7 +54,7 @@ from vvenv.estimation.identify import (
     Stiffness,
 )
 from vvenv.estimation.protocol import BACKENDS, STIFFNESS_COLUMNS
-from vvenv.estimation.rear_axle import RearAxleTuning, pooled_rear_stiffness, with_rear_stiffness
+from vvenv.estimation.rear_axle import RearAxleTuning, explained_logs, pooled_rear_stiffness, with_rear_stiffness
 from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY, ROLL_KEY, VEHICLE_PARAMS
 from vvenv.estimation.wheel_speed import mean_wheel_vx
@@ -603,7 +603,7 @@ def identify_logs(in_paths, vehicle, out_path, model="default", info: dict | Non
     refuse_input_as_output(out_path, in_paths)
     car = EstimatorVehicle.load(vehicle)
     if resolve_model(model) == REAR_AXLE_MODEL:
-        found, seconds, note = rear_axle_identified(in_paths, car.without_stiffness())
+        found, seconds, note = rear_axle_identified(in_paths, car.without_stiffness(), info)
     else:
         found, seconds, note = _physics_identified(in_paths, car, model, info)
     updates = found.updates
@@ -633,12 +633,14 @@ MIN_LEARNT_S = 30.0  # [s] of driving above the rear-axle filter's v_min before 
 MIN_CORNERING_S = 10.0  # [s] of cornering (vx > CORNERING_SPEED, |r vx| > CORNERING_AY) among them: C_r's evidence
 
 
-def rear_axle_identified(in_paths, car: EstimatorVehicle):
+def rear_axle_identified(in_paths, car: EstimatorVehicle, info: dict | None = None):
     """(``Stiffness``, seconds of driving, a note) of the rear-axle filter's identification over the logs: each from a
     cold start at the per-load prior, their evidence pooled (``rear_axle.pooled_rear_stiffness``); C_f at the prior's
-    per-load ratio. ``LogError`` with what is missing where the logs cannot tell: under ``MIN_LEARNT_S`` of driving
-    above v_min or ``MIN_CORNERING_S`` of cornering (straight driving carries no slip to identify, only noise), or a
-    C_r at the filter's bound (the logs push it beyond every tire)."""
+    per-load ratio. A log whose own C_r lies beyond every tire (``rear_axle.explained_logs``) is left out of the
+    pooling with a ``LogsDisagreeWarning`` naming it. ``LogError`` with what is missing where the logs cannot tell:
+    under ``MIN_LEARNT_S`` of driving above v_min or ``MIN_CORNERING_S`` of cornering (straight driving carries no
+    slip to identify, only noise), no log the model explains, or a C_r at the filter's bound (the logs push it
+    beyond every tire)."""
     evidence, seconds, learnt, cornering = [], 0.0, 0.0, 0.0
     for path in in_paths:
         time, signals = read_log(path)
@@ -657,9 +659,27 @@ def rear_axle_identified(in_paths, car: EstimatorVehicle):
             f"{CORNERING_SPEED:g} m/s); at least {MIN_LEARNT_S:.0f} s and {MIN_CORNERING_S:.0f} s are needed: give "
             "logs of ordinary driving with curves"
         )
-    rear, rear_std = pooled_rear_stiffness(car, evidence)
     prior_r = car.prior_stiffness[1]
     bound = RearAxleTuning().bound
+    explained = explained_logs(car, evidence)
+    for path, (xx, xy), ok in zip(in_paths, evidence, explained, strict=True):
+        if not ok and xx > 0:
+            own = f"{xx / xy:.0f} N/rad" if xy > 0 else "negative (vy above l_r r in its turns)"
+            message = (
+                f"{path}: its own C_r is {own}, beyond every tire ({prior_r / bound:.0f}-{prior_r * bound:.0f} N/rad "
+                "for this car's load): the rear-axle model does not explain this log (the gyro and the accelerometer "
+                "out of step, a changed load or a trailer); left out of the identification"
+            )
+            warnings.warn(message, LogsDisagreeWarning, stacklevel=3)
+            if info is not None:
+                info.setdefault("warnings", []).append(message)
+    if not any(explained):
+        raise LogError(
+            f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: the rear-axle model explains none of them "
+            "(each log's own C_r lies beyond every tire); give logs of ordinary driving with steady curves at "
+            "several speeds"
+        )
+    rear, rear_std = pooled_rear_stiffness(car, evidence)
     if not prior_r / bound * 1.001 < rear < prior_r * bound / 1.001:
         raise LogError(
             f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: C_r ran to the filter's bound ({rear:.0f} "

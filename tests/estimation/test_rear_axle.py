@@ -21,6 +21,7 @@ from vvenv.estimation.rear_axle import (
     RearAxleFilter,
     RearAxleTuning,
     butterworth_highpass,
+    explained_logs,
     pooled_rear_stiffness,
 )
 from vvenv.estimation.vehicle import EstimatorVehicle
@@ -342,10 +343,12 @@ def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_l
     from a cold start: docs/real.md).
     15 s of one lap (12 s above v_min after the high-pass settles: under the
     30 s needed) and 60 s of straight driving with sensor noise (no cornering: without this check the noise alone
-    was written as a confident C_r) are refused, naming what is missing, and nothing is written."""
+    was written as a confident C_r) are refused, naming what is missing, and nothing is written. A lap whose gyro
+    lags its accelerometer by 100 ms (its own C_r 434 kN/rad, beyond the filter's bound) is named and left out:
+    the file is the same as without it, and alone it is refused."""
     from vvenv import cli
     from vvenv.errors import LogError
-    from vvenv.logs import identify_logs
+    from vvenv.logs import LogsDisagreeWarning, identify_logs
 
     laps = sorted(DEFAULT_REAL.glob("*.csv.gz"))
     paths = [_csv(tmp_path / f"lap{i:02d}.csv", _read_piece(p)) for i, p in enumerate(laps)]
@@ -357,6 +360,18 @@ def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_l
     default = [a for a in argv if a not in ("--model", "rear_axle")]
     assert cli.main([*default, "--out", str(tmp_path / "default.json")]) == 0
     assert json.loads((tmp_path / "default.json").read_text()) == found
+    late = _read_piece(laps[0])
+    late["yaw_rate"] = np.r_[np.full(10, late["yaw_rate"][0]), late["yaw_rate"][:-10]]
+    info: dict = {}
+    with pytest.warns(LogsDisagreeWarning, match="late.csv: its own C_r is 4"):
+        with_late = identify_logs([*paths[1:], _csv(tmp_path / "late.csv", late)], RACE_CAR, tmp_path / "late.json",
+                                  model="rear_axle", info=info)  # fmt: skip
+    assert len(info["warnings"]) == 1
+    keys = ("front_axle_stiffness", "rear_axle_stiffness", "front_axle_stiffness_std", "rear_axle_stiffness_std")
+    assert {k: with_late[k] for k in keys} == {k: found[k] for k in keys}
+    with pytest.warns(LogsDisagreeWarning), pytest.raises(LogError, match="explains none of them"):
+        identify_logs([tmp_path / "late.csv"], RACE_CAR, tmp_path / "late_alone.json", model="rear_axle")
+    assert not (tmp_path / "late_alone.json").exists()
     assert found["rear_axle_stiffness"] == pytest.approx(85e3, rel=0.25)
     assert found["rear_axle_stiffness"] == pytest.approx(109e3, rel=0.25)
     assert 0 < found["rear_axle_stiffness_std"] < found["rear_axle_stiffness"]
@@ -419,6 +434,14 @@ def test_pooling_logs_gives_the_car_s_c_r_with_a_std_that_covers_it():
         covered_info += abs(1.0 / rear - truth) < 2 * math.sqrt(1.0 / info)
     assert np.median(stds) == pytest.approx(tau / math.sqrt(k), rel=0.3)
     assert covered >= 180 and covered_info < 60
+
+    # a log whose own C_r lies beyond every tire (the filter's bound, by more than 2 of its own std) is left out
+    low, high = theta0 / c["bound"], theta0 * c["bound"]
+    std = 0.01 * theta0
+    beyond = [evidence(-0.5 * theta0, std**2), evidence(high + 3 * std, std**2), evidence(low - 3 * std, std**2)]
+    near = [evidence(high + std, std**2), evidence(low - std, std**2), evidence(theta0, std**2)]
+    assert explained_logs(car, [*beyond, *near, (0.0, 0.0)]) == [False] * 3 + [True] * 3 + [False]
+    assert pooled_rear_stiffness(car, [*logs, *beyond]) == pooled_rear_stiffness(car, logs)
 
 
 def test_vvenv_estimate_warns_when_the_stiffness_ends_at_its_bound(tmp_path):

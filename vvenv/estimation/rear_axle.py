@@ -264,10 +264,25 @@ def with_rear_stiffness(vehicle, rear: float, rear_std: float) -> EstimatorVehic
                    front_axle_stiffness_std=rear_std * ratio, rear_axle_stiffness_std=rear_std)  # fmt: skip
 
 
+def explained_logs(vehicle, evidence, tuning: RearAxleTuning | None = None) -> list[bool]:
+    """Per log of ``evidence`` (each ``RearAxleFilter.evidence``): whether its own C_r (1 / theta_i, theta_i = e_xy
+    / e_xx, without the prior) lies within the filter's bound of the per-load prior, [C_r,prior / bound, bound
+    C_r,prior] (3.75-60 /rad per newton of load: every tire from worn winter tires to slicks), widened by 2 of its
+    own std 1 / sqrt(e_xx) (a short log's noisy theta_i is kept). A log outside it (a negative C_r included: vy
+    above l_r r in its turns) is one the rear-axle model does not explain (the gyro and the accelerometer out of
+    step: a gyro 100 ms late puts a race lap's 124 kN/rad at 434; a changed load, a trailer); its evidence is left
+    out of the pooling and ``vvenv identify`` names it. A log with no evidence (nothing learnt) is not explained
+    either."""
+    car = RearAxleFilter(EstimatorVehicle.load(vehicle).without_stiffness(), tuning).car
+    low, high = car["theta0"] / car["bound"], car["theta0"] * car["bound"]
+    return [bool(xx > 0 and low - 2.0 / math.sqrt(xx) <= xy / xx <= high + 2.0 / math.sqrt(xx)) for xx, xy in evidence]
+
+
 def pooled_rear_stiffness(vehicle, evidence, tuning: RearAxleTuning | None = None) -> tuple[float, float]:
     """(C_r, its std) [N/rad] of the car from the per-load prior and the ``evidence`` of several logs of it (each
-    log's ``RearAxleFilter.evidence``, its own R), bounded as the filter bounds it. What ``vvenv identify`` writes
-    and ``vvenv evaluate-real`` gives a car's other logs (leave one out).
+    log's ``RearAxleFilter.evidence``, its own R), bounded as the filter bounds it; the logs the model does not
+    explain (``explained_logs``) left out. What ``vvenv identify`` writes and ``vvenv evaluate-real`` gives a car's
+    other logs (leave one out).
 
     The logs are pooled as the random-effects model of meta-analysis pools studies (DerSimonian and Laird,
     *Controlled Clinical Trials* 7, 1986): each log's theta_i = e_xy / e_xx with variance v_i = 1 / e_xx (its
@@ -283,7 +298,8 @@ def pooled_rear_stiffness(vehicle, evidence, tuning: RearAxleTuning | None = Non
     """
     car = RearAxleFilter(EstimatorVehicle.load(vehicle).without_stiffness(), tuning).car
     info, weighted = 1.0 / car["p0"], car["theta0"] / car["p0"]
-    logs = [(xy / xx, 1.0 / xx) for xx, xy in evidence if xx > 0]
+    used = explained_logs(vehicle, evidence, tuning)
+    logs = [(xy / xx, 1.0 / xx) for (xx, xy), ok in zip(evidence, used, strict=True) if ok]
     if logs:
         theta_i, var_i = np.array(logs).T
         w = 1.0 / var_i
