@@ -517,7 +517,13 @@ def _warn_at_bound(path, rear_axle: dict | None, info: dict | None) -> None:
         "not separate the rear axle's slip from the accelerometer's errors, so vy rests on the bound; give the car's "
         "rear_axle_stiffness (vvenv identify --model rear_axle on its other logs, or a skidpad value)"
     )
-    warnings.warn(message, StiffnessAtBoundWarning, stacklevel=3)
+    _warn(message, StiffnessAtBoundWarning, info)
+
+
+def _warn(message: str, category: type[Warning], info: dict | None) -> None:
+    """Warn (stacklevel 3 as seen from the function that calls this one) and keep the message in
+    ``info["warnings"]`` (the CLI prints them once, after the run)."""
+    warnings.warn(message, category, stacklevel=4)
     if info is not None:
         info.setdefault("warnings", []).append(message)
 
@@ -544,9 +550,7 @@ def _warn_disagreement(earlier, path, before, after, info: dict | None) -> None:
             f"{'' if len(earlier) == 1 else ' ... ' + str(earlier[-1])}); are they one car with the same tires? "
             "identify each car's logs apart"
         )
-        warnings.warn(message, LogsDisagreeWarning, stacklevel=3)
-        if info is not None:
-            info.setdefault("warnings", []).append(message)
+        _warn(message, LogsDisagreeWarning, info)
 
 
 def untrustworthy(found, vehicle: EstimatorVehicle) -> str | None:
@@ -670,9 +674,7 @@ def rear_axle_identified(in_paths, car: EstimatorVehicle, info: dict | None = No
                 "for this car's load): the rear-axle model does not explain this log (the gyro and the accelerometer "
                 "out of step, a changed load or a trailer); left out of the identification"
             )
-            warnings.warn(message, LogsDisagreeWarning, stacklevel=3)
-            if info is not None:
-                info.setdefault("warnings", []).append(message)
+            _warn(message, LogsDisagreeWarning, info)
     if not any(explained):
         raise LogError(
             f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: the rear-axle model explains none of them "
