@@ -8,7 +8,7 @@ import pytest
 from recorders import read_episode
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.vehicle import EstimatorVehicle
-from vvenv.estimation.wheel_speed import mean_wheel_vx, wheel_vx, wheels_at_cg
+from vvenv.estimation.wheel_speed import STEER_LIMIT, mean_wheel_vx, wheel_vx, wheel_vx_sample, wheels_at_cg
 
 CAR = EstimatorVehicle(mass=1500.0, yaw_inertia=2500.0, lf=1.2, lr=1.5, track_front=1.55, track_rear=1.5,
                        tire_radius=0.31, steering_ratio=15.0)  # fmt: skip
@@ -90,3 +90,21 @@ def test_the_yaw_terms_have_pybullets_signs(lane_change_recording):
         carried = np.linalg.lstsq(x, at_cg[i] - truth, rcond=None)[0][0]
         assert raw == pytest.approx(side, abs=0.4)
         assert abs(carried) < 0.3
+
+
+def test_one_sample_in_floats_is_the_arrays_bits():
+    """``wheel_vx_sample`` (the envs' step) against ``wheel_vx`` (vvenv estimate's blocks) on 20,000 random samples,
+    steering beyond the lock (clipped) and one spinning and one locked wheel included: the same bits, the round trip
+    that keeps the online step equal to the block."""
+    rng = np.random.default_rng(7)
+    n = 20000
+    omega = 60.0 + 5.0 * rng.normal(size=(n, 4))
+    omega[::50, 0] *= 1.5  # a spinning wheel
+    omega[::70, 3] = 0.0  # a locked one
+    steer = CAR.steering_ratio * STEER_LIMIT * 1.5 * rng.uniform(-1, 1, n)  # a third of them past the lock
+    r = rng.normal(scale=0.8, size=n)
+    block = wheel_vx(omega, steer, r, CAR)
+    one = np.array(
+        [wheel_vx_sample(w.tolist(), float(d), float(y), CAR) for w, d, y in zip(omega, steer, r, strict=True)]
+    )
+    assert np.array_equal(one, block)

@@ -29,7 +29,7 @@ from vvenv.estimation.loading import FILTER_MODEL, FILTERS, REAR_AXLE_MODEL
 from vvenv.estimation.protocol import Estimate, Outputs, check_backend_name
 from vvenv.estimation.rear_axle import CompiledRearAxle, RearAxleFilter, RearAxleTuning
 from vvenv.estimation.vehicle import EstimatorVehicle
-from vvenv.estimation.wheel_speed import wheel_vx
+from vvenv.estimation.wheel_speed import wheel_vx, wheel_vx_sample
 
 FILTER_MODELS = FILTERS  # the names make_estimator, the envs and vvenv estimate take for the two cores
 # What each core reports besides the velocities: the rear-axle filter its C_r in use (identified online) with its
@@ -120,7 +120,8 @@ class FilterEstimator:
     def _stiffness(self, rear: float, rear_std: float) -> Stiffness:
         """The ``Stiffness`` of the rear-axle filter's C_r and its std [N/rad]."""
         source = "given" if self.vehicle.stiffness_given else "identified"
-        return Stiffness(*(float(v) for v in self._axles(rear, rear_std)), source=source)
+        front, rear, front_std, rear_std = self._axles(float(rear), float(rear_std))
+        return Stiffness(front, rear, front_std, rear_std, source=source)
 
     def step(self, ax: float, ay: float, r: float, steering_wheel_angle: float, omega) -> Estimate:
         """This sample's ``Estimate`` (unpacks as (vx_hat, vy_hat) [m/s]; its sigma (nan, vy_std) and fault): the
@@ -130,7 +131,7 @@ class FilterEstimator:
             raise InvalidParameterError(f"non-finite sensor values: {u}")
         g = self.gate(u).tolist()
         self.fault = self.guard.step(g[0], g[1], g[2], g[3], g[4:8], bool(self.gate.last_masked))
-        vx = float(wheel_vx(np.array([g[4:8]]), np.array([g[3]]), np.array([g[2]]), self.vehicle)[0])  # run_all's
+        vx = wheel_vx_sample(g[4:8], g[3], g[2], self.vehicle)  # run_all's bits, without its arrays
         if not self.started:
             self.kf.reset(g[2])
             self.started = True

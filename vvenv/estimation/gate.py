@@ -120,17 +120,22 @@ class PlausibilityGate:
         self.since = np.zeros(N_INPUTS)  # samples masked since the last plausible one
         self.masked = np.zeros(N_INPUTS, dtype=np.int64)
         self.last_masked: tuple[str, ...] = ()
+        self._clean = False  # every channel known and none masked since (the common case: checked in fewer steps)
 
     def __call__(self, u: np.ndarray) -> np.ndarray:
         """The sample ``u`` (finite, in ``INPUT_SIGNALS`` order) with its implausible inputs replaced (a new
         array when any is; ``u`` itself otherwise)."""
         ok = np.abs(u) <= self.range
-        ok &= ~self.known | (np.abs(u - self.last) <= self.step * (self.since + 1.0))
+        if self._clean:  # every channel known, none masked since: the rate bound is the step itself
+            ok &= np.abs(u - self.last) <= self.step
+        else:
+            ok &= ~self.known | (np.abs(u - self.last) <= self.step * (self.since + 1.0))
         if ok.all():
-            self.last, self.known[:] = u.copy(), True
-            self.since[:] = 0.0
-            self.last_masked = ()
+            self.last = u.copy()
+            if not self._clean:
+                self.known[:], self.since[:], self.last_masked, self._clean = True, 0.0, (), True
             return u
+        self._clean = False
         out = np.where(ok, u, self.last)
         fresh = ~ok & ~self.known  # no plausible value yet: the other wheels' mean, or 0
         if fresh.any():

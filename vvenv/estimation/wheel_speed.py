@@ -33,11 +33,16 @@ def wheel_vx(omega, steering_wheel_angle, yaw_rate, vehicle: EstimatorVehicle) -
     """vx [m/s] of the CG from the wheel speeds ``omega`` [rad/s] (last axis fl, fr, rl, rr), the steering-wheel
     angle [rad] and the yaw rate [rad/s] (arrays of one length, or scalars), for ``vehicle``: the median of
     ``wheels_at_cg``."""
-    fl, fr, rl, rr = wheels_at_cg(omega, steering_wheel_angle, yaw_rate, vehicle)
-    total = ((fl + fr) + rl) + rr
-    high = np.maximum(np.maximum(fl, fr), np.maximum(rl, rr))
-    low = np.minimum(np.minimum(fl, fr), np.minimum(rl, rr))
-    return ((total - high) - low) / 2
+    return _median(*wheels_at_cg(omega, steering_wheel_angle, yaw_rate, vehicle), np.maximum, np.minimum)
+
+
+def wheel_vx_sample(omega, steering_wheel_angle: float, yaw_rate: float, vehicle: EstimatorVehicle) -> float:
+    """``wheel_vx`` of one sample in Python floats (the envs' step, without arrays' overhead): the same operations
+    in the same order, numpy's sine and cosine, so the same bits (tested). ``omega``: 4 floats [rad/s]."""
+    w = [x * vehicle.tire_radius for x in omega]
+    delta = min(max(steering_wheel_angle / vehicle.steering_ratio, -STEER_LIMIT), STEER_LIMIT)
+    speeds = _carried(w, delta, yaw_rate, vehicle, lambda a: float(np.sin(a)), lambda a: float(np.cos(a)))
+    return float(_median(*speeds, max, min))
 
 
 def wheels_at_cg(omega, steering_wheel_angle, yaw_rate, vehicle: EstimatorVehicle) -> tuple[np.ndarray, ...]:
@@ -46,14 +51,28 @@ def wheels_at_cg(omega, steering_wheel_angle, yaw_rate, vehicle: EstimatorVehicl
     r = np.asarray(yaw_rate, dtype=np.float64)
     delta = np.clip(np.asarray(steering_wheel_angle, dtype=np.float64) / vehicle.steering_ratio, -STEER_LIMIT,
                     STEER_LIMIT)  # fmt: skip
-    sin, cos = np.sin(delta), np.cos(delta)
-    lateral = (vehicle.lf + vehicle.lr) * r * sin
+    return _carried([w[..., k] for k in range(4)], delta, r, vehicle, np.sin, np.cos)
+
+
+def _carried(w, delta, r, vehicle: EstimatorVehicle, sin, cos) -> tuple:
+    """The four speeds R_eff omega (``w``: fl, fr, rl, rr) carried to the CG at road-wheel angle ``delta`` [rad] and
+    yaw rate ``r`` [rad/s]: the module docstring's formulas, once for arrays and for one sample."""
+    sine, cosine = sin(delta), cos(delta)
+    lateral = (vehicle.lf + vehicle.lr) * r * sine
     half_front, half_rear = r * (vehicle.track_front / 2), r * (vehicle.track_rear / 2)
-    fl = (w[..., 0] - lateral) / cos + half_front
-    fr = (w[..., 1] - lateral) / cos - half_front
-    rl = w[..., 2] + half_rear
-    rr = w[..., 3] - half_rear
+    fl = (w[0] - lateral) / cosine + half_front
+    fr = (w[1] - lateral) / cosine - half_front
+    rl = w[2] + half_rear
+    rr = w[3] - half_rear
     return fl, fr, rl, rr
+
+
+def _median(fl, fr, rl, rr, maximum, minimum):
+    """The median of four, (sum - max - min) / 2, the order of operations of the C and ONNX exports."""
+    total = ((fl + fr) + rl) + rr
+    high = maximum(maximum(fl, fr), maximum(rl, rr))
+    low = minimum(minimum(fl, fr), minimum(rl, rr))
+    return ((total - high) - low) / 2
 
 
 def mean_wheel_vx(omega, tire_radius: float) -> np.ndarray:
