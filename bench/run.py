@@ -1060,6 +1060,28 @@ def bench_kalman(args: argparse.Namespace) -> dict:
         targets[f"{name}_step_c_us_max"] = 10.0
         details[f"{name}_step_c_us"] = f"best of {args.repeats} runs of {n} samples in one C call, per sample"
         details[f"{name}_step_numpy_us"] = f"{m} calls of the numpy reference's step"
+    # The whole online step the envs run with estimator="default" (FilterEstimator.step: the plausibility gate, the
+    # channel guard, vx from the wheels, the compiled filter, the Estimate), per call from Python.
+    from vvenv.estimation.filter_estimator import FilterEstimator
+
+    online = FilterEstimator("e_class_suv", core="rear_axle")
+    omega = (vx / 0.35).tolist()
+    m = 20_000
+    online_us = []
+    for _ in range(args.repeats):
+        online.reset()
+        start = time.perf_counter()
+        for k in range(m):
+            w = omega[k]
+            online.step(0.0, float(ay[k]), float(r[k]), float(swa[k]), (w, w, w, w))
+        online_us.append((time.perf_counter() - start) / m * 1e6)
+    result["rear_axle_online_step_us"] = round(min(online_us), 1)
+    result["rear_axle_online_over_c"] = round(min(online_us) / result["rear_axle_step_c_us"], 1)
+    targets["rear_axle_online_step_us_max"] = 10.0
+    details["rear_axle_online_step_us"] = (
+        f"best of {args.repeats} runs of {m} calls of FilterEstimator.step (backend {online.backend}): the envs' step "
+        "with everything in it; the gate, the guard and vx in Python around the C filter"
+    )
     return {
         **result,
         "targets": targets,
@@ -1218,6 +1240,8 @@ def print_summary(new: dict) -> None:
         whats = ("step_c_us", "step_numpy_us", "numpy_over_c")
         for key in (f"{name}_{what}" for name in ("kf", "rear_axle") for what in whats):
             print(f"{key:<48}{new[key]:>10.3f}")
+        for key in ("rear_axle_online_step_us", "rear_axle_online_over_c"):  # the envs' whole step
+            print(f"{key:<48}{new[key]:>10.1f}")
     for name, target in new.get("targets", {}).items():
         verdict = "PASS" if new["pass"][name] else "FAIL"
         if name.endswith("_max"):
