@@ -1080,7 +1080,8 @@ def bench_kalman(args: argparse.Namespace) -> dict:
     targets["rear_axle_online_step_us_max"] = 10.0
     details["rear_axle_online_step_us"] = (
         f"best of {args.repeats} runs of {m} calls of FilterEstimator.step (backend {online.backend}): the envs' step "
-        "with everything in it; the gate, the guard and vx in Python around the C filter"
+        "with everything in it; the gate, the guard and vx in Python around the C filter (a clean drive: the gate "
+        "masks nothing)"
     )
     return {
         **result,

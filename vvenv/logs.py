@@ -520,10 +520,11 @@ def _warn_at_bound(path, rear_axle: dict | None, info: dict | None) -> None:
     _warn(message, StiffnessAtBoundWarning, info)
 
 
-def _warn(message: str, category: type[Warning], info: dict | None) -> None:
-    """Warn (stacklevel 3 as seen from the function that calls this one) and keep the message in
-    ``info["warnings"]`` (the CLI prints them once, after the run)."""
-    warnings.warn(message, category, stacklevel=4)
+def _warn(message: str, category: type[Warning], info: dict | None, depth: int = 3) -> None:
+    """Warn with ``depth`` the stacklevel that the function calling this one would give ``warnings.warn`` (the frame
+    of the public function's caller), and keep the message in ``info["warnings"]`` (the CLI prints them once,
+    after the run)."""
+    warnings.warn(message, category, stacklevel=depth + 1)
     if info is not None:
         info.setdefault("warnings", []).append(message)
 
@@ -550,7 +551,7 @@ def _warn_disagreement(earlier, path, before, after, info: dict | None) -> None:
             f"{'' if len(earlier) == 1 else ' ... ' + str(earlier[-1])}); are they one car with the same tires? "
             "identify each car's logs apart"
         )
-        _warn(message, LogsDisagreeWarning, info)
+        _warn(message, LogsDisagreeWarning, info, depth=4)  # via _physics_identified and identify_logs
 
 
 def untrustworthy(found, vehicle: EstimatorVehicle) -> str | None:
@@ -668,7 +669,9 @@ def rear_axle_identified(in_paths, car: EstimatorVehicle, info: dict | None = No
     explained = explained_logs(car, evidence)
     for path, (xx, xy), ok in zip(in_paths, evidence, explained, strict=True):
         if not ok and xx > 0:
-            own = f"{xx / xy:.0f} N/rad" if xy > 0 else "negative (vy above l_r r in its turns)"
+            own = (
+                f"{xx / xy:.0f} N/rad" if xy > 0 else "negative (vy above l_r r in its turns)" if xy < 0 else "infinite"
+            )
             message = (
                 f"{path}: its own C_r is {own}, beyond every tire ({prior_r / bound:.0f}-{prior_r * bound:.0f} N/rad "
                 "for this car's load): the rear-axle model does not explain this log (the gyro and the accelerometer "
@@ -678,8 +681,8 @@ def rear_axle_identified(in_paths, car: EstimatorVehicle, info: dict | None = No
     if not any(explained):
         raise LogError(
             f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: the rear-axle model explains none of them "
-            "(each log's own C_r lies beyond every tire); give logs of ordinary driving with steady curves at "
-            "several speeds"
+            "(each log's own C_r lies beyond every tire, or it taught nothing); give logs of ordinary driving with "
+            "steady curves at several speeds"
         )
     rear, rear_std = pooled_rear_stiffness(car, evidence)
     if not prior_r / bound * 1.001 < rear < prior_r * bound / 1.001:

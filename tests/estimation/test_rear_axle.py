@@ -398,7 +398,8 @@ def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_l
 
 def test_pooling_logs_gives_the_car_s_c_r_with_a_std_that_covers_it():
     """``pooled_rear_stiffness`` (DerSimonian-Laird random effects). Closed forms: one log, and logs that agree
-    (heterogeneity Q = 0, so tau^2 = 0), give the information form summed with the prior. Statistics: logs whose
+    (heterogeneity Q = 0, so tau^2 = 0), give the information form summed with the prior; four that disagree,
+    their variances 400x apart, give the estimator written out by hand (to 1e-9). Statistics: logs whose
     theta_i scatter about the car's theta by tau (10 % of the prior's theta) while each claims a variance 100x
     smaller (the information form's overcount of correlated samples): over 200 draws of 40 logs the std stays
     within 30 % of the car mean's true std tau / sqrt(40) (the tau^2 estimate's own sampling, sqrt(2 / 39) = 23 %
@@ -420,6 +421,20 @@ def test_pooling_logs_gives_the_car_s_c_r_with_a_std_that_covers_it():
     info3 = 1.0 / p0 + 3 * one[0]
     theta3 = (theta0 / p0 + 3 * one[1]) / info3
     assert pooled_rear_stiffness(car, [one] * 3) == pytest.approx((1.0 / theta3, math.sqrt(1.0 / info3) / theta3**2))
+    # logs that disagree, their variances 400x apart: DerSimonian and Laird's estimator written out by hand
+    thetas = [0.9 * theta0, 1.1 * theta0, 0.7 * theta0, 1.4 * theta0]
+    variances = [(f * 0.02 * theta0) ** 2 for f in (1.0, 3.0, 8.0, 20.0)]
+    w = [1.0 / v for v in variances]
+    fixed = sum(wi * t for wi, t in zip(w, thetas, strict=True)) / sum(w)
+    q = sum(wi * (t - fixed) ** 2 for wi, t in zip(w, thetas, strict=True))
+    tau2 = (q - 3) / (sum(w) - sum(wi * wi for wi in w) / sum(w))
+    assert tau2 > 0  # they do disagree
+    w_star = [1.0 / (v + tau2) for v in variances]
+    info_dl = 1.0 / p0 + sum(w_star)
+    theta_dl = (theta0 / p0 + sum(ws * t for ws, t in zip(w_star, thetas, strict=True))) / info_dl
+    logs4 = [evidence(t, v) for t, v in zip(thetas, variances, strict=True)]
+    expected = (1.0 / theta_dl, math.sqrt(1.0 / info_dl) / theta_dl**2)
+    assert pooled_rear_stiffness(car, logs4) == pytest.approx(expected, rel=1e-9)
 
     rng = np.random.default_rng(0)
     tau, k, truth = 0.1 * theta0, 40, 0.8 * theta0

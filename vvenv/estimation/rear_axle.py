@@ -268,11 +268,11 @@ def explained_logs(vehicle, evidence, tuning: RearAxleTuning | None = None) -> l
     """Per log of ``evidence`` (each ``RearAxleFilter.evidence``): whether its own C_r (1 / theta_i, theta_i = e_xy
     / e_xx, without the prior) lies within the filter's bound of the per-load prior, [C_r,prior / bound, bound
     C_r,prior] (3.75-60 /rad per newton of load: every tire from worn winter tires to slicks), widened by 2 of its
-    own std 1 / sqrt(e_xx) (a short log's noisy theta_i is kept). A log outside it (a negative C_r included: vy
-    above l_r r in its turns) is one the rear-axle model does not explain (the gyro and the accelerometer out of
-    step: a gyro 100 ms late puts a race lap's 124 kN/rad at 434; a changed load, a trailer); its evidence is left
-    out of the pooling and ``vvenv identify`` names it. A log with no evidence (nothing learnt) is not explained
-    either."""
+    own std 1 / sqrt(e_xx) (a short log's noisy theta_i is kept, even a slightly negative one). A log outside it (a
+    confidently negative C_r included: vy above l_r r in its turns) is one the rear-axle model does not explain
+    (the gyro and the accelerometer out of step: a gyro 100 ms late puts a race lap's 124 kN/rad at 434; a changed
+    load, a trailer); its evidence is left out of the pooling and ``vvenv identify`` names it. A log with no
+    evidence (nothing learnt) is not explained either."""
     car = RearAxleFilter(EstimatorVehicle.load(vehicle).without_stiffness(), tuning).car
     low, high = car["theta0"] / car["bound"], car["theta0"] * car["bound"]
     return [bool(xx > 0 and low - 2.0 / math.sqrt(xx) <= xy / xx <= high + 2.0 / math.sqrt(xx)) for xx, xy in evidence]
@@ -306,11 +306,12 @@ def pooled_rear_stiffness(vehicle, evidence, tuning: RearAxleTuning | None = Non
         fixed = (w * theta_i).sum() / w.sum()
         heterogeneity = (w * (theta_i - fixed) ** 2).sum()
         spread = w.sum() - (w * w).sum() / w.sum()
-        tau2 = max(0.0, (heterogeneity - (len(logs) - 1)) / spread) if len(logs) > 1 else 0.0
+        # spread > 0 for two logs or more, but rounds to 0 where one log's weight dwarfs the others' (> 1e16 x)
+        tau2 = max(0.0, (heterogeneity - (len(logs) - 1)) / spread) if len(logs) > 1 and spread > 0 else 0.0
         w_star = 1.0 / (var_i + tau2)
         info += w_star.sum()
         weighted += (w_star * theta_i).sum()
-    theta = _bounded(weighted / info, car)
+    theta = _bounded(float(weighted / info), car)
     return 1.0 / theta, math.sqrt(1.0 / info) / theta**2
 
 

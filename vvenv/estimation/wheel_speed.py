@@ -42,6 +42,7 @@ def wheel_vx_sample(omega, steering_wheel_angle: float, yaw_rate: float, vehicle
     w = [x * vehicle.tire_radius for x in omega]
     delta = min(max(steering_wheel_angle / vehicle.steering_ratio, -STEER_LIMIT), STEER_LIMIT)
     speeds = _carried(w, delta, yaw_rate, vehicle, lambda a: float(np.sin(a)), lambda a: float(np.cos(a)))
+    # Python's max / min and numpy's differ only in the sign of a zero they pick, which the median's sum absorbs
     return float(_median(*speeds, max, min))
 
 
