@@ -595,8 +595,9 @@ def identify_logs(in_paths, vehicle, out_path, model="default", info: dict | Non
             (``rear_axle_identified``: each log from a cold start, their evidence pooled; C_f written at the prior's
             per-load ratio), or a physics estimator (``"physics"``, the shipped one, or the path of one trained
             with --physics).
-        info: if given, filled with ``seconds`` (of driving), ``updates`` (identification updates), ``logs`` and
-            ``warnings`` (``LogsDisagreeWarning``'s messages).
+        info: if given, filled with ``seconds`` (of driving), ``updates`` (identification updates), ``logs``,
+            ``front_identified`` (False for the rear-axle filter's: C_f at the prior's ratio) and ``warnings``
+            (``LogsDisagreeWarning``'s messages).
 
     Returns:
         the parameters written.
@@ -607,7 +608,8 @@ def identify_logs(in_paths, vehicle, out_path, model="default", info: dict | Non
     """
     refuse_input_as_output(out_path, in_paths)
     car = EstimatorVehicle.load(vehicle)
-    if resolve_model(model) == REAR_AXLE_MODEL:
+    rear_only = resolve_model(model) == REAR_AXLE_MODEL
+    if rear_only:
         found, seconds, note = rear_axle_identified(in_paths, car.without_stiffness(), info)
     else:
         found, seconds, note = _physics_identified(in_paths, car, model, info)
@@ -630,7 +632,7 @@ def identify_logs(in_paths, vehicle, out_path, model="default", info: dict | Non
     )
     write_atomic(out_path, json.dumps(out, indent=1) + "\n")
     if info is not None:
-        info.update(seconds=seconds, updates=updates, logs=len(in_paths))
+        info.update(seconds=seconds, updates=updates, logs=len(in_paths), front_identified=not rear_only)
     return out
 
 
@@ -694,7 +696,7 @@ def rear_axle_identified(in_paths, car: EstimatorVehicle, info: dict | None = No
     given = with_rear_stiffness(car, rear, rear_std)
     front, front_std = given.front_axle_stiffness, given.front_axle_stiffness_std
     found = Stiffness(front, rear, front_std, rear_std, int(learnt * FILTER_RATE_HZ), "identified")
-    return found, seconds, " --model rear_axle"
+    return found, seconds, " --model rear_axle (C_f not identified: the prior's per-load ratio to C_r)"
 
 
 def _physics_identified(in_paths, car: EstimatorVehicle, model, info):

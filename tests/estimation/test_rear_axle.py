@@ -356,6 +356,7 @@ def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_l
     params = tmp_path / "params.json"
     argv = ["identify", "--model", "rear_axle", "--in", *map(str, paths[1:]), "--vehicle", str(tmp_path / "car.json")]
     assert cli.main([*argv, "--out", str(params)]) == 0
+    assert "(not identified: the prior's per-load ratio to C_r)" in capsys.readouterr().out  # C_f is not
     found = json.loads(params.read_text())
     default = [a for a in argv if a not in ("--model", "rear_axle")]
     assert cli.main([*default, "--out", str(tmp_path / "default.json")]) == 0
