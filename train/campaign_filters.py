@@ -8,7 +8,9 @@ Rows (vy; vx in the second table):
   single-track filter given it; KF without it (the per-load prior).
 - REAR_AXLE: the default estimator (``--model default``), cold per episode; REAR_AXLE_CAR: the same with the
   evidence of the car's other tests pooled into its prior (``rear_axle.pooled_rear_stiffness``: leave one out,
-  the REAR_AXLE_LOO of the real tables; the car's own test never informs its prior).
+  the REAR_AXLE_LOO of the real tables; the car's own test never informs its prior); REAR_AXLE_EARLIER: with the
+  evidence of the car's earlier tests only, in the campaign's order (causal: the protocol of the physics hybrid's
+  column in docs/transfer.md, warm over the car's earlier tests).
 - vx: MEAN (the four wheels), UNDRIVEN (the undriven axle's wheels, all four of an all-wheel drive;
   ``train.evaluate.undriven_vx``) and FILTER (the filters' vx: ``wheel_speed.wheel_vx``).
 
@@ -40,7 +42,7 @@ from vvenv.estimation.wheel_speed import mean_wheel_vx
 from vvenv.files import write_atomic
 from vvenv.provenance import machine, source_commit
 
-VY_ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "REAR_AXLE", "REAR_AXLE_CAR")
+VY_ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "REAR_AXLE", "REAR_AXLE_CAR", "REAR_AXLE_EARLIER")
 VX_ROWS = ("MEAN", "UNDRIVEN", "FILTER")
 KINDS = ("unseen", "extended", "far", "outside")
 
@@ -91,16 +93,20 @@ def score_campaign(folder, show_progress: bool = True) -> dict:
             score = score_episode(truth_vx, truth_vy, vx_hat, np.zeros_like(vx_hat))
             for g in groups:
                 scores[g]["vx_" + row].append(score)
-    for i, e in enumerate(episodes):  # the car's other tests as the prior of each
-        others = [evidence[j] for j in by_car[e.metadata.get("vehicle")] if j != i]
-        car = EstimatorVehicle.load(e.vehicle)
-        if others:
-            car = with_rear_stiffness(car, *pooled_rear_stiffness(car, others))
+    for i, e in enumerate(episodes):  # the car's other (earlier) tests as the prior of each
         signals = {c: e.select([c])[:, 0] for c in INPUT_SIGNALS}
-        vx_hat, vy_hat = _vx_vy(filter_log(car, signals, core=REAR_AXLE_MODEL))
-        score = score_episode(e.select(["vx"])[:, 0], e.select(["vy"])[:, 0], vx_hat, vy_hat)
-        for g in _groups(e, kind):
-            scores[g]["REAR_AXLE_CAR"].append(score)
+        same_car = by_car[e.metadata.get("vehicle")]
+        for row, tests in (
+            ("REAR_AXLE_CAR", [j for j in same_car if j != i]),
+            ("REAR_AXLE_EARLIER", [j for j in same_car if j < i]),
+        ):
+            car = EstimatorVehicle.load(e.vehicle)
+            if tests:
+                car = with_rear_stiffness(car, *pooled_rear_stiffness(car, [evidence[j] for j in tests]))
+            vx_hat, vy_hat = _vx_vy(filter_log(car, signals, core=REAR_AXLE_MODEL))
+            score = score_episode(e.select(["vx"])[:, 0], e.select(["vy"])[:, 0], vx_hat, vy_hat)
+            for g in _groups(e, kind):
+                scores[g][row].append(score)
     return scores
 
 
