@@ -6,13 +6,16 @@ The C is in two parts:
   causal Butterworth filter, the ring of past filtered a_x, a_y, r, the feature pool of Eqs. (3), (4) and ours,
   the Eq. (7) scaling, the networks with their mirror symmetrisation and prior, the physics prior with the online
   stiffness identification), the same for every model: a real C file, compiled and linted on its own in the tests;
+- ``c/vvenv_checks.c`` and ``c/vvenv_checks.h``: the plausibility gate and the channel guard of that step (and of
+  the rear-axle filter's compiled step: ``vvenv.estimation.checks``), their limits the model header's ``CHECKS``;
 - ``vvenv_model.h``, generated here (``model_header``): one model for one car as constants (the vehicle scales,
   filter coefficients, gate limits, weights, Eq. (7) maxima, the feature columns of each network as slots of the
   pool) and the switches of the spec (``VVENV_FILTER``, ``VVENV_CLIP``, ``VVENV_AXLE``, ``VX_PRIOR``, ...);
   and ``vvenv_estimator.h`` (the API and the state), ``c/vvenv_estimator.h`` filled by ``string.Template``.
 
-``c_source`` returns what ``vvenv export`` writes: the header, and the fixed step with the model header in the
-place of its ``#include "vvenv_model.h"``, so that the exported ``vvenv_estimator.c`` is one file.
+``c_source`` returns what ``vvenv export`` writes: the header (with the checks' state type in it), and the fixed
+step with ``vvenv_checks.c`` and the model header in the place of their ``#include`` lines, so that the exported
+``vvenv_estimator.c`` is one file.
 
 Feature columns: each feature's slot in the pool is :func:`feature_slots` (by its name in
 ``features.vx_feature_names`` / ``vy_feature_names``); ``VX_COLUMNS`` / ``VY_COLUMNS`` list the slots of a
@@ -32,6 +35,7 @@ import vvenv
 from vvenv.errors import InvalidParameterError, VvenvError
 from vvenv.estimation import identify
 from vvenv.estimation.c_files import c_file
+from vvenv.estimation.checks import CHECKS_INCLUDE, limits_initializer
 from vvenv.estimation.ensemble import EnsembleArtifact
 from vvenv.estimation.features import (
     AXLE_STIFFNESS,
@@ -170,28 +174,6 @@ def _physics_constants(spec: FeatureSpec, car: EstimatorVehicle, literal) -> lis
     ]
 
 
-def _guard_constants(car: EstimatorVehicle, rate_hz: float, literal) -> list[str]:
-    """The constants of ``vvenv.estimation.identify.IdentificationGuard`` for this car (its own attributes)."""
-    L = literal
-    guard = identify.IdentificationGuard(car.tire_radius, rate_hz)
-    low, high = identify.CONSISTENT_RATIO
-    return [
-        "/* IdentificationGuard: the channels against each other */",
-        f"static const vvenv_real GUARD_RADIUS = {L(guard.radius)}; /* [m] */",
-        f"static const vvenv_real GUARD_MAX_DROP = {L(guard.max_drop)}; /* [m/s] per sample */",
-        f"static const vvenv_real GUARD_DROPOUT_SPEED = {L(identify.DROPOUT_SPEED)}; /* [m/s] */",
-        f"static const vvenv_real GUARD_DROPOUT_SHARE = {L(identify.DROPOUT_SHARE)};",
-        f"static const vvenv_real GUARD_STUCK_STEER = {L(identify.STUCK_STEER)}; /* [rad] */",
-        f"#define GUARD_STUCK_SAMPLES {guard.stuck_samples}UL",
-        f"#define GUARD_FROZEN_SAMPLES {guard.frozen_samples}UL",
-        f"#define GUARD_CONSISTENCY_SAMPLES {guard.consistency_samples}UL",
-        f"static const vvenv_real GUARD_CORNERING_SPEED = {L(identify.CORNERING_SPEED)}; /* [m/s] */",
-        f"static const vvenv_real GUARD_CORNERING_AY = {L(identify.CORNERING_AY)}; /* [m/s^2] */",
-        f"static const vvenv_real GUARD_RATIO_LOW = {L(low)}, GUARD_RATIO_HIGH = {L(high)}; /* r vx / a_y */",
-        f"static const vvenv_real GUARD_SIGN_YAW_RATE = {L(identify.SIGN_YAW_RATE)}; /* [rad/s] */",
-    ]
-
-
 def _network_lines(tag: str, head, slots: dict[str, int], L, real: str) -> list[str]:
     """A network's constants: its columns in the pool, Eq. (7) maxima, layers, mirror map, prior column."""
     net = head.net
@@ -240,7 +222,6 @@ def model_header(artifact: EstimatorArtifact, vehicle, real: str) -> str:
     s = FeatureScales.of(car, spec.normalized, spec.axle_stiffness)
     b, a = butterworth2(spec.cutoff_hz, spec.rate_hz)
     L = lambda x: _literal(x, real)  # noqa: E731
-    gate_range, gate_step = PlausibilityLimits().per_channel(car.tire_radius, spec.rate_hz)
     heads = _members(artifact)[0].heads
     width = max(max(w.shape[0] for w in m.heads[n].net.weights) for m in _members(artifact) for n in ("vx", "vy"))
     clip = heads["vx"].clip
@@ -285,11 +266,11 @@ def model_header(artifact: EstimatorArtifact, vehicle, real: str) -> str:
     if spec.axle_stiffness:
         lines.append(f"static const vvenv_real LF = {L(s.wheelbase - s.lr)};          /* CG to front axle [m] */")
         lines.append(f"static const vvenv_real AXLE_DEN = {L(s.wheelbase * s.c_rear)}; /* L C_r [m N/rad] */")
-    lines += _physics_constants(spec, car, L) + _guard_constants(car, spec.rate_hz, L)
+    lines += _physics_constants(spec, car, L)
     lines += [
-        "/* plausibility gate (vvenv.estimation.gate.PlausibilityLimits): largest |input|, change/sample */",
-        _array("GATE_RANGE", gate_range, real),
-        _array("GATE_STEP", gate_step, real),
+        "/* the plausibility gate and IdentificationGuard (the channels against each other) for this car: the",
+        "   vvenv_limits of vvenv_checks.c (vvenv.estimation.checks.check_limits) */",
+        *limits_initializer("CHECKS", car.tire_radius, spec.rate_hz, L),
     ]
     slots = feature_slots(spec)
     members = _members(artifact)
@@ -336,8 +317,10 @@ def c_source(artifact, vehicle, real: str = "float", model_name: str | None = No
     artifact, name, provenance = _artifact_and_name(artifact, model_name)
     header = api_header(artifact, vehicle, real, name, provenance)
     step = c_file("vvenv_estimator.c")
-    if MODEL_INCLUDE not in step:
-        raise ExportError(f"the fixed step lacks its line {MODEL_INCLUDE.strip()}")  # a damaged installation
+    for line in (MODEL_INCLUDE, CHECKS_INCLUDE):
+        if line not in step:
+            raise ExportError(f"the fixed step lacks its line {line.strip()}")  # a damaged installation
+    step = step.replace(CHECKS_INCLUDE, c_file("vvenv_checks.c") + "\n", 1)
     return header, step.replace(MODEL_INCLUDE, model_header(artifact, vehicle, real) + "\n", 1)
 
 
@@ -392,6 +375,7 @@ def api_header(artifact: EstimatorArtifact, vehicle, real: str, name: str, prove
     )
     return Template(c_file("vvenv_estimator.h")).substitute(
         comment=comment,
+        checks=c_file("vvenv_checks.h"),
         real=real,
         rate_hz=repr(spec.rate_hz),
         depth=spec.depth,

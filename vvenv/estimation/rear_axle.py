@@ -391,6 +391,13 @@ class CompiledRearAxle(RearAxleFilter):
         return _with_stiffness(out)
 
 
+def wheel_constants(vehicle: EstimatorVehicle) -> tuple[float, ...]:
+    """The six constants of ``c/wheel_vx.c`` (``wheel_speed.wheel_vx`` in C) for ``vehicle``: R_eff, the steering
+    ratio, the wheelbase, half the front and the rear track, the road-wheel angle's limit ``STEER_LIMIT``."""
+    v = vehicle
+    return v.tire_radius, v.steering_ratio, v.lf + v.lr, v.track_front / 2, v.track_rear / 2, STEER_LIMIT
+
+
 REALS = {"float": ("float", "%.9g"), "double": ("double", "%.17g")}  # C type, digits that round-trip it
 
 
@@ -410,8 +417,7 @@ def c_source(vehicle, real: str = "float", tuning: RearAxleTuning | None = None)
     ref = RearAxleFilter(vehicle, tuning)
     car, name = ref.vehicle, ref.vehicle.name or "the car"
     values = lambda xs: ", ".join(digits % x for x in xs)  # noqa: E731
-    wheels = (car.tire_radius, car.steering_ratio, car.lf + car.lr, car.track_front / 2, car.track_rear / 2,
-              STEER_LIMIT)  # fmt: skip
+    wheels = wheel_constants(car)
     header = f"""/* The rear-axle filter (vvenv.estimation.rear_axle) for {name}, {c_type}, C99, vvenv {__version__}.
  * vy = l_r r - m_r vx^2 r (1 + |r vx| / (3 mu g)) / C_r lagged by the lateral mode, C_r identified online from
  * a_y (docs/design.md).
@@ -441,23 +447,13 @@ static const vv_real VV_RA_START[VVENV_RA_STATE_SIZE] = {{{values(ref.state[k] f
 /* vx from the wheels (vvenv.estimation.wheel_speed): R_eff, steering ratio, wheelbase, half tracks, lock. */
 static const vv_real VV_WHEEL[6] = {{{values(wheels)}}};
 
-static vv_real wheel_vx(const vv_real in[8]) {{
-    vv_real delta = VV_MIN(VV_MAX(in[3] / VV_WHEEL[1], -VV_WHEEL[5]), VV_WHEEL[5]);
-    vv_real lateral = VV_WHEEL[2] * in[2] * VV_SIN(delta), cosine = VV_COS(delta);
-    vv_real half_front = in[2] * VV_WHEEL[3], half_rear = in[2] * VV_WHEEL[4];
-    vv_real fl = (in[4] * VV_WHEEL[0] - lateral) / cosine + half_front;
-    vv_real fr = (in[5] * VV_WHEEL[0] - lateral) / cosine - half_front;
-    vv_real rl = in[6] * VV_WHEEL[0] + half_rear, rr = in[7] * VV_WHEEL[0] - half_rear;
-    vv_real high = VV_MAX(VV_MAX(fl, fr), VV_MAX(rl, rr)), low = VV_MIN(VV_MIN(fl, fr), VV_MIN(rl, rr));
-    return ((((fl + fr) + rl) + rr - high) - low) / VV_C(2.0);
-}}
-
+{c_file("wheel_vx.c")}
 void vvenv_ra_reset(vvenv_ra_state *state) {{
     for (int i = 0; i < VVENV_RA_STATE_SIZE; i++) state->s[i] = VV_RA_START[i];
 }}
 
 void vvenv_ra_step(vvenv_ra_state *state, const vv_real in[8], vv_real out[3]) {{
-    vv_real vx = wheel_vx(in);
+    vv_real vx = wheel_vx(VV_WHEEL, in);
     out[0] = vx;
     vv_ra_step(state->s, VV_RA_CAR, vx, in[2], in[1], out + 1);
 }}

@@ -17,6 +17,8 @@ typedef $real vvenv_real;
 #define VVENV_MEMBERS $members /* networks per head: an ensemble's members (1: one estimator) */
 #define VVENV_N_EXTRA (3 + 10 * VVENV_PHYSICS) /* values of vvenv_extra */
 
+$checks
+
 typedef struct {
     vvenv_real x0[8];                /* the first sample: the filter runs on the deviation from it */
     vvenv_real z[2][8];              /* Butterworth state per input (direct form II transposed) */
@@ -25,18 +27,8 @@ typedef struct {
     vvenv_real prev_r;               /* filtered yaw rate of the previous sample */
     unsigned int head;               /* where the current sample goes in past */
     unsigned int count;              /* samples seen, saturating at VVENV_DEPTH (0: a new episode) */
-    vvenv_real gate_last[8];         /* plausibility gate: the last plausible value per input */
-    vvenv_real gate_since[8];        /* ... samples masked since it */
-    unsigned char gate_known[8];     /* ... whether there is one yet */
-    unsigned long masked[8];         /* inputs masked per channel since vvenv_reset */
+    vvenv_checks checks;             /* the plausibility gate's and the channel guard's state */
     vvenv_real spread[2];            /* the members' variance of vx, vy in the last sample [m^2/s^2] */
-    vvenv_real guard_speed, guard_r; /* IdentificationGuard: the car's speed [m/s], the last yaw rate [rad/s] */
-    vvenv_real guard_lo, guard_hi;   /* ... the steering's range while the yaw rate has not changed [rad] */
-    unsigned long guard_unchanged;   /* ... samples the yaw rate has not changed */
-    vvenv_real guard_last[8];        /* ... the last gated inputs */
-    unsigned long guard_frozen;      /* ... samples none of them has changed */
-    unsigned long guard_count[2];    /* ... net contradicting samples: yaw rate unit, steering sign */
-    int guard_bad[2];                /* ... whether each is reported */
     int fault;                       /* the guard's code in the last sample (0: none; vvenv_extra) */
 #if VVENV_PHYSICS
     vvenv_real id_prev[5];           /* r, l_r r, vx delta - l_f r, vx F_yr, vx F_yf before */
