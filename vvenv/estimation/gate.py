@@ -1,5 +1,5 @@
-"""The plausibility gate: one absurd sample cannot poison the estimate (numpy only; the same logic is generated
-in C by ``vvenv.estimation.export``).
+"""The plausibility gate: one absurd sample cannot poison the estimate (numpy; the same logic in C is
+``c/vvenv_checks.c``, ``vvenv.estimation.checks``: in the C export and the rear-axle filter's compiled step).
 
 Every input of every sample is checked, in front of everything else of the online step, against
 

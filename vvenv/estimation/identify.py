@@ -176,8 +176,8 @@ def trusted_snapshots(rate_hz: float) -> int:
 class IdentificationGuard:
     """Which samples the stiffness identification must not learn from, beyond the plausibility gate; the checks of
     the channels against each other that every model reports (``OnlineEstimator.status["channels"]``, the
-    ``fault`` column of ``vvenv estimate``; the same in the C step). ``step`` returns the reason of a fault in this
-    sample ("" if none; the reasons, in the order of their codes 1, 2, ..., are ``GUARD_REASONS``):
+    ``fault`` column of ``vvenv estimate``; the same in C: ``c/vvenv_checks.c``). ``step`` returns the reason of a
+    fault in this sample ("" if none; the reasons, in the order of their codes 1, 2, ..., are ``GUARD_REASONS``):
 
     - "gate": the plausibility gate masked a channel of this sample;
     - "wheel dropout": a wheel below ``DROPOUT_SHARE`` of the car's speed while it drives (the car's speed is the
