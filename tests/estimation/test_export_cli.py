@@ -133,14 +133,17 @@ def _spec_variants():
 @needs_cc
 @pytest.mark.parametrize("real", ["float", "double"])
 def test_the_fixed_c_step_compiles_on_its_own(real, tmp_path):
-    """vvenv/estimation/c/vvenv_estimator.c is a real C file: verbatim, beside a generated vvenv_estimator.h and
+    """vvenv/estimation/c/vvenv_estimator.c is a real C file: verbatim, beside the checks it shares with the
+    rear-axle filter's compiled step (c/vvenv_checks.c, verbatim) and a generated vvenv_estimator.h and
     vvenv_model.h, it compiles under -std=c99 -Wall -Wextra -Werror -pedantic for every spec branch."""
     fixed = (Path(c_export.__file__).parent / "c" / "vvenv_estimator.c").read_text()
+    checks = (Path(c_export.__file__).parent / "c" / "vvenv_checks.c").read_text()
     vehicle = get_vehicle("midsize_sedan").to_dict() | {REAR_KEY: 1.05e5}
     for name, art in _spec_variants().items():
         folder = tmp_path / f"{name}_{real}"
         folder.mkdir()
         (folder / "vvenv_estimator.c").write_text(fixed)
+        (folder / "vvenv_checks.c").write_text(checks)
         (folder / "vvenv_estimator.h").write_text(c_source(art, vehicle, real=real)[0])
         (folder / "vvenv_model.h").write_text(c_export.model_header(art, vehicle, real))
         cmd = [CC, *STRICT, "-c", "-o", str(folder / "e.o"), str(folder / "vvenv_estimator.c")]
