@@ -170,7 +170,13 @@ class FilterEstimator:
         self.guard = IdentificationGuard(radius, rate_hz)
         self._source = "given" if self.vehicle.stiffness_given else "identified"
         # the compiled rear-axle filter: the whole step in one C call (the Python gate and guard then unused)
-        self._compiled = CompiledStep(self.kf, rate_hz) if isinstance(self.kf, CompiledRearAxle) else None
+        self._compiled: CompiledStep | None = None
+        if isinstance(self.kf, CompiledRearAxle):
+            try:
+                self._compiled = CompiledStep(self.kf, rate_hz)
+            except CompilerError:  # (built where the filter was: a failure is a damaged installation)
+                if backend == "compiled":
+                    raise
         self.reset()
 
     def reset(self) -> None:
