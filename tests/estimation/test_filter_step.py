@@ -128,3 +128,22 @@ def test_non_finite_input_is_refused_as_before_and_changes_nothing():
             messages = str(first.value), str(later.value)
         else:
             assert (str(first.value), str(later.value)) == messages
+
+
+def test_numpy_scalars_and_float32_wheels_as_the_envs_give_them_are_the_floats():
+    """The envs pass the wheel speeds as a float32 array and the other inputs as numpy scalars: the compiled step
+    takes them as the float64 values they are (the same estimates as the same values as Python floats), and a
+    numeric string (what numpy turns into a float) through its fallback."""
+    u = _drive()[1:1000]
+    as_floats, as_numpy = FilterEstimator(CAR, core="rear_axle"), FilterEstimator(CAR, core="rear_axle")
+    for row in u:
+        wheels32 = row[4:8].astype(np.float32)
+        a = as_floats.step(*(float(v) for v in row[:4]), tuple(float(w) for w in wheels32))
+        b = as_numpy.step(np.float64(row[0]), np.float64(row[1]), np.float64(row[2]), np.float64(row[3]), wheels32)
+        assert (a.vx, a.vy, a.sigma[1], a.fault) == (b.vx, b.vy, b.sigma[1], b.fault)
+    text = FilterEstimator(CAR, core="rear_axle")
+    ref = FilterEstimator(CAR, core="rear_axle")
+    row = u[0]
+    got = text.step(*(repr(float(v)) for v in row[:4]), [repr(float(w)) for w in row[4:8]])
+    want = ref.step(*(float(v) for v in row[:4]), [float(w) for w in row[4:8]])
+    assert (got.vx, got.vy) == (want.vx, want.vy)
