@@ -166,8 +166,9 @@ class FilterEstimator:
                 self.kf = reference(self.vehicle, tuning, rate_hz)
         self.backend = "compiled" if isinstance(self.kf, CompiledKF | CompiledRearAxle) else "numpy"
         radius = self.vehicle.tire_radius
-        self.gate = PlausibilityGate(radius, rate_hz)
-        self.guard = IdentificationGuard(radius, rate_hz)
+        # the Python checks: the numpy path's (with the compiled rear-axle filter the C's state is the checks')
+        self._gate = PlausibilityGate(radius, rate_hz)
+        self._guard = IdentificationGuard(radius, rate_hz)
         self._source = "given" if self.vehicle.stiffness_given else "identified"
         # the compiled rear-axle filter: the whole step in one C call (the Python gate and guard then unused)
         self._compiled: CompiledStep | None = None
@@ -181,8 +182,8 @@ class FilterEstimator:
 
     def reset(self) -> None:
         """Forget the past (a new log): the filter starts at vy = 0 with r the first sample's."""
-        self.gate.reset()
-        self.guard.reset()
+        self._gate.reset()
+        self._guard.reset()
         if self._compiled is not None:
             self._compiled.reset()
         self.started = False
@@ -194,7 +195,7 @@ class FilterEstimator:
     def status(self) -> dict:
         """What the plausibility gate masked and the guard saw since ``reset``; with the rear-axle filter also its
         ``rear_axle``: ``c_rear``, ``c_rear_std`` [N/rad] in use and ``at_bound``."""
-        gate, faults = self._compiled.status if self._compiled else (self.gate.status, dict(self.guard.faults))
+        gate, faults = self._compiled.status if self._compiled else (self._gate.status, dict(self._guard.faults))
         status = {"gate": gate, "channels": {"faults": faults, "now": self.fault}}
         if isinstance(self.kf, RearAxleFilter):
             rear, rear_std = self.kf.rear_stiffness
@@ -231,8 +232,8 @@ class FilterEstimator:
         u = np.array((ax, ay, r, steering_wheel_angle, *omega), dtype=np.float64)
         if not np.isfinite(u).all():
             raise InvalidParameterError(f"non-finite sensor values: {u}")
-        g = self.gate(u).tolist()
-        self.fault = self.guard.step(g[0], g[1], g[2], g[3], g[4:8], bool(self.gate.last_masked))
+        g = self._gate(u).tolist()
+        self.fault = self._guard.step(g[0], g[1], g[2], g[3], g[4:8], bool(self._gate.last_masked))
         vx = wheel_vx_sample(g[4:8], g[3], g[2], self.vehicle)  # run_all's bits, without its arrays
         if not self.started:
             self.kf.reset(g[2])
@@ -278,11 +279,11 @@ class FilterEstimator:
             raise InvalidParameterError(f"non-finite sensor values in sample {bad}: {raw[bad]}")
         if self._compiled is not None:
             return self._compiled_run_all(raw)
-        u = self.gate.run(raw)
+        u = self._gate.run(raw)
         masked = (u != raw).any(axis=1)  # the gate replaced an input of the sample
         fault = np.zeros(len(u), dtype=np.int64)
         for i, (row, m) in enumerate(zip(u.tolist(), masked.tolist(), strict=True)):
-            fault[i] = GUARD_CODES[self.guard.step(row[0], row[1], row[2], row[3], row[4:8], m)]
+            fault[i] = GUARD_CODES[self._guard.step(row[0], row[1], row[2], row[3], row[4:8], m)]
         vx = wheel_vx(u[:, 4:8], u[:, 3], u[:, 2], self.vehicle)
         width = 4 if self.outputs.stiffness else 2
         filtered = self._filter(vx, u[:, 3], u[:, 2], u[:, 1]) if len(u) else np.empty((0, width))
