@@ -147,3 +147,53 @@ def test_numpy_scalars_and_float32_wheels_as_the_envs_give_them_are_the_floats()
     got = text.step(*(repr(float(v)) for v in row[:4]), [repr(float(w)) for w in row[4:8]])
     want = ref.step(*(float(v) for v in row[:4]), [float(w) for w in row[4:8]])
     assert (got.vx, got.vy) == (want.vx, want.vy)
+
+
+def test_the_limits_struct_has_the_c_layout_field_by_field(tmp_path):
+    """``checks.Limits`` (ctypes) against ``vvenv_limits`` as the C compiler lays it out (offsetof of every field,
+    and the size): a field swapped in one of them (two limits of equal value, e.g. 5 m/s twice) would pass every
+    estimate test but not this one."""
+    import ctypes
+    import subprocess
+
+    from vvenv.estimation.c_files import c_file
+    from vvenv.estimation.checks import LIMIT_FIELDS, Limits
+
+    for name in ("vvenv_checks.h", "vvenv_checks.c"):
+        (tmp_path / name).write_text(c_file(name))
+    lines = ["#include <stdio.h>", "#include <stddef.h>", "typedef double vvenv_real;", '#include "vvenv_checks.h"',
+             '#include "vvenv_checks.c"', "int main(void) {",
+             '    printf("%lu\\n", (unsigned long)sizeof(vvenv_limits));']  # fmt: skip
+    lines += [f'    printf("%lu\\n", (unsigned long)offsetof(vvenv_limits, {name}));' for name, *_ in LIMIT_FIELDS]
+    (tmp_path / "probe.c").write_text("\n".join([*lines, "    return 0;", "}"]) + "\n")
+    exe = tmp_path / "probe"
+    subprocess.run([CC, "-std=c99", "-o", str(exe), str(tmp_path / "probe.c")], check=True, timeout=120)
+    size, *offsets = (
+        int(v) for v in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
+    )
+    assert size == ctypes.sizeof(Limits)
+    assert offsets == [getattr(Limits, name).offset for name, *_ in LIMIT_FIELDS]
+
+
+def test_a_fused_step_that_cannot_be_built_leaves_the_python_checks_in_front_of_the_compiled_filter(monkeypatch):
+    """backend "auto": a ``CompiledStep`` that fails to build (a damaged installation) falls back to the Python gate
+    and guard in front of the compiled filter: the same estimates, faults and status as the numpy path."""
+    from vvenv.errors import CompilerError
+    from vvenv.estimation import filter_estimator
+
+    def broken(self, kf, rate_hz):
+        raise CompilerError("no fused step here")
+
+    monkeypatch.setattr(filter_estimator.CompiledStep, "__init__", broken)
+    fallback = FilterEstimator(CAR, core="rear_axle")
+    assert fallback._compiled is None and fallback.backend == "compiled"
+    reference = FilterEstimator(CAR, core="rear_axle", backend="numpy")
+    for row in _drive()[:1600]:
+        a = fallback.step(*row[:4], tuple(row[4:8]))
+        b = reference.step(*row[:4], tuple(row[4:8]))
+        assert (a.vx, a.fault) == (b.vx, b.fault)
+        assert a.vy == pytest.approx(b.vy, rel=1e-12, abs=1e-15)
+    assert fallback.status["gate"] == reference.status["gate"]
+    assert fallback.status["channels"] == reference.status["channels"]
+    with pytest.raises(CompilerError):
+        FilterEstimator(CAR, core="rear_axle", backend="compiled")

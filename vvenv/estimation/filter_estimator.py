@@ -101,7 +101,7 @@ class CompiledStep:
 
     def run(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(out (n, 5) as ``out`` per sample, fault (n,) codes) of (n, 8) finite contiguous float64 samples."""
-        out, fault = np.empty((len(raw), 5)), np.zeros(len(raw), dtype=np.int64)
+        out, fault = np.empty((len(raw), 5)), np.zeros(len(raw), dtype=np.dtype(ctypes.c_long))  # C's long
         real_p = ctypes.POINTER(ctypes.c_double)
         kf = self.kf
         done = self._lib.vv_fs_run(self._state, self._limits, self._wheel, kf._state, kf._car, ctypes.c_long(len(raw)),
@@ -109,7 +109,7 @@ class CompiledStep:
                                    fault.ctypes.data_as(ctypes.POINTER(ctypes.c_long)))  # fmt: skip
         if done < len(raw):  # (the caller checks first)
             raise InvalidParameterError(f"non-finite sensor values in sample {done}: {raw[done]}")
-        return out, fault
+        return out, fault.astype(np.int64, copy=False)
 
     @property
     def status(self) -> tuple[dict, dict]:
@@ -229,10 +229,7 @@ class FilterEstimator:
         the compiled rear-axle filter all of it in one C call, ``CompiledStep``)."""
         if self._compiled is not None:
             return self._compiled_step(ax, ay, r, steering_wheel_angle, omega)
-        u = np.array((ax, ay, r, steering_wheel_angle, *omega), dtype=np.float64)
-        if not np.isfinite(u).all():
-            raise InvalidParameterError(f"non-finite sensor values: {u}")
-        g = self._gate(u).tolist()
+        g = self._gate(self._finite(ax, ay, r, steering_wheel_angle, omega)).tolist()
         self.fault = self._guard.step(g[0], g[1], g[2], g[3], g[4:8], bool(self._gate.last_masked))
         vx = wheel_vx_sample(g[4:8], g[3], g[2], self.vehicle)  # run_all's bits, without its arrays
         if not self.started:
@@ -247,24 +244,26 @@ class FilterEstimator:
     def _compiled_step(self, ax, ay, r, steering_wheel_angle, omega) -> Estimate:
         """``step`` in one call of ``CompiledStep``: the same numbers."""
         if not self.started:  # a log's first sample: the filter starts afresh, on a sample that is finite
-            self._check_finite(ax, ay, r, steering_wheel_angle, omega)
-            self.kf.reset(float(r))
+            self._finite(ax, ay, r, steering_wheel_angle, omega)
+            self.kf.reset(float(r))  # (the ungated r: the rear-axle filter's reset does not read it)
             self.started = True
         code = self._compiled.step(ax, ay, r, steering_wheel_angle, omega)
-        if code < 0:
-            self._check_finite(ax, ay, r, steering_wheel_angle, omega)
-        out = self._compiled.out
-        vx, vy, vy_std, theta, p = out
-        self.fault = GUARD_REASONS[code - 1] if code else ""
+        if code < 0:  # a non-finite input: nothing was changed
+            u = self._finite(ax, ay, r, steering_wheel_angle, omega)
+            raise InvalidParameterError(f"non-finite sensor values: {u}")  # (what _finite raises)
+        vx, vy, vy_std, theta, p = self._compiled.out
+        self.fault = guard_reason(code)
         self.sigma = (math.nan, vy_std)
-        self.stiffness = self._stiffness(1.0 / theta, math.sqrt(p) / (theta * theta))  # (rear_axle._c_rear)
+        self.stiffness = self._stiffness(1.0 / theta, math.sqrt(p) / (theta * theta))  # rear_axle._c_rear in floats
         return Estimate(vx, vy, self.sigma, self.stiffness, self.fault)
 
     @staticmethod
-    def _check_finite(ax, ay, r, steering_wheel_angle, omega) -> None:
+    def _finite(ax, ay, r, steering_wheel_angle, omega) -> np.ndarray:
+        """The sample as float64 in ``INPUT_SIGNALS`` order; ``InvalidParameterError`` if an input is not finite."""
         u = np.array((ax, ay, r, steering_wheel_angle, *omega), dtype=np.float64)
         if not np.isfinite(u).all():
             raise InvalidParameterError(f"non-finite sensor values: {u}")
+        return u
 
     def run_all(self, inputs) -> tuple[np.ndarray, np.ndarray]:
         """``(out, fault)`` for (n, 8) inputs in ``features.INPUT_SIGNALS`` order, continuing from the current
@@ -287,10 +286,15 @@ class FilterEstimator:
         vx = wheel_vx(u[:, 4:8], u[:, 3], u[:, 2], self.vehicle)
         width = 4 if self.outputs.stiffness else 2
         filtered = self._filter(vx, u[:, 3], u[:, 2], u[:, 1]) if len(u) else np.empty((0, width))
+        return self._columns(vx, filtered, fault)
+
+    def _columns(self, vx: np.ndarray, filtered: np.ndarray, fault: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``run_all``'s (out, fault) of vx and the filter's (n, 2) vy, vy_std (with the stiffness (n, 4): and C_r,
+        its std), keeping the last sample's fault, sigma and stiffness."""
         columns = [vx, filtered[:, 0], filtered[:, 1]]
         if self.outputs.stiffness:
             columns += self._axles(filtered[:, 2], filtered[:, 3])
-        if len(u):
+        if len(vx):
             self.fault = guard_reason(int(fault[-1]))
             self.sigma = (math.nan, float(filtered[-1, 1]))
             if self.outputs.stiffness:
@@ -300,16 +304,10 @@ class FilterEstimator:
     def _compiled_run_all(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``run_all`` of finite (n, 8) samples in one call of ``CompiledStep``: n of its steps."""
         if len(raw) and not self.started:
-            self.kf.reset(float(raw[0, 2]))
+            self.kf.reset(float(raw[0, 2]))  # (the ungated r: the rear-axle filter's reset does not read it)
             self.started = True
         out, fault = self._compiled.run(raw)
-        filtered = _with_stiffness(out[:, 1:])  # vy, vy_std, C_r, its std
-        columns = [out[:, 0], filtered[:, 0], filtered[:, 1], *self._axles(filtered[:, 2], filtered[:, 3])]
-        if len(raw):
-            self.fault = guard_reason(int(fault[-1]))
-            self.sigma = (math.nan, float(filtered[-1, 1]))
-            self.stiffness = self._stiffness(float(filtered[-1, 2]), float(filtered[-1, 3]))
-        return np.column_stack(columns), fault
+        return self._columns(out[:, 0], _with_stiffness(out[:, 1:]), fault)  # vy, vy_std, C_r, its std
 
 
 CHUNK = 65536  # samples per block of filter_log: its memory stays a few MB whatever the log's length
