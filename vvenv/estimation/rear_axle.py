@@ -273,7 +273,11 @@ def explained_logs(vehicle, evidence, tuning: RearAxleTuning | None = None) -> l
     (the gyro and the accelerometer out of step: a gyro 100 ms late puts a race lap's 124 kN/rad at 434; a changed
     load, a trailer); its evidence is left out of the pooling and ``vvenv identify`` names it. A log with no
     evidence (nothing learnt) is not explained either."""
-    car = RearAxleFilter(EstimatorVehicle.load(vehicle).without_stiffness(), tuning).car
+    return _explained(RearAxleFilter(EstimatorVehicle.load(vehicle).without_stiffness(), tuning).car, evidence)
+
+
+def _explained(car: dict, evidence) -> list[bool]:
+    """``explained_logs`` for the filter's constants ``car`` (``RearAxleFilter.car``)."""
     low, high = car["theta0"] / car["bound"], car["theta0"] * car["bound"]
     return [bool(xx > 0 and low - 2.0 / math.sqrt(xx) <= xy / xx <= high + 2.0 / math.sqrt(xx)) for xx, xy in evidence]
 
@@ -298,7 +302,7 @@ def pooled_rear_stiffness(vehicle, evidence, tuning: RearAxleTuning | None = Non
     """
     car = RearAxleFilter(EstimatorVehicle.load(vehicle).without_stiffness(), tuning).car
     info, weighted = 1.0 / car["p0"], car["theta0"] / car["p0"]
-    used = explained_logs(vehicle, evidence, tuning)
+    used = _explained(car, evidence)  # (the same filter's constants: built once)
     logs = [(xy / xx, 1.0 / xx) for (xx, xy), ok in zip(evidence, used, strict=True) if ok]
     if logs:
         theta_i, var_i = np.array(logs).T
