@@ -14,6 +14,12 @@ Rows (vy; vx in the second table):
 - vx: MEAN (the four wheels), UNDRIVEN (the undriven axle's wheels, all four of an all-wheel drive;
   ``train.evaluate.undriven_vx``) and FILTER (the filters' vx: ``wheel_speed.wheel_vx``).
 
+A Table 2 recording (``vvenv record --campaign table2``) is scored on its held-out tests only: the 29 test groups
+that the training holds out (``train.data.split_groups`` with ``TrainArgs``' share and seed, the split of every
+model the report trains), the "heldout" groups of docs/transfer.md; the car's other and earlier tests of the
+REAR_AXLE_CAR and _EARLIER rows are then its other held-out ones (the physics column's protocol: warm over the
+car's evaluated tests).
+
 Groups are the evaluation's (``train.evaluate.report_groups``) plus one per drive layout. ``python -m
 train.campaign_filters --help``; ``make report`` writes ``docs/campaign_filters.md``.
 """
@@ -29,7 +35,10 @@ import numpy as np
 from tqdm import tqdm
 
 from recorders import load_dataset
+from train.config import TrainArgs
+from train.data import split_groups
 from train.evaluate import report_groups, undriven_vx
+from train.features import DatasetError
 from train.markdown import table
 from train.observer import true_stiffness
 from vvenv.estimation.features import INPUT_SIGNALS
@@ -44,7 +53,8 @@ from vvenv.provenance import machine, source_commit
 
 VY_ROWS = ("VY0", "LR_R", "TEXTBOOK_GIVEN", "KF_GIVEN", "KF", "REAR_AXLE", "REAR_AXLE_CAR", "REAR_AXLE_EARLIER")
 VX_ROWS = ("MEAN", "UNDRIVEN", "FILTER")
-KINDS = ("unseen", "extended", "far", "outside")
+KINDS = ("table2", "unseen", "extended", "far", "outside")
+GROUP_KIND = {"table2": "heldout"}  # the evaluation's name of a campaign's groups where it differs
 
 
 def _kind(folder: Path) -> str:
@@ -62,6 +72,12 @@ def score_campaign(folder, show_progress: bool = True) -> dict:
     module doc."""
     kind = _kind(Path(folder))
     episodes = load_dataset(folder)
+    if kind == "table2":
+        episodes = held_out(episodes)
+        if not episodes:
+            raise DatasetError(f"{folder}: a Table 2 recording without held-out tests (the split holds out whole test "
+                               "groups of rows that have 3 or more): record the whole campaign")  # fmt: skip
+    kind = GROUP_KIND.get(kind, kind)
     by_car = defaultdict(list)
     for i, e in enumerate(episodes):
         by_car[e.metadata.get("vehicle")].append(i)
@@ -108,6 +124,13 @@ def score_campaign(folder, show_progress: bool = True) -> dict:
             for g in _groups(e, kind):
                 scores[g][row].append(score)
     return scores
+
+
+def held_out(episodes) -> list:
+    """The episodes that every model the report trains holds out (``train.data.split_groups`` with ``TrainArgs``'
+    test share and seed): the "heldout" groups of docs/transfer.md."""
+    defaults = TrainArgs(data=[], out="")
+    return split_groups(episodes, defaults.test_share, defaults.seed)[1]
 
 
 def _groups(episode, kind: str) -> list[str]:
@@ -171,8 +194,8 @@ def run(folders, show_progress: bool = True) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m train.campaign_filters", description=__doc__.split("\n\n")[0])
-    parser.add_argument("folders", nargs="+", help="recorded campaign folders (vvenv record --campaign unseen, "
-                        "extended, far or outside)")  # fmt: skip
+    parser.add_argument("folders", nargs="+", help="recorded campaign folders (vvenv record --campaign table2: "
+                        "its held-out tests; unseen, extended, far or outside)")  # fmt: skip
     parser.add_argument("--md", help="also write the tables as Markdown here (e.g. docs/campaign_filters.md)")
     parser.add_argument("--out", help="also write the scores as JSON here")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
