@@ -14,11 +14,11 @@ Rows (vy; vx in the second table):
 - vx: MEAN (the four wheels), UNDRIVEN (the undriven axle's wheels, all four of an all-wheel drive;
   ``train.evaluate.undriven_vx``) and FILTER (the filters' vx: ``wheel_speed.wheel_vx``).
 
-A Table 2 recording (``vvenv record --campaign table2``) is scored on its held-out tests only: the 29 test groups
-that the training holds out (``train.data.split_groups`` with ``TrainArgs``' share and seed, the split of every
-model the report trains), the "heldout" groups of docs/transfer.md; the car's other and earlier tests of the
-REAR_AXLE_CAR and _EARLIER rows are then its other held-out ones (the physics column's protocol: warm over the
-car's evaluated tests).
+A Table 2 recording (``vvenv record --campaign table2``) is scored on its held-out tests only: the 29 tests
+(whole test groups) that the training holds out (``train.data.split_groups`` with ``TrainArgs``' share and seed,
+the split of every model the report trains), the "heldout" groups of docs/transfer.md; the car's other and earlier
+tests of the REAR_AXLE_CAR and _EARLIER rows are then its other held-out ones (the physics column's protocol: warm
+over the car's evaluated tests).
 
 Groups are the evaluation's (``train.evaluate.report_groups``) plus one per drive layout. ``python -m
 train.campaign_filters --help``; ``make report`` writes ``docs/campaign_filters.md``.
