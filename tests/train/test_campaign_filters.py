@@ -40,8 +40,9 @@ def test_the_campaign_table_scores_every_row_and_the_filter_beats_the_trivial_es
 
 def test_a_table2_recording_is_scored_on_the_tests_the_training_holds_out(lane_change_recording, tmp_path):
     """The held-out selection is the training's own split (``train.data.split``'s test part with ``TrainArgs``'
-    defaults, what ``train.pipeline`` fits with), so the heldout rows stand on the same tests as docs/transfer.md's;
-    a Table 2 folder with no held-out test (one test group) is refused with what to do, not scored as empty."""
+    defaults, what ``train.pipeline`` fits with), so the heldout rows stand on the same tests as docs/transfer.md's,
+    in its groups; a Table 2 folder with no held-out test (one test group) is refused with what to do, not scored
+    as empty."""
     test = dict(vehicle="pickup_truck", surface="dry", grade=0.0)  # 3 rows of 6 groups (speeds) of 2 twins
     episodes = [
         SimpleNamespace(
@@ -57,6 +58,10 @@ def test_a_table2_recording_is_scored_on_the_tests_the_training_holds_out(lane_c
     held = campaign_filters.held_out(episodes)
     assert held and [e.path for e in held] == [e.path for e in expected]
     assert len(held) < len(episodes)
+    lane_change = SimpleNamespace(metadata={**held[0].metadata, "maneuver": "double_lane_change"},
+                                  vehicle={"drivetrain": "rwd"})  # fmt: skip
+    groups = campaign_filters._groups(lane_change, campaign_filters.GROUP_KIND["table2"])
+    assert groups == ["heldout", "heldout/dry", "heldout/dlc", "heldout/RWD"]  # docs/transfer.md's, and the layout
     folder = tmp_path / "table2"
     folder.mkdir()
     shutil.copy(lane_change_recording, folder / lane_change_recording.name)
