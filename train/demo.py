@@ -91,12 +91,12 @@ def run_demo(args: DemoArgs) -> int:
     print(f"   {summary['samples']} samples, FNNs trained in {summary['fnn_wall_s']:.0f} s")
     report = evaluate(out / "model", [str(out / "data")], plots=True, progress=False)
     print("   held-out NRMS [%] (a small demo campaign; `vvenv train` on all 203 tests does far better):")
-    for est in ("fnn", "naive", "lr_r", "kf", "kf_given", "obs"):
+    for est in ("fnn", "naive", "lr_r", "kf", "kf_given", "textbook_given", "obs"):
         group = report["scores"].get(est, {}).get("heldout")
         if group:
             vx, vy = group["vx"], group["vy"]
             print(
-                f"   {est.upper():5} vx {_mean(vx['nrms'])}  vy {_mean(vy['nrms'])}  vy RMSE {vy['rmse']:.3f} m/s "
+                f"   {est.upper():14} vx {_mean(vx['nrms'])}  vy {_mean(vy['nrms'])}  vy RMSE {vy['rmse']:.3f} m/s "
                 f"({group['episodes']} episodes)"
             )
     print("\n3. Online: the controllers on the shipped default estimator vs on the truth, unseen vehicles")

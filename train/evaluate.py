@@ -31,7 +31,7 @@ from train.observer import ObserverTuning, identify_stiffness, run_ekf, true_sti
 from vvenv.estimation import EstimatorArtifact
 from vvenv.estimation.features import AXLE_STIFFNESS, INPUT_SIGNALS, physics_prior, wheel_velocity
 from vvenv.estimation.filter_estimator import filter_log
-from vvenv.estimation.kalman import with_stiffness
+from vvenv.estimation.kalman import TEXTBOOK, with_stiffness
 from vvenv.estimation.metrics import score_episode, summarise
 from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY, VEHICLE_PARAMS
 from vvenv.provenance import source_commit
@@ -47,8 +47,8 @@ from vvenv.simulator.vehicles import UNSEEN_VEHICLES, vehicle_from_dict
 # naive_undriven: vx from the undriven axle's wheels (the rear of a front-drive car, the front of a rear-drive
 # one; all four of an all-wheel drive), vy = 0: the trivial vx a vehicle team would try first.
 ESTIMATORS = (
-    "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "naive_undriven", "lr_r", "kf", "kf_given", "obs",
-    "obs_id", "rnn", "gru", "cnn"
+    "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "naive_undriven", "lr_r", "kf", "kf_given",
+    "textbook_given", "obs", "obs_id", "rnn", "gru", "cnn"
 )  # fmt: skip
 
 
@@ -102,17 +102,20 @@ def estimate_episode(
 
 def kalman_rows(episode, s) -> dict:
     """The single-track Kalman filter's rows (``vvenv.estimation.kalman``) of one episode: "kf" from its prior
-    stiffness, as ``vvenv estimate --model kf`` on a params.json without one, and "kf_given" with the car's true
-    dry effective axle stiffness (as OBS; ``train.observer.true_stiffness``), where the car has one."""
+    stiffness, as ``vvenv estimate --model kf`` on a params.json without one, "kf_given" with the car's true dry
+    effective axle stiffness (as OBS; ``train.observer.true_stiffness``) and "textbook_given" the reference filter of
+    ``../shared/real/README.md`` (``kalman.TEXTBOOK``) given the same, where the car has one."""
     car = {k: s.vehicle[k] for k in VEHICLE_PARAMS}
     signals = {c: episode.select([c])[:, 0] for c in INPUT_SIGNALS}
     kf = filter_log(car, signals)
     out = {"kf": (kf["vx"], kf["vy"])}
     try:
-        given = filter_log(with_stiffness(car, *true_stiffness(s.vehicle)), signals)
+        given_car = with_stiffness(car, *true_stiffness(s.vehicle))
     except (KeyError, TypeError, ValueError):  # a car without a simulator model (a real log): no truth
         return out
-    out["kf_given"] = (given["vx"], given["vy"])
+    for name, tuning in (("kf_given", None), ("textbook_given", TEXTBOOK)):
+        given = filter_log(given_car, signals, tuning)
+        out[name] = (given["vx"], given["vy"])
     return out
 
 
@@ -338,7 +341,7 @@ def evaluate_model(
         if key not in traces:
             traces[key] = (episode, s, estimates)
     # The estimators this evaluation runs; any episode one of them could not score is reported.
-    applicable = {"fnn", "naive", "naive_undriven", "lr_r", "kf", "kf_given", *baselines} | (
+    applicable = {"fnn", "naive", "naive_undriven", "lr_r", "kf", "kf_given", "textbook_given", *baselines} | (
         {"obs", "obs_id"} if observer else set()
     )
     applicable |= {"fnn_id"} if observer and artifact.spec.get("axle_stiffness") else set()

@@ -94,6 +94,8 @@ def markdown(report: dict) -> str:
         "given the car's true dry axle cornering stiffness (an upper bound: a vehicle team does not know it);",
         "OBS_ID: the same EKF with the stiffness identified from the car's own dry step / sine steer tests (yaw",
         "rate and steering only). FNN/NAIVE and FNN/OBS: ratios of the pooled RMSE; below 1 the FNN is better.",
+        "LR_R: vy = l_r r. KF: the single-track Kalman filter with its prior stiffness (`--model kf`); KF_GIVEN: given",
+        "the true stiffness; TEXTBOOK_GIVEN: the reference linear filter of ../shared/real/README.md given it.",
         "",
     ]
     if "phys" in present:

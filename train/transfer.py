@@ -2,8 +2,9 @@
 hybrid (``FeatureSpec.physics``), trained on the same data (Table 2 and the wide training fleet), scored side by
 side on the held-out tests, the paper's unseen-vehicle protocol, the extended campaign, ``far`` (the wide
 population's unseen cars, by surface and band of rear stiffness), ``outside`` (stiffness beyond the training
-range) and the real race-car log, each beside vy = 0 and the EKF observer with the stiffness given (OBS) and
-identified (OBS_ID). ``python -m train.transfer --help``.
+range) and the real race-car log, each beside vy = 0, the reference textbook Kalman filter given the car's true
+stiffness (TEXTBOOK_GIVEN) and the EKF observer with the stiffness given (OBS) and identified (OBS_ID). ``python -m
+train.transfer --help``.
 
 Writes ``<out>/transfer.json`` and ``<out>/transfer.md`` (and each model's own report in ``<out>/<variant>/``).
 """
@@ -291,8 +292,10 @@ def markdown(summary: dict) -> list[str]:
         f"Commit `{summary['commit']}`, {summary['machine']}. Pooled vy RMSE [m/s] over all samples of the group "
         "(vx: pooled RMSE in the second table). FNN: each variant's network; a physics variant runs with the rear "
         "axle stiffness identified online (per car from a cold start, warm over its tests) and FNN_GIVEN with the "
-        "true one; PHYS: its physics prior alone; NAIVE: vy = 0 (vx: wheel-speed mean); OBS / OBS_ID: the EKF with "
-        "the true / the identified (yaw-rate fit on the car's dry step and sine steers) axle stiffness.",
+        "true one; PHYS: its physics prior alone; NAIVE: vy = 0 (vx: wheel-speed mean); TEXTBOOK_GIVEN: the "
+        "reference linear single-track Kalman filter of ../shared/real/README.md given the true axle stiffness; "
+        "OBS / OBS_ID: the EKF with the true / the identified (yaw-rate fit on the car's dry step and sine steers) "
+        "axle stiffness.",
         "",
     ]
     variants = summary["variants"]
@@ -305,7 +308,7 @@ def markdown(summary: dict) -> list[str]:
         )
     lines += ["Runs: " + "; ".join(runs) + ".", ""]
     groups = [g for g in first["groups"] if g.split("/")[0] in GROUPS]
-    ests = ("fnn", "fnn_given", "phys", "naive", "naive_undriven", "obs", "obs_id")
+    ests = ("fnn", "fnn_given", "phys", "naive", "naive_undriven", "textbook_given", "obs", "obs_id")
     previous = summary.get("previous", {}).get("scores", {}).get("fnn", {})
     for sig in ("vy", "vx"):
         header = ["group"] + (["previous default"] if previous else []) + [LABELS.get(v, v) for v in variants]
@@ -321,14 +324,15 @@ def markdown(summary: dict) -> list[str]:
             lines.append(row([g, *cells]))
         lines.append("")
     lines += ["## At the limit (true |sideslip| > 3 deg): sideslip error RMS [deg] / right sign [%]", ""]
-    header = ["group", "samples"] + [LABELS.get(v, v) for v in variants] + ["NAIVE", "OBS", "OBS_ID"]
+    references = [e for e in ("naive", "textbook_given", "obs", "obs_id") if e in first["scores"]]
+    header = ["group", "samples"] + [LABELS.get(v, v) for v in variants] + [e.upper() for e in references]
     lines += [*table(header)]
     for g in groups:
         limit = first["scores"]["naive"].get(g, {}).get("limit", {})
         if not limit.get("samples"):
             continue
         cells = []
-        for v, est in [(v, "fnn") for v in variants.values()] + [(first, e) for e in ("naive", "obs", "obs_id")]:
+        for v, est in [(v, "fnn") for v in variants.values()] + [(first, e) for e in references]:
             at = v["scores"].get(est, {}).get(g, {}).get("limit", {})
             cells.append(f"{at['beta_rms_deg']:.2f} / {100 * at['sign_share']:.1f}" if at.get("samples") else "-")
         lines.append(row([g, limit["samples"], *cells]))

@@ -233,7 +233,8 @@ def _identifiable(trained) -> set[str]:
 
 
 def test_evaluate_report_contract(trained, unseen, extended):
-    """evaluate() writes report.json: scores[est][group] (metrics.summarise) for every estimator and group, the
+    """evaluate() writes report.json: scores[est][group] (metrics.summarise) for every estimator and group (the
+    textbook filter given the true stiffness below vy = 0 and l_r r on the held-out and unseen tests), the
     groups counted from the tests' metadata, OBS_ID's unidentifiable cars counted in not_scored; the group
     statistics are those of the per-episode rows (NRMS mean / std, pooled RMSE and NRMS over the samples, the
     dynamic episodes), all against the unfiltered truth (NAIVE's vy RMSE is the rms of the recorded vy);
@@ -254,9 +255,15 @@ def test_evaluate_report_contract(trained, unseen, extended):
     assert first == sorted(first, reverse=True)
     assert ESTIMATORS == (
         "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "naive_undriven", "lr_r", "kf", "kf_given",
-        "obs", "obs_id", "rnn", "gru", "cnn",
+        "textbook_given", "obs", "obs_id", "rnn", "gru", "cnn",
     )  # fmt: skip
     assert set(report["scores"]) == RUN
+    vy = {
+        e: {g: report["scores"][e][g]["vy"]["rmse"] for g in ("heldout", "unseen")}
+        for e in ("textbook_given", "naive", "lr_r")
+    }
+    for g in ("heldout", "unseen"):  # the reference filter given the true stiffness: below a zero and a kinematic vy
+        assert vy["textbook_given"][g] < min(vy["naive"][g], vy["lr_r"][g]), g
     identified = _identifiable(trained)
     assert set(report["observer"]["identified_stiffness"]) == identified
     assert report["observer"]["tuning"] == training["observer"]["tuning"]
