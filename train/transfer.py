@@ -324,15 +324,18 @@ def markdown(summary: dict) -> list[str]:
             lines.append(row([g, *cells]))
         lines.append("")
     lines += ["## At the limit (true |sideslip| > 3 deg): sideslip error RMS [deg] / right sign [%]", ""]
-    references = [e for e in ("naive", "textbook_given", "obs", "obs_id") if e in first["scores"]]
-    header = ["group", "samples"] + [LABELS.get(v, v) for v in variants] + [e.upper() for e in references]
+    # each reference from the variant that ran it (OBS and OBS_ID run with the physics variant only)
+    owners = {e: next((v for v in variants.values() if e in v["scores"]), None)
+              for e in ("naive", "textbook_given", "obs", "obs_id")}  # fmt: skip
+    references = [(owner, e) for e, owner in owners.items() if owner is not None]
+    header = ["group", "samples"] + [LABELS.get(v, v) for v in variants] + [e.upper() for _, e in references]
     lines += [*table(header)]
     for g in groups:
         limit = first["scores"]["naive"].get(g, {}).get("limit", {})
         if not limit.get("samples"):
             continue
         cells = []
-        for v, est in [(v, "fnn") for v in variants.values()] + [(first, e) for e in references]:
+        for v, est in [(v, "fnn") for v in variants.values()] + references:
             at = v["scores"].get(est, {}).get(g, {}).get("limit", {})
             cells.append(f"{at['beta_rms_deg']:.2f} / {100 * at['sign_share']:.1f}" if at.get("samples") else "-")
         lines.append(row([g, limit["samples"], *cells]))
