@@ -310,24 +310,20 @@ def markdown(summary: dict) -> list[str]:
     groups = [g for g in first["groups"] if g.split("/")[0] in GROUPS]
     ests = ("fnn", "fnn_given", "phys", "naive", "naive_undriven", "textbook_given", "obs", "obs_id")
     previous = summary.get("previous", {}).get("scores", {}).get("fnn", {})
+    # each estimator beside the networks from the first variant that ran it (OBS, OBS_ID: the physics variant only)
+    owners = {e: v for e in ests[1:] for v in reversed(list(variants.values())) if e in v["scores"]}
     for sig in ("vy", "vx"):
         header = ["group"] + (["previous default"] if previous else []) + [LABELS.get(v, v) for v in variants]
-        extra = [e for e in ests[1:] if any(e in v["scores"] for v in variants.values())]
-        header += [e.upper() for e in extra]
+        header += [e.upper() for e in owners]
         lines += [f"## {sig} RMSE [m/s]", "", *table(header)]
         for g in groups:
             cells = [_cell({"fnn": previous}, "fnn", g, (sig, "rmse"))] if previous else []
             cells += [_cell(v["scores"], "fnn", g, (sig, "rmse")) for v in variants.values()]
-            for e in extra:
-                owner = next((v for v in variants.values() if e in v["scores"]), first)
-                cells.append(_cell(owner["scores"], e, g, (sig, "rmse")))
+            cells += [_cell(owner["scores"], e, g, (sig, "rmse")) for e, owner in owners.items()]
             lines.append(row([g, *cells]))
         lines.append("")
     lines += ["## At the limit (true |sideslip| > 3 deg): sideslip error RMS [deg] / right sign [%]", ""]
-    # each reference from the variant that ran it (OBS and OBS_ID run with the physics variant only)
-    owners = {e: next((v for v in variants.values() if e in v["scores"]), None)
-              for e in ("naive", "textbook_given", "obs", "obs_id")}  # fmt: skip
-    references = [(owner, e) for e, owner in owners.items() if owner is not None]
+    references = [(owners[e], e) for e in ("naive", "textbook_given", "obs", "obs_id") if e in owners]
     header = ["group", "samples"] + [LABELS.get(v, v) for v in variants] + [e.upper() for _, e in references]
     lines += [*table(header)]
     for g in groups:
