@@ -1,5 +1,5 @@
 """The linear single-track model as a test reference: a synthetic car (its own axle stiffness) driven by a steering
-function, exact (fine sub-steps), with the sensors the estimators read (for the observer's and identification's
+function, exact (fine sub-steps), with the sensors the estimators read (for the filters' and identification's
 tests)."""
 
 from __future__ import annotations

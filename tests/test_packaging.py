@@ -15,6 +15,7 @@ import pytest
 
 from train.config import FEATURE_FLAGS, PAPER_FEATURES, SHIPPED_FEATURES, TrainArgs, add_arguments, from_namespace
 from train.markdown import row, ruler, table
+from vvenv.errors import UnknownNameError
 from vvenv.estimation.features import FeatureSpec
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -151,16 +152,21 @@ def test_every_train_field_is_a_flag_with_its_help():
 
 def test_train_flags_set_what_they_name():
     argv = ["--data", "d", "--out", "m", "--epochs", "3", "--lr", "0.01", "--q", "4", "--raw", "--physics"]
-    argv += ["--asymmetric", "--baselines", "obs", "--exclude-vehicles", "escalade", "--no-progress"]
+    argv += ["--asymmetric", "--baselines", "gru", "--exclude-vehicles", "escalade", "--no-progress"]
     args = from_namespace(_parser().parse_args(argv))
     assert args == TrainArgs(
-        data=["d"], out="m", epochs=3, lr=0.01, symmetric=False, baselines=("obs",), progress=False,
+        data=["d"], out="m", epochs=3, lr=0.01, symmetric=False, baselines=("gru",), progress=False,
         exclude_vehicles=("escalade",), features=FeatureSpec(q=4, filter_inputs=False, kinematic=True, residual=True,
                                                                physics=True),
     )  # fmt: skip
     paper = from_namespace(_parser().parse_args(["--data", "d", "--out", "m", "--paper"]))
     assert paper == TrainArgs(data=["d"], out="m").replace(**PAPER_FEATURES)
     assert paper.features == FeatureSpec() and not paper.robust_scaling  # the paper's Eqs. (3), (4), (7)
+
+
+def test_an_unknown_baseline_is_refused_with_the_valid_names():
+    with pytest.raises(UnknownNameError, match="valid baselines: cnn, gru, rnn"):
+        from_namespace(_parser().parse_args(["--data", "d", "--out", "m", "--baselines", "obs"]))
 
 
 def test_training_json_args_keep_their_flat_keys():
@@ -174,8 +180,10 @@ def test_training_json_args_keep_their_flat_keys():
         "axle_stiffness", "physics", "symmetric", "robust_scaling", "augment", "test_share", "validation_share",
         "window", "baselines", "progress", "exclude_vehicles",
     ]  # fmt: skip
-    assert stored["history"] == 2 and stored["physics"] is True and stored["baselines"] == ["obs", "rnn", "gru", "cnn"]
+    assert stored["history"] == 2 and stored["physics"] is True and stored["baselines"] == ["rnn", "gru", "cnn"]
     assert TrainArgs.from_dict(stored) == args
+    # a model folder from before the EKF observer left the tables still reads ("obs" is dropped)
+    assert TrainArgs.from_dict({**stored, "baselines": ["obs", "rnn", "gru", "cnn"]}) == args
     with pytest.raises(TypeError):
         args.replace(no_such_field=1)
 

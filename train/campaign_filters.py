@@ -4,7 +4,7 @@ every episode from a cold start, beside vy = 0, l_r r and the textbook filter gi
 Rows (vy; vx in the second table):
 - VY0: vy = 0, vx the four wheels' mean (``wheel_speed.mean_wheel_vx``, the naive vx); LR_R: vy = l_r r.
 - TEXTBOOK_GIVEN: ``kalman.TEXTBOOK`` (the filter of ``../shared/real/README.md``) given the car's true dry
-  effective axle stiffness (compliance included; ``train.observer.true_stiffness``); KF_GIVEN the default-tuned
+  effective axle stiffness (compliance included; ``train.features.true_stiffness``); KF_GIVEN the default-tuned
   single-track filter given it; KF without it (the per-load prior).
 - REAR_AXLE: the default estimator (``--model default``), cold per episode; REAR_AXLE_CAR: the same with the
   evidence of the car's other tests pooled into its prior (``rear_axle.pooled_rear_stiffness``: leave one out,
@@ -38,9 +38,8 @@ from recorders import load_dataset
 from train.config import TrainArgs
 from train.data import split_groups
 from train.evaluate import report_groups, undriven_vx
-from train.features import DatasetError
+from train.features import DatasetError, true_stiffness
 from train.markdown import table
-from train.observer import true_stiffness
 from vvenv.estimation.features import INPUT_SIGNALS
 from vvenv.estimation.filter_estimator import REAR_AXLE_MODEL, filter_log
 from vvenv.estimation.kalman import TEXTBOOK, with_stiffness

@@ -8,10 +8,12 @@ import argparse
 import typing
 from dataclasses import MISSING, dataclass, field, fields, replace
 
+from vvenv.errors import UnknownNameError
 from vvenv.estimation.features import FeatureSpec
 
 __all__ = ["FEATURE_FLAGS", "PAPER_FEATURES", "SHIPPED_FEATURES", "TrainArgs", "add_arguments", "from_namespace"]
 
+BASELINES = ("rnn", "gru", "cnn")  # the sequence baselines (train.models) trained on the FNNs' features
 ROBUST_PERCENTILE = 99.9  # robust scaling: the 99.9th percentile of |x| replaces the maximum of Eq. (7) ...
 ROBUST_CLIP = 4.0  # ... and scaled features beyond 4 such percentiles (spikes) are clipped
 
@@ -73,7 +75,7 @@ class TrainArgs:
         test_share: share of the test groups held out (per row); validation_share: share of the remaining
             groups used for early stopping. A group is the tests sharing (row, vehicle, speed, surface, grade).
         window: input window [samples] of the sequence baselines.
-        baselines: which of rnn, gru, cnn, obs to train as well.
+        baselines: which of the sequence baselines (rnn, gru, cnn) to train as well.
         progress: progress bars.
         exclude_vehicles: vehicle names whose recordings are left out.
     """
@@ -100,12 +102,15 @@ class TrainArgs:
     test_share: float = _arg(0.1, "share of the test groups held out (per row)")
     validation_share: float = _arg(0.1, "share of the remaining test groups for early stopping")
     window: int = _arg(10, "input window [samples] of the sequence baselines")
-    baselines: tuple[str, ...] = _arg(("obs", "rnn", "gru", "cnn"), "baselines to train too (obs, rnn, gru, cnn)")
+    baselines: tuple[str, ...] = _arg(BASELINES, "sequence baselines to train too (rnn, gru, cnn)")
     progress: bool = _arg(True, "no progress bars", flag="--no-progress")
     exclude_vehicles: tuple[str, ...] = _arg(tuple, "leave out the recordings of these vehicles")
 
     def __post_init__(self):
         self.baselines, self.exclude_vehicles = tuple(self.baselines), tuple(self.exclude_vehicles)
+        for name in self.baselines:
+            if name not in BASELINES:
+                raise UnknownNameError("baseline", name, list(BASELINES))
 
     def replace(self, **changes) -> TrainArgs:
         """A copy with ``changes``, which may name ``FeatureSpec`` fields too (``kinematic=False``)."""
@@ -131,6 +136,8 @@ class TrainArgs:
     def from_dict(cls, stored: dict) -> TrainArgs:
         """The arguments of a ``training.json`` (``to_dict``)."""
         stored = dict(stored)
+        # "obs": the EKF observer of model folders before it left the tables (the textbook filter beat it)
+        stored["baselines"] = [b for b in stored.get("baselines", BASELINES) if b != "obs"]
         spec = replace(SHIPPED_FEATURES, **{k: stored.pop(k) for k in FEATURE_FLAGS if k in stored})
         return cls(**stored, features=spec)
 

@@ -87,11 +87,11 @@ def run_demo(args: DemoArgs) -> int:
     t = manifest["totals"]
     print(f"   {t['episodes']} episodes, {t['samples']} samples, {t['bytes'] / 1e6:.1f} MB in {out / 'data'}")
     print("\n2. Train the paper's two FNNs on it (10 x 10 Leaky ReLU, mirror symmetric; vy on the vx estimate)")
-    summary = train(TrainArgs(data=[str(out / "data")], out=str(out / "model"), epochs=args.epochs, baselines=("obs",)))
+    summary = train(TrainArgs(data=[str(out / "data")], out=str(out / "model"), epochs=args.epochs, baselines=()))
     print(f"   {summary['samples']} samples, FNNs trained in {summary['fnn_wall_s']:.0f} s")
     report = evaluate(out / "model", [str(out / "data")], plots=True, progress=False)
     print("   held-out NRMS [%] (a small demo campaign; `vvenv train` on all 203 tests does far better):")
-    for est in ("fnn", "naive", "lr_r", "kf", "kf_given", "textbook_given", "obs"):
+    for est in ("fnn", "naive", "lr_r", "kf", "kf_given", "textbook_given"):
         group = report["scores"].get(est, {}).get("heldout")
         if group:
             vx, vy = group["vx"], group["vy"]
@@ -107,12 +107,12 @@ def run_demo(args: DemoArgs) -> int:
     print("   given the published stiffness and the paper's networks (FNN)")
     for folder in real_folders() or [DEFAULT_REAL]:
         print("\n".join("   " + line for line in filters_markdown(score_folder(folder))) + "\n")
-    print("   The race car's logs, the shipped networks beside the EKF observer:")
+    print("   The race car's logs, the shipped networks beside the textbook filter:")
     for name in ("fnn", "physics"):
-        real = evaluate_real(name, obs_id=False)
+        real = evaluate_real(name)
         print(
             f"   {name:8} vy RMSE {real['fnn']['vy_rmse']:.3f} m/s (vy = 0: {real['naive']['vy_rmse']:.3f}, "
-            f"EKF with the published stiffness: {real['obs']['vy_rmse']:.3f})"
+            f"the textbook filter with the published stiffness: {real['textbook_given']['vy_rmse']:.3f})"
         )
     dlc = next(s for s in picked if s.row == "high_speed_dlc_dry")
     drive_png(dlc, out / "dlc.png")

@@ -268,12 +268,13 @@ def reliability_bins(error: np.ndarray, sigma: np.ndarray, bins: int = 10) -> di
     }
 
 
-def observer_rmse(report_path) -> dict:
-    """{group: (vx, vy) RMSE [m/s] of the model-based observer OBS} from an evaluation's ``report.json``
-    (``vvenv evaluate``, the same campaigns: its groups are the same episodes); {} without one."""
+def reference_rmse(report_path) -> dict:
+    """{group: (vx, vy) RMSE [m/s] of the reference textbook filter given the true stiffness (TEXTBOOK_GIVEN)}
+    from an evaluation's ``report.json`` (``vvenv evaluate``, the same campaigns: its groups are the same
+    episodes); {} without one."""
     if not report_path or not Path(report_path).exists():
         return {}
-    scores = json.loads(Path(report_path).read_text())["scores"].get("obs", {})
+    scores = json.loads(Path(report_path).read_text())["scores"].get("textbook_given", {})
     return {g: (v["vx"]["rmse"], v["vy"]["rmse"]) for g, v in scores.items()}
 
 
@@ -282,16 +283,17 @@ def episode_label(episode) -> str:
     return f"{m.get('vehicle')}, {m.get('maneuver')}, {m.get('speed_kph')} km/h, {m.get('surface')}"
 
 
-def markdown(result: dict, observer: dict | None = None) -> str:
-    """The calibration table of ``measure`` as Markdown; ``observer``: ``observer_rmse`` of the same groups."""
-    observer = observer or {}
+def markdown(result: dict, reference: dict | None = None) -> str:
+    """The calibration table of ``measure`` as Markdown; ``reference``: ``reference_rmse`` of the same groups."""
+    reference = reference or {}
     lines = [
         f"# Uncertainty of the estimator ensemble (measured at {result['commit'][:7]}, "
         f"{len(result['ensemble'].get('members', []))} members, calibration cars "
         f"{', '.join(result['ensemble'].get('calibration_cars', []))})",
         "",
         "Share of samples with |error| below 1 and 2 sigma per group (targets 68 ± 10 % and 95 ± 5 %), RMS sigma, "
-        "and the RMSE of the ensemble's mean beside the single estimator, the trivial estimates and the observer.",
+        "and the RMSE of the ensemble's mean beside the single estimator, the trivial estimates and the textbook "
+        "filter.",
         "",
         *table(
             [
@@ -299,17 +301,17 @@ def markdown(result: dict, observer: dict | None = None) -> str:
                 "episodes",
                 "vx within 1σ / 2σ [%]",
                 "vx RMS σ",
-                "vx RMSE: ensemble / single / wheels / OBS",
+                "vx RMSE: ensemble / single / wheels / TEXTBOOK_GIVEN",
                 "vy within 1σ / 2σ [%]",
                 "vy RMS σ",
-                "vy RMSE: ensemble / single / vy = 0 / OBS",
+                "vy RMSE: ensemble / single / vy = 0 / TEXTBOOK_GIVEN",
             ]
         ),  # fmt: skip
     ]
     for g, r in result["groups"].items():
         x, y = r["vx"], r["vy"]
-        obs = observer.get(g)
-        ox, oy = (f"{obs[0]:.3f}", f"{obs[1]:.3f}") if obs else ("-", "-")
+        ref = reference.get(g)
+        ox, oy = (f"{ref[0]:.3f}", f"{ref[1]:.3f}") if ref else ("-", "-")
         lines.append(
             f"| {g} | {r['episodes']} | {100 * x['within_1_sigma']:.1f} / {100 * x['within_2_sigma']:.1f} | "
             f"{x['rms_sigma']:.3f} | {x['rmse']:.3f} / {x['rmse_single']:.3f} / {x['rmse_naive']:.3f} / {ox} | "
@@ -319,8 +321,9 @@ def markdown(result: dict, observer: dict | None = None) -> str:
     lines.append("")
     lines.append(
         "RMSE [m/s] against the simulator's unfiltered truth. single: the shipped estimator (trained on every "
-        "training car, the calibration cars included); wheels: mean R_eff w_i; OBS: the EKF given the true axle "
-        "stiffness, from the evaluation's report.json (same episodes; '-': not in it)."
+        "training car, the calibration cars included); wheels: mean R_eff w_i; TEXTBOOK_GIVEN: the reference "
+        "textbook Kalman filter given the true axle stiffness, from the evaluation's report.json (same episodes; "
+        "'-': not in it)."
     )
     cal = result["calibration"]
     lines.append("")
@@ -407,7 +410,7 @@ def run(args) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     write_atomic(out / "uncertainty.json", json.dumps(result, indent=1))
-    text = markdown(result, observer_rmse(args.observer_report))
+    text = markdown(result, reference_rmse(args.reference_report))
     write_atomic(out / "uncertainty.md", text)
     plot(result, traces, out / "uncertainty.png")
     print(text)

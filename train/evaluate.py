@@ -1,7 +1,7 @@
 """Evaluation: every estimator of a trained model (the FNNs, the trivial estimates, the RNN / GRU / CNN baselines,
-the EKF observer given and identifying the stiffness) scored against the unfiltered truth on the held-out test
-groups and the unseen-vehicle campaigns (``evaluate_model``: the scores, nothing written; ``train.reporting``
-writes them)."""
+the single-track Kalman filters, the reference textbook filter given the stiffness) scored against the unfiltered
+truth on the held-out test groups and the unseen-vehicle campaigns (``evaluate_model``: the scores, nothing
+written; ``train.reporting`` writes them)."""
 
 from __future__ import annotations
 
@@ -27,9 +27,8 @@ from train.features import (
     with_true_stiffness,
 )
 from train.models import load_baselines, predict_sequence, sequence_latency_us
-from train.observer import ObserverTuning, identify_stiffness, run_ekf, true_stiffness
 from vvenv.estimation import EstimatorArtifact
-from vvenv.estimation.features import AXLE_STIFFNESS, INPUT_SIGNALS, physics_prior, wheel_velocity
+from vvenv.estimation.features import INPUT_SIGNALS, physics_prior, wheel_velocity
 from vvenv.estimation.filter_estimator import filter_log
 from vvenv.estimation.kalman import TEXTBOOK, with_stiffness
 from vvenv.estimation.metrics import score_episode, summarise
@@ -38,9 +37,8 @@ from vvenv.provenance import source_commit
 from vvenv.simulator.analysis import effective_axle_stiffness
 from vvenv.simulator.vehicles import UNSEEN_VEHICLES, vehicle_from_dict
 
-# naive: vx = mean R_eff w_i, vy = 0 (the bar); obs: the EKF given the car's true dry axle stiffness (an upper
-# bound); obs_id: the EKF with the stiffness identified from the car's own dry step / sine steer tests.
-# fnn_id: an FNN with the rear-axle stiffness input given the identified stiffness instead of the true one.
+# naive: vx = mean R_eff w_i, vy = 0 (the bar); lr_r: vy = l_r r; kf, kf_given, textbook_given: ``kalman_rows``.
+# fnn_id (real logs, a physics model): the stiffness held at what the car's other logs identify.
 # A physics model (``FeatureSpec.physics``): fnn runs with the stiffness identified online (what a new car gets),
 # fnn_given with the car's true dry effective axle stiffness given; phys and phys_given are its prior alone
 # (``vvenv.estimation.identify.PhysicsVy``), the physics without the network.
@@ -48,17 +46,13 @@ from vvenv.simulator.vehicles import UNSEEN_VEHICLES, vehicle_from_dict
 # one; all four of an all-wheel drive), vy = 0: the trivial vx a vehicle team would try first.
 ESTIMATORS = (
     "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "naive_undriven", "lr_r", "kf", "kf_given",
-    "textbook_given", "obs", "obs_id", "rnn", "gru", "cnn"
+    "textbook_given", "rnn", "gru", "cnn"
 )  # fmt: skip
 
 
-def estimate_episode(
-    episode, artifact: EstimatorArtifact, baselines: dict, observer: dict, window: int, identification=None
-):
+def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, window: int, identification=None):
     """Estimates of every estimator for one episode, {name: (vx_hat, vy_hat)} [m/s], and its signals.
-    ``observer``: {"tuning": ObserverTuning, "identified": {vehicle: (C_f, C_r)}, "left_out": {episode id:
-    (C_f, C_r) or None}} (or empty: no OBS); an episode of a vehicle without identified stiffness gets no
-    OBS_ID estimate (it is counted, not guessed). ``identification``: for a physics model, {"identified",
+    ``identification``: for a physics model, {"identified",
     "given"}: (C_r, g k) per sample of the online identification (``online_stiffness``) without and with the
     car's stiffness given (None, or a key missing: identified on this episode alone); "given" is the car's true
     dry effective stiffness for a recording, the vehicle parameters' for a car that carries it."""
@@ -88,31 +82,23 @@ def estimate_episode(
     fx, fy = artifact.scale_vx(fx), artifact.scale_vy(fy)
     for kind, (mx, my) in baselines.items():
         out[kind] = (predict_sequence(mx, fx, window) + prior, predict_sequence(my, fy, window) + prior_y)
-    if observer:
-        out["obs"] = run_ekf(s, true_stiffness(s.vehicle), observer["tuning"])
-        identified = observer["identified"].get(episode.metadata.get("vehicle"))
-        identified = observer.get("left_out", {}).get(episode_id(episode), identified)
-        if identified is not None:
-            out["obs_id"] = run_ekf(s, identified, observer["tuning"])
-            if spec.axle_stiffness:
-                s_id = replace(s, vehicle={**s.vehicle, AXLE_STIFFNESS: identified[1]})
-                out["fnn_id"] = (vx_hat, artifact.estimate_vy(vy_features(s_id, vx_hat, spec)))
     return out, s
 
 
 def kalman_rows(episode, s) -> dict:
     """The single-track Kalman filter's rows (``vvenv.estimation.kalman``) of one episode: "kf" from its prior
-    stiffness, as ``vvenv estimate --model kf`` on a params.json without one, "kf_given" with the car's true dry
-    effective axle stiffness (as OBS; ``train.observer.true_stiffness``) and "textbook_given" the reference filter of
-    ``../shared/real/README.md`` (``kalman.TEXTBOOK``) given the same, where the car has one."""
+    stiffness, as ``vvenv estimate --model kf`` on a params.json without one, "kf_given" with the stiffness a
+    vehicle team would give (``given_stiffness``: a real car's published values, a recording's true dry effective
+    axle stiffness) and "textbook_given" the reference filter of ``../shared/real/README.md`` (``kalman.TEXTBOOK``)
+    given the same, where the car has one."""
     car = {k: s.vehicle[k] for k in VEHICLE_PARAMS}
     signals = {c: episode.select([c])[:, 0] for c in INPUT_SIGNALS}
     kf = filter_log(car, signals)
     out = {"kf": (kf["vx"], kf["vy"])}
-    try:
-        given_car = with_stiffness(car, *true_stiffness(s.vehicle))
-    except (KeyError, TypeError, ValueError):  # a car without a simulator model (a real log): no truth
+    given = given_signals(s)
+    if given is None:
         return out
+    given_car = with_stiffness(car, given.vehicle[FRONT_KEY], given.vehicle[REAR_KEY])
     for name, tuning in (("kf_given", None), ("textbook_given", TEXTBOOK)):
         given = filter_log(given_car, signals, tuning)
         out[name] = (given["vx"], given["vy"])
@@ -204,7 +190,7 @@ def without_stiffness(s):
 def given_signals(s):
     """The signals with the stiffness a vehicle team would give: the vehicle parameters' own (a real car's
     published values), else a recording's true dry effective axle stiffness; None without either."""
-    if REAR_KEY in s.vehicle:
+    if REAR_KEY in s.vehicle and FRONT_KEY in s.vehicle:
         return s
     return with_true_stiffness(s) if "tire" in s.vehicle else None
 
@@ -236,37 +222,6 @@ def online_stiffness(artifact: EstimatorArtifact, episodes) -> dict[str, dict]:
     return out
 
 
-def identify_observer(episodes, spec: FeatureSpec, scored) -> tuple[dict, dict]:
-    """The axle stiffness [N/rad] the observer identifies per vehicle from that car's dry step and sine steer
-    tests among ``episodes`` (sensor signals only; vehicles without such tests are left out), and for each
-    ``scored`` episode that is itself one of those tests, the stiffness identified from the others (an
-    episode is never scored with a stiffness fitted to it): ({vehicle: (C_f, C_r)}, {episode id: ...})."""
-    by_vehicle = {
-        v: [(episode_id(e), episode_signals(e, spec)) for e in tests]
-        for v, tests in sorted(stiffness_sources(episodes).items())
-    }
-    identified = {
-        v: tuple(float(c) for c in identify_stiffness([s for _, s in tests])) for v, tests in by_vehicle.items()
-    }
-    left_out = {}
-    for e in scored:
-        tests = by_vehicle.get(e.metadata.get("vehicle"), [])
-        if any(i == episode_id(e) for i, _ in tests):
-            others = [s for i, s in tests if i != episode_id(e)]
-            left_out[episode_id(e)] = tuple(float(c) for c in identify_stiffness(others)) if others else None
-    return identified, left_out
-
-
-def stiffness_sources(episodes) -> dict[str, list]:
-    """Per vehicle name, its dry step-steer and sine-steer tests: what the observer's identification may use."""
-    out: dict[str, list] = {}
-    for e in episodes:
-        m = e.metadata
-        if m.get("surface") == "dry" and m.get("maneuver") in ("step_steer", "sine_steer") and not m.get("grade"):
-            out.setdefault(m.get("vehicle"), []).append(e)
-    return out
-
-
 def evaluate_model(
     model_dir,
     data: list[str],
@@ -275,16 +230,13 @@ def evaluate_model(
     progress: bool = True,
     far_data: list[str] = (),
     outside_data: list[str] = (),
-    observer: bool = True,
 ) -> tuple[dict, dict]:
     """Evaluate every estimator of ``model_dir`` on the held-out test groups of ``data`` (the split saved with
     the model), on all episodes of ``unseen_data`` (the paper's unseen-vehicle protocol), of ``extended_data``
     (the extended unseen campaign), of ``far_data`` (the ``far`` campaign of the wide population: groups per
-    surface and band of rear stiffness) and of ``outside_data`` (stiffness beyond the training range).
-    ``observer=False`` leaves OBS and OBS_ID out (they do not depend on the networks: a comparison of several
-    models runs them once). Returns (the report: what ``report.json`` holds, with every non-finite number as
-    None; {trace name: (episode, signals, estimates)}: the first episode of each manoeuvre and campaign, for
-    the plots); writes nothing."""
+    surface and band of rear stiffness) and of ``outside_data`` (stiffness beyond the training range). Returns
+    (the report: what ``report.json`` holds, with every non-finite number as None; {trace name: (episode,
+    signals, estimates)}: the first episode of each manoeuvre and campaign, for the plots); writes nothing."""
     training, artifact, baselines = load_model(model_dir)
     args = training["args"]
     test_ids = set(training["test_ids"])
@@ -292,7 +244,6 @@ def evaluate_model(
     episodes = [(e, "heldout") for e in found if episode_id(e) in test_ids]
     if len(episodes) != len(test_ids):
         raise DatasetError(f"{len(test_ids) - len(episodes)} held-out episodes of {model_dir} are not in {list(data)}")
-    every = list(found)
     for kind, folders in (
         ("unseen", unseen_data),
         ("extended", extended_data),
@@ -302,27 +253,12 @@ def evaluate_model(
         if folders:
             more, _ = load_episodes(folders)
             episodes += [(e, kind) for e in more]
-            every += more
-    use_observer, observer = observer, {}
-    if use_observer and training.get("observer"):
-        # Identification may use any car's own dry step / sine tests: a vehicle team drives them on every
-        # new car. Held-out Table 2 tests are not used, and no episode is scored with a fit to itself.
-        sources = [e for e in every if episode_id(e) not in test_ids]
-        spec = FeatureSpec.from_dict(artifact.spec)
-        identified, left_out = identify_observer(sources, spec, [e for e, _ in episodes])
-        observer = {
-            "tuning": ObserverTuning(**training["observer"]["tuning"]),
-            "identified": identified,
-            "left_out": left_out,
-        }
     scores: dict[str, dict[str, list]] = {est: {} for est in ESTIMATORS}
     missing: dict[str, dict[str, int]] = {est: {} for est in ESTIMATORS}
     per_episode, traces = [], {}
     c_rear = online_stiffness(artifact, [e for e, _ in episodes])
     for episode, kind in tqdm(episodes, desc="evaluate", unit="episode", disable=not progress):
-        estimates, s = estimate_episode(
-            episode, artifact, baselines, observer, args["window"], c_rear.get(episode_id(episode))
-        )
+        estimates, s = estimate_episode(episode, artifact, baselines, args["window"], c_rear.get(episode_id(episode)))
         vx, vy = s.truth
         groups = report_groups(episode, kind)
         row = {"file": str(episode.path), "test_id": episode_id(episode), "groups": groups}
@@ -341,10 +277,7 @@ def evaluate_model(
         if key not in traces:
             traces[key] = (episode, s, estimates)
     # The estimators this evaluation runs; any episode one of them could not score is reported.
-    applicable = {"fnn", "naive", "naive_undriven", "lr_r", "kf", "kf_given", "textbook_given", *baselines} | (
-        {"obs", "obs_id"} if observer else set()
-    )
-    applicable |= {"fnn_id"} if observer and artifact.spec.get("axle_stiffness") else set()
+    applicable = {"fnn", "naive", "naive_undriven", "lr_r", "kf", "kf_given", "textbook_given", *baselines}
     applicable |= {"fnn_given", "phys", "phys_given"} if artifact.spec.get("physics") else set()
     order = {g: i for i, g in enumerate(dict.fromkeys(g for r in per_episode for g in r["groups"]))}
     groups = sorted(order, key=lambda g: (g.split("/")[0] != "heldout", g.split("/")[0], "/" in g, order[g]))
@@ -364,11 +297,6 @@ def evaluate_model(
                 sig: {k: log[k] for k in ("epochs", "best_epoch", "samples_seen", "wall_s")} for sig, log in by.items()
             }
             for est, by in training.get("budgets", {}).items()
-        },
-        "observer": {
-            "tuning": training.get("observer", {}).get("tuning"),
-            "identified_stiffness": {k: list(v) for k, v in observer.get("identified", {}).items()},
-            "left_out_stiffness": {k: v and list(v) for k, v in observer.get("left_out", {}).items()},
         },
         "training": {
             "fnn_wall_s": training["fnn_wall_s"],

@@ -42,6 +42,7 @@ __all__ = [
     "episode_signals",
     "online_identification",
     "physics_vy",
+    "true_stiffness",
     "with_true_stiffness",
     "vx_feature_names",
     "vx_features",
@@ -175,11 +176,19 @@ def online_identification(
     return out
 
 
+def true_stiffness(vehicle: dict) -> tuple[float, float]:
+    """A recorded car's true dry effective axle cornering stiffness C_f', C_r' [N/rad] (compliance steer
+    included; ``vehicle``: the episode's simulator parameters): what the "given" rows are told, whatever the road
+    (they never know the surface)."""
+    c_f, c_r = effective_axle_stiffness(vehicle_from_dict(vehicle), "dry")
+    return float(c_f), float(c_r)
+
+
 def with_true_stiffness(s: EpisodeSignals) -> EpisodeSignals:
     """The episode's signals with its car's true dry effective axle stiffness given in the vehicle parameters
     (``front_axle_stiffness``, ``rear_axle_stiffness``; compliance steer included): the "given" variant."""
-    c_f, c_r = effective_axle_stiffness(vehicle_from_dict(s.vehicle), "dry")
-    return replace(s, vehicle={**s.vehicle, FRONT_KEY: float(c_f), REAR_KEY: float(c_r)})
+    c_f, c_r = true_stiffness(s.vehicle)
+    return replace(s, vehicle={**s.vehicle, FRONT_KEY: c_f, REAR_KEY: c_r})
 
 
 def vy_features(s: EpisodeSignals, vx_hat: np.ndarray, spec: FeatureSpec, vy_phys=None) -> np.ndarray:

@@ -2,13 +2,12 @@
 produced (``TrainedModel``); nothing is written here (``save_model`` writes the model folder).
 
 The vx FNN first (Eq. 3), then the vy FNN on the vx FNN's estimate (Eq. 4, Section 2.3), the RNN / GRU / CNN
-baselines on the same features and samples with the same stopping rule, and the EKF observer's tuning (OBS).
+baselines on the same features and samples with the same stopping rule.
 """
 
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -27,10 +26,8 @@ from train.features import (
     vy_features,
 )
 from train.models import Windows, fit_fnn, fit_sequence, parameter_count, save_baselines
-from train.observer import true_stiffness, tune_ekf
 from vvenv.estimation import EstimatorArtifact
 from vvenv.estimation.features import mirror_map, wheel_velocity
-from vvenv.estimation.metrics import nrms
 from vvenv.files import write_atomic
 from vvenv.provenance import source_commit
 
@@ -48,7 +45,6 @@ class TrainedModel:
     Attributes:
         artifact: the two FNNs with their feature spec and Eq. (7) scales (what ``estimator.npz`` holds).
         baselines: {kind: (vx model, vy model)} of the sequence baselines (torch modules; rnn, gru, cnn).
-        observer: the EKF's tuning {"tuning", "report", "wall_s"} ({} without OBS).
         history: per network the training log {estimator: {"vx": log, "vy": log}} (``models.fit_network``).
         args: the arguments it was trained with; split: the episodes by role.
         samples: training samples (augmented copies included).
@@ -56,7 +52,6 @@ class TrainedModel:
 
     artifact: EstimatorArtifact
     baselines: dict
-    observer: dict
     history: dict
     args: TrainArgs
     split: Split
@@ -147,7 +142,7 @@ def fit(args: TrainArgs, split: Split) -> TrainedModel:
 
     # Baselines on the same samples (the same features, scaled alike), with the same stopping rule.
     baselines = {}
-    for kind in (k for k in args.baselines if k in ("rnn", "gru", "cnn")):
+    for kind in args.baselines:
         wx = Windows([vx_scaler(f) for f in fx], args.window)
         wx_val = Windows([vx_scaler(f) for f in fx_val], args.window)
         mx, log_x = fit_sequence(kind, wx, target, wx_val, target_val, args, args.seed, "vx")  # as the FNN's
@@ -156,13 +151,7 @@ def fit(args: TrainArgs, split: Split) -> TrainedModel:
         my, log_y = fit_sequence(kind, wy, y_vy, wy_val, y_vy_val, args, args.seed + 1, "vy")
         baselines[kind] = (mx, my)
         history[kind] = {"vx": log_x, "vy": log_y}
-    observer = {}
-    if "obs" in args.baselines:
-        t0 = time.perf_counter()
-        subset = [base[i] for i in rng.permutation(len(base))[: min(40, len(base))]]
-        tuning, report = tune_ekf(subset, [true_stiffness(s.vehicle) for s in subset], nrms)
-        observer = {"tuning": asdict(tuning), "report": report, "wall_s": time.perf_counter() - t0}
-    return TrainedModel(artifact, baselines, observer, history, args, split, int(len(y_vx)))
+    return TrainedModel(artifact, baselines, history, args, split, int(len(y_vx)))
 
 
 def _vehicles(episodes) -> list:
@@ -171,8 +160,8 @@ def _vehicles(episodes) -> list:
 
 def training_summary(model: TrainedModel, excluded: list[dict] = (), wall_s: float = 0.0) -> dict:
     """What ``training.json`` holds: the arguments, the split, the excluded recordings (``excluded``), the
-    samples, the training logs and times (``wall_s`` [s]: the whole run), the observer's tuning, the parameter
-    counts and the training vehicles."""
+    samples, the training logs and times (``wall_s`` [s]: the whole run), the parameter counts and the training
+    vehicles."""
     split, history = model.split, model.history
     vx, vy = model.artifact.vx, model.artifact.vy
     return {
@@ -189,7 +178,6 @@ def training_summary(model: TrainedModel, excluded: list[dict] = (), wall_s: flo
         "fnn_wall_s": history["fnn"]["vx"]["wall_s"] + history["fnn"]["vy"]["wall_s"],
         "wall_s": wall_s,
         "budgets": history,
-        "observer": model.observer,
         "parameters": {
             "fnn": {"vx": vx.parameters, "vy": vy.parameters},
             **{k: {"vx": parameter_count(a), "vy": parameter_count(b)} for k, (a, b) in model.baselines.items()},

@@ -2,7 +2,7 @@
 read and write model folders, composed of the parts that do not.
 
 ``train(TrainArgs(...))`` loads the recordings (``train.data``), holds out whole test groups and a validation
-share of the rest (``train.data.split``), fits the FNNs, the RNN / GRU / CNN baselines and the observer's tuning
+share of the rest (``train.data.split``), fits the FNNs and the RNN / GRU / CNN baselines
 (``train.fit.fit``) and writes the model folder (``train.fit.save_model``: ``estimator.npz``, ``baselines.pt``,
 ``split.json``, ``training.json``). ``evaluate(model_dir, data)`` scores every estimator
 (``train.evaluate.evaluate_model``) and writes ``report.md``, ``report.json`` and PNG plots
@@ -45,13 +45,10 @@ def evaluate(
     progress: bool = True,
     far_data: list[str] = (),
     outside_data: list[str] = (),
-    observer: bool = True,
 ) -> dict:
     """Evaluate every estimator of ``model_dir`` (``train.evaluate.evaluate_model``: the held-out test groups of
     ``data``, the unseen, extended, far and outside campaigns) and write ``report.json``, ``report.md`` and, with
     ``plots``, the trace PNGs into it; returns the report."""
-    report, traces = evaluate_model(
-        model_dir, data, unseen_data, extended_data, progress, far_data, outside_data, observer
-    )
+    report, traces = evaluate_model(model_dir, data, unseen_data, extended_data, progress, far_data, outside_data)
     write_report(Path(model_dir), report, traces, plots)
     return report

@@ -1,5 +1,5 @@
-"""Real-car logs in the evaluation: the estimators on logs the project never simulated, beside vy = 0 and the
-EKF observer (OBS) with the stiffness given and identified.
+"""Real-car logs in the evaluation: the estimators on logs the project never simulated, beside vy = 0, l_r r and the
+reference textbook Kalman filter given the published stiffness.
 
 A real-log folder (``tests/fixtures/real/revs_ferrari_250lm``, its README: source, licence, what is
 synthesized) holds pieces ``*.csv.gz`` of one car with the columns ``t`` (or ``time``) [s], the estimator's
@@ -14,9 +14,9 @@ Estimators (pooled over all samples, per-piece NRMS, sideslip error):
   pieces in order (they are consecutive parts of one session); FNN_ID given the stiffness identified from the
   other pieces (what ``vvenv identify`` on the car's earlier logs gives; a piece never sees its own fit);
   FNN_GIVEN with the published stiffness; PHYS / PHYS_GIVEN its physics prior alone.
-- OBS: the EKF of ``train.observer`` with the published stiffness; OBS_ID with the stiffness identified from
-  the other pieces by ``train.observer.identify_stiffness`` (leave-one-out: a piece is never scored with a fit
-  that saw it). Default ``ObserverTuning`` unless a tuning is given (the trained model's).
+- LR_R: vy = l_r r; KF: the single-track Kalman filter from its prior stiffness; KF_GIVEN and TEXTBOOK_GIVEN:
+  the same and the reference filter of ``../shared/real/README.md`` given the published stiffness
+  (``train.evaluate.kalman_rows``).
 """
 
 from __future__ import annotations
@@ -33,7 +33,6 @@ from recorders.mcap_io import Episode
 from train.evaluate import ESTIMATORS, estimate_episode, online_stiffness, without_stiffness
 from train.features import DatasetError, online_identification, physics_vy, vy_features
 from train.markdown import table
-from train.observer import ObserverTuning, identify_stiffness, run_ekf
 from vvenv.estimation import EstimatorArtifact, load_estimator
 from vvenv.estimation.features import FeatureSpec
 from vvenv.estimation.metrics import DYNAMIC_PEAK, SIDESLIP_MIN_SPEED, nrms
@@ -81,16 +80,15 @@ def load_real_logs(folder=DEFAULT_REAL) -> tuple[list[Episode], dict | None]:
     return episodes, stiffness
 
 
-def evaluate_real(model="fnn", folder=DEFAULT_REAL, tuning: ObserverTuning | None = None, obs_id: bool = True):
+def evaluate_real(model="fnn", folder=DEFAULT_REAL):
     """Scores of every estimator on a real-log folder: {estimator: {"vy_rmse", "vx_rmse" [m/s], "vy_nrms" [%]
     (per-piece mean), "vy_nrms_pieces", "beta_rms_deg", "pieces"}} plus "identified" (the physics model's rear
-    stiffness after each piece [N/rad]) and "obs_id_stiffness"."""
+    stiffness after each piece [N/rad]) and "left_out_stiffness" (FNN_ID's)."""
     episodes, published = load_real_logs(folder)
     artifact = load_estimator(model)
     if not isinstance(artifact, EstimatorArtifact):
         raise DatasetError("evaluate_real takes one estimator (an estimator.npz), not an ensemble")
     spec = FeatureSpec.from_dict(artifact.spec)
-    tuning = tuning or ObserverTuning()
     if published:  # the "given" rows read the published values from the vehicle parameters
         given = {FRONT_KEY: float(published[FRONT_KEY]), REAR_KEY: float(published[REAR_KEY])}
         episodes = [
@@ -100,9 +98,7 @@ def evaluate_real(model="fnn", folder=DEFAULT_REAL, tuning: ObserverTuning | Non
     estimates, signals = [], []
     for episode in episodes:
         ident = identification.get(episode.metadata["test_id"])
-        out, s = estimate_episode(episode, artifact, {}, {}, 1, ident)
-        if published:
-            out["obs"] = run_ekf(s, (published[FRONT_KEY], published[REAR_KEY]), tuning)
+        out, s = estimate_episode(episode, artifact, {}, 1, ident)
         estimates.append(out)
         signals.append(s)
     loo_stiffness = []
@@ -120,19 +116,12 @@ def evaluate_real(model="fnn", folder=DEFAULT_REAL, tuning: ObserverTuning | Non
             held = replace(s, vehicle={**s.vehicle, REAR_KEY: c_rear, ROLL_KEY: math.degrees(roll)})
             fy = vy_features(s, out["fnn"][0], spec, physics_vy(held, out["fnn"][0]))
             out["fnn_id"] = (out["fnn"][0], artifact.estimate_vy(fy))
-    obs_id_stiffness = []
-    if obs_id and len(signals) > 1:
-        for i, out in enumerate(estimates):
-            fitted = identify_stiffness([s for j, s in enumerate(signals) if j != i])
-            obs_id_stiffness.append(fitted)
-            out["obs_id"] = run_ekf(signals[i], fitted, tuning)
     result = {}
     for est in ESTIMATORS:
         if not all(est in out for out in estimates):
             continue
         result[est] = scores([s.truth for s in signals], [out[est] for out in estimates])
     result["identified"] = [float(i["identified"][0][-1]) for i in identification.values()]
-    result["obs_id_stiffness"] = [list(map(float, c)) for c in obs_id_stiffness]
     result["left_out_stiffness"] = loo_stiffness
     result["published"] = published
     result["pieces"] = [e.metadata["test_id"] for e in episodes]

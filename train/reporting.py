@@ -80,7 +80,7 @@ def _ratio(report: dict, est: str, ref: str, g: str, sig: str) -> str:
 
 def markdown(report: dict) -> str:
     """``report.md``: per signal the tables of every metric (estimators as columns, groups as rows, the FNN's
-    ratios to NAIVE, OBS and OBS_ID), the sideslip tables, the training budgets, latency and size."""
+    ratios to NAIVE and TEXTBOOK_GIVEN), the sideslip tables, the training budgets, latency and size."""
     present = [e for e in ESTIMATORS if e in report["scores"]]
     names = [e.upper() for e in present]
     groups, scores = report["groups"], report["scores"]
@@ -90,12 +90,10 @@ def markdown(report: dict) -> str:
         f"Split: {report.get('split')}. Truth: {report['truth']}.",
         "",
         "NAIVE: vx = mean of the four R_eff omega_i (raw wheel speeds, catalog R_eff), vy = 0: the bar every",
-        "estimator must clear. OBS: an EKF on the single-track model (wheel-speed and lateral-acceleration updates)",
-        "given the car's true dry axle cornering stiffness (an upper bound: a vehicle team does not know it);",
-        "OBS_ID: the same EKF with the stiffness identified from the car's own dry step / sine steer tests (yaw",
-        "rate and steering only). FNN/NAIVE and FNN/OBS: ratios of the pooled RMSE; below 1 the FNN is better.",
-        "LR_R: vy = l_r r. KF: the single-track Kalman filter with its prior stiffness (`--model kf`); KF_GIVEN: given",
-        "the true stiffness; TEXTBOOK_GIVEN: the reference linear filter of ../shared/real/README.md given it.",
+        "estimator must clear. LR_R: vy = l_r r. KF: the single-track Kalman filter with its prior stiffness",
+        "(`--model kf`); KF_GIVEN: given the car's true dry effective axle cornering stiffness (a vehicle team does",
+        "not know it); TEXTBOOK_GIVEN: the reference linear filter of ../shared/real/README.md given it.",
+        "FNN/NAIVE and FNN/TEXTBOOK: ratios of the pooled RMSE; below 1 the FNN is better.",
         "",
     ]
     if "phys" in present:
@@ -111,9 +109,9 @@ def markdown(report: dict) -> str:
             rows = []
             for g in groups:
                 cells = [cell(scores[e][g][sig]) if g in scores[e] else "-" for e in present]
-                ratios = [_ratio(report, "fnn", ref, g, sig) for ref in ("naive", "obs", "obs_id")]
+                ratios = [_ratio(report, "fnn", ref, g, sig) for ref in ("naive", "textbook_given")]
                 rows.append([g, scores["fnn"][g]["episodes"], *cells, *ratios])
-            header = ["group", "episodes", *names, "FNN/NAIVE", "FNN/OBS", "FNN/OBS_ID"]
+            header = ["group", "episodes", *names, "FNN/NAIVE", "FNN/TEXTBOOK"]
             lines += [f"{title}:", "", *table(header, rows), ""]
     beta = [
         [g] + [fmt_number(scores[e][g]["beta_rms_deg"], 2) if g in scores[e] else "-" for e in present] for g in groups
@@ -136,7 +134,7 @@ def markdown(report: dict) -> str:
             cells.append(f"{at['beta_rms_deg']:.2f} / {100 * at['sign_share']:.1f}" if at.get("samples") else "-")
         lines.append(row([g, limit["samples"], *cells]))
     if report["not_scored"]:
-        lines += ["", "Episodes an estimator could not score (no identification tests of that car):", ""]
+        lines += ["", "Episodes an estimator could not score (a car without the stiffness the given rows need):", ""]
         for est, by in report["not_scored"].items():
             lines.append(f"- {est.upper()}: " + ", ".join(f"{g} {n}" for g, n in by.items()))
     budgets = [

@@ -2,9 +2,8 @@
 hybrid (``FeatureSpec.physics``), trained on the same data (Table 2 and the wide training fleet), scored side by
 side on the held-out tests, the paper's unseen-vehicle protocol, the extended campaign, ``far`` (the wide
 population's unseen cars, by surface and band of rear stiffness), ``outside`` (stiffness beyond the training
-range) and the real race-car log, each beside vy = 0, the reference textbook Kalman filter given the car's true
-stiffness (TEXTBOOK_GIVEN) and the EKF observer with the stiffness given (OBS) and identified (OBS_ID). ``python -m
-train.transfer --help``.
+range) and the real race-car log, each beside vy = 0 and the reference textbook Kalman filter given the car's true
+stiffness (TEXTBOOK_GIVEN). ``python -m train.transfer --help``.
 
 Writes ``<out>/transfer.json`` and ``<out>/transfer.md`` (and each model's own report in ``<out>/<variant>/``).
 """
@@ -27,7 +26,6 @@ from train.data import car_of, episode_id, load_episodes
 from train.evaluate import estimate_episode, online_stiffness, report_groups, without_stiffness
 from train.features import episode_signals, online_identification, physics_vy, vx_features, vy_features
 from train.markdown import row, table
-from train.observer import ObserverTuning
 from train.pipeline import evaluate, train
 from train.real_logs import DEFAULT_REAL, evaluate_real, load_real_logs, real_markdown
 from vvenv.estimation import EstimatorArtifact, load_estimator
@@ -58,21 +56,19 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
         if variants and name not in variants:
             continue
         started = time.time()
-        args = TrainArgs(data=list(data), out=str(out / name), baselines=("obs",), progress=False).replace(**changes)
+        args = TrainArgs(data=list(data), out=str(out / name), baselines=(), progress=False).replace(**changes)
         args = args.replace(**train_kwargs)
         if not (reuse and (out / name / "training.json").exists()):
             episodes = episodes or load_episodes(data)[0]
             train(args, episodes)
         if args.features.physics and "sigma" not in EstimatorArtifact.load(out / name / "estimator.npz").info:
             calibrate_physics_sigma(out / name)  # its uncertainty, on its validation tests
-        # OBS and OBS_ID do not depend on the variant: run once, with the physics variant (the tables take them there)
         report = evaluate(args.out, args.data, unseen, extended, plots=False, progress=False, far_data=far,
-                          outside_data=outside, observer=name == "physics")  # fmt: skip
-        tuning = json.loads((out / name / "training.json").read_text())["observer"]["tuning"]
+                          outside_data=outside)  # fmt: skip
         result = {
             "scores": report["scores"],
             "groups": report["groups"],
-            "real": evaluate_real(str(out / name / "estimator.npz"), real, ObserverTuning(**tuning)),
+            "real": evaluate_real(str(out / name / "estimator.npz"), real),
             "wall_s": time.time() - started,
             "commit": report["commit"],
             "model_commit": report["model_commit"],
@@ -81,7 +77,7 @@ def run(data, unseen, extended, far, outside, out, real=DEFAULT_REAL, variants=N
     if not variants or "previous" in variants:  # the estimator shipped before this work, as it was
         previous = {
             "scores": score_model("fnn", {"unseen": unseen, "extended": extended, "far": far, "outside": outside}),
-            "real": evaluate_real("fnn", real, obs_id=False),
+            "real": evaluate_real("fnn", real),
         }
         previous["commit"] = source_commit()
         write_atomic(out / "previous.json", json.dumps(previous, allow_nan=False))
@@ -267,7 +263,7 @@ def score_model(model, folders_by_kind: dict) -> dict:
         episodes, _ = load_episodes(folders)
         c_rear = online_stiffness(artifact, episodes)
         for e in episodes:
-            estimates, s = estimate_episode(e, artifact, {}, {}, 1, c_rear.get(episode_id(e)))
+            estimates, s = estimate_episode(e, artifact, {}, 1, c_rear.get(episode_id(e)))
             for est in scores:
                 score = score_episode(*s.truth, *estimates[est])
                 for g in report_groups(e, kind):
@@ -285,7 +281,7 @@ def _cell(scores: dict, est: str, group: str, key=("vy", "rmse")) -> str:
 
 def markdown(summary: dict) -> list[str]:
     """The transfer tables: pooled vy RMSE [m/s] per group for each variant's FNN beside the trivial estimates
-    and the observer, then the real log."""
+    and the textbook filter, then the real log."""
     lines = [
         "# Transfer: the estimators on cars they never saw",
         "",
@@ -293,9 +289,7 @@ def markdown(summary: dict) -> list[str]:
         "(vx: pooled RMSE in the second table). FNN: each variant's network; a physics variant runs with the rear "
         "axle stiffness identified online (per car from a cold start, warm over its tests) and FNN_GIVEN with the "
         "true one; PHYS: its physics prior alone; NAIVE: vy = 0 (vx: wheel-speed mean); TEXTBOOK_GIVEN: the "
-        "reference linear single-track Kalman filter of ../shared/real/README.md given the true axle stiffness; "
-        "OBS / OBS_ID: the EKF with the true / the identified (yaw-rate fit on the car's dry step and sine steers) "
-        "axle stiffness.",
+        "reference linear single-track Kalman filter of ../shared/real/README.md given the true axle stiffness.",
         "",
     ]
     variants = summary["variants"]
@@ -308,9 +302,9 @@ def markdown(summary: dict) -> list[str]:
         )
     lines += ["Runs: " + "; ".join(runs) + ".", ""]
     groups = [g for g in first["groups"] if g.split("/")[0] in GROUPS]
-    ests = ("fnn", "fnn_given", "phys", "naive", "naive_undriven", "textbook_given", "obs", "obs_id")
+    ests = ("fnn", "fnn_given", "phys", "naive", "naive_undriven", "textbook_given")
     previous = summary.get("previous", {}).get("scores", {}).get("fnn", {})
-    # each estimator beside the networks from the first variant that ran it (OBS, OBS_ID: the physics variant only)
+    # each estimator beside the networks from the first variant that ran it (FNN_GIVEN, PHYS: the physics variant)
     owners = {e: v for e in ests[1:] for v in reversed(list(variants.values())) if e in v["scores"]}
     for sig in ("vy", "vx"):
         header = ["group"] + (["previous default"] if previous else []) + [LABELS.get(v, v) for v in variants]
@@ -323,7 +317,7 @@ def markdown(summary: dict) -> list[str]:
             lines.append(row([g, *cells]))
         lines.append("")
     lines += ["## At the limit (true |sideslip| > 3 deg): sideslip error RMS [deg] / right sign [%]", ""]
-    references = [(owners[e], e) for e in ("naive", "textbook_given", "obs", "obs_id") if e in owners]
+    references = [(owners[e], e) for e in ("naive", "textbook_given") if e in owners]
     header = ["group", "samples"] + [LABELS.get(v, v) for v in variants] + [e.upper() for _, e in references]
     lines += [*table(header)]
     for g in groups:

@@ -1,6 +1,6 @@
 """The physics hybrid (``FeatureSpec.physics``): online equals offline with the stiffness identified while it
 drives; the stiffness input changes vy as the single-track physics says; the shipped model on the real race car
-beside vy = 0 and the observer; the env hosts it with the stiffness in the observation."""
+beside vy = 0 and the textbook filter; the env hosts it with the stiffness in the observation."""
 
 from __future__ import annotations
 
@@ -128,12 +128,13 @@ def test_shipped_physics_model_on_the_real_race_car():
     online identification finds on the car's other pieces (``vvenv identify``'s protocol, never the piece
     itself): pooled vy RMSE <= 0.24 m/s (issue 17's target: 0.7 x the 0.345 m/s of the published linear Kalman
     filter). Identifying while it drives, from a cold start at the first piece: below 0.4 x vy = 0's and below
-    the EKF with the published stiffness. A constant or zero vy fails both (vy = 0 scores 0.74 m/s)."""
-    result = evaluate_real("physics", obs_id=False)
-    naive, obs = result["naive"], result["obs"]
+    the textbook filter with the published stiffness (0.338 m/s here). A constant or zero vy fails both (vy = 0
+    scores 0.74 m/s)."""
+    result = evaluate_real("physics")
+    naive, reference = result["naive"], result["textbook_given"]
     assert result["fnn_id"]["vy_rmse"] <= 0.24
     for est in ("fnn", "fnn_id"):
-        assert result[est]["vy_rmse"] < 0.4 * naive["vy_rmse"] and result[est]["vy_rmse"] < obs["vy_rmse"]
+        assert result[est]["vy_rmse"] < 0.4 * naive["vy_rmse"] and result[est]["vy_rmse"] < reference["vy_rmse"]
     assert naive["vy_rmse"] > 0.6
 
 

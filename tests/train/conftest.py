@@ -55,7 +55,7 @@ def trained(recorded, unseen, extended, bad_folder, tmp_path_factory):
         patience=2,
         samples_per_epoch=2000,
         lr=1e-2,  # a lively rate: validation losses that go up again, so that early stopping happens
-        baselines=("obs", "rnn", "gru", "cnn"),
+        baselines=("rnn", "gru", "cnn"),
         layers=3,
         width=8,
         test_share=0.3,

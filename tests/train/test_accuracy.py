@@ -84,7 +84,7 @@ def test_fnn_beats_the_naive_estimates_on_held_out_groups(model):
     artifact, held_out, summary = model
     train_groups = {tuple(i.split("/")[1:]) for i in summary["train_ids"]}
     assert held_out and not {tuple(episode_id(e).split("/")[1:]) for e in held_out} & train_groups
-    out = [estimate_episode(e, artifact, {}, {}, 10) for e in held_out]
+    out = [estimate_episode(e, artifact, {}, 10) for e in held_out]
     truth_vx = [s.truth[0] for _, s in out]
     truth_vy = [s.truth[1] for _, s in out]
     fnn_vx, fnn_vy = [est["fnn"][0] for est, _ in out], [est["fnn"][1] for est, _ in out]

@@ -159,7 +159,7 @@ def test_robust_scaler_percentile_and_clip():
 
 def test_wheel_sign_convention_matches_the_simulator(recorded):
     """In a recorded steady step steer the rear wheels obey R (w_rl - w_rr) = -T_rear r (the left wheel is
-    inside in a left turn), the convention the features and the observer use (SIDE = +1 left)."""
+    inside in a left turn), the convention the features use (SIDE = +1 left)."""
     assert tuple(SIDE) == (1.0, -1.0, 1.0, -1.0)
     for name in ("ss1", "ss2", "ss3"):
         e = read_episode(recorded / "table2" / f"{name}.mcap")

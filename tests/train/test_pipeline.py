@@ -1,9 +1,8 @@
 """Training end to end (one stopping rule for every network) and the evaluation report (scored against the
-unfiltered truth, recomputed from the predictions). The observer (OBS) has its own tests (test_observer.py)."""
+unfiltered truth, recomputed from the predictions)."""
 
 import json
 import math
-from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -13,8 +12,6 @@ from train_common import (
     PNG_SIGNATURE,
     RECORDED,
     RUN,
-    SINE,
-    STEP,
     SUMMARY_KEYS,
     SURFACE_GROUP,
     UNSEEN,
@@ -28,16 +25,20 @@ from train.features import (
     WHEELS,
     FeatureSpec,
     episode_signals,
+    true_stiffness,
     vx_feature_names,
     vx_features,
     vy_feature_names,
     vy_features,
 )
 from train.models import VALIDATION_SAMPLES, predict_sequence
-from train.observer import TUNING_GRID, ObserverTuning, identify_stiffness, run_ekf, true_stiffness
 from train.pipeline import TrainArgs
 from vvenv.estimation import EstimatorArtifact
+from vvenv.estimation.features import INPUT_SIGNALS
+from vvenv.estimation.filter_estimator import filter_log
+from vvenv.estimation.kalman import TEXTBOOK, with_stiffness
 from vvenv.estimation.metrics import MIN_PEAK, nrms, rmse, score_episode
+from vvenv.estimation.vehicle import EstimatorVehicle
 from vvenv.simulator.vehicles import UNSEEN_VEHICLES
 
 
@@ -53,7 +54,7 @@ def _spec(art: EstimatorArtifact) -> FeatureSpec:
 def test_train_writes_the_model_folder(trained, recorded, bad_folder):
     """train() writes estimator.npz (small, the Eq. (7) maxima of the training features), baselines.pt,
     split.json (train / validation / test by test group) and training.json (the bad recordings excluded and
-    reported, the observer's tuning on its grid)."""
+    reported)."""
     out, args = trained.out, trained.args
     for name in ("estimator.npz", "baselines.pt", "split.json", "training.json"):
         assert (out / name).is_file(), name
@@ -81,15 +82,7 @@ def test_train_writes_the_model_folder(trained, recorded, bad_folder):
     assert set(training["parameters"]) == set(training["budgets"]) == {"fnn", "rnn", "gru", "cnn"}
     train_eps = [episodes[p] for p in split["train"]]
     assert training["samples"] == sum(len(e.data) for e in train_eps)
-    # the observer: tuned on (at most 40 of) the training tests, its tuning the best point of its grid
-    observer = training["observer"]
-    assert set(observer) == {"tuning", "report", "wall_s"} and observer["wall_s"] > 0
-    assert set(observer["tuning"]) == {f.name for f in fields(ObserverTuning)}
-    assert observer["report"]["best"] == observer["tuning"] and observer["report"]["episodes"] == len(train_eps)
-    assert observer["report"]["best_score"] == min(p["score"] for p in observer["report"]["points"])
-    for key, values in TUNING_GRID.items():
-        point = tuple(observer["tuning"][k] for k in key.split(","))
-        assert point in [v if isinstance(v, tuple) else (v,) for v in values], key
+    assert "observer" not in training  # the EKF observer left the tables: the textbook filter beat it
 
     art = EstimatorArtifact.load(out / "estimator.npz")
     spec = _spec(art)
@@ -225,17 +218,10 @@ def _evaluated(trained, unseen, extended) -> list[tuple]:
     return out
 
 
-def _identifiable(trained) -> set[str]:
-    """The cars with a dry, flat step or sine steer that is not a held-out test: those OBS_ID can identify."""
-    test_ids = set(_json(trained.out / "training.json")["test_ids"])
-    tests = [t for t in RECORDED + UNSEEN + EXTENDED if t[0] not in test_ids]
-    return {t[3] for t in tests if t[2] in (STEP, SINE) and t[4] == "dry" and t[5] == 0.0}
-
-
 def test_evaluate_report_contract(trained, unseen, extended):
     """evaluate() writes report.json: scores[est][group] (metrics.summarise) for every estimator and group (the
     textbook filter given the true stiffness below vy = 0 and l_r r on the held-out and unseen tests), the
-    groups counted from the tests' metadata, OBS_ID's unidentifiable cars counted in not_scored; the group
+    groups counted from the tests' metadata, every estimator scoring every test (not_scored empty); the group
     statistics are those of the per-episode rows (NRMS mean / std, pooled RMSE and NRMS over the samples, the
     dynamic episodes), all against the unfiltered truth (NAIVE's vy RMSE is the rms of the recorded vy);
     report.md; one PNG per manoeuvre and campaign."""
@@ -255,7 +241,7 @@ def test_evaluate_report_contract(trained, unseen, extended):
     assert first == sorted(first, reverse=True)
     assert ESTIMATORS == (
         "fnn", "fnn_id", "fnn_given", "phys", "phys_given", "naive", "naive_undriven", "lr_r", "kf", "kf_given",
-        "textbook_given", "obs", "obs_id", "rnn", "gru", "cnn",
+        "textbook_given", "rnn", "gru", "cnn",
     )  # fmt: skip
     assert set(report["scores"]) == RUN
     vy = {
@@ -264,24 +250,12 @@ def test_evaluate_report_contract(trained, unseen, extended):
     }
     for g in ("heldout", "unseen"):  # the reference filter given the true stiffness: below a zero and a kinematic vy
         assert vy["textbook_given"][g] < min(vy["naive"][g], vy["lr_r"][g]), g
-    identified = _identifiable(trained)
-    assert set(report["observer"]["identified_stiffness"]) == identified
-    assert report["observer"]["tuning"] == training["observer"]["tuning"]
-    vehicles = {e.metadata["test_id"]: e.metadata["vehicle"] for e, _ in evaluated}
-    # An episode that is its car's only identification test is never scored with a fit to itself.
-    left_out = report["observer"]["left_out_stiffness"]
-    scorable = {t for t in vehicles if vehicles[t] in identified and left_out.get(t, ()) is not None}
+    assert "observer" not in report
     for est in RUN:
         for g, n in counts.items():
-            lost = sum(g in groups and t not in scorable for t, groups in expected.items())
-            lost = lost if est == "obs_id" else 0
-            assert report["not_scored"].get(est, {}).get(g, 0) == lost, (est, g)
-            if n > lost:
-                summary = report["scores"][est][g]
-                assert summary["episodes"] == n - lost and set(summary) == SUMMARY_KEYS
-            else:
-                assert g not in report["scores"][est]
-    assert set(report["not_scored"]) == {"obs_id"} and report["not_scored"]["obs_id"]["unseen"] == 2
+            summary = report["scores"][est][g]
+            assert summary["episodes"] == n and set(summary) == SUMMARY_KEYS, (est, g)
+    assert report["not_scored"] == {}
 
     # group statistics are those of the per-episode rows, and of the episodes' own (unfiltered) truth
     rows = {r["test_id"]: r for r in report["episodes"]}
@@ -289,9 +263,7 @@ def test_evaluate_report_contract(trained, unseen, extended):
     episodes = {e.metadata["test_id"]: e for e, _ in evaluated}
     for t, row in rows.items():
         assert row["groups"] == expected[t] and row["file"] == str(episodes[t].path)
-        assert set(row) - {"file", "test_id", "groups", "maneuver", "vehicle"} == (
-            RUN if t in scorable else RUN - {"obs_id"}
-        )
+        assert set(row) - {"file", "test_id", "groups", "maneuver", "vehicle"} == RUN
     undefined_seen = dynamic_seen = 0
     for est, by in report["scores"].items():
         for g, summary in by.items():
@@ -353,7 +325,7 @@ def test_evaluate_report_contract(trained, unseen, extended):
     assert report["training"]["test_episodes"] == len(training["test_episodes"])
     md = (out / "report.md").read_text()
     assert md.startswith("# Velocity estimators") and all(f"| {g} |" in md for g in report["groups"])
-    assert all(e.upper() in md for e in RUN) and "could not score" in md
+    assert all(e.upper() in md for e in RUN) and "could not score" not in md  # every test scored by every one
     pngs = sorted(out.glob("*.png"))
     keys = {e.metadata["maneuver"] + ("" if kind == "heldout" else f" ({kind})") for e, kind in evaluated}
     assert len(pngs) == len(keys)  # one per manoeuvre of the held-out tests, and per manoeuvre of each campaign
@@ -364,8 +336,7 @@ def test_evaluate_report_contract(trained, unseen, extended):
 def test_report_recomputed_from_predictions(trained, recorded, unseen, extended):
     """The per-episode NRMS / RMSE in report.json are those of the model's own predictions (estimate_episode)
     against the unfiltered truth; the FNN's features are scaled by the stored training maxima (Eq. 7, also for
-    unseen cars), OBS is the EKF with the car's true stiffness and OBS_ID the one with the identified stiffness
-    (the fit of identify_stiffness on the car's own dry steering tests), absent for a car without them; a
+    unseen cars), TEXTBOOK_GIVEN is the reference filter given the car's true dry effective axle stiffness; a
     one-test group's summary is summarise() of that test's score."""
     from vvenv.estimation.metrics import summarise
 
@@ -373,13 +344,6 @@ def test_report_recomputed_from_predictions(trained, recorded, unseen, extended)
     art = EstimatorArtifact.load(out / "estimator.npz")
     training = _json(out / "training.json")
     baselines = load_model(out)[2]
-    identified = {k: tuple(v) for k, v in report["observer"]["identified_stiffness"].items()}
-    left_out = {k: v and tuple(v) for k, v in report["observer"]["left_out_stiffness"].items()}
-    observer = {
-        "tuning": ObserverTuning(**training["observer"]["tuning"]),
-        "identified": identified,
-        "left_out": left_out,
-    }
     rows = {r["test_id"]: r for r in report["episodes"]}
     spec = _spec(art)
     split = _json(out / "split.json")
@@ -387,10 +351,8 @@ def test_report_recomputed_from_predictions(trained, recorded, unseen, extended)
     paths.append(str(extended / f"{EXTENDED[0][0]}.mcap"))
     for path in paths:
         episode = read_episode(path)
-        estimates, s = estimate_episode(episode, art, baselines, observer, training["args"]["window"])
-        vehicle = episode.metadata["vehicle"]
-        has_id = vehicle in identified and left_out.get(episode.metadata["test_id"], ()) is not None
-        assert set(estimates) == (RUN if has_id else RUN - {"obs_id"})
+        estimates, s = estimate_episode(episode, art, baselines, training["args"]["window"])
+        assert set(estimates) == RUN
         vx, vy = episode["vx"], episode["vy"]  # the recorded truth, unfiltered
         np.testing.assert_array_equal(s.truth[0], vx)
         np.testing.assert_array_equal(s.truth[1], vy)
@@ -414,23 +376,10 @@ def test_report_recomputed_from_predictions(trained, recorded, unseen, extended)
         undriven = episode.select(cols).mean(axis=1) * episode.vehicle["tire_radius"]
         np.testing.assert_allclose(estimates["naive_undriven"][0], undriven, rtol=1e-15)
         np.testing.assert_array_equal(estimates["naive_undriven"][1], 0.0)
-        own = left_out.get(episode.metadata["test_id"], identified.get(vehicle))  # never a fit to this episode
-        for est, stiffness in (("obs", true_stiffness(episode.vehicle)), ("obs_id", own)):
-            if stiffness is not None:
-                want = run_ekf(s, stiffness, observer["tuning"])
-                np.testing.assert_array_equal(np.stack(estimates[est]), np.stack(want))
+        given = with_stiffness(EstimatorVehicle.load(episode.vehicle), *true_stiffness(episode.vehicle))
+        want = filter_log(given, {c: episode.select([c])[:, 0] for c in INPUT_SIGNALS}, TEXTBOOK)
+        np.testing.assert_array_equal(np.stack(estimates["textbook_given"]), np.stack([want["vx"], want["vy"]]))
         if path.endswith(f"{EXTENDED[0][0]}.mcap"):  # the only test of "extended/unseen cars"
             for est, (vx_hat, vy_hat) in estimates.items():
                 one = summarise([score_episode(vx, vy, vx_hat, vy_hat)])
                 assert json.loads(json.dumps(one)) == report["scores"][est]["extended/unseen cars"], est
-    # u/ss1 is its car's only identification test: the car is identified (for its other tests), but u/ss1 itself
-    # is never scored with a fit to itself; u/dlc1's car has no identification test at all.
-    assert rows["u/ss1"]["groups"] == ["unseen"] and left_out["u/ss1"] is None and "obs_id" not in rows["u/ss1"]
-    assert "obs_id" not in rows["u/dlc1"]
-    # the identified stiffness of a training car: identify_stiffness on its dry flat step / sine tests not held out
-    test_ids = set(training["test_ids"])
-    car = sorted(set(identified) & set(training["training_vehicles"]))[0]
-    tests = [t for t in RECORDED if t[0] not in test_ids and t[3] == car and t[2] in (STEP, SINE)]
-    tests = [t for t in tests if t[4] == "dry" and t[5] == 0.0]
-    signals = [episode_signals(read_episode(recorded / f"{t[0]}.mcap"), spec) for t in tests]
-    assert identified[car] == pytest.approx(identify_stiffness(signals), rel=1e-6)

@@ -18,7 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     ),
     "evaluate-real": (
         "train.commands.evaluate_real",
-        "score an estimator on real-car logs with GNSS-INS truth, beside vy = 0 and the EKF observer",
+        "score an estimator on real-car logs with GNSS-INS truth, beside vy = 0, l_r r and the textbook filter",
     ),
     "ensemble": (
         "train.commands.ensemble",

@@ -20,9 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seeds the draw of the cars and the members")
     parser.add_argument("--reuse", action="store_true", help="measure the existing OUT/ensemble.npz, do not train")
     parser.add_argument(
-        "--observer-report",
+        "--reference-report",
         default="docs/report.json",
-        help="report.json of vvenv evaluate on the same campaigns: its OBS column goes into the table",
+        help="report.json of vvenv evaluate on the same campaigns: its TEXTBOOK_GIVEN column goes into the table",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 

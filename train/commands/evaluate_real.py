@@ -17,9 +17,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = (
         "A folder of *.csv(.gz) pieces (t or time, the estimate columns, vx, vy truth) and one vehicle .json "
         "(optional stiffness.json: the published axle stiffness). Prints pooled vy RMSE, per-piece NRMS, "
-        "sideslip error and vx RMSE of the model, vy = 0 (NAIVE), the EKF with the published (OBS) and the "
-        "identified (OBS_ID) stiffness; a physics model also with the stiffness given (FNN_GIVEN) and its "
-        "physics alone (PHYS). Default folder: the Ferrari 250 LM log of tests/fixtures/real."
+        "sideslip error and vx RMSE of the model, vy = 0 (NAIVE), l_r r (LR_R), the single-track Kalman filter "
+        "(KF; KF_GIVEN and the reference TEXTBOOK_GIVEN with the published stiffness); a physics model also with "
+        "the stiffness given (FNN_GIVEN) and its physics alone (PHYS). Default folder: the Ferrari 250 LM log of "
+        "tests/fixtures/real."
     )
     parser.add_argument("--model", default="physics", help="'fnn', 'physics' or a trained estimator.npz")
     parser.add_argument("--logs", default=None, help="the real-log folder (default: the shipped Ferrari 250 LM log)")
