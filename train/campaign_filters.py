@@ -172,12 +172,13 @@ def markdown(result: dict) -> list[str]:
     lines += ["", "## vx RMSE [m/s]", ""]
     lines += table(["group", *VX_ROWS])
     for g, rows in groups.items():
-        lines.append(f"| {g} | " + " | ".join(_fmt(rows["vx_" + r]["vx"]["rmse"]) for r in VX_ROWS) + " |")
+        # four decimals: the filters' vx and the undriven wheels' differ in the fourth on some layouts
+        lines.append(f"| {g} | " + " | ".join(_fmt(rows["vx_" + r]["vx"]["rmse"], 4) for r in VX_ROWS) + " |")
     return lines
 
 
-def _fmt(value) -> str:
-    return "-" if value is None else f"{value:.3f}"
+def _fmt(value, digits: int = 3) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
 
 
 def run(folders, show_progress: bool = True) -> dict:

@@ -175,7 +175,8 @@ def filters_markdown(result: dict) -> list[str]:
         r = result[row]
         cover = f"{r['within_1_sigma']:.2f} / {r['within_2_sigma']:.2f}" if "within_1_sigma" in r else "-"
         nrms_text = "-" if r["vy_nrms"] is None else f"{r['vy_nrms']:.1f}"
-        rows.append((row, f"{r['vy_rmse']:.3f}", nrms_text, f"{r['beta_rms_deg']:.2f}", f"{r['vx_rmse']:.3f}", cover))
+        # four decimals: the targets (e.g. the sedan's 0.043, its vx 0.008 beside the filters' 0.001) sit there
+        rows.append((row, f"{r['vy_rmse']:.4f}", nrms_text, f"{r['beta_rms_deg']:.2f}", f"{r['vx_rmse']:.4f}", cover))
     return table(header, rows)
 
 
