@@ -887,8 +887,8 @@ def bench_estimator(args: argparse.Namespace) -> dict:
     physics_numpy_us = _step_us(OnlineEstimator(physics, get_vehicle("e_class_suv")), inputs)
     physics_compiled = measure_compiled_estimator(physics, get_vehicle("e_class_suv"), inputs, args.repeats)
     physics_us = physics_compiled.get("step_us", physics_numpy_us)
-    # The step the envs run by default (VelocityEstimates' "auto" backend): the fused compiled step where a C
-    # compiler is found, else the numpy reference.
+    # The networks' step as the envs run them (estimator="fnn", VelocityEstimates' "auto" backend): the fused
+    # compiled step where a C compiler is found, else the numpy reference.
     default_us = compiled.get("step_us", step_us)
     return {
         "estimator_step_us": default_us,
@@ -919,7 +919,8 @@ def bench_estimator(args: argparse.Namespace) -> dict:
         },
         "details": {
             "estimator": {
-                "estimator_step_us": "the online step the envs run by default: "
+                "estimator_step_us": "the networks' online step as the envs run them (estimator='fnn'; the default "
+                "filter's is kalman.rear_axle_online_step_us): "
                 + (
                     "CompiledEstimator.step from Python (the double C export via ctypes): filter, features, both FNNs"
                     if "step_us" in compiled
@@ -1218,7 +1219,7 @@ def print_summary(new: dict) -> None:
         print(f"{'ratio ' + name:<48}{value:>10.2f}")
     if "estimator_step_us" in new:
         print(f"\n{'estimator':<48}")
-        print(f"{'estimator_step_us (online step, as the envs run it)':<48}{new['estimator_step_us']:>10.2f}")
+        print(f"{'estimator_step_us (the networks, online step)':<48}{new['estimator_step_us']:>10.2f}")
         print(f"{'estimator_step_us_numpy (the reference)':<48}{new['estimator_step_us_numpy']:>10.1f}")
         print(f"{'estimator_step_us_torch (networks, eager)':<48}{new['estimator_step_us_torch']:>10.1f}")
         print(f"{'estimator_step_us_ensemble (5 members + sigma)':<48}{new['estimator_step_us_ensemble']:>10.1f}")
