@@ -88,7 +88,7 @@ def estimate_episode(episode, artifact: EstimatorArtifact, baselines: dict, wind
 def kalman_rows(episode, s) -> dict:
     """The single-track Kalman filter's rows (``vvenv.estimation.kalman``) of one episode: "kf" from its prior
     stiffness, as ``vvenv estimate --model kf`` on a params.json without one, "kf_given" with the stiffness a
-    vehicle team would give (``given_stiffness``: a real car's published values, a recording's true dry effective
+    vehicle team would give (``given_signals``: a real car's published values, a recording's true dry effective
     axle stiffness) and "textbook_given" the reference filter of ``../shared/real/README.md`` (``kalman.TEXTBOOK``)
     given the same, where the car has one."""
     car = {k: s.vehicle[k] for k in VEHICLE_PARAMS}
