@@ -37,7 +37,7 @@ from vvenv.estimation import EstimatorArtifact, load_estimator
 from vvenv.estimation.features import FeatureSpec
 from vvenv.estimation.metrics import DYNAMIC_PEAK, SIDESLIP_MIN_SPEED, nrms
 from vvenv.estimation.vehicle_file import FRONT_KEY, REAR_KEY, ROLL_KEY, vehicle_params
-from vvenv.logs import SIGNALS
+from vvenv.logs import SIGNALS, time_named
 
 DEFAULT_REAL = Path(__file__).resolve().parent.parent / "tests" / "fixtures" / "real" / "revs_ferrari_250lm"
 
@@ -49,7 +49,7 @@ def _read_piece(path: Path) -> dict[str, np.ndarray]:
         data = np.loadtxt(f, delimiter=",", ndmin=2)
     if data.shape[1] != len(header):
         raise DatasetError(f"{path}: {data.shape[1]} values per row for {len(header)} columns")
-    columns = {("time" if c == "t" else c): data[:, i] for i, c in enumerate(header)}
+    columns = {c: data[:, i] for i, c in enumerate(time_named(header))}
     missing = [c for c in ("time", *SIGNALS, "vx", "vy") if c not in columns]
     if missing:
         raise DatasetError(f"{path}: missing columns {missing}")

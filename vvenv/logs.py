@@ -72,6 +72,8 @@ CSV_COLUMNS: dict[str, tuple[str, str]] = {
     "omega_rl": ("rad/s", "wheel speed, rear left"),
     "omega_rr": ("rad/s", "wheel speed, rear right"),
 }
+# Other names of the time column: "t", as the real-car logs of ../shared/real and tests/fixtures/real write it
+TIME_ALIASES = ("t",)
 SIGNALS = INPUT_SIGNALS  # the columns after time, in the estimator's order (a test checks CSV_COLUMNS follows it)
 OUTPUT_COLUMNS = ("time", "vx_hat", "vy_hat")
 # then what the estimator declares (protocol.Outputs.columns): vx_std and / or vy_std [m/s] (an ensemble, a
@@ -150,6 +152,14 @@ def _parse_fast(path: Path, header_lines: int, columns: list[int]) -> np.ndarray
     return rows
 
 
+def time_named(names: list[str]) -> list[str]:
+    """A header's column names with the first of ``TIME_ALIASES`` renamed "time" where no column is named so."""
+    if "time" in names:
+        return names
+    alias = next((a for a in TIME_ALIASES if a in names), None)
+    return [("time" if n == alias else n) for n in names]
+
+
 def _read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     try:
         opener = gzip.open if path.suffix.lower() == ".gz" else open  # (numpy's reader opens .gz itself)
@@ -160,7 +170,7 @@ def _read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
                 header = next(reader, None)  # leading blank lines
             if header is None:
                 raise LogError(f"{path}: empty file; a header row with the columns {_expected()} is needed")
-            names = [h.strip() for h in header]
+            names = time_named([h.strip() for h in header])
             twice = sorted({c for c in names if c in CSV_COLUMNS and names.count(c) > 1})
             if twice:
                 raise LogError(f"{path}: the header names {', '.join(twice)} more than once; which is meant is unknown")
@@ -596,6 +606,7 @@ def identify_logs(in_paths, vehicle, out_path, model="default", info: dict | Non
             per-load ratio), or a physics estimator (``"physics"``, the shipped one, or the path of one trained
             with --physics).
         info: if given, filled with ``seconds`` (of driving), ``updates`` (identification updates), ``logs``,
+            ``logs_used`` (those the identification pooled: a log the model does not explain is left out),
             ``front_identified`` (False for the rear-axle filter's: C_f at the prior's ratio) and ``warnings``
             (``LogsDisagreeWarning``'s messages).
 
@@ -607,6 +618,7 @@ def identify_logs(in_paths, vehicle, out_path, model="default", info: dict | Non
             be written; other ``VvenvError`` for a missing or non-physics model.
     """
     refuse_input_as_output(out_path, in_paths)
+    info = {} if info is None else info  # the identifications fill it (logs_used, warnings)
     car = EstimatorVehicle.load(vehicle)
     rear_only = resolve_model(model) == REAR_AXLE_MODEL
     if rear_only:
@@ -614,6 +626,7 @@ def identify_logs(in_paths, vehicle, out_path, model="default", info: dict | Non
     else:
         found, seconds, note = _physics_identified(in_paths, car, model, info)
     updates = found.updates
+    used = info.get("logs_used", len(in_paths))
     source = {}
     if not (hasattr(vehicle, "to_dict") or isinstance(vehicle, dict)) and str(vehicle).lower().endswith(".json"):
         source = json.loads(Path(str(vehicle)).read_text())  # keep every key of the user's file
@@ -627,12 +640,12 @@ def identify_logs(in_paths, vehicle, out_path, model="default", info: dict | Non
             REAR_KEY: found.rear,
             FRONT_KEY + "_std": found.front_std,
             REAR_KEY + "_std": found.rear_std,
-            "stiffness_source": f"vvenv identify{note}: {len(in_paths)} log(s), {seconds:.0f} s, {updates} updates",
+            "stiffness_source": f"vvenv identify{note}: {used} of {len(in_paths)} log(s), {seconds:.0f} s, "
+            f"{updates} updates",
         }
     )
     write_atomic(out_path, json.dumps(out, indent=1) + "\n")
-    if info is not None:
-        info.update(seconds=seconds, updates=updates, logs=len(in_paths), front_identified=not rear_only)
+    info.update(seconds=seconds, updates=updates, logs=len(in_paths), logs_used=used, front_identified=not rear_only)
     return out
 
 
@@ -687,6 +700,8 @@ def rear_axle_identified(in_paths, car: EstimatorVehicle, info: dict | None = No
             "steady curves at several speeds"
         )
     rear, rear_std = pooled_rear_stiffness(car, evidence)
+    if info is not None:
+        info["logs_used"] = int(sum(explained))  # pooled_rear_stiffness leaves the others out
     if not prior_r / bound * 1.001 < rear < prior_r * bound / 1.001:
         raise LogError(
             f"{len(in_paths)} log(s), {seconds:.0f} s, nothing written: C_r ran to the filter's bound ({rear:.0f} "

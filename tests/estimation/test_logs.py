@@ -141,6 +141,22 @@ def test_a_gzipped_csv_log_gives_the_same_estimates_and_a_damaged_one_a_typed_er
         assert not (tmp_path / "out.csv").exists()
 
 
+def test_a_time_column_named_t_reads_as_time(episode, tmp_path):
+    """The real-car logs of ../shared/real name their time column "t" (and put the steering last): such a log gives
+    the same estimates, byte for byte, as the log with "time"; where a header has both, "time" is the time (a
+    "t" column beside it is just another column)."""
+    data = {c: v[:600] for c, v in _columns(episode).items()}
+    _write_csv(tmp_path / "time.csv", data)
+    order = ["t", "ax", "ay", "yaw_rate", "omega_fl", "omega_fr", "omega_rl", "omega_rr", "steering_wheel_angle"]
+    _write_csv(tmp_path / "t.csv", {n: data["time" if n == "t" else n] for n in order})
+    _write_csv(tmp_path / "both.csv", {**data, "t": data["time"] + 1e3})
+    outs = {}
+    for name in ("time", "t", "both"):
+        estimate_log(tmp_path / f"{name}.csv", episode.vehicle, tmp_path / f"out_{name}.csv")
+        outs[name] = (tmp_path / f"out_{name}.csv").read_bytes()
+    assert outs["t"] == outs["time"] == outs["both"]
+
+
 def test_bad_logs_name_the_problem(episode, tmp_path):
     data = {c: v[:200].copy() for c, v in _columns(episode).items()}
     _write_csv(tmp_path / "missing.csv", {c: v for c, v in data.items() if c not in ("ax", "omega_rl")})

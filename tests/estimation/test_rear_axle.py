@@ -356,7 +356,9 @@ def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_l
     params = tmp_path / "params.json"
     argv = ["identify", "--model", "rear_axle", "--in", *map(str, paths[1:]), "--vehicle", str(tmp_path / "car.json")]
     assert cli.main([*argv, "--out", str(params)]) == 0
-    assert "(not identified: the prior's per-load ratio to C_r)" in capsys.readouterr().out  # C_f is not
+    printed = capsys.readouterr().out
+    assert "(not identified: the prior's per-load ratio to C_r)" in printed  # C_f is not
+    assert f"identified from {len(paths) - 1} of {len(paths) - 1} log(s)" in printed
     found = json.loads(params.read_text())
     default = [a for a in argv if a not in ("--model", "rear_axle")]
     assert cli.main([*default, "--out", str(tmp_path / "default.json")]) == 0
@@ -368,6 +370,8 @@ def test_vvenv_identify_rear_axle_writes_c_r_within_25_percent_and_refuses_too_l
         with_late = identify_logs([*paths[1:], _csv(tmp_path / "late.csv", late)], RACE_CAR, tmp_path / "late.json",
                                   model="rear_axle", info=info)  # fmt: skip
     assert len(info["warnings"]) == 1
+    assert (info["logs"], info["logs_used"]) == (len(paths), len(paths) - 1)  # the late lap is counted, not pooled
+    assert f": {len(paths) - 1} of {len(paths)} log(s), " in with_late["stiffness_source"]
     keys = ("front_axle_stiffness", "rear_axle_stiffness", "front_axle_stiffness_std", "rear_axle_stiffness_std")
     assert {k: with_late[k] for k in keys} == {k: found[k] for k in keys}
     with pytest.warns(LogsDisagreeWarning), pytest.raises(LogError, match="explains none of them"):

@@ -43,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: {message}", file=sys.stderr)
     front = "" if info["front_identified"] else " (not identified: the prior's per-load ratio to C_r)"
     print(
-        f"identified from {info['logs']} log(s), {info['seconds']:.0f} s of driving, {info['updates']} updates: "
+        f"identified from {info['logs_used']} of {info['logs']} log(s), {info['seconds']:.0f} s of driving, "
+        f"{info['updates']} updates: "
         f"C_f = {out['front_axle_stiffness']:.0f} +- {out['front_axle_stiffness_std']:.0f} N/rad{front}, "
         f"C_r = {out['rear_axle_stiffness']:.0f} +- {out['rear_axle_stiffness_std']:.0f} N/rad; wrote {args.out}"
     )
